@@ -1,0 +1,106 @@
+# Every hyper-parameter of the pipeline, with the paper's values as defaults.
+# Override any key on the command line: `pipeline run all -P deepwalk.dim=32`.
+# Each stage declares which top-level sections it reads (stages/registry.py);
+# changing a key only makes the stages that read it stale.
+
+# Global seed (the paper: "Random Seed: 33"). Used by every stochastic stage.
+seed: 33
+
+data:
+  # Where scenes come from: ithor (the 120 real iTHOR scenes from the procthor +
+  # alfworld wheels), metadata_dir (a folder of AI2-THOR event.metadata JSON
+  # dumps), procthor (ProcTHOR house JSON/JSONL).
+  source: ithor
+  # For metadata_dir / procthor: the file or folder to read.
+  path: null
+  # Local folder of wheels to use before the package registry (offline runs).
+  # Also honoured: the PIP_FIND_LINKS environment variable.
+  wheelhouse: null
+  # For procthor: at most this many houses (null = all).
+  max_houses: null
+  # Reachable-cell grid size in metres (procthor rasterisation).
+  grid_size: 0.25
+
+extract:
+  # Objects whose boxes are closer than this (surface to surface, metres) and
+  # not on/in each other are `near`.
+  near_gap: 0.25
+  # Keep `Floor` as a node (a hub that everything rests on).
+  keep_floor: true
+  # Skip invalid scenes (listed in data/relations/invalid_scenes.json) instead of failing.
+  skip_invalid: false
+
+kg:
+  # relations (the project's own extract stage) or openke (an OpenKE KB folder).
+  source: relations
+  # For source=openke: the folder with train2id/valid2id/test2id/entity2id/relation2id.
+  openke_path: null
+  # Which scene splits the KG is built from (navigation is scored on the others).
+  scene_splits: [train]
+  # Relations to keep.
+  relations: [on, in, near, in_room]
+  # Drop triples seen in fewer scenes than this.
+  min_support: 1
+  # Link-prediction split of the unique triples (fractions of valid and test).
+  valid_fraction: 0.1
+  test_fraction: 0.1
+
+deepwalk:
+  num_walks: 20       # walks per node (paper appendix)
+  walk_length: 8      # nodes per walk (paper appendix)
+  window: 3           # skip-gram window (paper appendix)
+  dim: 25             # embedding dimension (paper appendix)
+  weighted: false     # edge-weighted transitions (by instance count) instead of uniform
+  epochs: 5           # gensim Word2Vec epochs
+  negative: 5         # negative samples per positive in skip-gram
+  min_count: 0
+
+analogy:
+  dim: 100            # entity dimension (d/2 real + d/2 complex)
+  epochs: 300
+  batch_size: 256
+  lr: 0.1             # AdaGrad learning rate
+  loss: softplus      # softplus (negative sampling, RoboCSE) | cross_entropy (1-vs-all)
+  negatives: 50       # negatives per positive (softplus loss)
+  regularizer: l2     # l2 | n3
+  reg_weight: 0.0001
+  eval_every: 10      # epochs between validation evaluations (early stopping)
+  patience: 5         # evaluations without improvement before stopping
+  # Filtered ranking: the triples removed from the candidate list.
+  filter_splits: [train, valid, test]
+  ties: mean          # rank of a tie: mean (realistic) | optimistic | pessimistic
+
+export:
+  # Language baselines exported beside the trained models.
+  language_baselines: [glove50]
+  # Paper reference vectors imported into the store when the folder exists.
+  reference_path: null
+
+sight:
+  image_size: 300           # pixels (reference code)
+  fov_deg: 120              # horizontal = vertical field of view
+  horizon_deg: 0
+  eye_above_floor_top: 1.576  # metres above the top of the Floor box
+  views: 4                  # 360 degree scan, yaw 0/90/180/270
+  boxes: aabb               # aabb | obb (oriented boxes where the dump has them)
+  # Render resolution of the fast method (validated against the exact cast).
+  render_size: 300
+
+nav:
+  visible_area_threshold: 0.01  # VISIBLE_AREA_THRESHOLD of the paper
+  step_multiple: 5              # STEP_MULTIPLE of the paper
+  move_mode: fraction           # fraction (reference code, beta = 1/step_multiple) | cells
+  accounting: seed              # seed (diag weight 2, nodes) | metric (sqrt 2, metres)
+  protocols: [seed, objectnav]
+  success_distance: 1.0         # objectnav: metres from a seen target instance
+  seed_success_sq_distance: 5.0 # seed protocol: squared distance check of the reference code
+  max_path_factor: 10           # failure when p >= factor * l
+  episode_mode: independent     # independent | chained
+  starts_per_pair: 5            # start cells per (scene, query type)
+  split: unseen                 # unseen (val+test scenes) | all (all 30 per room type)
+  baselines: [random, oracle]
+  models: all                   # all (every model in the store, latest version) or a list
+
+report:
+  bootstrap_samples: 1000
+  confidence: 0.95

@@ -1,0 +1,85 @@
+"""The contract between the engine and the stages.
+
+A stage is declared by a :class:`StageSpec` (pure data, cheap to import: the
+no-op path of the engine reads only these) and implemented by a function
+``run(ctx: StageContext) -> None`` named by ``StageSpec.entry``, imported only
+when the stage actually runs.
+
+The engine hands the stage a :class:`StageContext`: the effective params, the
+project root, and ``ctx.out(path)``, the *temporary* place where a declared
+output must be written. The engine moves the temporary outputs into place only
+after ``run`` returned, so a crash never replaces a good output.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    name: str
+    #: "module:function" of the stage body, imported lazily.
+    entry: str
+    #: Files or folders (relative to the project root) the stage reads.
+    deps: tuple[str, ...] = ()
+    #: Files or folders the stage writes; each must be written through ctx.out().
+    #: A folder is declared with a trailing "/" ("data/kg/").
+    outs: tuple[str, ...] = ()
+    #: Dotted keys of params.yaml whose values the stage depends on ("kg.near_gap").
+    params: tuple[str, ...] = ()
+    #: Source files or folders whose content is the stage's code.
+    code: tuple[str, ...] = ()
+    #: Outputs (among outs, or inside an out folder) that are metrics JSON files.
+    metrics: tuple[str, ...] = ()
+    #: Outputs that are plots (for dvc.yaml).
+    plots: tuple[str, ...] = ()
+    #: One line for `pipeline dag` / docs.
+    description: str = ""
+
+
+@dataclass
+class StageContext:
+    """What a stage body gets. Build one by hand in tests: ``StageContext(root, params, {})``."""
+
+    root: Path
+    #: The full effective params (params.yaml + -P overrides), nested dicts.
+    params: Mapping[str, Any]
+    #: declared out (relative path) -> temporary absolute path to write it to.
+    out_paths: dict[str, Path] = field(default_factory=dict)
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("pipeline.stage"))
+
+    def dep(self, rel: str) -> Path:
+        """Absolute path of an input (deps are read in place)."""
+        return self.root / rel
+
+    def out(self, rel: str) -> Path:
+        """Absolute temporary path for the declared output ``rel``.
+
+        Without the engine (tests, library use) it is the final path itself.
+        The parent folder exists; for a folder output the folder itself exists.
+        """
+        path = self.out_paths.get(rel)
+        if path is None:
+            path = self.root / rel
+        if rel.endswith("/"):
+            path.mkdir(parents=True, exist_ok=True)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def param(self, dotted: str, default: Any = ...) -> Any:
+        node: Any = self.params
+        for key in dotted.split("."):
+            if not isinstance(node, Mapping) or key not in node:
+                if default is ...:
+                    raise KeyError(f"params.yaml has no key {dotted!r}")
+                return default
+            node = node[key]
+        return node
+
+
+class StageNotImplemented(RuntimeError):
+    """Raised by a registered stage whose implementation has not landed yet."""

@@ -1,0 +1,6 @@
+"""Stage `export` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
+from pipeline.stage import StageContext, StageNotImplemented
+
+
+def run(ctx: StageContext) -> None:
+    raise StageNotImplemented("stage 'export' is not implemented yet")

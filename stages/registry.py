@@ -1,0 +1,98 @@
+"""The project's stage list: pure declarations, no imports of stage code.
+
+`pipeline dvc` generates dvc.yaml from this list; the engine derives the DAG
+from outs -> deps. Keep paths here in sync with docs/CONTRACTS.md.
+"""
+from pipeline.stage import StageSpec
+
+STAGES = [
+    StageSpec(
+        name="acquire",
+        entry="stages.acquire:run",
+        deps=(),
+        outs=("data/scenes/",),
+        params=("data",),
+        code=("stages/acquire.py", "kg/sources/", "kg/scenes.py"),
+        metrics=("data/scenes/metrics.json",),
+        description="Real AI2-THOR scene metadata and reachable cells -> scenes/objects/reachable tables",
+    ),
+    StageSpec(
+        name="extract",
+        entry="stages.extract:run",
+        deps=("data/scenes/",),
+        outs=("data/relations/",),
+        params=("extract",),
+        code=("stages/extract.py", "kg/relations.py", "kg/scenes.py"),
+        metrics=("data/relations/metrics.json",),
+        description="Typed spatial relations (on/in/near/in_room) per scene",
+    ),
+    StageSpec(
+        name="build_kg",
+        entry="stages.build_kg:run",
+        deps=("data/relations/",),
+        outs=("data/kg/",),
+        params=("kg",),
+        code=("stages/build_kg.py", "kg/graph.py", "kg/openke.py"),
+        metrics=("data/kg/metrics.json",),
+        description="Multi-relational knowledge graph, triples and link-prediction splits",
+    ),
+    StageSpec(
+        name="train_deepwalk",
+        entry="stages.train_deepwalk:run",
+        deps=("data/kg/", "data/relations/"),
+        outs=("artifacts/models/deepwalk/",),
+        params=("deepwalk", "seed"),
+        code=("stages/train_deepwalk.py", "models/deepwalk.py", "models/walks.py", "models/vectors.py"),
+        metrics=("artifacts/models/deepwalk/metrics.json",),
+        description="DeepWalk (CSR random walks + gensim skip-gram)",
+    ),
+    StageSpec(
+        name="train_analogy",
+        entry="stages.train_analogy:run",
+        deps=("data/kg/",),
+        outs=("artifacts/models/analogy/",),
+        params=("analogy", "seed"),
+        code=("stages/train_analogy.py", "models/analogy.py", "models/kge_train.py", "models/kge_eval.py", "models/vectors.py"),
+        metrics=("artifacts/models/analogy/metrics.json",),
+        description="ANALOGY multi-relational embeddings with filtered link-prediction evaluation",
+    ),
+    StageSpec(
+        name="export",
+        entry="stages.export:run",
+        deps=("artifacts/models/deepwalk/", "artifacts/models/analogy/"),
+        outs=("artifacts/export_manifest.json",),
+        params=("export",),
+        code=("stages/export.py", "models/store.py", "models/language.py", "models/vectors.py"),
+        description="Versioned, append-only embedding tables + language baselines",
+    ),
+    StageSpec(
+        name="visibility",
+        entry="stages.visibility:run",
+        deps=("data/scenes/",),
+        outs=("data/visibility/",),
+        params=("sight",),
+        code=("stages/visibility.py", "nav_eval/sight.py", "nav_eval/camera.py", "nav_eval/occlusion.py"),
+        metrics=("data/visibility/metrics.json",),
+        description="Per (scene, cell, view) visible-bbox area fraction of every object (box ray casting)",
+    ),
+    StageSpec(
+        name="nav_eval",
+        entry="stages.nav_eval:run",
+        deps=("data/scenes/", "data/visibility/", "artifacts/export_manifest.json"),
+        outs=("artifacts/nav_eval/",),
+        params=("nav", "seed"),
+        code=("stages/nav_eval.py", "nav_eval/grid.py", "nav_eval/policy.py", "nav_eval/episodes.py", "nav_eval/metrics.py", "nav_eval/task.py"),
+        metrics=("artifacts/nav_eval/summary.json",),
+        description="Algorithm 1 object-goal navigation: SR / SPL per embedding",
+    ),
+    StageSpec(
+        name="report",
+        entry="stages.report:run",
+        deps=("artifacts/nav_eval/", "data/kg/", "artifacts/models/deepwalk/", "artifacts/models/analogy/"),
+        outs=("reports/",),
+        params=("report",),
+        code=("stages/report.py", "nav_eval/report.py"),
+        plots=("reports/sr_spl.png", "reports/spl_by_length.png", "reports/trajectory.png"),
+        description="Markdown + HTML report, the paper's Table 1 beside ours",
+    ),
+]

@@ -1,0 +1,6 @@
+"""Stage `report` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
+from pipeline.stage import StageContext, StageNotImplemented
+
+
+def run(ctx: StageContext) -> None:
+    raise StageNotImplemented("stage 'report' is not implemented yet")
