@@ -78,7 +78,7 @@ STAGES = [
     StageSpec(
         name="nav_eval",
         entry="stages.nav_eval:run",
-        deps=("data/scenes/", "data/visibility/", "artifacts/export_manifest.json"),
+        deps=("data/scenes/", "data/visibility/", "artifacts/export_manifest.json", "artifacts/embeddings/index.json"),
         outs=("artifacts/nav_eval/",),
         params=("nav", "seed"),
         code=("stages/nav_eval.py", "nav_eval/grid.py", "nav_eval/policy.py", "nav_eval/episodes.py", "nav_eval/metrics.py", "nav_eval/task.py"),
