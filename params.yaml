@@ -20,6 +20,9 @@ data:
   max_houses: null
   # Reachable-cell grid size in metres (procthor rasterisation).
   grid_size: 0.25
+  # Wheel cache folder (null = $SPATIAL_EMBEDDINGS_CACHE, $XDG_CACHE_HOME/spatial-embeddings/wheels
+  # or ~/.cache/spatial-embeddings/wheels).
+  cache_dir: null
 
 extract:
   # Objects whose boxes are closer than this (surface to surface, metres) and

@@ -1,6 +1,54 @@
-"""Stage `acquire` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
-from pipeline.stage import StageContext, StageNotImplemented
+"""Stage `acquire`: scenes from the source named by `data.source` -> data/scenes/."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from pipeline.stage import StageContext
+
+OUT = "data/scenes/"
+
+
+def _opt_path(value) -> Path | None:
+    return None if value in (None, "") else Path(str(value)).expanduser()
 
 
 def run(ctx: StageContext) -> None:
-    raise StageNotImplemented("stage 'acquire' is not implemented yet")
+    from kg.scenes import validate_scene, write_scenes
+    from kg.sources.base import SourceOptions, load_source
+
+    t0 = time.perf_counter()
+    path = _opt_path(ctx.param("data.path", None))
+    if path is not None and not path.is_absolute():
+        path = ctx.root / path
+    opts = SourceOptions(
+        source=str(ctx.param("data.source", "ithor")),
+        path=path,
+        wheelhouse=_opt_path(ctx.param("data.wheelhouse", None)),
+        max_houses=ctx.param("data.max_houses", None),
+        grid_size=float(ctx.param("data.grid_size", 0.25)),
+        cache_dir=_opt_path(ctx.param("data.cache_dir", None)),
+    )
+    result = load_source(opts)
+    for s in result.scenes:
+        validate_scene(s)
+    extra = {"source": opts.source}
+    if result.mapping is not None:
+        m = result.mapping
+        extra["mapping_check"] = {
+            "pickupable_objects": m.objects, "within_radius": m.near, "radius_m": m.radius,
+            "fraction": round(m.fraction, 6), "min_fraction": m.min_fraction,
+        }
+    if result.wheels:
+        extra["wheels"] = result.wheels
+    metrics = write_scenes(result.scenes, ctx.out(OUT), extra)
+    ctx.log.info(
+        "acquire: %d scenes, %d objects, %d types, %d reachable cells (source %s, %.2f s)",
+        metrics["scenes"], metrics["objects"], metrics["types"], metrics["reachable_cells"], opts.source,
+        time.perf_counter() - t0,
+    )
+    for room, r in metrics["per_room_type"].items():
+        ctx.log.info("  %-10s %3d scenes %5d objects %6d cells", room, r["scenes"], r["objects"], r["reachable_cells"])
+    if result.mapping is not None:
+        ctx.log.info("  mapping check: %d/%d pickupable objects within %.1f m of a reachable cell",
+                     result.mapping.near, result.mapping.objects, result.mapping.radius)

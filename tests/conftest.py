@@ -22,3 +22,32 @@ def shared_data() -> Path:
 def wheelhouse(shared_data: Path) -> Path:
     """The two pinned data wheels (procthor, alfworld), for offline acquire."""
     return shared_data / "wheels"
+
+
+@pytest.fixture(scope="session")
+def ithor_scenes(tmp_path_factory, wheelhouse: Path) -> Path:
+    """A data/scenes/ folder of the 120 real iTHOR scenes: the real `acquire` stage,
+    run once per session, offline from the `wheelhouse` fixture into a fresh cache."""
+    from pipeline.stage import StageContext
+    from stages.acquire import run
+
+    root = tmp_path_factory.mktemp("ithor")
+    params = {"data": {"source": "ithor", "path": None, "wheelhouse": str(wheelhouse),
+                       "cache_dir": str(root / "wheel-cache"), "max_houses": None, "grid_size": 0.25}}
+    run(StageContext(root=root, params=params))
+    return root / "data" / "scenes"
+
+
+@pytest.fixture(scope="session")
+def ithor_relations(ithor_scenes: Path) -> Path:
+    """A data/relations/ folder made from `ithor_scenes` by the real `extract` stage
+    (params.yaml's extract section)."""
+    import yaml
+
+    from pipeline.stage import StageContext
+    from stages.extract import run
+
+    root = ithor_scenes.parent.parent
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    run(StageContext(root=root, params={"extract": params["extract"]}))
+    return root / "data" / "relations"

@@ -1,0 +1,69 @@
+"""The 120 real iTHOR scenes: object metadata from the procthor wheel, reachable
+cells from the alfworld wheel (see DESIGN.md "Real data")."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from kg.scenes import (
+    FLOORPLAN_BASE,
+    ROOM_TYPES,
+    MappingCheck,
+    Scene,
+    SceneDataError,
+    check_mapping,
+    object_from_metadata,
+    reachable_array,
+    sort_scenes,
+    split_for_index,
+)
+from kg.sources.wheels import ALFWORLD, PROCTHOR, read_member, read_npy_members
+
+METADATA_MEMBER = "procthor/databases/ai2thor-object-metadata.json"
+LAYOUT_MEMBER = "alfworld/gen/layouts/FloorPlan{n}-layout.npy"
+SOURCE = "ithor"
+
+#: Keys of the dump, in the dump's own order of scenes: key[i] is FloorPlan{base+i+1}.
+#: (`robothor` is ignored.)
+DUMP_KEYS: dict[str, str] = {"kitchens": "Kitchen", "living_rooms": "LivingRoom", "bedrooms": "Bedroom", "bathrooms": "Bathroom"}
+
+
+def ithor_scene_names() -> list[tuple[str, str, int]]:
+    """[(scene, room_type, index 1..30)] in contract order."""
+    return [(f"FloorPlan{FLOORPLAN_BASE[r] + i}", r, i) for r in ROOM_TYPES for i in range(1, 31)]
+
+
+def load_ithor(procthor_wheel: Path, alfworld_wheel: Path, *, order: dict[str, list[int]] | None = None) -> list[Scene]:
+    """Build the 120 iTHOR scenes from the two wheels.
+
+    ``order`` (tests only) maps a dump key to the list of dump indices to pair with
+    FloorPlan base+1..base+30, to show that a wrong pairing fails :func:`check_mapping`.
+    """
+    meta_file = f"{procthor_wheel.name}!{METADATA_MEMBER}"
+    dump = json.loads(read_member(procthor_wheel, METADATA_MEMBER))
+    layouts = read_npy_members(
+        alfworld_wheel, [LAYOUT_MEMBER.format(n=FLOORPLAN_BASE[r] + i) for r in ROOM_TYPES for i in range(1, 31)]
+    )
+    scenes: list[Scene] = []
+    for key, room in DUMP_KEYS.items():
+        entries = dump.get(key)
+        if not isinstance(entries, list) or len(entries) != 30:
+            raise SceneDataError(f"expected a list of 30 scenes under {key!r}", file=meta_file, field=key)
+        idx = order.get(key, list(range(30))) if order else list(range(30))
+        for i in range(1, 31):
+            name = f"FloorPlan{FLOORPLAN_BASE[room] + i}"
+            raw = entries[idx[i - 1]]
+            if not isinstance(raw, list):
+                raise SceneDataError("scene entry is not a list of objects", file=meta_file, scene=name, field=f"{key}[{idx[i - 1]}]")
+            objs = tuple(object_from_metadata(o, scene=name, file=meta_file) for o in raw)
+            member = LAYOUT_MEMBER.format(n=FLOORPLAN_BASE[room] + i)
+            cells = reachable_array(layouts[member], scene=name, file=f"{alfworld_wheel.name}!{member}")
+            scenes.append(Scene(name, room, split_for_index(i), SOURCE, objs, cells))
+    return sort_scenes(scenes)
+
+
+def check_ithor_mapping(scenes: list[Scene]) -> MappingCheck:
+    return check_mapping(scenes, radius=1.5, min_fraction=0.99)
+
+
+WHEELS = (PROCTHOR, ALFWORLD)
