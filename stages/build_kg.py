@@ -1,6 +1,29 @@
-"""Stage `build_kg` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
-from pipeline.stage import StageContext, StageNotImplemented
+"""Stage `build_kg`: relation table (or an OpenKE KB) -> data/kg/ (thin glue over kg.graph)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from pipeline.stage import StageContext
 
 
 def run(ctx: StageContext) -> None:
-    raise StageNotImplemented("stage 'build_kg' is not implemented yet")
+    from kg.graph import KGConfig, KGInputError, kg_from_openke, kg_from_relations, read_relations, write_kg
+
+    source = ctx.param("kg.source", "relations")
+    if source == "relations":
+        cfg = KGConfig.from_params(dict(ctx.param("kg")), seed=ctx.param("seed"))
+        kg = kg_from_relations(read_relations(ctx.dep("data/relations/relations.parquet")), cfg)
+    elif source == "openke":
+        raw = ctx.param("kg.openke_path", None)
+        if not raw:
+            raise KGInputError("params.yaml: kg.openke_path must name the OpenKE folder when kg.source is 'openke'")
+        folder = Path(raw) if Path(raw).is_absolute() else ctx.root / raw
+        rels = ctx.param("kg.openke_relations", None)
+        kg = kg_from_openke(folder, relations=None if rels is None else list(rels))
+    else:
+        raise KGInputError(f"params.yaml: kg.source must be 'relations' or 'openke', got {source!r}")
+    metrics = write_kg(ctx.out("data/kg/"), kg)
+    ctx.log.info(
+        "build_kg: %d nodes, %d triples (%s) from %s",
+        metrics["nodes"]["total"], metrics["edges"]["total"], metrics["edges"]["by_split"], source,
+    )

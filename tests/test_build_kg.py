@@ -1,0 +1,75 @@
+"""Stage `build_kg` run directly (no engine) on a relation table written here and on THOR_U."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from kg.graph import KGInputError, load_kg
+from pipeline.stage import StageContext
+from stages.build_kg import run
+from tests.conftest import ROOT
+from tests.test_kg_graph import _random_table
+
+
+def params(**kg):
+    p = yaml.safe_load((ROOT / "params.yaml").read_text())
+    p["kg"].update(kg)
+    return p
+
+
+def write_relations(root, df):
+    (root / "data/relations").mkdir(parents=True)
+    df.to_parquet(root / "data/relations/relations.parquet")
+
+
+def test_stage_from_relations(tmp_path):
+    table = _random_table(n_types=30, n_scenes=6)
+    table.loc[table.scene == "FloorPlan6", "split"] = "test"
+    write_relations(tmp_path, table)
+    run(StageContext(root=tmp_path, params=params()))
+    out = tmp_path / "data/kg"
+    for name in ("nodes.parquet", "triples.parquet", "kg.graphml", "metrics.json", "openke/entity2id.txt",
+                 "openke/relation2id.txt", "openke/train2id.txt", "openke/valid2id.txt", "openke/test2id.txt"):
+        assert (out / name).exists(), name
+    kg = load_kg(out)
+    nodes = pd.read_parquet(out / "nodes.parquet")
+    assert list(nodes.columns) == ["entity", "kind", "degree"]
+    np.testing.assert_array_equal(nodes["degree"].to_numpy(), kg.degrees())
+    triples = pd.read_parquet(out / "triples.parquet")
+    assert list(triples.columns) == ["head", "relation", "tail", "weight", "support", "p_tail", "split"]
+    # only the five train scenes: no triple has support above 5
+    assert triples["support"].max() <= 5
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scenes_used"] == 5 and m["nodes"]["by_kind"]["room"] == 1
+    first = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    run(StageContext(root=tmp_path, params=params()))
+    assert first == {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+
+def test_stage_writes_to_the_engine_temp_path(tmp_path):
+    write_relations(tmp_path, _random_table(n_types=10, n_scenes=2))
+    tmp_out = tmp_path / "tmp-out" / "kg"
+    run(StageContext(root=tmp_path, params=params(), out_paths={"data/kg/": tmp_out}))
+    assert (tmp_out / "triples.parquet").exists() and not (tmp_path / "data/kg").exists()
+
+
+def test_stage_bad_params(tmp_path):
+    write_relations(tmp_path, _random_table(n_types=10, n_scenes=2))
+    with pytest.raises(KGInputError, match="kg.source"):
+        run(StageContext(root=tmp_path, params=params(source="neo4j")))
+    with pytest.raises(KGInputError, match="kg.openke_path"):
+        run(StageContext(root=tmp_path, params=params(source="openke", openke_path=None)))
+    with pytest.raises(KGInputError, match="relations.parquet"):
+        run(StageContext(root=tmp_path / "nowhere", params=params()))
+
+
+def test_stage_from_openke(tmp_path, shared_data):
+    run(StageContext(root=tmp_path, params=params(source="openke", openke_path=str(shared_data / "robocse_thor_u"))))
+    kg = load_kg(tmp_path / "data/kg")
+    assert kg.source == "openke" and len(kg.entities) == 210 and len(kg.triples) == 1964
+    gt = (tmp_path / "data/kg/openke/gt2id.txt").read_text().splitlines()
+    assert gt[0] == "1964"
