@@ -44,9 +44,13 @@ kg:
   relations: [on, in, near, in_room]
   # Drop triples seen in fewer scenes than this.
   min_support: 1
-  # Link-prediction split of the unique triples (fractions of valid and test).
+  # Link-prediction split of the unique triples (fractions of valid and test), seeded
+  # by the global seed; symmetric `near` pairs share a split, every entity keeps a
+  # train triple. source=openke keeps the KB's own split.
   valid_fraction: 0.1
   test_fraction: 0.1
+  # For source=openke: relation names to keep (null = all of the KB's relations).
+  openke_relations: null
 
 deepwalk:
   num_walks: 20       # walks per node (paper appendix)
@@ -54,6 +58,11 @@ deepwalk:
   window: 3           # skip-gram window (paper appendix)
   dim: 25             # embedding dimension (paper appendix)
   weighted: false     # edge-weighted transitions (by instance count) instead of uniform
+  # Which link-prediction splits of data/kg/triples.parquet form the walk graph.
+  triple_splits: [train, valid, test]
+  # Intrinsic check: object types with pickupable instances whose median box volume
+  # is at most this (m^3) are "small"; receptacles are the on/in tails.
+  small_volume: 0.05
   epochs: 5           # gensim Word2Vec epochs
   negative: 5         # negative samples per positive in skip-gram
   min_count: 0
