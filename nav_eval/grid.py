@@ -1,0 +1,195 @@
+"""The navigation environment's geometry: a scene's reachable cells as a graph.
+
+Two accountings of one 8-neighbour grid (DESIGN.md, "Navigation evaluation"):
+
+- ``seed`` (the reference code's): orthogonal edges weight 1, diagonal edges weight
+  2, added whenever the diagonal cell is reachable (corners are not checked). A path
+  is the min-weight path; its *length* is the number of nodes of the plan
+  (``len`` of the A* node list), as the paper counted it.
+- ``metric``: diagonal edges weight sqrt(2), only when both orthogonal corner cells
+  are reachable (no corner cutting); lengths in metres (x cell size).
+
+All-pairs geodesics are precomputed per scene (a scene has at most a few hundred
+cells). Paths are reconstructed from a predecessor matrix with a deterministic
+rule: among min-cost paths the fewest hops (seed accounting), and among those the
+predecessor with the lowest cell index. Nothing depends on set or hash order.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+ACCOUNTINGS = ("seed", "metric")
+#: 8-neighbour offsets in a fixed order (dx, dz): orthogonal first.
+OFFSETS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
+#: seed accounting: cost = weight * _HOP_SCALE + hops, exact in float64.
+_HOP_SCALE = 4096.0
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A scene's reachable-cell graph with precomputed geodesics.
+
+    ``dist[s, t]`` is the path length from cell ``s`` to ``t`` in the accounting's
+    unit (seed: weight units; metric: metres), ``inf`` across components;
+    ``nodes[s, t]`` the number of nodes of the chosen plan (hops + 1, 0 if none).
+    """
+
+    accounting: str
+    cell_size: float
+    xz: np.ndarray  # (N, 2) float64 cell centres
+    neighbours: np.ndarray  # (N, 8) int32, -1 = none
+    edge_len: np.ndarray  # (N, 8) float64 length (accounting unit) of each edge
+    component: np.ndarray  # (N,) int32 connected-component label
+    dist: np.ndarray  # (N, N) float64
+    nodes: np.ndarray  # (N, N) int32
+    pred: np.ndarray  # (N, N) int32 predecessor of t on the plan from s (-1 at s / none)
+
+    @property
+    def n(self) -> int:
+        return int(self.xz.shape[0])
+
+    def connected(self, s: int, t: int) -> bool:
+        return bool(self.component[s] == self.component[t])
+
+    def path(self, s: int, t: int) -> np.ndarray:
+        """Cell indices of the plan from ``s`` to ``t`` (both included)."""
+        if not self.connected(s, t):
+            raise ValueError(f"cells {s} and {t} lie in different components")
+        out = [t]
+        row = self.pred[s]
+        v = t
+        while v != s:
+            v = int(row[v])
+            out.append(v)
+        out.reverse()
+        return np.asarray(out, dtype=np.int64)
+
+    def path_length(self, path: np.ndarray) -> float:
+        """Length of a (sub-)path in the accounting's unit (sum of its edges)."""
+        if len(path) < 2:
+            return 0.0
+        total = 0.0
+        for a, b in zip(path[:-1], path[1:]):
+            k = int(np.nonzero(self.neighbours[a] == b)[0][0])
+            total += float(self.edge_len[a, k])
+        return total
+
+    def nearest_cell(self, x: float, z: float, within: np.ndarray | None = None) -> int:
+        """The reachable cell nearest the point (x, z) (Euclidean); ties -> lowest
+        index. ``within``: boolean mask of allowed cells (e.g. one component)."""
+        d2 = (self.xz[:, 0] - x) ** 2 + (self.xz[:, 1] - z) ** 2
+        if within is not None:
+            d2 = np.where(within, d2, np.inf)
+        return int(np.argmin(d2))
+
+
+def _integer_coords(xz: np.ndarray, cell_size: float) -> np.ndarray:
+    return np.rint(np.asarray(xz, dtype=np.float64) / cell_size).astype(np.int64)
+
+
+def build_grid(xz: np.ndarray, accounting: str = "seed", cell_size: float = 0.25) -> Grid:
+    """Build the grid graph of reachable cells ``xz`` (rows = cell indices)."""
+    if accounting not in ACCOUNTINGS:
+        raise ValueError(f"accounting must be one of {ACCOUNTINGS}, got {accounting!r}")
+    xz = np.asarray(xz, dtype=np.float64).reshape(-1, 2)
+    n = len(xz)
+    ij = _integer_coords(xz, cell_size)
+    index = {(int(a), int(b)): k for k, (a, b) in enumerate(ij)}
+    if len(index) != n:
+        raise ValueError("duplicate reachable cells")
+    nbr = np.full((n, 8), -1, dtype=np.int32)
+    for k, (a, b) in enumerate(ij):
+        a, b = int(a), int(b)
+        for o, (dx, dz) in enumerate(OFFSETS):
+            j = index.get((a + dx, b + dz))
+            if j is None:
+                continue
+            if o >= 4 and accounting == "metric":
+                if (a + dx, b) not in index or (a, b + dz) not in index:
+                    continue  # no corner cutting
+            nbr[k, o] = j
+    diag = np.arange(8) >= 4
+    if accounting == "seed":
+        unit = np.where(diag, 2.0, 1.0)
+    else:
+        unit = np.where(diag, np.sqrt(2.0) * cell_size, cell_size)
+    edge_len = np.where(nbr >= 0, unit[None, :], np.inf)
+
+    rows, cols = np.nonzero(nbr >= 0)
+    targets = nbr[rows, cols]
+    if accounting == "seed":
+        cost = edge_len[rows, cols] * _HOP_SCALE + 1.0
+    else:
+        cost = edge_len[rows, cols]
+    graph = csr_matrix((cost, (rows, targets)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    total = dijkstra(graph, directed=False) if n else np.zeros((0, 0))
+
+    # Deterministic predecessors: lowest-index neighbour u of t on a min-cost path.
+    tol = 0.0 if accounting == "seed" else 1e-9
+    pred = np.full((n, n), -1, dtype=np.int32)
+    for o in range(8):
+        u = nbr[:, o]  # neighbour of each t in direction o
+        ok = u >= 0
+        if not ok.any():
+            continue
+        tt = np.nonzero(ok)[0]
+        uu = u[ok]
+        if accounting == "seed":
+            c = edge_len[tt, o] * _HOP_SCALE + 1.0
+        else:
+            c = edge_len[tt, o]
+        cand = total[:, uu] + c[None, :]
+        ref = total[:, tt]
+        with np.errstate(invalid="ignore"):
+            match = np.isfinite(ref) & (np.abs(cand - ref) <= tol)
+        cur = pred[:, tt]
+        better = match & ((cur < 0) | (uu[None, :] < cur))
+        pred[:, tt] = np.where(better, uu[None, :], cur)
+    np.fill_diagonal(pred, -1)
+
+    if accounting == "seed":
+        finite = np.isfinite(total)
+        safe = np.where(finite, total, 0.0)
+        hops = np.mod(safe, _HOP_SCALE)
+        dist = np.where(finite, (safe - hops) / _HOP_SCALE, np.inf)
+        nodes = np.where(finite, hops + 1, 0).astype(np.int32)
+    else:
+        dist = total
+        # hops of the reconstructed path: count along predecessors (vectorised by levels)
+        nodes = _node_counts(pred, np.isfinite(total))
+    return Grid(
+        accounting=accounting,
+        cell_size=float(cell_size),
+        xz=xz,
+        neighbours=nbr,
+        edge_len=edge_len,
+        component=labels.astype(np.int32),
+        dist=dist,
+        nodes=nodes,
+        pred=pred,
+    )
+
+
+def _node_counts(pred: np.ndarray, finite: np.ndarray) -> np.ndarray:
+    """Nodes of every reconstructed plan (hops + 1) from the predecessor matrix."""
+    n = pred.shape[0]
+    nodes = np.where(finite, 0, 0).astype(np.int32)
+    if n == 0:
+        return nodes
+    np.fill_diagonal(nodes, 1)
+    known = np.eye(n, dtype=bool)
+    rows = np.arange(n)[:, None]
+    for _ in range(n):
+        todo = finite & ~known
+        if not todo.any():
+            break
+        p = np.where(pred >= 0, pred, 0)
+        pk = known[rows, p] & todo & (pred >= 0)
+        nodes = np.where(pk, nodes[rows, p] + 1, nodes)
+        known |= pk
+    return nodes

@@ -1,0 +1,245 @@
+"""Navigation metrics, declared once and emitted per episode.
+
+- SR = mean Sᵢ; SPL = mean Sᵢ·lᵢ/max(pᵢ, lᵢ) (Anderson et al. 2018; an episode
+  with l = p = 0 that succeeds scores 1).
+- SPL by shortest-path length bucket (l < 10, 10 <= l < 20, l >= 20 nodes in the
+  ``seed`` accounting; the same edges x cell size in metres for ``metric``),
+  averaged over *successful* episodes only, as the paper's Table 1 did.
+- Episodes that cannot be played (no target reachable: ``unreachable``) are left
+  out, as the paper's results leave out absent queries (code -1).
+- 95% percentile-bootstrap intervals (seeded) and a paired comparison (mean SPL
+  difference with a paired-bootstrap interval and a Wilcoxon signed-rank p-value).
+"""
+from __future__ import annotations
+
+import ast
+import re
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+BUCKET_EDGES_NODES = (10.0, 20.0)
+BUCKET_LABELS = ("l<10", "10<=l<20", "l>=20")
+#: reasons that make an episode unplayable: left out of every mean.
+EXCLUDED_REASONS = ("unreachable", "absent")
+LANGUAGE_PATTERN = re.compile(r"glove|minilm|word2vec|w2v|fasttext|noob|bert|sentence|language", re.I)
+
+
+def spl_terms(success: np.ndarray, p: np.ndarray, l: np.ndarray) -> np.ndarray:
+    """Per-episode Sᵢ·lᵢ/max(pᵢ, lᵢ)."""
+    s = np.asarray(success, dtype=bool)
+    p = np.asarray(p, dtype=np.float64)
+    l = np.asarray(l, dtype=np.float64)
+    den = np.maximum(p, l)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(den > 0, l / np.where(den > 0, den, 1.0), 1.0)
+    return np.where(s, frac, 0.0)
+
+
+def bucket_of(l: np.ndarray, unit: float = 1.0) -> np.ndarray:
+    """Bucket index 0/1/2 of each shortest length (``unit``: the length of one
+    node-step in the accounting's unit, 1 for seed, cell size for metric)."""
+    lo, hi = BUCKET_EDGES_NODES
+    l = np.asarray(l, dtype=np.float64)
+    return np.where(l < lo * unit - 1e-9, 0, np.where(l < hi * unit - 1e-9, 1, 2))
+
+
+@dataclass(frozen=True)
+class EpisodeMetric:
+    """A metric declared once: its per-episode value and the episodes it averages."""
+
+    name: str
+    value: Callable[[pd.DataFrame], np.ndarray]
+    #: which episodes the mean is over (default: all playable ones)
+    subset: Callable[[pd.DataFrame], np.ndarray] | None = None
+    label: str = ""
+
+
+def _success(df: pd.DataFrame) -> np.ndarray:
+    return df["success"].to_numpy(bool).astype(np.float64)
+
+
+def _spl(df: pd.DataFrame) -> np.ndarray:
+    return spl_terms(df["success"].to_numpy(bool), df["p"].to_numpy(), df["l"].to_numpy())
+
+
+METRICS: tuple[EpisodeMetric, ...] = (
+    EpisodeMetric("SR", _success, label="success rate"),
+    EpisodeMetric("SPL", _spl, label="success weighted by path length"),
+)
+
+
+def emit(df: pd.DataFrame) -> pd.DataFrame:
+    """Add every declared metric's per-episode value as a column."""
+    out = df.copy()
+    for m in METRICS:
+        out[m.name] = m.value(df)
+    return out
+
+
+def playable(df: pd.DataFrame) -> pd.DataFrame:
+    return df[~df["reason"].isin(EXCLUDED_REASONS)]
+
+
+def bootstrap_ci(values: np.ndarray, samples: int, confidence: float, rng: np.random.Generator) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean."""
+    v = np.asarray(values, dtype=np.float64)
+    n = len(v)
+    if n == 0:
+        return (float("nan"), float("nan"))
+    means = np.empty(samples)
+    chunk = max(1, 2_000_000 // n)
+    for a in range(0, samples, chunk):
+        b = min(samples, a + chunk)
+        idx = rng.integers(0, n, size=(b - a, n))
+        means[a:b] = v[idx].mean(axis=1)
+    alpha = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
+    return (float(lo), float(hi))
+
+
+def aggregate(
+    df: pd.DataFrame,
+    unit: float = 1.0,
+    samples: int = 1000,
+    confidence: float = 0.95,
+    seed: int = 33,
+) -> dict:
+    """Metrics of one group of episodes (already restricted to one agent/protocol)."""
+    d = playable(df)
+    rng = np.random.default_rng(seed)
+    out: dict = {"episodes": int(len(d)), "excluded": int(len(df) - len(d))}
+    for m in METRICS:
+        vals = m.value(d)
+        out[m.name] = float(vals.mean()) if len(vals) else float("nan")
+        out[f"{m.name}_ci"] = list(bootstrap_ci(vals, samples, confidence, rng))
+    succ = d["success"].to_numpy(bool)
+    spl = _spl(d)
+    b = bucket_of(d["l"].to_numpy(), unit)
+    buckets = {}
+    for k, lab in enumerate(BUCKET_LABELS):
+        m = succ & (b == k)
+        buckets[lab] = {"SPL_successful": float(spl[m].mean()) if m.any() else None, "n_successful": int(m.sum()),
+                        "n": int((b == k).sum())}
+    out["SPL_by_l_successful_only"] = buckets
+    reasons = d["reason"].value_counts()
+    out["reasons"] = {str(k): int(reasons[k]) for k in sorted(reasons.index)}
+    return out
+
+
+def paired_test(a: pd.DataFrame, b: pd.DataFrame, samples: int, confidence: float, seed: int) -> dict:
+    """Paired comparison of agent a vs b on the same episodes (matched by scene,
+    query, draw): mean SPL difference a - b, its paired-bootstrap interval, the
+    Wilcoxon signed-rank p-value of the SPL terms, and the SR difference."""
+    from scipy.stats import wilcoxon
+
+    keys = ["scene", "query", "draw"]
+    pa_, pb_ = playable(a), playable(b)
+    m = pa_.merge(pb_, on=keys, suffixes=("_a", "_b"))
+    if len(m) == 0:
+        return {"episodes": 0}
+    sa = spl_terms(m["success_a"].to_numpy(bool), m["p_a"].to_numpy(), m["l_a"].to_numpy())
+    sb = spl_terms(m["success_b"].to_numpy(bool), m["p_b"].to_numpy(), m["l_b"].to_numpy())
+    diff = sa - sb
+    rng = np.random.default_rng(seed)
+    lo, hi = bootstrap_ci(diff, samples, confidence, rng)
+    if np.allclose(diff, 0):
+        pval = 1.0
+    else:
+        pval = float(wilcoxon(sa, sb, zero_method="zsplit").pvalue)
+    return {
+        "episodes": int(len(m)),
+        "SPL_diff": float(diff.mean()),
+        "SPL_diff_ci": [lo, hi],
+        "SR_diff": float(m["success_a"].mean() - m["success_b"].mean()),
+        "wilcoxon_p": pval,
+    }
+
+
+def is_language_baseline(name: str) -> bool:
+    return bool(LANGUAGE_PATTERN.search(name))
+
+
+def summarize(
+    episodes: pd.DataFrame,
+    units: dict[str, float],
+    samples: int = 1000,
+    confidence: float = 0.95,
+    seed: int = 33,
+    room_types: tuple[str, ...] = ("Kitchen", "LivingRoom", "Bedroom", "Bathroom"),
+) -> dict:
+    """summary.json: per protocol, per embedding: overall and per room type metrics,
+    and the paired test of each embedding against the best language baseline."""
+    out: dict = {"bucket_labels": list(BUCKET_LABELS), "bucket_note":
+                 "SPL by l bucket is averaged over successful episodes only (as the paper's Table 1)",
+                 "confidence": confidence, "bootstrap_samples": samples, "protocols": {}}
+    for protocol in sorted(episodes["protocol"].unique()):
+        dp = episodes[episodes["protocol"] == protocol]
+        unit = units.get(protocol, 1.0)
+        agents = list(dict.fromkeys(dp["embedding"]))
+        per: dict = {}
+        for agent in agents:
+            da = dp[dp["embedding"] == agent]
+            entry = {"overall": aggregate(da, unit, samples, confidence, seed)}
+            for rt in room_types:
+                dr = da[da["room_type"] == rt]
+                if len(dr):
+                    entry[rt] = aggregate(dr, unit, samples, confidence, seed)
+            per[agent] = entry
+        lang = [a for a in agents if is_language_baseline(a)]
+        best = max(lang, key=lambda a: (per[a]["overall"]["SPL"], a)) if lang else None
+        tests = {}
+        if best is not None:
+            db = dp[dp["embedding"] == best]
+            for agent in agents:
+                if agent != best:
+                    tests[agent] = paired_test(dp[dp["embedding"] == agent], db, samples, confidence, seed)
+        out["protocols"][protocol] = {"unit": "nodes" if unit == 1.0 else "metres", "agents": per,
+                                      "best_language_baseline": best, "paired_vs_best_language": tests}
+    return out
+
+
+# -- the paper's released per-episode results ---------------------------------
+REFERENCE_CODES = {-1: "absent", -2: "nothing_visible", -3: "path_limit"}
+REFERENCE_NAMES = {"GraphEmbedding": "graph", "RobocseEmbedding": "robocse",
+                   "FastTextEmbedding": "fasttext", "NoobEmbedding": "word2vec", "Word2VecEmbedding": "word2vec"}
+
+
+def read_reference_results(path, room_type: str = "LivingRoom") -> pd.DataFrame:
+    """The reference code's results CSV (``_val`` = "[l, p]" on success, -1 query
+    absent from the scene, -2 nothing left to see, -3 p >= 10 l) as episode rows."""
+    raw = pd.read_csv(path)
+    rows = []
+    for emb, scene, query, seed, val in raw[["Embedding", "Scene", "Query", "Seed", "_val"]].itertuples(index=False):
+        val = str(val).strip()
+        if val.startswith("["):
+            l, p = ast.literal_eval(val)
+            rows.append((REFERENCE_NAMES.get(emb, emb), scene, room_type, query, int(seed), True, float(p), float(l), "success"))
+        else:
+            rows.append((REFERENCE_NAMES.get(emb, emb), scene, room_type, query, int(seed), False, np.nan, np.nan,
+                         REFERENCE_CODES[int(float(val))]))
+    df = pd.DataFrame(rows, columns=["embedding", "scene", "room_type", "query", "draw", "success", "p", "l", "reason"])
+    df["protocol"] = "seed"
+    return df
+
+
+# -- tables ---------------------------------------------------------------------
+EPISODE_SCHEMA = pa.schema([
+    ("scene", pa.string()), ("room_type", pa.string()), ("query", pa.string()), ("start", pa.int32()),
+    ("draw", pa.int32()), ("embedding", pa.string()), ("protocol", pa.string()), ("success", pa.bool_()),
+    ("p", pa.float64()), ("l", pa.float64()), ("steps", pa.int32()), ("reason", pa.string()),
+    ("final_cell", pa.int32()),
+])
+
+COVERAGE_SCHEMA = pa.schema([
+    ("embedding", pa.string()), ("name", pa.string()), ("role", pa.string()), ("present", pa.bool_()),
+    ("scenes", pa.int32()),
+])
+
+
+def episodes_table(records) -> pa.Table:
+    cols = {f.name: [getattr(r, f.name) for r in records] for f in EPISODE_SCHEMA}
+    return pa.table(cols, schema=EPISODE_SCHEMA)

@@ -1,0 +1,174 @@
+"""The navigation environment of one scene: reachable-cell grids + cached sight.
+
+Built from the acquire tables (reachable cells, objects) and the visibility table
+(per cell, view and object: visible-bbox area fraction and visible pixels). A 360°
+scan from a cell is the union over its views; nothing is rendered here: every
+query is a lookup in arrays precomputed per scene.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nav_eval.grid import Grid, build_grid
+
+
+@dataclass(frozen=True)
+class SceneObjects:
+    """The scene's objects of the query types (rows sorted by object_id)."""
+
+    ids: tuple[str, ...]
+    types: tuple[str, ...]
+    xz: np.ndarray  # (M, 2) float64 object positions (x, z)
+
+
+@dataclass
+class SceneEnv:
+    """Everything a policy may look up in one scene."""
+
+    scene: str
+    room_type: str
+    split: str
+    cells: np.ndarray  # (N, 2) cell centres
+    objects: SceneObjects
+    #: (N, M) float32: max over views of the visible-bbox area fraction.
+    area: np.ndarray
+    #: (N, M) bool: at least one visible pixel in some view.
+    seen_px: np.ndarray
+    visible_area_threshold: float
+    cell_size: float = 0.25
+    grids: dict[str, Grid] = field(default_factory=dict)
+    #: per cell: object indices visible above the threshold, ascending.
+    visible: tuple[tuple[int, ...], ...] = ()
+    _nearest: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.grids:
+            self.grids = {acc: build_grid(self.cells, acc, self.cell_size) for acc in ("seed", "metric")}
+        above = self.area > self.visible_area_threshold
+        self.visible = tuple(tuple(int(j) for j in np.nonzero(row)[0]) for row in above)
+        # Global nearest reachable cell of each object (ties -> lowest cell index).
+        d2 = ((self.objects.xz[:, None, :] - self.cells[None, :, :]) ** 2).sum(-1)
+        self.obj_dist2 = d2  # (M, N) squared horizontal distance object -> cell
+        self.obj_cell = np.argmin(d2, axis=1).astype(np.int64) if d2.size else np.zeros(0, np.int64)
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.cells.shape[0])
+
+    def type_indices(self, object_type: str) -> np.ndarray:
+        return np.asarray([i for i, t in enumerate(self.objects.types) if t == object_type], dtype=np.int64)
+
+    def nearest_cell_in_component(self, accounting: str, comp: int) -> np.ndarray:
+        """(M,) nearest cell of every object among the cells of component ``comp``."""
+        key = f"{accounting}:{comp}"
+        got = self._nearest.get(key)
+        if got is None:
+            mask = self.grids[accounting].component == comp
+            got = np.argmin(np.where(mask[None, :], self.obj_dist2, np.inf), axis=1).astype(np.int64)
+            self._nearest[key] = got
+        return got
+
+    def success_cells(self, object_type: str, distance: float) -> np.ndarray:
+        """objectnav: cells within ``distance`` (x, z) of an instance of the type that
+        has at least one visible pixel from that cell. Boolean (N,)."""
+        idx = self.type_indices(object_type)
+        if len(idx) == 0:
+            return np.zeros(self.n_cells, dtype=bool)
+        close = self.obj_dist2[idx] <= distance * distance + 1e-12  # (k, N)
+        return (close & self.seen_px[:, idx].T).any(axis=0)
+
+
+def build_scene_env(
+    scene: str,
+    room_type: str,
+    split: str,
+    cells: np.ndarray,
+    object_ids: list[str],
+    object_types: list[str],
+    object_xz: np.ndarray,
+    vis_cell: np.ndarray,
+    vis_object_id: list[str] | np.ndarray,
+    vis_area: np.ndarray,
+    vis_pixels: np.ndarray,
+    query_types: set[str] | frozenset[str],
+    visible_area_threshold: float,
+    cell_size: float = 0.25,
+) -> SceneEnv:
+    """Assemble a scene's environment from plain arrays (rows of the tables)."""
+    order = sorted(
+        (oid, typ, k) for k, (oid, typ) in enumerate(zip(object_ids, object_types)) if typ in query_types
+    )
+    ids = tuple(o for o, _, _ in order)
+    types = tuple(t for _, t, _ in order)
+    xz = np.asarray(object_xz, dtype=np.float64).reshape(-1, 2)[[k for _, _, k in order]].reshape(-1, 2)
+    col = {oid: j for j, oid in enumerate(ids)}
+    n, m = len(cells), len(ids)
+    area = np.zeros((n, m), dtype=np.float32)
+    seen = np.zeros((n, m), dtype=bool)
+    vis_cell = np.asarray(vis_cell, dtype=np.int64)
+    js = np.asarray([col.get(str(o), -1) for o in vis_object_id], dtype=np.int64)
+    ok = (js >= 0) & (vis_cell >= 0) & (vis_cell < n)
+    if ok.any():
+        np.maximum.at(area, (vis_cell[ok], js[ok]), np.asarray(vis_area, dtype=np.float32)[ok])
+        px = np.asarray(vis_pixels)[ok] > 0
+        seen[vis_cell[ok][px], js[ok][px]] = True
+    return SceneEnv(
+        scene=scene,
+        room_type=room_type,
+        split=split,
+        cells=np.asarray(cells, dtype=np.float64).reshape(-1, 2),
+        objects=SceneObjects(ids=ids, types=types, xz=xz),
+        area=area,
+        seen_px=seen,
+        visible_area_threshold=float(visible_area_threshold),
+        cell_size=cell_size,
+    )
+
+
+def build_scene_envs(
+    scenes,
+    objects,
+    reachable,
+    visibility,
+    query_types: list[str],
+    visible_area_threshold: float,
+    scene_names: list[str] | None = None,
+    cell_size: float = 0.25,
+) -> list[SceneEnv]:
+    """Environments of the given scenes from the four pandas tables of CONTRACTS.md."""
+    qset = frozenset(query_types)
+    names = list(scenes["scene"]) if scene_names is None else scene_names
+    meta = scenes.set_index("scene")
+    obj_groups = {k: g for k, g in objects.groupby("scene", sort=False)}
+    cell_groups = {k: g for k, g in reachable.groupby("scene", sort=False)}
+    vis_groups = {k: g for k, g in visibility.groupby("scene", sort=False)}
+    envs = []
+    for name in names:
+        o = obj_groups.get(name)
+        c = cell_groups.get(name)
+        if c is None or o is None:
+            continue
+        v = vis_groups.get(name)
+        if v is None:
+            v = visibility.iloc[:0]
+        envs.append(
+            build_scene_env(
+                scene=name,
+                room_type=str(meta.loc[name, "room_type"]),
+                split=str(meta.loc[name, "split"]),
+                cells=c[["x", "z"]].to_numpy(np.float64),
+                object_ids=o["object_id"].astype(str).tolist(),
+                object_types=o["object_type"].astype(str).tolist(),
+                object_xz=o[["pos_x", "pos_z"]].to_numpy(np.float64),
+                vis_cell=v["cell"].to_numpy(),
+                vis_object_id=v["object_id"].astype(str).to_numpy(),
+                vis_area=v["area_fraction"].to_numpy(),
+                vis_pixels=v["visible_pixels"].to_numpy(),
+                query_types=qset,
+                visible_area_threshold=visible_area_threshold,
+                cell_size=cell_size,
+            )
+        )
+    return envs
