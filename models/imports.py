@@ -1,0 +1,224 @@
+"""Readers that turn outside vector files into embedding-store tables.
+
+Formats (``pipeline embeddings import --format ...``):
+
+- ``spatialembeddings-graph``: the paper's DeepWalk "graph" vectors,
+  ``graph_vectors.tsv`` (one tab-separated row per entity) with the names in
+  ``graph_columns.tsv`` (same row order). PATH is the folder or the .tsv file.
+- ``spatialembeddings-robocse``: the paper's RoboCSE vectors, ``robocse_vectors.npy``
+  with ``entity2id.txt`` (OpenKE: a count line, then ``name<TAB>id``) beside it.
+- ``word2vec``: a word2vec file, text or binary (detected), via gensim
+  ``KeyedVectors.load_word2vec_format``.
+- ``fasttext``: a Facebook fastText ``.bin`` model, via gensim ``load_facebook_vectors``.
+
+The two spatialembeddings formats name entities RoboCSE-style (``apple.o``,
+``bed.l``, ``kitchen.r``): they are imported with the RoboCSE alias rule
+(``Bed`` scores as the max over ``bed.o`` and ``bed.l``; ``apple.o`` resolves
+as ``Apple`` through the AI2-THOR type list). word2vec / fastText vocabularies
+are imported whole, or, with ``names=[...]``, as vectors of those names
+(CamelCase split and averaged, like the language baselines).
+"""
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from models import names as _names
+from models.store import ROBOCSE_ALIAS, StoredVersion, write_version
+
+FORMATS = ("spatialembeddings-graph", "spatialembeddings-robocse", "word2vec", "fasttext")
+
+
+class ImportFormatError(ValueError):
+    """The file does not match the format it was imported as."""
+
+
+@dataclass(frozen=True)
+class ImportedVectors:
+    entities: list[str]
+    kinds: list[str]
+    vectors: np.ndarray
+    alias: dict[str, Any] | None
+    #: hash of the files read
+    input_hash: str
+    params: dict[str, Any] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def _hash_files(*paths: Path) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(p.name.encode() + b"\0")
+        with open(p, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def _robocse_kinds(entities: Sequence[str]) -> list[str]:
+    kinds = []
+    for e in entities:
+        _, suffix = _names.split_suffix(e)
+        kinds.append(_names.SUFFIX_KINDS.get(suffix, "other") if suffix else "other")
+    return kinds
+
+
+def _locate(path: Path, default_name: str) -> Path:
+    path = Path(path)
+    if path.is_dir():
+        path = path / default_name
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    return path
+
+
+def read_spatialembeddings_graph(path: str | Path) -> ImportedVectors:
+    vec_path = _locate(Path(path), "graph_vectors.tsv")
+    col_path = vec_path.with_name("graph_columns.tsv")
+    if not col_path.is_file():
+        raise ImportFormatError(f"{col_path}: the names file graph_columns.tsv must lie beside {vec_path.name}")
+    names = [line.strip() for line in col_path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    rows = []
+    for n, line in enumerate(vec_path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append([float(x) for x in re.split(r"[\t ,]+", line.strip())])
+        except ValueError:
+            raise ImportFormatError(f"{vec_path}:{n}: not a row of numbers") from None
+    if len({len(r) for r in rows}) > 1:
+        raise ImportFormatError(f"{vec_path}: rows have different lengths {sorted({len(r) for r in rows})}")
+    if len(rows) != len(names):
+        raise ImportFormatError(f"{vec_path}: {len(rows)} vector rows but {len(names)} names in {col_path.name}")
+    vectors = np.asarray(rows, dtype=np.float32)
+    return ImportedVectors(names, _robocse_kinds(names), vectors, dict(ROBOCSE_ALIAS),
+                           _hash_files(vec_path, col_path), params={"format": "spatialembeddings-graph"})
+
+
+def read_openke_entities(path: Path) -> list[str]:
+    """OpenKE entity2id.txt (count line, then ``name<sep>id``; tabs, spaces or commas) -> names by id."""
+    lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+    if not lines:
+        raise ImportFormatError(f"{path}: empty")
+    try:
+        count = int(lines[0].strip())
+    except ValueError:
+        raise ImportFormatError(f"{path}: the first line must be the entity count") from None
+    by_id: dict[int, str] = {}
+    for n, line in enumerate(lines[1:], 2):
+        parts = re.split(r"[\t ,]+", line.strip())
+        try:
+            name, idx = parts[0], int(parts[-1])
+        except (ValueError, IndexError):
+            raise ImportFormatError(f"{path}:{n}: expected 'name<TAB>id'") from None
+        if idx in by_id:
+            raise ImportFormatError(f"{path}:{n}: id {idx} given twice")
+        by_id[idx] = name
+    if count != len(by_id) or sorted(by_id) != list(range(count)):
+        raise ImportFormatError(f"{path}: ids are not 0..{count - 1} ({len(by_id)} rows)")
+    return [by_id[i] for i in range(count)]
+
+
+def read_spatialembeddings_robocse(path: str | Path) -> ImportedVectors:
+    npy = _locate(Path(path), "robocse_vectors.npy")
+    ent_path = npy.with_name("entity2id.txt")
+    if not ent_path.is_file():
+        raise ImportFormatError(f"{ent_path}: entity2id.txt must lie beside {npy.name}")
+    try:
+        vectors = np.load(npy, allow_pickle=False)
+    except ValueError as exc:
+        raise ImportFormatError(f"{npy}: not a numeric .npy array ({exc})") from None
+    if vectors.ndim != 2:
+        raise ImportFormatError(f"{npy}: expected a 2-d array, got shape {vectors.shape}")
+    names = read_openke_entities(ent_path)
+    if vectors.shape[0] != len(names):
+        raise ImportFormatError(f"{npy}: {vectors.shape[0]} rows but {len(names)} entities in {ent_path.name}")
+    return ImportedVectors(names, _robocse_kinds(names), vectors.astype(np.float32), dict(ROBOCSE_ALIAS),
+                           _hash_files(npy, ent_path), params={"format": "spatialembeddings-robocse"})
+
+
+def _is_binary_word2vec(path: Path) -> bool:
+    with open(path, "rb") as f:
+        header = f.readline()
+        try:
+            _, dim = (int(x) for x in header.split())
+        except ValueError:
+            raise ImportFormatError(f"{path}: the first line must be '<count> <dim>' (word2vec format)") from None
+        line = f.readline(1 << 16)
+    try:
+        parts = line.decode("utf-8").rstrip("\n").rstrip().split(" ")
+        [float(x) for x in parts[1:]]
+        return len(parts) != dim + 1
+    except (UnicodeDecodeError, ValueError):
+        return True
+
+
+def _from_keyed_vectors(kv, fmt: str, path: Path, names: Sequence[str] | None, extra: dict) -> ImportedVectors:
+    from models.language import embed_names, keyed_vectors_lookup
+
+    params = {"format": fmt, **extra}
+    if names is None:
+        entities = list(kv.index_to_key)
+        vectors = np.asarray(kv.vectors, dtype=np.float32)
+        kinds = ["word"] * len(entities)
+        metrics: dict[str, Any] = {"vocabulary": len(entities)}
+    else:
+        emb = embed_names(list(names), keyed_vectors_lookup(kv), kv.vector_size, model=fmt)
+        entities, vectors = emb.entities, emb.vectors
+        kinds = [_names.kind_of(e) for e in entities]
+        metrics = emb.coverage()
+        params["names"] = "given"
+        if not entities:
+            raise ImportFormatError(f"{path}: none of the {len(names)} names has a vector")
+    return ImportedVectors(entities, kinds, vectors, None, _hash_files(path), params=params, metrics=metrics)
+
+
+def read_word2vec(path: str | Path, names: Sequence[str] | None = None, binary: bool | None = None) -> ImportedVectors:
+    from gensim.models import KeyedVectors
+
+    path = _locate(Path(path), "vectors.bin")
+    if binary is None:
+        binary = _is_binary_word2vec(path)
+    try:
+        kv = KeyedVectors.load_word2vec_format(str(path), binary=binary)
+    except (ValueError, EOFError, UnicodeDecodeError) as exc:
+        raise ImportFormatError(f"{path}: not a {'binary' if binary else 'text'} word2vec file ({exc})") from None
+    return _from_keyed_vectors(kv, "word2vec", path, names, {"binary": bool(binary)})
+
+
+def read_fasttext(path: str | Path, names: Sequence[str] | None = None) -> ImportedVectors:
+    from gensim.models.fasttext import load_facebook_vectors
+
+    path = _locate(Path(path), "model.bin")
+    try:
+        kv = load_facebook_vectors(str(path))
+    except (ValueError, EOFError, NotImplementedError, AssertionError) as exc:
+        raise ImportFormatError(f"{path}: not a Facebook fastText .bin model ({exc})") from None
+    return _from_keyed_vectors(kv, "fasttext", path, names, {})
+
+
+def read_vectors_file(fmt: str, path: str | Path, names: Sequence[str] | None = None) -> ImportedVectors:
+    if fmt == "spatialembeddings-graph":
+        return read_spatialembeddings_graph(path)
+    if fmt == "spatialembeddings-robocse":
+        return read_spatialembeddings_robocse(path)
+    if fmt == "word2vec":
+        return read_word2vec(path, names)
+    if fmt == "fasttext":
+        return read_fasttext(path, names)
+    raise ValueError(f"unknown import format {fmt!r} (known: {', '.join(FORMATS)})")
+
+
+def import_vectors(fmt: str, path: str | Path, name: str, root=None, names: Sequence[str] | None = None,
+                   code_hash: str | None = None) -> StoredVersion:
+    """Read a vector file and add it to the store as model ``name`` (no duplicate if already there)."""
+    imp = read_vectors_file(fmt, path, names)
+    return write_version(
+        name, imp.entities, imp.kinds, imp.vectors, params=imp.params, input_hash=imp.input_hash,
+        code_hash=code_hash, metrics=imp.metrics, alias=imp.alias, source=f"import:{fmt}", root=root,
+    )
