@@ -1,0 +1,308 @@
+"""Training loop for ANALOGY: mini-batches, early stopping on validation MRR, best-model checkpoint.
+
+Two training protocols, chosen by ``TrainConfig.loss``:
+
+* ``softplus`` — the ANALOGY paper / RoboCSE / OpenKE protocol: each positive
+  gets ``negatives`` corruptions (head or tail replaced by a uniform entity),
+  logistic loss;
+* ``cross_entropy`` — 1-vs-all (LibKGE's "KvsAll"/"1vsAll", Lacroix et al. 2018):
+  every triple scores all entities as tails (and as heads) with a softmax
+  cross-entropy against the true one; best with N3 and reciprocal relations.
+
+Seeded and deterministic on CPU: the initialisation uses ``torch.manual_seed(seed)``,
+shuffling and negatives a private ``torch.Generator``, and deterministic
+algorithms are switched on for the duration of :func:`train`.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from models.analogy import Analogy, check_dim
+from models.kge_data import TripleSplits, sample_negatives, with_reciprocals
+from models.kge_eval import EvalConfig, ReciprocalScorer, Scorer, build_filter, evaluate
+from models.kge_loss import LOSSES, REGULARIZERS, cross_entropy_loss, regularization, softplus_loss
+
+OPTIMIZERS = ("adagrad", "adam")
+#: Negative sampling scores all entities with one GEMM (then gathers the sampled ones)
+#: when there are at most this many entities per negative: faster on small KGs, same numbers.
+DENSE_NEGATIVES_FACTOR = 32
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    dim: int = 100
+    epochs: int = 300
+    batch_size: int = 256
+    lr: float = 0.1
+    optimizer: str = "adagrad"
+    loss: str = "softplus"
+    negatives: int = 50
+    regularizer: str = "l2"
+    reg_weight: float = 1e-4
+    reciprocal: bool = False
+    label_smoothing: float = 0.0
+    init: str = "xavier"
+    init_scale: float = 1e-3
+    eval_every: int = 10
+    patience: int = 5
+    filter_splits: tuple[str, ...] = ("train", "valid", "test")
+    ties: str = "mean"
+    seed: int = 33
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        check_dim(self.dim)
+        object.__setattr__(self, "filter_splits", tuple(self.filter_splits))
+        checks = [
+            (self.loss in LOSSES, f"loss={self.loss!r}: expected one of {', '.join(LOSSES)}"),
+            (self.regularizer in REGULARIZERS, f"regularizer={self.regularizer!r}: expected one of {', '.join(REGULARIZERS)}"),
+            (self.optimizer in OPTIMIZERS, f"optimizer={self.optimizer!r}: expected one of {', '.join(OPTIMIZERS)}"),
+            (self.epochs >= 1, f"epochs={self.epochs}: must be >= 1"),
+            (self.batch_size >= 1, f"batch_size={self.batch_size}: must be >= 1"),
+            (self.lr > 0, f"lr={self.lr}: must be > 0"),
+            (self.negatives >= 1, f"negatives={self.negatives}: must be >= 1"),
+            (self.reg_weight >= 0, f"reg_weight={self.reg_weight}: must be >= 0"),
+            (self.eval_every >= 1, f"eval_every={self.eval_every}: must be >= 1"),
+            (self.patience >= 1, f"patience={self.patience}: must be >= 1"),
+            (self.threads >= 1, f"threads={self.threads}: must be >= 1"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ValueError(f"analogy params: {msg}")
+        EvalConfig(self.filter_splits, self.ties)  # validates ties
+
+    @classmethod
+    def from_mapping(cls, params: Mapping[str, Any], **overrides: Any) -> "TrainConfig":
+        """From a params section (e.g. params.yaml ``analogy:``); unknown keys are an error."""
+        merged = {**dict(params), **overrides}
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(merged) - set(known))
+        if unknown:
+            raise ValueError(f"analogy params: unknown key(s) {unknown} (known: {', '.join(known)})")
+        out = {}
+        for name, value in merged.items():
+            typ = type(getattr(cls, name)) if hasattr(cls, name) else None
+            try:
+                if name == "filter_splits":
+                    value = (value,) if isinstance(value, str) else tuple(value or ())
+                elif typ is bool:
+                    if isinstance(value, str):
+                        if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                            raise ValueError(value)
+                        value = value.lower() in ("true", "1", "yes")
+                    value = bool(value)
+                elif typ in (int, float, str):
+                    if typ is int and isinstance(value, float) and not value.is_integer():
+                        raise ValueError(value)
+                    value = typ(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"analogy params: {name}={value!r} is not a valid {typ.__name__ if typ else 'value'}") from None
+            out[name] = value
+        return cls(**out)
+
+    def eval_config(self) -> EvalConfig:
+        return EvalConfig(filter_splits=self.filter_splits, ties=self.ties)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["filter_splits"] = list(self.filter_splits)
+        return d
+
+
+@dataclass
+class TrainResult:
+    model: Analogy
+    scorer: Scorer
+    config: TrainConfig
+    best_epoch: int
+    epochs_run: int
+    best_valid: dict[str, Any]
+    history: list[dict[str, float]] = field(default_factory=list)
+    #: Wall time spent in training steps only (no evaluation).
+    train_seconds: float = 0.0
+    eval_seconds: float = 0.0
+    #: Positive (KG) triples processed by training steps.
+    triples_seen: int = 0
+
+    @property
+    def triples_per_second(self) -> float:
+        return self.triples_seen / self.train_seconds if self.train_seconds > 0 else float("nan")
+
+
+def make_scorer(model: Analogy, config: TrainConfig, num_relations: int) -> Scorer:
+    return ReciprocalScorer(model, num_relations) if config.reciprocal else model
+
+
+def _optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
+    if config.optimizer == "adagrad":
+        return torch.optim.Adagrad(model.parameters(), lr=config.lr)
+    return torch.optim.Adam(model.parameters(), lr=config.lr)
+
+
+def _step_softplus(model: Analogy, batch: torch.Tensor, config: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+    """Logistic loss with negative sampling, in factorised form.
+
+    A corrupted tail scores ``(v_hᵀ B_r) · v_e`` and a corrupted head ``v_e · (B_r v_t)``:
+    the two query vectors are computed once per positive and the negatives' rows
+    multiply them in one batched matmul (the same numbers as scoring the corrupted
+    triples one by one, see tests).
+    """
+    ents, head = sample_negatives(len(batch), config.negatives, model.num_entities, gen, tails_only=config.reciprocal)
+    h = model.entity(batch[:, 0])
+    r = model.relation(batch[:, 1])
+    t = model.entity(batch[:, 2])
+    q_tail = model.left(h, r)  # scores any tail e as q_tail . e
+    pos = (q_tail * t).sum(-1)
+    queries = q_tail.unsqueeze(-1) if config.reciprocal else torch.stack([q_tail, model.right(r, t)], dim=-1)  # (B, d, 1|2)
+    if model.num_entities <= DENSE_NEGATIVES_FACTOR * config.negatives:
+        # Few entities: score every entity in one GEMM, then pick the sampled ones.
+        per = queries.transpose(1, 2) @ model.entity.weight.T  # (B, 1|2, n)
+        both = per.gather(2, ents.unsqueeze(1).expand(-1, per.shape[1], -1)).transpose(1, 2)  # (B, k, 1|2)
+    else:
+        both = torch.bmm(model.entity(ents), queries)  # (B, k, 1|2)
+    negs = both[..., 0] if config.reciprocal else torch.where(head, both[..., 1], both[..., 0])
+    return softplus_loss(pos, negs) + config.reg_weight * regularization(config.regularizer, [h, r, t])
+
+
+def _step_cross_entropy(model: Analogy, batch: torch.Tensor, config: TrainConfig, num_relations: int) -> torch.Tensor:
+    hi, ri, ti = batch[:, 0], batch[:, 1], batch[:, 2]
+    h, r, t = model.entity(hi), model.relation(ri), model.entity(ti)
+    all_e = model.entity.weight
+    tail_scores = model.left(h, r) @ all_e.T
+    factors = [h, r, t]
+    if config.reciprocal:
+        r_inv = model.relation(ri + num_relations)
+        head_scores = model.left(t, r_inv) @ all_e.T
+        factors.append(r_inv)
+    else:
+        head_scores = model.right(r, t) @ all_e.T
+    loss = 0.5 * (
+        cross_entropy_loss(tail_scores, ti, config.label_smoothing) + cross_entropy_loss(head_scores, hi, config.label_smoothing)
+    )
+    return loss + config.reg_weight * regularization(config.regularizer, factors)
+
+
+def train(
+    data: TripleSplits,
+    config: TrainConfig = TrainConfig(),
+    *,
+    valid_split: str | None = "valid",
+    checkpoint: Path | None = None,
+    progress: bool = True,
+    log=None,
+) -> TrainResult:
+    """Train on ``data.splits["train"]``, early-stop on filtered MRR of ``valid_split``.
+
+    Evaluates every ``eval_every`` epochs and after the last one; stops after
+    ``patience`` evaluations without improvement; returns the best model (its
+    state is also saved to ``checkpoint`` when given). Without a validation split
+    (``valid_split=None`` or absent/empty) it trains all epochs and keeps the last.
+    """
+    from tqdm.auto import tqdm
+
+    prev_threads = torch.get_num_threads()
+    prev_det = torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(config.threads)
+    prev_fill = torch.utils.deterministic.fill_uninitialized_memory
+    torch.use_deterministic_algorithms(True)
+    # Deterministic mode would also NaN-fill every new tensor: pure overhead here.
+    torch.utils.deterministic.fill_uninitialized_memory = False
+    try:
+        R = data.num_relations
+        torch.manual_seed(config.seed)
+        model = Analogy(data.num_entities, 2 * R if config.reciprocal else R, config.dim, init=config.init, init_scale=config.init_scale)
+        scorer = make_scorer(model, config, R)
+        gen = torch.Generator().manual_seed(config.seed)
+        optimizer = _optimizer(model, config)
+
+        base = data.get("train")
+        train_np = with_reciprocals(base, R) if (config.reciprocal and config.loss == "softplus") else base
+        train_t = torch.from_numpy(train_np)
+        has_valid = valid_split is not None and valid_split in data.splits and len(data.splits[valid_split]) > 0
+        eval_cfg = config.eval_config()
+        filt = build_filter(data, eval_cfg.filter_splits) if has_valid else None
+
+        best_mrr, best_epoch, best_state, best_valid = -math.inf, 0, None, {}
+        history: list[dict[str, float]] = []
+        bad_evals = 0
+        train_s = eval_s = 0.0
+        seen = 0
+        last_mrr = float("nan")
+        bar = tqdm(range(1, config.epochs + 1), desc="analogy", unit="epoch", disable=not progress, leave=False)
+        epoch = 0
+        for epoch in bar:
+            t0 = time.perf_counter()
+            model.train()
+            perm = torch.randperm(len(train_t), generator=gen)
+            total, nb = 0.0, 0
+            for start in range(0, len(perm), config.batch_size):
+                batch = train_t[perm[start : start + config.batch_size]]
+                if config.loss == "softplus":
+                    loss = _step_softplus(model, batch, config, gen)
+                else:
+                    loss = _step_cross_entropy(model, batch, config, R)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                total += float(loss.detach())
+                nb += 1
+            if not math.isfinite(total):
+                raise FloatingPointError(f"analogy: loss became {total} at epoch {epoch} (lower lr or reg_weight)")
+            train_s += time.perf_counter() - t0
+            seen += len(train_t)
+            record = {"epoch": epoch, "loss": total / max(nb, 1)}
+            if has_valid and (epoch % config.eval_every == 0 or epoch == config.epochs):
+                t1 = time.perf_counter()
+                model.eval()
+                metrics = evaluate(scorer, data, valid_split, eval_cfg, filt)
+                eval_s += time.perf_counter() - t1
+                last_mrr = metrics["mrr"]
+                record["valid_mrr"] = last_mrr
+                if last_mrr > best_mrr:
+                    best_mrr, best_epoch, best_valid, bad_evals = last_mrr, epoch, metrics, 0
+                    best_state = copy.deepcopy(model.state_dict())
+                else:
+                    bad_evals += 1
+            history.append(record)
+            bar.set_postfix(loss=f"{record['loss']:.4f}", valid_mrr=f"{last_mrr:.4f}")
+            if has_valid and bad_evals >= config.patience:
+                if log is not None:
+                    log.info("analogy: early stop at epoch %d (best valid MRR %.4f at epoch %d)", epoch, best_mrr, best_epoch)
+                break
+        bar.close()
+        if best_state is not None:
+            model.load_state_dict(best_state)
+        else:
+            best_epoch = epoch
+        model.eval()
+        if checkpoint is not None:
+            Path(checkpoint).parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"state_dict": model.state_dict(), "config": config.to_dict(), "best_epoch": best_epoch}, checkpoint)
+        return TrainResult(model, scorer, config, best_epoch, epoch, best_valid, history, train_s, eval_s, seen)
+    finally:
+        torch.set_num_threads(prev_threads)
+        torch.use_deterministic_algorithms(prev_det)
+        torch.utils.deterministic.fill_uninitialized_memory = prev_fill
+
+
+def load_checkpoint(path: Path, num_entities: int, num_relations: int) -> tuple[Analogy, TrainConfig]:
+    """Rebuild the model saved by :func:`train` (``num_relations`` of the KG, not doubled)."""
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    config = TrainConfig.from_mapping(blob["config"])
+    model = Analogy(num_entities, 2 * num_relations if config.reciprocal else num_relations, config.dim)
+    model.load_state_dict(blob["state_dict"])
+    model.eval()
+    return model, config
+
+
+def entity_matrix(result: TrainResult) -> np.ndarray:
+    """(num_entities, d) float32 rows: real part then complex part."""
+    return result.model.entity_vectors().numpy().astype(np.float32)
