@@ -60,8 +60,12 @@ class StageContext:
 
         Without the engine (tests, library use) it is the final path itself.
         The parent folder exists; for a folder output the folder itself exists.
+        A file inside a declared folder out ("data/kg/metrics.json" under
+        "data/kg/") maps to the same place inside that folder's temporary copy.
         """
         path = self.out_paths.get(rel)
+        if path is None:
+            path = self._inside_folder_out(rel)
         if path is None:
             path = self.root / rel
         if rel.endswith("/"):
@@ -69,6 +73,12 @@ class StageContext:
         else:
             path.parent.mkdir(parents=True, exist_ok=True)
         return path
+
+    def _inside_folder_out(self, rel: str) -> Path | None:
+        for declared, temp in self.out_paths.items():
+            if declared.endswith("/") and rel.startswith(declared):
+                return temp / rel[len(declared):]
+        return None
 
     def param(self, dotted: str, default: Any = ...) -> Any:
         node: Any = self.params

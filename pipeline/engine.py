@@ -1,0 +1,374 @@
+"""Running stages: selection, staleness, atomic outputs, the lock file.
+
+A stage writes each declared out under ``.pipeline/tmp/<stage>/new/<out>``
+(``ctx.out(out)``). Only after ``run(ctx)`` returned and every declared out exists
+are they moved into place: a file out by ``os.replace``; a folder out by renaming
+the old folder to ``.pipeline/tmp/<stage>/old/`` and the new one into place, then
+deleting the old. The stage's lock entry is written after that (temp file +
+``os.replace``). So an exception, Ctrl-C or SIGKILL during ``run`` leaves the old
+outputs and the lock as they were; leftovers under ``.pipeline/tmp`` are cleaned
+(and a half-swapped folder restored) at the start of the next run.
+
+One run at a time per project: ``.pipeline/run.lock`` is held with ``fcntl.flock``.
+"""
+from __future__ import annotations
+
+import fcntl
+import logging
+import os
+import shutil
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+from pipeline.errors import PipelineError, RunLockedError
+from pipeline.hashing import HashCache
+from pipeline.lock import StageLock, read_lock, write_lock
+from pipeline.params import lookup
+from pipeline.project import Project, import_ref
+from pipeline.stage import StageContext, StageNotImplemented, StageSpec
+from pipeline.status import current_inputs, current_outs, stage_status
+
+log = logging.getLogger("pipeline")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    #: Stage names; empty (or "all") = every stage.
+    targets: tuple[str, ...] = ()
+    #: Also select the stages downstream of the targets.
+    downstream: bool = False
+    #: Rerun the targets (and with ``downstream`` their descendants) even if fresh.
+    force: bool = False
+    #: Print what would run and why; change nothing.
+    dry_run: bool = False
+    #: Also select the targets' upstream stages (run when stale).
+    upstream: bool = True
+    #: Wait for a concurrent run instead of failing.
+    wait: bool = False
+
+
+@dataclass(frozen=True)
+class StageResult:
+    name: str
+    #: ran | fresh | failed | interrupted | not run | would run
+    action: str
+    seconds: float = 0.0
+    reasons: tuple[str, ...] = ()
+    error: str | None = None
+
+
+@dataclass
+class RunReport:
+    results: list[StageResult] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return all(r.action in ("ran", "fresh", "would run") for r in self.results)
+
+    @property
+    def interrupted(self) -> bool:
+        return any(r.action == "interrupted" for r in self.results)
+
+
+class StageFailed(PipelineError):
+    pass
+
+
+class EngineContext(StageContext):
+    """The context the engine hands a stage: stricter than a hand-built one.
+
+    ``out()`` only accepts declared outs (or paths inside a declared folder out),
+    and ``param()`` only keys inside the stage's declared params, so that every
+    input that can change a result is tracked by the lock file.
+    """
+
+    stage: StageSpec
+
+    def out(self, rel: str) -> Path:
+        if rel not in self.out_paths and self._inside_folder_out(rel) is None:
+            raise KeyError(
+                f"stage {self.stage.name!r} writes {rel!r}, which is not among its declared outs "
+                f"{list(self.stage.outs)} (stages/registry.py)"
+            )
+        return super().out(rel)
+
+    def param(self, dotted: str, default: Any = ...) -> Any:
+        if not any(dotted == k or dotted.startswith(k + ".") for k in self.stage.params):
+            raise KeyError(
+                f"stage {self.stage.name!r} reads param {dotted!r}, which it does not declare "
+                f"(its params: {list(self.stage.params)}; stages/registry.py)"
+            )
+        return super().param(dotted, default)
+
+
+def select_stages(project: Project, options: RunOptions) -> list[str]:
+    targets = [t for t in options.targets if t != "all"]
+    if not targets:
+        return list(project.dag.order)
+    for t in targets:
+        project.stage(t)  # a clear error for an unknown name
+    chosen = set(targets)
+    if options.upstream:
+        chosen |= project.dag.ancestors(targets)
+    if options.downstream:
+        chosen |= project.dag.descendants(targets)
+    return project.dag.sort(chosen)
+
+
+def forced_stages(project: Project, options: RunOptions) -> set[str]:
+    if not options.force:
+        return set()
+    targets = [t for t in options.targets if t != "all"]
+    if not targets:
+        return set(project.dag.order)
+    forced = set(targets)
+    if options.downstream:
+        forced |= project.dag.descendants(targets)
+    return forced
+
+
+# --------------------------------------------------------------------------- temp dirs
+
+def tmp_root(project: Project) -> Path:
+    return project.state_dir / "tmp"
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def clean_tmp(project: Project) -> None:
+    """Remove leftovers of interrupted runs; restore an out whose swap was cut short."""
+    base = tmp_root(project)
+    if not base.is_dir():
+        return
+    by_name = {s.name: s for s in project.stages}
+    for stage_dir in sorted(base.iterdir()):
+        if stage_dir.name in by_name:
+            _restore_parked(project, by_name[stage_dir.name], stage_dir / "old")
+        _remove(stage_dir)
+
+
+def _restore_parked(project: Project, spec: StageSpec, old_dir: Path) -> None:
+    if not old_dir.is_dir():
+        return
+    for out in spec.outs:
+        saved, final = old_dir / out.rstrip("/"), project.root / out.rstrip("/")
+        if (saved.exists() or saved.is_symlink()) and not (final.exists() or final.is_symlink()):
+            final.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(saved, final)
+            log.warning("restored %s from an interrupted run", out)
+
+
+def _install_outs(project: Project, spec: StageSpec, new_dir: Path, old_dir: Path) -> None:
+    for out in spec.outs:
+        rel = out.rstrip("/")
+        src, dst = new_dir / rel, project.root / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if out.endswith("/"):
+            if dst.exists() or dst.is_symlink():
+                parked = old_dir / rel
+                parked.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(dst, parked)
+            os.replace(src, dst)
+        else:
+            if dst.is_dir() and not dst.is_symlink():
+                parked = old_dir / rel
+                parked.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(dst, parked)
+            os.replace(src, dst)  # atomic for a file
+    _remove(old_dir)
+
+
+# --------------------------------------------------------------------------- run lock
+
+@contextmanager
+def run_lock(project: Project, wait: bool = False) -> Iterator[None]:
+    project.state_dir.mkdir(parents=True, exist_ok=True)
+    path = project.state_dir / "run.lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            if not wait:
+                raise RunLockedError(
+                    f"another `pipeline run` is already running in {project.root} ({holder}); "
+                    "wait for it to finish, or pass --wait to queue behind it"
+                ) from None
+            log.warning("waiting for the other `pipeline run` (%s) to finish...", holder)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()}".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing releases the flock
+
+
+# --------------------------------------------------------------------------- running
+
+def _entry_function(project: Project, spec: StageSpec):
+    fn = import_ref(spec.entry, project.root, f"stage {spec.name!r} entry")
+    if not callable(fn):
+        raise StageFailed(f"stage {spec.name!r}: entry {spec.entry!r} is not callable")
+    return fn
+
+
+def execute_stage(
+    project: Project, spec: StageSpec, cache: HashCache, lock: dict[str, StageLock]
+) -> StageLock:
+    """Run one stage atomically; on success update ``lock`` (in memory and on disk)."""
+    inputs = current_inputs(project, spec, cache)  # recorded as what the stage saw
+    missing = [d for d, h in inputs.deps.items() if h is None]
+    if missing:
+        raise StageFailed(f"stage {spec.name!r}: input {', '.join(missing)} does not exist")
+    stage_tmp = tmp_root(project) / spec.name
+    _remove(stage_tmp)
+    new_dir, old_dir = stage_tmp / "new", stage_tmp / "old"
+    out_paths: dict[str, Path] = {}
+    for out in spec.outs:
+        path = new_dir / out.rstrip("/")
+        (path if out.endswith("/") else path.parent).mkdir(parents=True, exist_ok=True)
+        out_paths[out] = path
+    ctx = EngineContext(
+        root=project.root,
+        params=project.params,
+        out_paths=out_paths,
+        log=logging.getLogger(f"pipeline.stage.{spec.name}"),
+    )
+    ctx.stage = spec
+    try:
+        _entry_function(project, spec)(ctx)
+        for out, path in out_paths.items():
+            ok = path.is_dir() if out.endswith("/") else path.is_file()
+            if not ok:
+                raise StageFailed(
+                    f"stage {spec.name!r} finished without writing its declared output {out!r} "
+                    f"(write it to ctx.out({out!r}))"
+                )
+        _install_outs(project, spec, new_dir, old_dir)
+    except BaseException:
+        # Put back any old output already parked by a half-done swap, then drop the temp.
+        _restore_parked(project, spec, old_dir)
+        _remove(stage_tmp)
+        raise
+    _remove(stage_tmp)
+    for out in spec.outs:
+        cache.forget(out)
+    entry = StageLock(code=inputs.code, params=inputs.params, deps=inputs.deps, outs=current_outs(spec, cache))
+    lock[spec.name] = entry
+    known = set(project.dag.order)
+    write_lock(project.lock_path, {k: v for k, v in lock.items() if k in known}, project.dag.order)
+    return entry
+
+
+def _own_reasons(project: Project, spec: StageSpec, cache: HashCache, lock: Mapping[str, StageLock]) -> tuple[str, ...]:
+    return stage_status(project, spec, cache, lock.get(spec.name)).reasons
+
+
+def dry_run(project: Project, options: RunOptions) -> RunReport:
+    """What ``run`` would do: nothing is written, not even the hash cache."""
+    cache = HashCache(project.root, project.state_dir / "state.json")
+    lock = read_lock(project.lock_path)
+    selected = select_stages(project, options)
+    forced = forced_stages(project, options)
+    would: set[str] = set()
+    report = RunReport()
+    for name in selected:
+        spec = project.stage(name)
+        reasons = list(_own_reasons(project, spec, cache, lock))
+        reasons += [f"upstream {u} will run" for u in project.dag.upstream[name] if u in would]
+        if name in forced and not reasons:
+            reasons = ["forced (--force)"]
+        if reasons:
+            would.add(name)
+            report.results.append(StageResult(name, "would run", reasons=tuple(reasons)))
+        else:
+            report.results.append(StageResult(name, "fresh"))
+    return report
+
+
+def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
+    """Run the selected stale (or forced) stages in DAG order; stop at the first failure.
+
+    Raises RunLockedError when another run holds the project; returns a report
+    otherwise (a failed or interrupted stage is recorded in it, not raised).
+    """
+    if options.dry_run:
+        return dry_run(project, options)
+    started = time.perf_counter()
+    report = RunReport()
+    with run_lock(project, wait=options.wait):
+        clean_tmp(project)
+        cache = HashCache(project.root, project.state_dir / "state.json")
+        lock = read_lock(project.lock_path)
+        selected = select_stages(project, options)
+        forced = forced_stages(project, options)
+        stopped = False
+        try:
+            for name in selected:
+                if stopped:
+                    report.results.append(StageResult(name, "not run"))
+                    continue
+                spec = project.stage(name)
+                reasons = _own_reasons(project, spec, cache, lock)
+                if not reasons and name not in forced:
+                    log.debug("%s: fresh", name)
+                    report.results.append(StageResult(name, "fresh"))
+                    continue
+                reasons = reasons or ("forced (--force)",)
+                log.info("running %s (%s)", name, "; ".join(reasons))
+                t0 = time.perf_counter()
+                try:
+                    execute_stage(project, spec, cache, lock)
+                except KeyboardInterrupt:
+                    report.results.append(
+                        StageResult(name, "interrupted", time.perf_counter() - t0, reasons, "interrupted (Ctrl-C)")
+                    )
+                    log.error("%s: interrupted; its old outputs and lock entry are unchanged", name)
+                    stopped = True
+                    continue
+                except StageNotImplemented as exc:
+                    error = f"not implemented: {exc}"
+                    log.error("%s: %s", name, error)
+                except PipelineError as exc:
+                    error = str(exc)
+                    log.error("%s: %s", name, error)
+                except Exception as exc:  # the stage's own bug: show where
+                    error = f"{type(exc).__name__}: {exc}"
+                    log.error("%s failed:\n%s", name, traceback.format_exc().rstrip())
+                else:
+                    seconds = time.perf_counter() - t0
+                    log.info("%s: done in %.2f s", name, seconds)
+                    report.results.append(StageResult(name, "ran", seconds, reasons))
+                    cache.save()
+                    continue
+                report.results.append(StageResult(name, "failed", time.perf_counter() - t0, reasons, error))
+                stopped = True
+        finally:
+            cache.save()
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def timing_table(report: RunReport) -> str:
+    rows = [(r.name, r.action, f"{r.seconds:.2f}" if r.action in ("ran", "failed", "interrupted") else "-") for r in report.results]
+    rows.append(("total", "", f"{report.seconds:.2f}"))
+    widths = [max(len(row[i]) for row in rows + [("stage", "result", "seconds")]) for i in range(3)]
+    lines = [f"{'stage':<{widths[0]}}  {'result':<{widths[1]}}  {'seconds':>{widths[2]}}"]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += [f"{a:<{widths[0]}}  {b:<{widths[1]}}  {c:>{widths[2]}}" for a, b, c in rows]
+    return "\n".join(lines)
+
+
+def selected_names(results: Sequence[StageResult], action: str) -> list[str]:
+    return [r.name for r in results if r.action == action]

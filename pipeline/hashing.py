@@ -1,0 +1,133 @@
+"""Content hashes of files and folders, with a stat-keyed cache (like DVC's state db).
+
+A file's hash is the md5 of its bytes. A folder's hash is the md5 over its sorted
+``relative/path<TAB>file-md5`` lines, suffixed ``.dir`` (Python bytecode caches are
+skipped: importing a package must not change its hash).
+
+The cache (``.pipeline/state.json``) maps a path to (size, mtime_ns, inode, md5) so
+that an unchanged file is not re-read. An entry is only trusted when the file's
+mtime was at least :data:`RACY_NS` older than the moment it was hashed: a file
+rewritten within one timestamp tick of being hashed (same size, same mtime) would
+otherwise keep a stale hash ("racy git").
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+from typing import Iterator
+
+#: A cache entry is trusted only if the file was this much older than its hashing.
+RACY_NS = 2_000_000_000
+_CHUNK = 1 << 20
+_SKIP_DIRS = {"__pycache__"}
+_SKIP_SUFFIXES = (".pyc",)
+STATE_VERSION = 1
+
+
+def md5_file(path: Path) -> str:
+    digest = hashlib.md5(usedforsecurity=False)
+    with open(path, "rb") as fh:
+        while chunk := fh.read(_CHUNK):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def iter_files(folder: Path) -> Iterator[tuple[str, os.stat_result, Path]]:
+    """(posix relative path, stat, absolute path) of every file under ``folder``, sorted."""
+    entries: list[tuple[str, os.stat_result, Path]] = []
+
+    def walk(current: Path, prefix: str) -> None:
+        with os.scandir(current) as it:
+            for entry in it:
+                if entry.is_dir():
+                    if entry.name not in _SKIP_DIRS:
+                        walk(Path(entry.path), prefix + entry.name + "/")
+                elif not entry.name.endswith(_SKIP_SUFFIXES):
+                    try:
+                        st = entry.stat()
+                    except FileNotFoundError:  # a dangling link
+                        continue
+                    entries.append((prefix + entry.name, st, Path(entry.path)))
+
+    walk(folder, "")
+    entries.sort(key=lambda e: e[0])
+    return iter(entries)
+
+
+class HashCache:
+    """Hashes paths relative to ``root``, remembering them by stat in ``state_file``."""
+
+    def __init__(self, root: Path, state_file: Path | None = None):
+        self.root = root
+        self.state_file = state_file
+        self._entries: dict[str, list] = {}
+        self._dirty = False
+        if state_file is not None and state_file.exists():
+            try:
+                data = json.loads(state_file.read_text(encoding="utf-8"))
+                if data.get("version") == STATE_VERSION and isinstance(data.get("files"), dict):
+                    self._entries = data["files"]
+            except (ValueError, OSError, AttributeError):
+                self._entries = {}  # a corrupt cache is only a slower run
+
+    def _file_hash(self, rel: str, path: Path, st: os.stat_result) -> str:
+        key = (st.st_size, st.st_mtime_ns, st.st_ino)
+        cached = self._entries.get(rel)
+        if cached is not None and tuple(cached[:3]) == key:
+            return cached[3]
+        now = time.time_ns()
+        digest = md5_file(path)
+        if now - st.st_mtime_ns >= RACY_NS:
+            self._entries[rel] = [*key, digest]
+            self._dirty = True
+        elif rel in self._entries:
+            del self._entries[rel]
+            self._dirty = True
+        return digest
+
+    def hash_path(self, rel: str) -> str | None:
+        """The hash of file or folder ``rel`` (folders end with "/"); None if missing."""
+        path = self.root / rel
+        try:
+            st = path.stat()
+        except FileNotFoundError:
+            return None
+        except NotADirectoryError:
+            return None
+        if os.path.isdir(path):
+            if not rel.endswith("/"):
+                rel += "/"
+            lines = [f"{sub}\t{self._file_hash(rel + sub, p, s)}\n" for sub, s, p in iter_files(path)]
+            return hashlib.md5("".join(lines).encode(), usedforsecurity=False).hexdigest() + ".dir"
+        if rel.endswith("/"):
+            return None  # declared a folder, found a file: treated as missing
+        return self._file_hash(rel, path, st)
+
+    def hash_tree(self, rel: str) -> dict[str, str | None]:
+        """Per-file hashes of ``rel``: ``{rel: md5}`` for a file, one entry per file
+        inside a folder, ``{rel: None}`` when missing (so that creating it is a change)."""
+        path = self.root / rel
+        if path.is_dir():
+            prefix = rel if rel.endswith("/") else rel + "/"
+            return {prefix + sub: self._file_hash(prefix + sub, p, s) for sub, s, p in iter_files(path)}
+        if path.is_file() and not rel.endswith("/"):
+            return {rel: self._file_hash(rel, path, path.stat())}
+        return {rel: None}
+
+    def forget(self, prefix: str) -> None:
+        """Drop cached entries at or under ``prefix`` (after moving new outputs in)."""
+        for key in [k for k in self._entries if k == prefix.rstrip("/") or k.startswith(prefix.rstrip("/") + "/")]:
+            del self._entries[key]
+            self._dirty = True
+
+    def save(self) -> None:
+        if not self._dirty or self.state_file is None:
+            return
+        self.state_file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.state_file.with_name(f"{self.state_file.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"version": STATE_VERSION, "files": self._entries}, separators=(",", ":")))
+        os.replace(tmp, self.state_file)
+        self._dirty = False

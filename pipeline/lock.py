@@ -1,0 +1,90 @@
+"""pipeline.lock: what each stage last ran with (like dvc.lock).
+
+```yaml
+schema: 1
+stages:
+  extract:
+    code: {stages/extract.py: <md5>, kg/relations.py: <md5>}
+    params: {extract: {near_gap: 0.25, ...}}
+    deps: {data/scenes/: <md5>.dir}
+    outs: {data/relations/: <md5>.dir}
+```
+
+Written atomically (temp file + os.replace), stages in registry order, so the file
+is deterministic and a crash leaves either the old or the new lock, never half.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+from pipeline.errors import LockFileError
+
+SCHEMA = 1
+_FIELDS = ("code", "params", "deps", "outs")
+
+
+@dataclass(frozen=True)
+class StageLock:
+    #: code file (relative path) -> md5, or None for a declared file that was missing.
+    code: dict[str, str | None] = field(default_factory=dict)
+    #: declared params key -> value.
+    params: dict[str, Any] = field(default_factory=dict)
+    #: dep -> hash (None when missing).
+    deps: dict[str, str | None] = field(default_factory=dict)
+    #: out -> hash.
+    outs: dict[str, str | None] = field(default_factory=dict)
+
+    def to_yaml_obj(self) -> dict[str, Any]:
+        return {"code": dict(self.code), "params": dict(self.params), "deps": dict(self.deps), "outs": dict(self.outs)}
+
+
+def read_lock(path: Path) -> dict[str, StageLock]:
+    if not path.exists():
+        return {}
+    try:
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except yaml.YAMLError as exc:
+        raise LockFileError(f"{path}: invalid YAML ({exc}); delete it to rerun every stage") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, dict) or not isinstance(data.get("stages", {}), dict):
+        raise LockFileError(f"{path}: expected a mapping with a 'stages' mapping; delete it to rerun every stage")
+    if data.get("schema", SCHEMA) != SCHEMA:
+        raise LockFileError(f"{path}: schema {data.get('schema')!r} is not the supported {SCHEMA}")
+    entries: dict[str, StageLock] = {}
+    for name, entry in (data.get("stages") or {}).items():
+        if not isinstance(entry, dict):
+            raise LockFileError(f"{path}: stages.{name} must be a mapping")
+        parts: dict[str, dict] = {}
+        for key in _FIELDS:
+            value = entry.get(key) or {}
+            if not isinstance(value, dict):
+                raise LockFileError(f"{path}: stages.{name}.{key} must be a mapping")
+            parts[key] = value
+        entries[str(name)] = StageLock(**parts)
+    return entries
+
+
+def render_lock(entries: Mapping[str, StageLock], order: Sequence[str]) -> str:
+    rank = {n: i for i, n in enumerate(order)}
+    names = sorted(entries, key=lambda n: (rank.get(n, len(rank)), n))
+    body = {"schema": SCHEMA, "stages": {n: entries[n].to_yaml_obj() for n in names}}
+    return yaml.dump(body, Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper), sort_keys=False, width=120)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_lock(path: Path, entries: Mapping[str, StageLock], order: Sequence[str]) -> None:
+    write_text_atomic(path, render_lock(entries, order))

@@ -1,0 +1,131 @@
+"""params.yaml, -P overrides, and the slice of params each stage depends on.
+
+Pure functions over nested dicts; only :func:`load_params` touches the disk.
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import yaml
+
+from pipeline.errors import ParamsError
+
+try:  # the C loader is ~10x faster than the pure-Python one
+    _Loader: Any = yaml.CSafeLoader
+except AttributeError:  # pragma: no cover - libyaml missing
+    _Loader = yaml.SafeLoader
+
+_MISSING = object()
+
+
+def load_yaml_text(text: str, source: str) -> Any:
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as exc:
+        raise ParamsError(f"{source}: invalid YAML: {exc}") from exc
+
+
+def load_params(path: Path) -> dict[str, Any]:
+    """The params file as nested dicts; a missing file is an empty mapping."""
+    if not path.exists():
+        return {}
+    data = load_yaml_text(path.read_text(encoding="utf-8"), str(path))
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ParamsError(f"{path}: the top level must be a mapping, got {type(data).__name__}")
+    return data
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"deepwalk.dim=32"`` -> ``("deepwalk.dim", 32)``; the value is parsed as YAML."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ParamsError(f"-P {text!r}: expected KEY=VALUE, e.g. -P deepwalk.dim=32")
+    if any(part == "" for part in key.split(".")):
+        raise ParamsError(f"-P {text!r}: {key!r} is not a dotted key")
+    return key, load_yaml_text(raw, f"-P {text!r}") if raw.strip() else None
+
+
+def lookup(params: Mapping[str, Any], dotted: str, default: Any = _MISSING) -> Any:
+    node: Any = params
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            if default is _MISSING:
+                raise KeyError(dotted)
+            return default
+        node = node[part]
+    return node
+
+
+def apply_overrides(
+    params: Mapping[str, Any], overrides: Iterable[str | tuple[str, Any]], source: str = "params.yaml"
+) -> dict[str, Any]:
+    """A deep copy of ``params`` with each override set.
+
+    An override must name an existing key: a typo (``deepwalk.dimm``) is an error
+    rather than a silently ignored setting.
+    """
+    result: dict[str, Any] = copy.deepcopy(dict(params))
+    for item in overrides:
+        key, value = parse_override(item) if isinstance(item, str) else item
+        parts = key.split(".")
+        node: Any = result
+        for i, part in enumerate(parts[:-1]):
+            child = node.get(part, _MISSING) if isinstance(node, dict) else _MISSING
+            if not isinstance(child, dict):
+                raise ParamsError(f"-P {key}: {source} has no section {'.'.join(parts[: i + 1])!r}")
+            node = child
+        if parts[-1] not in node:
+            raise ParamsError(f"-P {key}: {source} has no key {key!r}")
+        node[parts[-1]] = value
+    return result
+
+
+def stage_param_values(
+    params: Mapping[str, Any], keys: Sequence[str], stage: str, source: str = "params.yaml"
+) -> dict[str, Any]:
+    """The values of a stage's declared params (dotted keys or whole sections)."""
+    values: dict[str, Any] = {}
+    for key in keys:
+        value = lookup(params, key, _MISSING)
+        if value is _MISSING:
+            raise ParamsError(f"stage {stage!r} declares param {key!r}, which {source} does not have")
+        values[key] = copy.deepcopy(value)
+    return values
+
+
+def diff_values(old: Any, new: Any, prefix: str) -> list[tuple[str, Any, Any]]:
+    """The leaf keys whose values differ, as (dotted key, old, new); missing = ``_MISSING``."""
+    if isinstance(old, Mapping) and isinstance(new, Mapping):
+        changes: list[tuple[str, Any, Any]] = []
+        for key in list(old) + [k for k in new if k not in old]:
+            changes.extend(
+                diff_values(old.get(key, MISSING), new.get(key, MISSING), f"{prefix}.{key}")
+            )
+        return changes
+    if old == new and type(old) is type(new):
+        return []
+    return [(prefix, old, new)]
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "<absent>"
+
+
+#: Marks a key absent on one side of :func:`diff_values`.
+MISSING: Any = _Missing()
+
+
+def format_value(value: Any) -> str:
+    if value is MISSING:
+        return "<absent>"
+    text = yaml.dump(value, Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper), default_flow_style=True, width=10**6)
+    text = text.strip()
+    if text.endswith("\n...") or text.endswith("..."):
+        text = text[: text.rfind("...")].strip()
+    return text

@@ -1,0 +1,92 @@
+"""Which stages are stale, and why: the current state against pipeline.lock."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+from pipeline.hashing import HashCache
+from pipeline.lock import StageLock
+from pipeline.params import MISSING, diff_values, format_value, stage_param_values
+from pipeline.project import Project
+from pipeline.stage import StageSpec
+
+
+@dataclass(frozen=True)
+class StageStatus:
+    name: str
+    #: Why the stage must run; empty when it is fresh.
+    reasons: tuple[str, ...]
+
+    @property
+    def fresh(self) -> bool:
+        return not self.reasons
+
+
+def current_inputs(project: Project, spec: StageSpec, cache: HashCache) -> StageLock:
+    """Code, params and dep hashes as they are now (outs left empty)."""
+    code: dict[str, str | None] = {}
+    for path in spec.code:
+        code.update(cache.hash_tree(path))
+    return StageLock(
+        code=code,
+        params=stage_param_values(project.params, spec.params, spec.name),
+        deps={dep: cache.hash_path(dep) for dep in spec.deps},
+        outs={},
+    )
+
+
+def current_outs(spec: StageSpec, cache: HashCache) -> dict[str, str | None]:
+    return {out: cache.hash_path(out) for out in spec.outs}
+
+
+def _map_changes(kind: str, old: Mapping[str, str | None], new: Mapping[str, str | None]) -> list[str]:
+    reasons = []
+    for key, value in new.items():
+        if key not in old:
+            reasons.append(f"{kind} {key} added" if value is not None else f"{kind} {key} missing")
+        elif value is None:
+            reasons.append(f"{kind} {key} missing")
+        elif old[key] != value:
+            reasons.append(f"{kind} {key} changed")
+    reasons.extend(f"{kind} {key} removed" for key in old if key not in new)
+    return reasons
+
+
+def stale_reasons(
+    spec: StageSpec, inputs: StageLock, outs: Mapping[str, str | None], old: StageLock | None
+) -> list[str]:
+    """Why the stage must run, judged on its own (without its upstream)."""
+    if old is None:
+        return ["never run"]
+    reasons = _map_changes("code", old.code, inputs.code)
+    for key in list(inputs.params) + [k for k in old.params if k not in inputs.params]:
+        for dotted, before, after in diff_values(old.params.get(key, MISSING), inputs.params.get(key, MISSING), key):
+            reasons.append(f"param {dotted} changed ({format_value(before)} -> {format_value(after)})")
+    reasons += _map_changes("dep", old.deps, inputs.deps)
+    for out, value in outs.items():
+        if value is None:
+            reasons.append(f"out {out} missing")
+        elif out not in old.outs:
+            reasons.append(f"out {out} added to the stage")
+        elif old.outs[out] != value:
+            reasons.append(f"out {out} changed")
+    reasons.extend(f"out {key} removed from the stage" for key in old.outs if key not in outs)
+    return reasons
+
+
+def stage_status(project: Project, spec: StageSpec, cache: HashCache, old: StageLock | None) -> StageStatus:
+    inputs = current_inputs(project, spec, cache)
+    return StageStatus(spec.name, tuple(stale_reasons(spec, inputs, current_outs(spec, cache), old)))
+
+
+def compute_status(
+    project: Project, cache: HashCache, lock: Mapping[str, StageLock]
+) -> dict[str, StageStatus]:
+    """Every stage's status in DAG order; a stage below a stale one is stale too."""
+    result: dict[str, StageStatus] = {}
+    for spec in project.ordered:
+        own = stage_status(project, spec, cache, lock.get(spec.name))
+        stale_up = [u for u in project.dag.upstream[spec.name] if not result[u].fresh]
+        reasons = own.reasons + tuple(f"upstream {u} is stale" for u in stale_up)
+        result[spec.name] = StageStatus(spec.name, reasons)
+    return result
