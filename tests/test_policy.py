@@ -1,0 +1,119 @@
+"""Algorithm 1 on a hand-made corridor scene whose accounting is worked out by hand."""
+import math
+
+import numpy as np
+import pytest
+
+from nav_eval.nav_env import build_scene_env
+from nav_eval.policy import PolicyConfig, RandomScorer, SimilarityScorer, run_episode, run_oracle
+from nav_eval.task import TaskConfig, make_task
+
+QUERY = {"Apple", "DiningTable", "Sofa", "Chair"}
+
+
+def corridor_env(extra_objects=(), vis_rows=None, threshold=0.01):
+    """Cells x = 0, 0.25, ..., 4.75 (z = 0). Apple on a DiningTable at x = 4, z = 0.6;
+    Sofa at x = -1. Cells 0..9 see table and sofa (5%), the apple tiny (0.2%, 20 px);
+    cells 10..19 see the apple at 2%."""
+    cells = np.stack([np.arange(20) * 0.25, np.zeros(20)], axis=1)
+    objs = [("Apple|4|1|0.6", "Apple", 4.0, 0.6), ("DiningTable|4|0|0.5", "DiningTable", 4.0, 0.5),
+            ("Sofa|-1|0|0", "Sofa", -1.0, 0.0), *extra_objects]
+    if vis_rows is None:
+        vis_rows = []
+        for c in range(20):
+            vis_rows += [(c, "DiningTable|4|0|0.5", 0.05, 900), (c, "Sofa|-1|0|0", 0.05, 900)]
+            vis_rows.append((c, "Apple|4|1|0.6", 0.002 if c < 10 else 0.02, 20 if c < 10 else 200))
+    vc, vo, va, vp = zip(*vis_rows) if vis_rows else ((), (), (), ())
+    return build_scene_env(
+        "Hand", "LivingRoom", "val", cells, [o[0] for o in objs], [o[1] for o in objs],
+        np.array([[o[2], o[3]] for o in objs]), np.array(vc, dtype=np.int64), list(vo),
+        np.array(va, dtype=np.float32), np.array(vp, dtype=np.int64), QUERY, threshold)
+
+
+SIM = {"DiningTable": 0.9, "Sofa": 0.1, "Chair": 0.5, "Apple": 1.0}
+
+
+def scorer(sim=SIM):
+    return SimilarityScorer("hand", lambda q, names: np.array([sim.get(n, np.nan) for n in names]))
+
+
+def play(env, protocol="seed", accounting="seed", mode="fraction", sq=5.0, factor=10.0, record=True, sim=SIM):
+    task = make_task(env, "Apple", 0, TaskConfig(protocol, accounting, 1.0, sq))
+    sc = scorer(sim).object_scores(env, "Apple")
+    return task, run_episode(env, task, sc, PolicyConfig(5, mode, factor), record=record)
+
+
+def test_seed_fraction_reference_accounting():
+    env = corridor_env()
+    task, r = play(env)
+    assert task.l == 17  # A* nodes from cell 0 to cell 16 (nearest the apple)
+    # moves: 0->3 (+3), 3->5 (+2), 5->7 (+2), 7->9 (+2), 9->10 (+1); the check on the
+    # position before the last move (x = 2.25: 1.75^2 + 0.6^2 <= 5) finds it: + 8 nodes 9->16
+    assert r.success and r.steps == 5 and r.p == 18 and r.reason == "success"
+    assert [c for c, _ in r.trajectory] == [0, 3, 5, 7, 9]
+    assert {env.objects.ids[s] for _, s in r.trajectory} == {"DiningTable|4|0|0.5"}
+
+
+def test_seed_scan_success_without_distance_check():
+    env = corridor_env()
+    _, r = play(env, sq=0.0)
+    # at cell 10 the apple passes the 1% threshold: + 7 nodes (10 -> 16)
+    assert r.success and r.steps == 5 and r.p == 10 + 7
+
+
+def test_cells_mode_moves_fixed_cells():
+    env = corridor_env()
+    _, r = play(env, mode="cells")
+    # 0->5, 5->10 (+5 each); scan at 10 sees the apple: + 7
+    assert r.success and r.steps == 2 and r.p == 17
+
+
+def test_objectnav_metric():
+    env = corridor_env()
+    task, r = play(env, protocol="objectnav")
+    # success cells: within 1 m of the apple with a visible pixel: x in [3.25, 4.75]
+    assert list(np.nonzero(task.success_mask)[0]) == list(range(13, 20))
+    assert task.l == pytest.approx(13 * 0.25)
+    assert r.success and r.final_cell == 13 and r.p == pytest.approx(task.l) and r.steps == 5
+
+
+def test_objectnav_never_seen_is_no_success_cell():
+    rows = [(c, "DiningTable|4|0|0.5", 0.05, 900) for c in range(20)]
+    env = corridor_env(vis_rows=rows)
+    task, r = play(env, protocol="objectnav")
+    assert task.invalid == "no_success_cell" and not r.success and r.reason == "no_success_cell"
+    assert not run_oracle(env, task).success
+
+
+def test_failures():
+    env = corridor_env(vis_rows=[(c, "Apple|4|1|0.6", 0.001, 5) for c in range(20)])
+    _, r = play(env)
+    assert not r.success and r.reason == "nothing_visible" and r.steps == 0
+    _, r = play(corridor_env(), factor=0.1, sq=0.0)
+    assert not r.success and r.reason == "path_limit" and r.steps == 1 and r.p == 3
+
+
+def test_missing_name_ranks_last_and_ties():
+    env = corridor_env()
+    _, r = play(env, sim={"Sofa": 0.1}, sq=0.0)  # DiningTable missing -> the sofa first
+    assert env.objects.ids[r.trajectory[0][1]] == "Sofa|-1|0|0"
+    # two equally similar chairs: the nearer (geodesic) first, then the lower objectId
+    chairs = [("Chair|b|0|0", "Chair", 1.0, 0.3), ("Chair|a|0|0", "Chair", 3.0, 0.3),
+              ("Chair|c|0|0", "Chair", 1.0, -0.3)]
+    rows = [(c, o[0], 0.05, 900) for c in range(20) for o in chairs]
+    env2 = corridor_env(extra_objects=chairs, vis_rows=rows)
+    _, r = play(env2, sq=0.0)
+    firsts = [env2.objects.ids[s] for _, s in r.trajectory]
+    assert firsts[0] == "Chair|b|0|0"  # x = 1 beats x = 3; b < c at equal distance
+    assert firsts[1] == "Chair|c|0|0"  # b visited: c (same cell) before a
+
+
+def test_random_baseline_is_seeded_and_oracle_walks_l():
+    env = corridor_env()
+    task = make_task(env, "Apple", 0, TaskConfig("seed", "seed"))
+    rs = RandomScorer(seed=33)
+    a = run_episode(env, task, rs.object_scores(env, "Apple"), PolicyConfig(), rng=rs.rng(("Hand", "Apple", 0)), record=True)
+    b = run_episode(env, task, rs.object_scores(env, "Apple"), PolicyConfig(), rng=rs.rng(("Hand", "Apple", 0)), record=True)
+    assert a.trajectory == b.trajectory and a.p == b.p
+    o = run_oracle(env, task)
+    assert o.success and o.p == o.l == 17
