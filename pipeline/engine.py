@@ -298,7 +298,10 @@ def dry_run(project: Project, options: RunOptions) -> RunReport:
 
 
 def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
-    """Run the selected stale (or forced) stages in DAG order; stop at the first failure.
+    """Run the selected stale (or forced) stages in DAG order.
+
+    A failed stage skips the stages downstream of it; independent ones still run.
+    Ctrl-C stops the run after cleaning up the interrupted stage.
 
     Raises RunLockedError when another run holds the project; returns a report
     otherwise (a failed or interrupted stage is recorded in it, not raised).
@@ -313,11 +316,14 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
         lock = read_lock(project.lock_path)
         selected = select_stages(project, options)
         forced = forced_stages(project, options)
-        stopped = False
+        stopped = False  # Ctrl-C: nothing more runs
+        failed: set[str] = set()  # a failure skips only what depends on it
         try:
             for name in selected:
-                if stopped:
-                    report.results.append(StageResult(name, "not run"))
+                blocked = [u for u in project.dag.ancestors([name]) if u in failed]
+                if stopped or blocked:
+                    why = ("interrupted",) if stopped else tuple(f"upstream {u} failed" for u in project.dag.sort(blocked))
+                    report.results.append(StageResult(name, "not run", reasons=why))
                     continue
                 spec = project.stage(name)
                 reasons = _own_reasons(project, spec, cache, lock)
@@ -353,7 +359,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                     cache.save()
                     continue
                 report.results.append(StageResult(name, "failed", time.perf_counter() - t0, reasons, error))
-                stopped = True
+                failed.add(name)
         finally:
             cache.save()
     report.seconds = time.perf_counter() - started

@@ -91,9 +91,10 @@ def stage_param_values(
     """The values of a stage's declared params (dotted keys or whole sections)."""
     values: dict[str, Any] = {}
     for key in keys:
-        value = lookup(params, key, _MISSING)
-        if value is _MISSING:
-            raise ParamsError(f"stage {stage!r} declares param {key!r}, which {source} does not have")
+        try:
+            value = lookup(params, key)
+        except KeyError:
+            raise ParamsError(f"stage {stage!r} declares param {key!r}, which {source} does not have") from None
         values[key] = copy.deepcopy(value)
     return values
 
