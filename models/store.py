@@ -374,6 +374,8 @@ def write_version(
             tmp_dir = Path(tempfile.mkdtemp(prefix=f".tmp-{version}-", dir=model_dir))
             try:
                 _write_parquet(tmp_dir / TABLE_NAME, entities, kinds, vecs, meta)
+                os.chmod(tmp_dir / TABLE_NAME, 0o444)  # immutable: read-only once stored
+                os.chmod(tmp_dir, 0o755)
                 os.rename(tmp_dir, final_dir)
             except BaseException:
                 shutil.rmtree(tmp_dir, ignore_errors=True)

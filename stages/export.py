@@ -1,6 +1,38 @@
-"""Stage `export` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
-from pipeline.stage import StageContext, StageNotImplemented
+"""Stage `export`: trained vectors + language baselines (+ the paper's vectors) -> embedding store.
+
+Thin glue over :mod:`models.store`, :mod:`models.language` and :mod:`models.imports`.
+Writes new versions to ``artifacts/embeddings/`` (append-only: an unchanged model
+adds nothing) and its declared out ``artifacts/export_manifest.json``: the
+versions this run stands for, with the language-coverage report. No wall-clock
+time in the manifest, so an unchanged run leaves it byte-identical.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pipeline.stage import StageContext
+
+TRAINED = ("deepwalk", "analogy")
+MANIFEST = "artifacts/export_manifest.json"
+STORE = "artifacts/embeddings"
 
 
 def run(ctx: StageContext) -> None:
-    raise StageNotImplemented("stage 'export' is not implemented yet")
+    from models import imports as ex
+
+    root = ctx.root / STORE
+    trained = {}
+    for model in TRAINED:
+        path = ctx.dep(f"artifacts/models/{model}/vectors.parquet")
+        if not path.is_file():
+            raise FileNotFoundError(f"export: {path} is missing (run train_{model} first)")
+        trained[model] = path
+    baselines = list(ctx.param("export.language_baselines", []) or [])
+    ref = ctx.param("export.reference_path", None)
+    ref_path = None
+    if ref:
+        ref_path = Path(ref) if Path(ref).is_absolute() else ctx.root / ref
+    manifest = ex.export_all(trained, baselines, ref_path, root, log=ctx.log.info)
+    out = ctx.out(MANIFEST)
+    out.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")

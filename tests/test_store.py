@@ -1,0 +1,267 @@
+"""The embedding store: versions, immutability, index, validation, the consumer API.
+
+Vectors are the paper's released ones (../shared/data/spatialembeddings), real data.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from models import store
+from models.imports import read_spatialembeddings_graph, read_spatialembeddings_robocse
+from models.names import thor_name
+from models.store import (
+    CorruptTableError, ImmutableVersionError, StoreError, UnknownModelError, UnknownVersionError,
+    list_models, list_versions, load_embeddings, read_index, read_table_file, write_version,
+)
+
+
+@pytest.fixture(scope="module")
+def graph(shared_data):
+    return read_spatialembeddings_graph(shared_data / "spatialembeddings")
+
+
+@pytest.fixture(scope="module")
+def thor_graph(graph):
+    """The paper's graph vectors of the object rows, renamed to AI2-THOR types (like a trained table)."""
+    ents, rows = [], []
+    for i, e in enumerate(graph.entities):
+        if e.endswith(".o") and thor_name(e[:-2]):
+            ents.append(thor_name(e[:-2]))
+            rows.append(i)
+    return ents, ["object"] * len(ents), graph.vectors[rows]
+
+
+def put(root, model, ents, kinds, vecs, **kw):
+    return write_version(model, ents, kinds, vecs, params={"dim": int(vecs.shape[1])}, input_hash="kg123",
+                         code_hash="code456", metrics={"mrr": 0.5}, source="test", root=root, **kw)
+
+
+def test_round_trip_and_metadata(tmp_path, thor_graph):
+    ents, kinds, vecs = thor_graph
+    sv = put(tmp_path, "deepwalk", ents, kinds, vecs)
+    assert sv.created_new and sv.entry.rows == len(ents) and sv.entry.dim == 25
+    path = tmp_path / "deepwalk" / sv.entry.version / "embeddings.parquet"
+    assert path.is_file() and sv.entry.path == f"deepwalk/{sv.entry.version}/embeddings.parquet"
+    assert path.stat().st_mode & 0o222 == 0  # stored read-only
+    t = load_embeddings("deepwalk", root=tmp_path)
+    assert (t.model, t.version, t.dim) == ("deepwalk", sv.entry.version, 25)
+    assert t.entities == ents
+    np.testing.assert_array_equal(t.vectors, vecs.astype(np.float32))
+    # readable as-is by pyarrow and pandas, schema as documented
+    at = pq.read_table(path)
+    assert at.schema.field("vector").type == pa.list_(pa.float32(), 25)
+    meta = {k.decode(): json.loads(v) for k, v in at.schema.metadata.items() if not k.startswith(b"ARROW")}
+    assert meta["model"] == "deepwalk" and meta["version"] == sv.entry.version and meta["dim"] == 25
+    assert meta["input_hash"] == "kg123" and meta["code_hash"] == "code456" and meta["metrics"] == {"mrr": 0.5}
+    assert meta["alias"] is None
+    import pandas as pd
+
+    df = pd.read_parquet(path)
+    assert list(df.columns) == ["entity", "kind", "vector"] and len(df) == len(ents)
+    np.testing.assert_allclose(np.stack(df["vector"].to_numpy()), vecs, rtol=0, atol=0)
+    assert t.to_pandas()["entity"].tolist() == ents
+
+
+def test_same_content_same_version_byte_identical(tmp_path, thor_graph):
+    ents, kinds, vecs = thor_graph
+    a = put(tmp_path / "a", "deepwalk", ents, kinds, vecs)
+    b = put(tmp_path / "b", "deepwalk", ents, kinds, vecs)
+    assert a.entry.version == b.entry.version
+    fa = (tmp_path / "a" / a.entry.path).read_bytes()
+    assert fa == (tmp_path / "b" / b.entry.path).read_bytes()
+    index_before = (tmp_path / "a" / "index.json").read_bytes()
+    again = put(tmp_path / "a", "deepwalk", ents, kinds, vecs)
+    assert not again.created_new and again.entry == a.entry
+    assert (tmp_path / "a" / "index.json").read_bytes() == index_before  # no duplicate entry
+    assert len(list_versions("deepwalk", tmp_path / "a")) == 1
+
+
+def test_new_content_appends_latest_moves(tmp_path, thor_graph):
+    ents, kinds, vecs = thor_graph
+    v1 = put(tmp_path, "deepwalk", ents, kinds, vecs).entry
+    v2 = put(tmp_path, "deepwalk", ents, kinds, vecs * 2).entry
+    v3 = write_version("deepwalk", ents, kinds, vecs, params={"dim": 99}, root=tmp_path).entry  # params differ
+    assert len({v1.version, v2.version, v3.version}) == 3
+    assert [e.version for e in list_versions("deepwalk", tmp_path)] == [v1.version, v2.version, v3.version]
+    assert load_embeddings("deepwalk", root=tmp_path).version == v3.version
+    old = load_embeddings("deepwalk", v1.version, root=tmp_path)
+    np.testing.assert_array_equal(old.vectors, vecs)  # old versions untouched
+    assert load_embeddings("deepwalk", v2.version[:6], root=tmp_path).version == v2.version  # unique prefix
+    idx = json.loads((tmp_path / "index.json").read_text())
+    created = [e["created"] for e in idx["models"]["deepwalk"]]
+    assert created == sorted(created) and all(c.endswith("Z") for c in created)
+    assert list_models(tmp_path) == ["deepwalk"]
+
+
+def test_unknown_model_and_version(tmp_path, thor_graph):
+    with pytest.raises(UnknownModelError, match="no embedding store"):
+        load_embeddings("deepwalk", root=tmp_path)
+    ents, kinds, vecs = thor_graph
+    put(tmp_path, "deepwalk", ents, kinds, vecs)
+    with pytest.raises(UnknownModelError, match="no model 'analogy'.*deepwalk"):
+        load_embeddings("analogy", root=tmp_path)
+    with pytest.raises(UnknownVersionError, match="no version 'ffff'"):
+        load_embeddings("deepwalk", "ffff", root=tmp_path)
+    assert list_models(tmp_path / "nothing") == []
+
+
+def test_root_from_environment(tmp_path, thor_graph, monkeypatch):
+    ents, kinds, vecs = thor_graph
+    monkeypatch.setenv(store.ROOT_ENV, str(tmp_path))
+    put(None, "deepwalk", ents, kinds, vecs)
+    assert (tmp_path / "index.json").is_file()
+    assert load_embeddings("deepwalk").dim == 25
+
+
+def test_bad_input_is_refused(tmp_path, thor_graph):
+    ents, kinds, vecs = thor_graph
+    bad = vecs.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(CorruptTableError, match="NaN/inf.*" + ents[3]):
+        put(tmp_path, "m", ents, kinds, bad)
+    bad[3, 2] = np.inf
+    with pytest.raises(CorruptTableError, match="NaN/inf"):
+        put(tmp_path, "m", ents, kinds, bad)
+    with pytest.raises(CorruptTableError, match="duplicate entities.*Apple"):
+        put(tmp_path, "m", ents[:-1] + ["Apple"], kinds, vecs)
+    with pytest.raises(CorruptTableError, match="entities"):
+        put(tmp_path, "m", ents[:-1], kinds, vecs)
+    with pytest.raises(StoreError, match="invalid model name"):
+        put(tmp_path, "../evil", ents, kinds, vecs)
+    with pytest.raises(StoreError, match="finite JSON"):
+        write_version("m", ents, kinds, vecs, metrics={"x": float("nan")}, root=tmp_path)
+    assert not (tmp_path / "index.json").exists()  # nothing half-written
+
+
+def test_corrupted_and_truncated_files(tmp_path, thor_graph):
+    ents, kinds, vecs = thor_graph
+    e = put(tmp_path, "deepwalk", ents, kinds, vecs).entry
+    path = tmp_path / e.path
+    data = path.read_bytes()
+    path.chmod(0o644)
+    path.write_bytes(data[: len(data) // 2])  # truncated
+    with pytest.raises(CorruptTableError, match="content changed"):
+        load_embeddings("deepwalk", root=tmp_path)
+    with pytest.raises(CorruptTableError, match="not a readable Parquet"):
+        load_embeddings("deepwalk", root=tmp_path, verify=False)
+    flipped = bytearray(data)
+    flipped[len(data) // 3] ^= 0xFF
+    path.write_bytes(bytes(flipped))
+    with pytest.raises(CorruptTableError):
+        load_embeddings("deepwalk", root=tmp_path)
+    path.write_bytes(data)
+    assert load_embeddings("deepwalk", root=tmp_path).version == e.version
+    # the store never overwrites a version folder that disagrees with the index
+    path.write_bytes(data[:100])
+    with pytest.raises(ImmutableVersionError):
+        put(tmp_path, "deepwalk", ents, kinds, vecs)
+
+
+def _write_raw(path: Path, ents, vecs, meta: dict, vtype=None):
+    dim = vecs.shape[1]
+    flat = pa.array(vecs.reshape(-1).astype(np.float32))
+    vec_col = pa.FixedSizeListArray.from_arrays(flat, dim) if vtype is None else pa.array(vecs.tolist(), vtype)
+    t = pa.table({"entity": ents, "kind": ["object"] * len(ents), "vector": vec_col})
+    full = {"model": "m", "version": "0" * 16, "dim": dim, "params": {}, "input_hash": None, "code_hash": None,
+            "metrics": {}, "alias": None, "source": "", "format": store.FORMAT, **meta}
+    t = t.replace_schema_metadata({k: json.dumps(v) for k, v in full.items()})
+    pq.write_table(t, path)
+
+
+def test_table_file_validation(tmp_path, thor_graph):
+    ents, _, vecs = thor_graph
+    p = tmp_path / "t.parquet"
+    _write_raw(p, ents, vecs, {"dim": 50})
+    with pytest.raises(CorruptTableError, match="dim mismatch: metadata says 50, vectors have 25"):
+        read_table_file(p)
+    _write_raw(p, ents, vecs, {}, vtype=pa.list_(pa.float64()))
+    with pytest.raises(CorruptTableError, match="expected fixed_size_list<float32>"):
+        read_table_file(p)
+    bad = vecs.copy()
+    bad[0, 0] = np.nan
+    _write_raw(p, ents, bad, {})
+    with pytest.raises(CorruptTableError, match="NaN/inf"):
+        read_table_file(p)
+    _write_raw(p, ents[:-1] + [ents[0]], vecs, {})
+    with pytest.raises(CorruptTableError, match="duplicate"):
+        read_table_file(p)
+    pq.write_table(pa.table({"entity": ents}), p)
+    with pytest.raises(CorruptTableError, match="not an embedding-store table"):
+        read_table_file(p)
+    p.write_bytes(b"PAR1 not really")
+    with pytest.raises(CorruptTableError, match="not a readable Parquet"):
+        read_table_file(p)
+
+
+def test_names_similarity_most_similar(tmp_path, thor_graph):
+    ents, kinds, vecs = thor_graph
+    put(tmp_path, "deepwalk", ents, kinds, vecs)
+    t = load_embeddings("deepwalk", root=tmp_path)
+    for spelling in ("CreditCard", "credit card", "creditcard", "CREDIT_CARD"):
+        assert t.has(spelling)
+        np.testing.assert_array_equal(t.vector(spelling), vecs[ents.index("CreditCard")])
+    assert "Fridge" in t and not t.has("Spaceship")
+    with pytest.raises(KeyError, match="Spaceship"):
+        t.vector("Spaceship")
+    with pytest.raises(KeyError):
+        t.similarity("Apple", "Spaceship")
+    a, b = vecs[ents.index("Apple")].astype(np.float64), vecs[ents.index("Tomato")].astype(np.float64)
+    assert t.similarity("Apple", "tomato") == pytest.approx(a @ b / np.linalg.norm(a) / np.linalg.norm(b), abs=1e-6)
+    # most_similar = brute-force cosine ranking, itself excluded
+    unit = vecs / np.linalg.norm(vecs, axis=1, keepdims=True)
+    sims = unit @ unit[ents.index("Apple")]
+    order = [ents[i] for i in np.argsort(-sims) if ents[i] != "Apple"][:7]
+    got = t.most_similar("apple", k=7)
+    assert [n for n, _ in got] == order
+    assert [s for _, s in got] == pytest.approx(sorted(sims[[ents.index(n) for n in order]], reverse=True), abs=1e-6)
+    assert len(t.most_similar("Apple", k=10_000)) == len(ents) - 1
+    with pytest.raises(ValueError):
+        t.most_similar("Apple", k=0)
+    # batch helper: NaN for missing candidates, KeyError for a missing query
+    many = t.similarity_to_many("Apple", ["Tomato", "Spaceship", "Fridge"])
+    assert many.dtype == np.float64 and np.isnan(many[1]) and not np.isnan(many[[0, 2]]).any()
+    assert many[0] == pytest.approx(t.similarity("Apple", "Tomato"))
+    with pytest.raises(KeyError):
+        t.similarity_to_many("Spaceship", ["Apple"])
+    # gensim agrees
+    kv = t.to_keyed_vectors()
+    assert kv.similarity("Apple", "Tomato") == pytest.approx(t.similarity("Apple", "Tomato"), abs=1e-6)
+    assert [n for n, _ in kv.most_similar("Apple", topn=5)] == order[:5]
+
+
+def test_robocse_alias_rule_is_max(tmp_path, shared_data):
+    imp = read_spatialembeddings_robocse(shared_data / "spatialembeddings")
+    write_version("reference-robocse", imp.entities, imp.kinds, imp.vectors, alias=imp.alias, root=tmp_path)
+    t = load_embeddings("reference-robocse", root=tmp_path)
+    assert sorted(t.resolve("Bed")) == ["bed.l", "bed.o"]
+    assert t.resolve("apple") == ["apple.o"] and t.resolve("living room") == ["living_room.r"]
+    assert t.resolve("bed.l") == ["bed.l"]  # a raw row name means that row
+    assert "Apple" in t.names and "Bed" in t.names and "LivingRoom" in t.names and "bed.o" not in t.names
+    v = {e: imp.vectors[i].astype(np.float64) for i, e in enumerate(imp.entities)}
+    cos = lambda x, y: float(x @ y / np.linalg.norm(x) / np.linalg.norm(y))
+    expect = max(cos(v["bed.o"], v["pillow.o"]), cos(v["bed.l"], v["pillow.o"]))
+    assert t.similarity("Bed", "Pillow") == pytest.approx(expect, abs=1e-6)
+    assert t.similarity("Bed", "Pillow") > min(cos(v["bed.o"], v["pillow.o"]), cos(v["bed.l"], v["pillow.o"]))
+    expect2 = max(cos(v[a], v[b]) for a in ("bed.o", "bed.l") for b in ("sofa.o", "sofa.l"))
+    assert t.similarity("Bed", "Sofa") == pytest.approx(expect2, abs=1e-6)
+    np.testing.assert_array_equal(t.vector("Bed"), imp.vectors[imp.entities.index("bed.o")])  # .o first
+    top = t.most_similar("Bed", k=5)
+    assert all(n != "Bed" for n, _ in top)
+    many = t.similarity_to_many("Bed", [n for n, _ in top])
+    assert many == pytest.approx([s for _, s in top], abs=1e-6)
+
+
+def test_index_survives_reload_and_rejects_garbage(tmp_path, thor_graph):
+    ents, kinds, vecs = thor_graph
+    put(tmp_path, "deepwalk", ents, kinds, vecs)
+    assert set(read_index(tmp_path)) == {"deepwalk"}
+    assert not list(tmp_path.glob("**/.tmp-*"))  # no temporary folder left behind
+    (tmp_path / "index.json").write_text("{not json")
+    with pytest.raises(StoreError, match="not a valid embedding-store index"):
+        read_index(tmp_path)
