@@ -1,6 +1,81 @@
-"""Stage `train_analogy` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
-from pipeline.stage import StageContext, StageNotImplemented
+"""Stage `train_analogy`: ANALOGY on the project KG's link-prediction splits.
+
+Reads ``data/kg/openke/`` (train/valid/test) and ``data/kg/nodes.parquet`` (kinds),
+trains on train with early stopping on filtered valid MRR, and writes
+``artifacts/models/analogy/vectors.parquet`` (each entity's full d-dim row: real
+part, then complex part) and ``metrics.json`` (filtered valid/test MRR, Hits@k).
+"""
+from __future__ import annotations
+
+import json
+
+from pipeline.stage import StageContext
+
+OUT = "artifacts/models/analogy/"
+
+
+def _kinds(ctx: StageContext, entities: list[str]) -> list[str]:
+    path = ctx.dep("data/kg/nodes.parquet")
+    known: dict[str, str] = {}
+    if path.exists():
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(path, columns=["entity", "kind"])
+        known = dict(zip(table.column("entity").to_pylist(), table.column("kind").to_pylist()))
+    else:
+        ctx.log.warning("train_analogy: %s not found; every entity gets kind 'object'", path)
+    return [known.get(e) or "object" for e in entities]
+
+
+def _figures(m: dict) -> dict:
+    keep = ("mrr", "hits@1", "hits@3", "hits@10", "mean_rank", "count")
+    out = {k: m[k] for k in keep if k in m}
+    for side in ("head", "tail"):
+        if side in m:
+            out[side] = {k: m[side][k] for k in keep if k in m[side]}
+    if "per_relation" in m:
+        out["per_relation"] = m["per_relation"]
+    return out
 
 
 def run(ctx: StageContext) -> None:
-    raise StageNotImplemented("stage 'train_analogy' is not implemented yet")
+    from kg.openke import read_openke
+    from models.kge_data import TripleSplits
+    from models.kge_run import make_config, run_experiment
+    from models.kge_train import entity_matrix
+    from models.vectors import EntityVectors, write_vectors
+
+    config = make_config(ctx.param("analogy"), seed=int(ctx.param("seed")))
+    ds = read_openke(ctx.dep("data/kg/openke"))
+    data = TripleSplits.from_openke(ds)
+    ctx.log.info(
+        "train_analogy: %d entities, %d relations, splits %s",
+        data.num_entities, data.num_relations, {k: len(v) for k, v in data.splits.items()},
+    )
+    exp = run_experiment(data, config, progress=True, log=ctx.log)
+    ctx.log.info("train_analogy: %s", json.dumps(exp.summary()))
+
+    metrics = {
+        "model": "analogy",
+        "dim": config.dim,
+        "best_epoch": exp.result.best_epoch,
+        "epochs_run": exp.result.epochs_run,
+        "filter_splits": list(config.filter_splits),
+        "ties": config.ties,
+        "valid": _figures(exp.valid),
+        "test": _figures(exp.test),
+    }
+    out = ctx.out(OUT)
+    vectors = EntityVectors(
+        list(ds.entities),
+        _kinds(ctx, list(ds.entities)),
+        entity_matrix(exp.result),
+        metadata={
+            "model": "analogy",
+            "layout": f"[0:{config.dim // 2}] real part, [{config.dim // 2}:{config.dim}] complex part as (re, im) pairs",
+            "params": config.to_dict(),
+            "metrics": {s: {k: metrics[s].get(k) for k in ("mrr", "hits@1", "hits@3", "hits@10")} for s in ("valid", "test")},
+        },
+    )
+    write_vectors(out / "vectors.parquet", vectors)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
