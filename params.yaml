@@ -41,7 +41,7 @@ kg:
   # Which scene splits the KG is built from (navigation is scored on the others).
   scene_splits: [train]
   # Relations to keep.
-  relations: [on, in, near, in_room]
+  relations: ["on", in, near, in_room]   # quote "on": YAML reads a bare on as true
   # Drop triples seen in fewer scenes than this.
   min_support: 1
   # Link-prediction split of the unique triples (fractions of valid and test), seeded
@@ -60,9 +60,12 @@ deepwalk:
   weighted: false     # edge-weighted transitions (by instance count) instead of uniform
   # Which link-prediction splits of data/kg/triples.parquet form the walk graph.
   triple_splits: [train, valid, test]
-  # Intrinsic check: object types with pickupable instances whose median box volume
-  # is at most this (m^3) are "small"; receptacles are the on/in tails.
-  small_volume: 0.05
+  # Intrinsic check (metrics.json): pickupable object types whose median box volume
+  # is at most this (m^3) are "small"; receptacles are the on/in tails except these.
+  small_volume: 0.001
+  intrinsic_exclude: [Floor]
+  intrinsic_k: 3
+  intrinsic_random_trials: 100
   epochs: 5           # gensim Word2Vec epochs
   negative: 5         # negative samples per positive in skip-gram
   min_count: 0

@@ -39,7 +39,7 @@ STAGES = [
     StageSpec(
         name="train_deepwalk",
         entry="stages.train_deepwalk:run",
-        deps=("data/kg/", "data/relations/"),
+        deps=("data/kg/", "data/relations/", "data/scenes/"),
         outs=("artifacts/models/deepwalk/",),
         params=("deepwalk", "seed"),
         code=("stages/train_deepwalk.py", "models/deepwalk.py", "models/walks.py", "models/vectors.py"),
