@@ -47,6 +47,7 @@ stages:
     - models/vectors.py
     - data/kg
     - data/relations
+    - data/scenes
     params:
     - deepwalk
     - seed
@@ -87,8 +88,11 @@ stages:
     deps:
     - stages/visibility.py
     - nav_eval/sight.py
+    - nav_eval/sight_table.py
     - nav_eval/camera.py
     - nav_eval/occlusion.py
+    - nav_eval/boxes.py
+    - nav_eval/data/query_types.txt
     - data/scenes
     params:
     - sight
@@ -104,6 +108,9 @@ stages:
     - nav_eval/episodes.py
     - nav_eval/metrics.py
     - nav_eval/task.py
+    - nav_eval/nav_env.py
+    - nav_eval/nav_run.py
+    - nav_eval/data/query_types.txt
     - data/scenes
     - data/visibility
     - artifacts/export_manifest.json

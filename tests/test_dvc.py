@@ -1,0 +1,122 @@
+"""dvc.yaml: the committed file equals the generated one, and real DVC accepts it."""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.dvcgen import dvc_document, render_dvc_yaml
+from pipeline.project import load_project
+from pipeline.testing import write_toy_project
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+DVC = shutil.which("dvc", path=str(BIN)) or shutil.which("dvc")
+
+
+def _env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TOY_")}
+    env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"  # `pipeline` for dvc's cmd
+    env["DVC_NO_ANALYTICS"] = "1"
+    return env
+
+
+def _sh(args: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run(args, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=180)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def _dvc_repo(folder: Path) -> None:
+    _sh(["git", "init", "-q"], folder)
+    _sh(["git", "config", "user.email", "t@example.com"], folder)
+    _sh(["git", "config", "user.name", "t"], folder)
+    _sh([DVC, "init", "-q"], folder)
+
+
+def test_committed_dvc_yaml_equals_the_generated_one():
+    committed = (ROOT / "dvc.yaml").read_text()
+    assert committed == render_dvc_yaml(load_project(ROOT)), "dvc.yaml is out of date: run `pipeline dvc`"
+
+
+def test_dvc_document_mirrors_the_registry():
+    project = load_project(ROOT)
+    doc = dvc_document(project)
+    assert list(doc["stages"]) == list(project.dag.order)
+    for spec in project.stages:
+        stage = doc["stages"][spec.name]
+        assert stage["cmd"] == f"pipeline run {spec.name} --force --no-upstream"
+        assert set(stage.get("deps", [])) == {p.rstrip("/") for p in spec.code + spec.deps}
+        assert stage.get("params", []) == list(spec.params)
+        outs = set(stage.get("outs", [])) | {k for m in stage.get("metrics", []) + stage.get("plots", []) for k in m}
+        assert outs == {o.rstrip("/") for o in spec.outs}
+    # Metrics inside an out folder cannot be DVC outs of their own: top-level entries.
+    inside = [m for s in project.stages for m in s.metrics if m not in s.outs]
+    assert doc.get("metrics", []) == inside
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
+def test_real_dvc_accepts_the_projects_dvc_yaml(tmp_path: Path):
+    """`dvc dag` and `dvc repro --dry` on a copy of the project's dvc.yaml.
+
+    DVC hashes every dep even in a dry run, so the copy gets the real code files and,
+    for paths that only exist after a run (stage outputs) or whose code has not landed
+    yet, empty placeholders: this checks the file, not the stages.
+    """
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    for name in ("dvc.yaml", "params.yaml"):
+        shutil.copy(ROOT / name, repo / name)
+    project = load_project(ROOT)
+    for spec in project.stages:
+        for path in spec.code + spec.deps + spec.outs:
+            src, dst = ROOT / path, repo / path
+            if path in spec.code and src.exists():
+                if src.is_dir():
+                    shutil.copytree(src, dst, dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__"))
+                else:
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copy(src, dst)
+            elif path.endswith("/"):
+                dst.mkdir(parents=True, exist_ok=True)
+            elif not dst.exists():
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                dst.write_text("")
+    _dvc_repo(repo)
+    mermaid = _sh([DVC, "dag", "--md"], repo).stdout
+    names = dict(re.findall(r'(node\d+)\["([^"]+)"\]', mermaid))
+    dvc_edges = {(names[a], names[b]) for a, b in re.findall(r"(node\d+)-->(node\d+)", mermaid)}
+    ours = {(up, name) for name in project.dag.order for up in project.dag.upstream[name]}
+    assert dvc_edges == ours  # DVC derives the same DAG from dvc.yaml as the engine from the registry
+    dry = _sh([DVC, "repro", "--dry"], repo).stdout
+    for name in project.dag.order:
+        assert f"pipeline run {name} --force --no-upstream" in dry
+    assert dry.index("Running stage 'acquire'") < dry.index("Running stage 'extract'") < dry.index("Running stage 'report'")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
+def test_dvc_repro_runs_the_engine_and_both_agree_on_staleness(tmp_path: Path):
+    toy = write_toy_project(tmp_path / "toy")
+    _sh([sys.executable, "-m", "pipeline", "dvc"], toy)
+    doc = yaml.safe_load((toy / "dvc.yaml").read_text())
+    assert doc["stages"]["count"]["metrics"] == [{"data/count.json": {"cache": False}}]
+    assert doc["metrics"] == ["data/split/metrics.json"] and doc["plots"] == ["reports/report.md"]
+    _dvc_repo(toy)
+    _sh([DVC, "repro"], toy)
+    assert (toy / "summary.txt").read_text() == "total 15 seed 7\n"
+    assert _sh([sys.executable, "-m", "pipeline", "status"], toy, check=False).returncode == 0
+    assert "up to date" in _sh([DVC, "status"], toy).stdout
+    (toy / "raw" / "input.txt").write_text("1\n2\n5\n")
+    ours = _sh([sys.executable, "-m", "pipeline", "status"], toy, check=False)
+    assert ours.returncode == 1 and "prepare: stale" in ours.stdout and "dep raw/input.txt changed" in ours.stdout
+    theirs = _sh([DVC, "status"], toy).stdout
+    assert "prepare:" in theirs and "other:" in theirs
