@@ -71,17 +71,26 @@ deepwalk:
   min_count: 0
 
 analogy:
-  dim: 100            # entity dimension (d/2 real + d/2 complex)
-  epochs: 300
-  batch_size: 256
-  lr: 0.1             # AdaGrad learning rate
-  loss: softplus      # softplus (negative sampling, RoboCSE) | cross_entropy (1-vs-all)
-  negatives: 50       # negatives per positive (softplus loss)
-  regularizer: l2     # l2 | n3
-  reg_weight: 0.0001
-  eval_every: 10      # epochs between validation evaluations (early stopping)
-  patience: 5         # evaluations without improvement before stopping
-  # Filtered ranking: the triples removed from the candidate list.
+  # Defaults = the tuned protocol (models.kge_presets "thor_u"): on RoboCSE's THOR_U
+  # it gives MRR 0.75 / Hits@10 0.91 (5 seeds) vs 0.63 / 0.85 for the paper's
+  # softplus protocol (preset "robocse": loss softplus, negatives 50, l2 1e-4, dim 100).
+  dim: 200            # entity dimension (d/2 real + d/4 complex pairs)
+  epochs: 200
+  batch_size: 128
+  lr: 0.1             # learning rate
+  optimizer: adagrad  # adagrad (paper) | adam
+  loss: cross_entropy # softplus (negative sampling, RoboCSE) | cross_entropy (1-vs-all)
+  negatives: 50       # negatives per positive (softplus loss only), head or tail corrupted
+  regularizer: n3     # l2 | n3 | none
+  reg_weight: 0.05
+  reciprocal: true    # learn inverse relations; heads are predicted as tails of (t, r^-1, ?)
+  label_smoothing: 0.0  # cross_entropy only
+  init: normal        # xavier | normal (std = init_scale)
+  init_scale: 0.001
+  eval_every: 5       # epochs between validation evaluations (early stopping)
+  patience: 10        # evaluations without improvement before stopping
+  threads: 1          # torch CPU threads while training
+  # Filtered ranking: the triples removed from the candidate list (gt = gt2id.txt).
   filter_splits: [train, valid, test]
   ties: mean          # rank of a tie: mean (realistic) | optimistic | pessimistic
 
