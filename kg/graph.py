@@ -55,6 +55,11 @@ class KGConfig:
             raise KGInputError(f"kg.scene_splits: {list(self.scene_splits)} must be a non-empty subset of {list(SCENE_SPLITS)}")
         if not self.relations:
             raise KGInputError("kg.relations: empty list")
+        bad = [r for r in self.relations if not isinstance(r, str)]
+        if bad:
+            raise KGInputError(
+                f"kg.relations: {bad} are not strings (YAML reads a bare on/off/yes/no as a boolean: quote it)"
+            )
         if int(self.min_support) < 1:
             raise KGInputError(f"kg.min_support: {self.min_support} must be >= 1")
         for name in ("valid_fraction", "test_fraction"):

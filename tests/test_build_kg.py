@@ -73,3 +73,29 @@ def test_stage_from_openke(tmp_path, shared_data):
     assert kg.source == "openke" and len(kg.entities) == 210 and len(kg.triples) == 1964
     gt = (tmp_path / "data/kg/openke/gt2id.txt").read_text().splitlines()
     assert gt[0] == "1964"
+
+
+def test_params_yaml_relations_are_strings():
+    rels = yaml.safe_load((ROOT / "params.yaml").read_text())["kg"]["relations"]
+    assert rels == ["on", "in", "near", "in_room"]
+
+
+@pytest.mark.slow
+def test_stage_on_real_ithor_relations(tmp_path, ithor_relations):
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data/relations").symlink_to(ithor_relations)
+    run(StageContext(root=tmp_path, params=params()))
+    kg = load_kg(tmp_path / "data/kg")
+    m = json.loads((tmp_path / "data/kg/metrics.json").read_text())
+    assert m["scenes_used"] == 80  # 4 room types x 20 train scenes
+    assert set(kg.relations) == {"on", "in", "near", "in_room"}
+    assert m["nodes"]["by_kind"]["room"] == 4
+    df = kg.to_frame()
+    # every object type of a train scene is in some room
+    objects = {e for e, k in zip(kg.entities, kg.kinds) if k == "object"}
+    assert objects == set(df.loc[df.relation == "in_room", "head"])
+    near = df[df.relation == "near"].set_index(["head", "tail"])["split"].to_dict()
+    assert all(near.get((t, h), sp) == sp for (h, t), sp in near.items())
+    assert all(((t, h) in near) for (h, t) in near)  # extract writes both directions
+    assert df.loc[(df["head"] == "Toilet") & (df["relation"] == "in_room"), "tail"].tolist() == ["Bathroom"]
+    assert (df["support"] <= 80).all() and m["edges"]["by_split"]["test"] > 0

@@ -83,6 +83,8 @@ def test_bad_input_names_the_field(small_table, tmp_path):
         kg_from_relations(small_table.assign(split="training"), KGConfig())
     with pytest.raises(KGInputError, match="scene_splits"):
         KGConfig(scene_splits=("valid",))
+    with pytest.raises(KGInputError, match="quote"):
+        KGConfig(relations=(True, "in"))  # what YAML makes of an unquoted `on`
     path = tmp_path / "relations.parquet"
     small_table.drop(columns=["count"]).to_parquet(path)
     with pytest.raises(KGInputError, match=r"relations\.parquet.*count"):
