@@ -1,0 +1,120 @@
+"""The `export` stage body: trained vectors + GloVe baseline + the paper's vectors -> the store."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from models.imports import read_spatialembeddings_graph, read_spatialembeddings_robocse
+from models.language import minilm_available
+from models.names import kind_of, split_suffix, thor_name
+from models.store import list_models, list_versions, load_embeddings
+from models.vectors import EntityVectors, write_vectors
+from pipeline.stage import StageContext
+from stages.export import run
+
+
+def _thor_rows(imp, suffixes=("o", "r")):
+    ents, rows = [], []
+    for i, e in enumerate(imp.entities):
+        base, suffix = split_suffix(e)
+        if suffix in suffixes and thor_name(base) and thor_name(base) not in ents:
+            ents.append(thor_name(base))
+            rows.append(i)
+    return ents, imp.vectors[rows]
+
+
+@pytest.fixture()
+def project(tmp_path, shared_data):
+    """A project folder whose trained models are the paper's real vectors renamed to AI2-THOR types."""
+    folder = shared_data / "spatialembeddings"
+    for model, imp in (("deepwalk", read_spatialembeddings_graph(folder)), ("analogy", read_spatialembeddings_robocse(folder))):
+        ents, vecs = _thor_rows(imp)
+        if model == "analogy":  # a different entity set, so the baseline must take the union
+            ents, vecs = ents[:-5], vecs[:-5]
+        out = tmp_path / "artifacts" / "models" / model
+        out.mkdir(parents=True)
+        write_vectors(out / "vectors.parquet", EntityVectors(
+            ents, [kind_of(e) for e in ents], vecs,
+            {"model": model, "params": {"dim": int(vecs.shape[1])}, "metrics": {"rows": len(ents)}}))
+    return tmp_path
+
+
+def params(**export):
+    return {"export": {"language_baselines": ["glove50"], "reference_path": None, **export}}
+
+
+def test_export_writes_versions_and_manifest(project):
+    run(StageContext(root=project, params=params()))
+    manifest_path = project / "artifacts" / "export_manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    assert [v["model"] for v in manifest["versions"]] == ["deepwalk", "analogy", "glove50"]
+    store = project / "artifacts" / "embeddings"
+    assert list_models(store) == ["analogy", "deepwalk", "glove50"]
+    dw = load_embeddings("deepwalk", root=store)
+    an = load_embeddings("analogy", root=store)
+    gl = load_embeddings("glove50", root=store)
+    assert dw.meta.params == {"dim": 25} and dw.meta.metrics == {"rows": len(dw)}
+    assert dw.meta.input_hash and dw.meta.code_hash
+    assert set(an.entities) < set(dw.entities)
+    assert gl.entities == sorted(set(dw.entities) | set(an.entities)) and gl.dim == 50
+    assert gl.meta.metrics["coverage"] == 1.0 and manifest["language_coverage"]["glove50"]["missing"] == []
+    assert gl.kinds[gl.entities.index("Kitchen")] == "room"
+    for v in manifest["versions"]:
+        assert (store / v["path"]).is_file() and v["version"] in v["path"]
+    assert gl.similarity("Apple", "Tomato") > gl.similarity("Apple", "Toilet")
+
+
+def test_rerun_is_a_no_op_and_new_vectors_append(project):
+    ctx = StageContext(root=project, params=params())
+    run(ctx)
+    manifest = (project / "artifacts" / "export_manifest.json").read_bytes()
+    index = (project / "artifacts" / "embeddings" / "index.json").read_bytes()
+    run(ctx)
+    assert (project / "artifacts" / "export_manifest.json").read_bytes() == manifest
+    assert (project / "artifacts" / "embeddings" / "index.json").read_bytes() == index
+    store = project / "artifacts" / "embeddings"
+    old = load_embeddings("deepwalk", root=store)
+    # retrain deepwalk: new content -> a new version beside the old one
+    path = project / "artifacts" / "models" / "deepwalk" / "vectors.parquet"
+    ev = EntityVectors(old.entities, old.kinds, old.vectors[::-1].copy(), {"model": "deepwalk", "params": {"dim": 25}})
+    write_vectors(path, ev)
+    run(ctx)
+    versions = list_versions("deepwalk", store)
+    assert [e.version for e in versions][0] == old.version and len(versions) == 2
+    assert load_embeddings("deepwalk", root=store).version == versions[1].version
+    np.testing.assert_array_equal(load_embeddings("deepwalk", old.version, root=store).vectors, old.vectors)
+    assert len(list_versions("glove50", store)) == 1  # same entities -> same baseline version
+    new_manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
+    assert new_manifest["versions"][0]["version"] == versions[1].version
+
+
+def test_reference_vectors_imported(project, shared_data):
+    run(StageContext(root=project, params=params(language_baselines=[], reference_path=str(shared_data / "spatialembeddings"))))
+    manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
+    assert [v["model"] for v in manifest["versions"]] == ["deepwalk", "analogy", "reference-graph", "reference-robocse"]
+    t = load_embeddings("reference-robocse", root=project / "artifacts" / "embeddings")
+    assert t.meta.alias["rule"] == "max" and sorted(t.resolve("Bed")) == ["bed.l", "bed.o"]
+    run(StageContext(root=project, params=params(language_baselines=[], reference_path=str(project / "nowhere"))))
+    manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
+    assert "reference" in manifest["skipped"]
+
+
+def test_bad_inputs(project):
+    with pytest.raises(ValueError, match="unknown baseline 'bert'"):
+        run(StageContext(root=project, params=params(language_baselines=["bert"])))
+    (project / "artifacts" / "models" / "analogy" / "vectors.parquet").unlink()
+    with pytest.raises(FileNotFoundError, match="train_analogy"):
+        run(StageContext(root=project, params=params()))
+
+
+@pytest.mark.slow
+def test_minilm_baseline_or_clean_skip(project):
+    run(StageContext(root=project, params=params(language_baselines=["minilm"])))
+    manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
+    if minilm_available():
+        t = load_embeddings("minilm", root=project / "artifacts" / "embeddings")
+        assert t.dim == 384 and len(t) == manifest["entities"]
+    else:
+        assert "minilm" in manifest["skipped"] and "minilm" not in list_models(project / "artifacts" / "embeddings")
