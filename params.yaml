@@ -107,8 +107,14 @@ sight:
   eye_above_floor_top: 1.576  # metres above the top of the Floor box
   views: 4                  # 360 degree scan, yaw 0/90/180/270
   boxes: aabb               # aabb | obb (oriented boxes where the dump has them)
-  # Render resolution of the fast method (validated against the exact cast).
+  # Render resolution of the fast method (validated against the exact cast;
+  # 300 = the image itself: the fast caster is then exact up to float ties).
   render_size: 300
+  # metrics.json only: "visible" counts use this area fraction (the policy's own
+  # threshold, nav.visible_area_threshold, is applied at lookup, no re-render).
+  summary_threshold: 0.01
+  # Restrict to these scenes (a list of names; null = every scene).
+  scenes: null
 
 nav:
   visible_area_threshold: 0.01  # VISIBLE_AREA_THRESHOLD of the paper

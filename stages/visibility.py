@@ -1,6 +1,61 @@
-"""Stage `visibility` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
-from pipeline.stage import StageContext, StageNotImplemented
+"""Stage `visibility`: per (scene, cell, view), every query-list object's visible
+pixels and visible-bbox area fraction (box ray casting, nav_eval.sight)."""
+from __future__ import annotations
+
+import json
+import time
+
+from pipeline.stage import StageContext
 
 
 def run(ctx: StageContext) -> None:
-    raise StageNotImplemented("stage 'visibility' is not implemented yet")
+    import pandas as pd
+    import pyarrow.parquet as pq
+    from tqdm import tqdm
+
+    from nav_eval.camera import CameraSpec
+    from nav_eval.sight_table import SightParams, visibility_summary, visibility_table
+
+    scenes_dir = ctx.dep("data/scenes/")
+    scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
+    objects = pd.read_parquet(scenes_dir / "objects.parquet")
+    reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
+    cam = CameraSpec(
+        image_size=int(ctx.param("sight.image_size")),
+        fov_deg=float(ctx.param("sight.fov_deg")),
+        horizon_deg=float(ctx.param("sight.horizon_deg")),
+        eye_above_floor_top=float(ctx.param("sight.eye_above_floor_top")),
+        views=int(ctx.param("sight.views")),
+    )
+    boxes = ctx.param("sight.boxes")
+    if boxes not in ("aabb", "obb"):
+        raise ValueError(f"sight.boxes must be aabb or obb, not {boxes!r}")
+    params = SightParams(camera=cam, render_size=int(ctx.param("sight.render_size")), use_obb=boxes == "obb")
+    only = ctx.param("sight.scenes", None)
+
+    t0 = time.perf_counter()
+    table, facts = visibility_table(
+        objects, reachable, params, scenes=only,
+        progress=lambda names: tqdm(names, desc="visibility", unit="scene"),
+    )
+    seconds = time.perf_counter() - t0
+
+    out = ctx.out("data/visibility/")
+    pq.write_table(table, out / "visibility.parquet", compression="zstd")
+    threshold = float(ctx.param("sight.summary_threshold"))
+    summary = visibility_summary(table.to_pandas(), objects, scenes, threshold, rendered=facts["scenes"])
+    metrics = {
+        "scenes": len(facts["scenes"]),
+        "views": facts["views"],
+        "rows": table.num_rows,
+        "seconds": round(seconds, 2),
+        "views_per_s": round(facts["views"] / seconds, 1) if seconds > 0 else None,
+        "render_size": params.render_size,
+        "image_size": cam.image_size,
+        "boxes": boxes,
+        "overflow_pixels": facts["overflow_pixels"],
+        **summary,
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    ctx.log.info("visibility: %d views in %.1f s (%.0f views/s), %d rows",
+                 facts["views"], seconds, metrics["views_per_s"] or 0, table.num_rows)
