@@ -1,0 +1,284 @@
+"""ProcTHOR houses (house JSON / JSONL, optionally gzipped) -> scenes.
+
+A house has ``rooms`` (``roomType``, ``floorPolygon``) and ``objects`` (``id``,
+``assetId``, ``position`` = box centre, ``rotation``, nested ``children`` = the
+objects on/in it). Types and box sizes come from the procthor wheel's
+``procthor/databases/asset-database.json`` (the size is the asset's bounding box,
+rotated about y by the object's yaw; x/z tilts are ignored — all but 6 of the 11,483
+objects of procthor_1k have none). Each house gets a ``Floor`` object (the floor
+polygon's bounding box, a 0.1 m slab under y = 0); a top-level object whose box
+bottom lies within 5 cm of the floor has the Floor as its parent, children have
+their parent object. Reachable cells: the points of the ``grid_size`` lattice
+inside the floor polygon, at least ``agent_radius`` from its edges and outside
+every floor-standing object's rotated footprint grown by ``agent_radius``.
+
+Scene names: ``<file stem>-<house index>`` (e.g. ``train-0007``); room type from the
+house's room (the largest one when there are several); split from the file name
+(train / val / test) when it says so, else the iTHOR proportions 20/5/5 of 30 over
+the houses of each room type in file order.
+"""
+from __future__ import annotations
+
+import gzip
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import numpy as np
+
+from kg.scenes import Scene, SceneDataError, SceneObject, normalise_room_type, reachable_array, sort_scenes
+from kg.sources.wheels import read_member
+
+ASSET_MEMBER = "procthor/databases/asset-database.json"
+SOURCE = "procthor"
+AGENT_RADIUS = 0.2
+FLOOR_CONTACT = 0.05
+#: Top-level objects whose box bottom is above this (m) do not block the agent.
+BLOCK_BELOW = 1.5
+
+
+@dataclass(frozen=True)
+class Asset:
+    asset_id: str
+    object_type: str
+    size: tuple[float, float, float]
+    pickupable: bool
+    receptacle: bool
+    openable: bool
+
+
+def load_asset_database(procthor_wheel: Path) -> dict[str, Asset]:
+    raw = json.loads(read_member(procthor_wheel, ASSET_MEMBER))
+    out: dict[str, Asset] = {}
+    for _, entries in sorted(raw.items()):
+        for e in entries:
+            bb = e["boundingBox"]
+            sec = set(e.get("secondaryProperties") or ())
+            out[e["assetId"]] = Asset(
+                e["assetId"], e["objectType"], (float(bb["x"]), float(bb["y"]), float(bb["z"])),
+                e.get("primaryProperty") == "CanPickup", "Receptacle" in sec, "CanOpen" in sec,
+            )
+    return out
+
+
+def house_files(path: Path) -> list[Path]:
+    if path.is_file():
+        return [path]
+    if not path.is_dir():
+        raise SceneDataError("no such file or folder", file=path)
+    files = sorted(p for p in path.iterdir() if p.name.endswith((".json", ".jsonl", ".json.gz", ".jsonl.gz")))
+    if not files:
+        raise SceneDataError("no house .json/.jsonl(.gz) files", file=path)
+    return files
+
+
+def _stem(path: Path) -> str:
+    name = path.name
+    for ext in (".gz", ".jsonl", ".json"):
+        if name.endswith(ext):
+            name = name[: -len(ext)]
+    return name
+
+
+def iter_houses(path: Path) -> Iterator[tuple[Path, int, dict]]:
+    opener = gzip.open if path.name.endswith(".gz") else open
+    with opener(path, "rt", encoding="utf-8") as f:
+        if path.name.endswith((".jsonl", ".jsonl.gz")):
+            for i, line in enumerate(f):
+                if line.strip():
+                    try:
+                        yield path, i, json.loads(line)
+                    except json.JSONDecodeError as e:
+                        raise SceneDataError(f"line {i + 1} is not JSON: {e}", file=path) from None
+        else:
+            data = json.load(f)
+            houses = data if isinstance(data, list) else [data]
+            for i, h in enumerate(houses):
+                yield path, i, h
+
+
+def _polygon_area(poly: np.ndarray) -> float:
+    x, z = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(z, -1)) - np.dot(z, np.roll(x, -1))))
+
+
+def points_in_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd rule; ``points`` (N, 2), ``poly`` (M, 2)."""
+    x, z = points[:, 0:1], points[:, 1:2]
+    x1, z1 = poly[:, 0][None, :], poly[:, 1][None, :]
+    x2, z2 = np.roll(poly[:, 0], -1)[None, :], np.roll(poly[:, 1], -1)[None, :]
+    crosses = (z1 > z) != (z2 > z)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xi = x1 + (z - z1) * (x2 - x1) / (z2 - z1)
+    return (crosses & (x < xi)).sum(axis=1) % 2 == 1
+
+
+def distance_to_polygon_edges(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    a = poly[None, :, :]
+    b = np.roll(poly, -1, axis=0)[None, :, :]
+    p = points[:, None, :]
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1)
+    d = p - (a + t[..., None] * ab)
+    return np.sqrt((d * d).sum(-1)).min(axis=1)
+
+
+def rasterise_floor(
+    poly: np.ndarray, blockers: list[tuple[float, float, float, float, float]], grid_size: float, agent_radius: float = AGENT_RADIUS
+) -> np.ndarray:
+    """Reachable (x, z) lattice points, row-major (z then x ascending).
+
+    ``blockers``: (cx, cz, half_x, half_z, yaw_deg) rotated footprints."""
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    xs = np.arange(math.ceil(lo[0] / grid_size), math.floor(hi[0] / grid_size) + 1) * grid_size
+    zs = np.arange(math.ceil(lo[1] / grid_size), math.floor(hi[1] / grid_size) + 1) * grid_size
+    if not len(xs) or not len(zs):
+        return np.zeros((0, 2))
+    gz, gx = np.meshgrid(zs, xs, indexing="ij")
+    pts = np.stack([gx.ravel(), gz.ravel()], axis=1)
+    keep = points_in_polygon(pts, poly) & (distance_to_polygon_edges(pts, poly) >= agent_radius)
+    for cx, cz, hx, hz, yaw in blockers:
+        th = math.radians(yaw)
+        dx, dz = pts[:, 0] - cx, pts[:, 1] - cz
+        # into the object's frame (Unity yaw: clockwise seen from above)
+        u = dx * math.cos(th) - dz * math.sin(th)
+        v = dx * math.sin(th) + dz * math.cos(th)
+        keep &= ~((np.abs(u) < hx + agent_radius) & (np.abs(v) < hz + agent_radius))
+    return np.round(pts[keep], 6)
+
+
+def _rotated_box(center, size, yaw_deg) -> tuple[tuple[float, float, float], tuple[tuple[float, float, float], ...]]:
+    th = math.radians(yaw_deg)
+    c, s = abs(math.cos(th)), abs(math.sin(th))
+    sx, sy, sz = size
+    aabb = (c * sx + s * sz, sy, s * sx + c * sz)
+    cos, sin = math.cos(th), math.sin(th)
+    corners = []
+    for ux in (-0.5, 0.5):
+        for uy in (-0.5, 0.5):
+            for uz in (-0.5, 0.5):
+                lx, lz = ux * sx, uz * sz
+                corners.append((center[0] + lx * cos + lz * sin, center[1] + uy * sy, center[2] - lx * sin + lz * cos))
+    return aabb, tuple(corners)
+
+
+def _vec(raw: Mapping, key: str, *, file, scene, oid) -> tuple[float, float, float]:
+    v = raw.get(key)
+    if not isinstance(v, Mapping):
+        raise SceneDataError("missing or not an {x, y, z} object", file=file, scene=scene, object_id=oid, field=key)
+    out = []
+    for a in "xyz":
+        c = v.get(a, 0.0 if key == "rotation" else None)
+        if not isinstance(c, (int, float)) or isinstance(c, bool) or not math.isfinite(c):
+            raise SceneDataError(f"{a} is {c!r}, not a finite number", file=file, scene=scene, object_id=oid, field=f"{key}.{a}")
+        out.append(float(c))
+    return tuple(out)  # type: ignore[return-value]
+
+
+def house_to_scene(house: Mapping[str, Any], name: str, split: str, assets: Mapping[str, Asset], *, file: Path,
+                   grid_size: float = 0.25, agent_radius: float = AGENT_RADIUS) -> Scene:
+    rooms = house.get("rooms")
+    if not isinstance(rooms, list) or not rooms:
+        raise SceneDataError("missing or empty", file=file, scene=name, field="rooms")
+    polys = []
+    for k, room in enumerate(rooms):
+        pts = room.get("floorPolygon") if isinstance(room, Mapping) else None
+        if not isinstance(pts, list) or len(pts) < 3:
+            raise SceneDataError("needs at least 3 points", file=file, scene=name, field=f"rooms[{k}].floorPolygon")
+        try:
+            poly = np.array([(float(p["x"]), float(p["z"])) for p in pts])
+        except (KeyError, TypeError, ValueError):
+            raise SceneDataError("points must be {x, z} numbers", file=file, scene=name, field=f"rooms[{k}].floorPolygon") from None
+        if not np.isfinite(poly).all():
+            raise SceneDataError("non-finite point", file=file, scene=name, field=f"rooms[{k}].floorPolygon")
+        polys.append(poly)
+    main = max(range(len(rooms)), key=lambda k: _polygon_area(polys[k]))
+    room_type = normalise_room_type(rooms[main].get("roomType", ""))
+    if room_type is None:
+        raise SceneDataError(f"unknown room type {rooms[main].get('roomType')!r}", file=file, scene=name, field=f"rooms[{main}].roomType")
+    floor_id = f"Floor|{name}"
+    allpts = np.concatenate(polys)
+    lo, hi = allpts.min(axis=0), allpts.max(axis=0)
+    floor_c = ((lo[0] + hi[0]) / 2, -0.05, (lo[1] + hi[1]) / 2)
+    objects: list[SceneObject] = [
+        SceneObject(floor_id, "Floor", floor_c, floor_c, (float(hi[0] - lo[0]), 0.1, float(hi[1] - lo[1])), None, (), False, False, False, True)
+    ]
+    blockers = []
+
+    def visit(raw: Any, parent: str | None) -> None:
+        if not isinstance(raw, Mapping):
+            raise SceneDataError("object entry is not a JSON object", file=file, scene=name, object_id=parent, field="children")
+        oid = raw.get("id")
+        if not isinstance(oid, str) or not oid:
+            raise SceneDataError("missing or empty id", file=file, scene=name, field="id")
+        aid = raw.get("assetId")
+        if aid not in assets:
+            raise SceneDataError(f"asset {aid!r} not in {ASSET_MEMBER}", file=file, scene=name, object_id=oid, field="assetId")
+        a = assets[aid]
+        pos = _vec(raw, "position", file=file, scene=name, oid=oid)
+        rot = _vec(raw, "rotation", file=file, scene=name, oid=oid)
+        aabb, corners = _rotated_box(pos, a.size, rot[1])
+        bottom = pos[1] - a.size[1] / 2
+        if parent is None:
+            parents = (floor_id,) if bottom <= FLOOR_CONTACT else ()
+            if bottom < BLOCK_BELOW:
+                blockers.append((pos[0], pos[2], a.size[0] / 2, a.size[2] / 2, rot[1]))
+        else:
+            parents = (parent,)
+        openness = raw.get("openness", 0) or 0
+        objects.append(SceneObject(oid, a.object_type, pos, pos, aabb, corners, parents, a.openable,
+                                   bool(a.openable and openness > 0), a.pickupable, a.receptacle))
+        for child in raw.get("children") or ():
+            visit(child, oid)
+
+    objs = house.get("objects")
+    if not isinstance(objs, list):
+        raise SceneDataError("missing or not a list", file=file, scene=name, field="objects")
+    for o in objs:
+        visit(o, None)
+    cells = np.concatenate([rasterise_floor(p, blockers, grid_size, agent_radius) for p in polys]) if polys else np.zeros((0, 2))
+    cells = np.unique(cells, axis=0) if len(polys) > 1 else cells
+    return Scene(name, room_type, split, SOURCE, tuple(objects), reachable_array(cells, scene=name, file=file))
+
+
+def _split_from_name(stem: str) -> str | None:
+    for s, keys in (("train", ("train",)), ("val", ("val", "valid")), ("test", ("test",))):
+        if any(k in stem.lower() for k in keys):
+            return s
+    return None
+
+
+def proportional_split(rank: int, n: int) -> str:
+    """iTHOR proportions (20/5/5 of 30) for the rank-th of n houses of a room type."""
+    f = rank / max(n, 1)
+    return "train" if f < 20 / 30 else "val" if f < 25 / 30 else "test"
+
+
+def load_procthor(path: Path, procthor_wheel: Path, *, max_houses: int | None = None, grid_size: float = 0.25,
+                  agent_radius: float = AGENT_RADIUS) -> list[Scene]:
+    assets = load_asset_database(procthor_wheel)
+    raw: list[tuple[Path, str, dict]] = []
+    for f in house_files(Path(path)):
+        for file, i, house in iter_houses(f):
+            if max_houses is not None and len(raw) >= max_houses:
+                break
+            raw.append((file, f"{_stem(file)}-{i:04d}", house))
+    scenes = [house_to_scene(h, name, "train", assets, file=file, grid_size=grid_size, agent_radius=agent_radius)
+              for file, name, h in raw]
+    # splits: from the file name, else proportional per room type in file order
+    counts: dict[str, int] = {}
+    totals: dict[str, int] = {}
+    for (file, _, _), s in zip(raw, scenes):
+        if _split_from_name(_stem(file)) is None:
+            totals[s.room_type] = totals.get(s.room_type, 0) + 1
+    out = []
+    for (file, _, _), s in zip(raw, scenes):
+        split = _split_from_name(_stem(file))
+        if split is None:
+            k = counts.get(s.room_type, 0)
+            counts[s.room_type] = k + 1
+            split = proportional_split(k, totals[s.room_type])
+        out.append(Scene(s.name, s.room_type, split, s.source, s.objects, s.reachable))
+    return sort_scenes(out)
