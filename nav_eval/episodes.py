@@ -22,7 +22,7 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from nav_eval.nav_env import SceneEnv
-from nav_eval.policy import EpisodeResult, PolicyConfig, RandomScorer, run_episode, run_oracle
+from nav_eval.policy import EpisodeResult, PolicyConfig, RandomScorer, run_episode, run_oracle, score_ranks
 from nav_eval.task import TaskConfig, make_task
 
 SPLITS = {"unseen": ("val", "test"), "all": ("train", "val", "test")}
@@ -54,6 +54,14 @@ def select_scenes(envs: Iterable[SceneEnv], split: str) -> list[SceneEnv]:
         raise ValueError(f"split must be one of {tuple(SPLITS)}")
     keep = SPLITS[split]
     return [e for e in envs if e.split in keep]
+
+
+def split_scene_names(scenes, split: str) -> list[str]:
+    """Scene names (table order) of the evaluated split, from scenes.parquet rows."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {tuple(SPLITS)}")
+    keep = SPLITS[split]
+    return [str(n) for n, s in zip(scenes["scene"], scenes["split"]) if s in keep]
 
 
 def eligible_starts(env: SceneEnv, query: str) -> np.ndarray:
@@ -125,7 +133,7 @@ def play(
     (scene, draw) chain is where the previous one ended."""
     if mode not in EPISODE_MODES:
         raise ValueError(f"episode mode must be one of {EPISODE_MODES}")
-    score_cache: dict[tuple[str, str], np.ndarray] = {}
+    score_cache: dict[tuple[str, str], tuple[np.ndarray, list[int]]] = {}
     last_end: dict[tuple[str, int], int] = {}
     for spec in episodes:
         env = envs[spec.scene]
@@ -137,12 +145,12 @@ def play(
             res = run_oracle(env, task)
         else:
             key = (spec.scene, spec.query)
-            sc = score_cache.get(key)
-            if sc is None:
+            got = score_cache.get(key)
+            if got is None:
                 sc = scorer.object_scores(env, spec.query)
-                score_cache[key] = sc
+                got = score_cache[key] = (sc, score_ranks(sc))
             rng = scorer.rng((spec.scene, spec.query, spec.draw, task_config.protocol))
-            res = run_episode(env, task, sc, policy_config, rng=rng)
+            res = run_episode(env, task, got[0], policy_config, rng=rng, ranks=got[1])
         last_end[(spec.scene, spec.draw)] = res.final_cell
         yield _record(spec, start, agent, task_config.protocol, res)
 

@@ -68,6 +68,17 @@ class Grid:
         out.reverse()
         return np.asarray(out, dtype=np.int64)
 
+    def step_along(self, s: int, t: int, k: int) -> int:
+        """The node at index ``k`` of the plan from ``s`` to ``t`` (0 = s)."""
+        back = int(self.nodes[s, t]) - 1 - k
+        if back < 0:
+            raise ValueError("k beyond the end of the plan")
+        row = self.pred[s]
+        v = t
+        for _ in range(back):
+            v = int(row[v])
+        return v
+
     def path_length(self, path: np.ndarray) -> float:
         """Length of a (sub-)path in the accounting's unit (sum of its edges)."""
         if len(path) < 2:

@@ -42,6 +42,8 @@ class SceneEnv:
     #: per cell: object indices visible above the threshold, ascending.
     visible: tuple[tuple[int, ...], ...] = ()
     _nearest: dict[str, np.ndarray] = field(default_factory=dict)
+    _types: dict[str, np.ndarray] = field(default_factory=dict)
+    _success: dict[tuple[str, float], np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.grids:
@@ -58,7 +60,11 @@ class SceneEnv:
         return int(self.cells.shape[0])
 
     def type_indices(self, object_type: str) -> np.ndarray:
-        return np.asarray([i for i, t in enumerate(self.objects.types) if t == object_type], dtype=np.int64)
+        got = self._types.get(object_type)
+        if got is None:
+            got = np.asarray([i for i, t in enumerate(self.objects.types) if t == object_type], dtype=np.int64)
+            self._types[object_type] = got
+        return got
 
     def nearest_cell_in_component(self, accounting: str, comp: int) -> np.ndarray:
         """(M,) nearest cell of every object among the cells of component ``comp``."""
@@ -73,11 +79,18 @@ class SceneEnv:
     def success_cells(self, object_type: str, distance: float) -> np.ndarray:
         """objectnav: cells within ``distance`` (x, z) of an instance of the type that
         has at least one visible pixel from that cell. Boolean (N,)."""
-        idx = self.type_indices(object_type)
-        if len(idx) == 0:
-            return np.zeros(self.n_cells, dtype=bool)
-        close = self.obj_dist2[idx] <= distance * distance + 1e-12  # (k, N)
-        return (close & self.seen_px[:, idx].T).any(axis=0)
+        key = (object_type, float(distance))
+        got = self._success.get(key)
+        if got is None:
+            idx = self.type_indices(object_type)
+            if len(idx) == 0:
+                got = np.zeros(self.n_cells, dtype=bool)
+            else:
+                close = self.obj_dist2[idx] <= distance * distance + 1e-12  # (k, N)
+                got = (close & self.seen_px[:, idx].T).any(axis=0)
+            got.setflags(write=False)
+            self._success[key] = got
+        return got
 
 
 def build_scene_env(

@@ -78,7 +78,10 @@ class SimilarityScorer:
         missing = [t for t in types if (query, t) not in self._cache]
         if missing:
             uniq = sorted(set(missing))
-            vals = np.asarray(self.similarity_to_many(query, uniq), dtype=np.float64)
+            try:
+                vals = np.asarray(self.similarity_to_many(query, uniq), dtype=np.float64)
+            except KeyError:  # the query itself is missing: every candidate ties
+                vals = np.full(len(uniq), np.nan)
             for t, v in zip(uniq, vals):
                 self._cache[(query, t)] = float(v)
         return np.asarray([self._cache[(query, t)] for t in types], dtype=np.float64)
@@ -107,6 +110,13 @@ class RandomScorer:
         return np.random.default_rng([self.seed, *stable_seed(*map(str, key))])
 
 
+def score_ranks(scores: np.ndarray) -> list[int]:
+    """Rank of each object's score: 0 = most similar, equal scores share a rank, a
+    missing name (nan) ranks after every present one."""
+    keys = np.where(np.isnan(scores), np.inf, -np.asarray(scores, dtype=np.float64))
+    return np.unique(keys, return_inverse=True)[1].reshape(-1).tolist() if len(keys) else []
+
+
 def run_episode(
     env: SceneEnv,
     task: Task,
@@ -114,9 +124,10 @@ def run_episode(
     config: PolicyConfig,
     rng: np.random.Generator | None = None,
     record: bool = False,
+    ranks: list[int] | None = None,
 ) -> EpisodeResult:
     """Run Algorithm 1 for one task. ``scores``: (M,) per-object similarity to the
-    query (nan ranks last)."""
+    query (nan ranks last); ``ranks``: :func:`score_ranks` of it, if already known."""
     if task.invalid:
         return EpisodeResult(False, 0.0, task.l, 0, task.invalid, task.start)
     grid = task.grid
@@ -127,14 +138,14 @@ def run_episode(
         raise ValueError(f"move_mode must be one of {MOVE_MODES}")
     limit = config.max_path_factor * task.l
     types = env.objects.types
-    ids = env.objects.ids
     query = task.query
     comp = int(grid.component[task.start])
     goal_cells = env.nearest_cell_in_component(grid.accounting, comp)
     dist = grid.dist
-    # Rank key parts that do not depend on the cell: (missing, -score).
-    missing = np.isnan(scores)
-    neg = np.where(missing, 0.0, -scores)
+    nodes = grid.nodes
+    group = score_ranks(scores) if ranks is None else ranks
+    goal_list = goal_cells.tolist()
+    visible = env.visible
     visited: set[int] = set()
     cur = task.start
     p = 0.0
@@ -151,7 +162,7 @@ def run_episode(
         fin = task.stop_here(env, cur)
         if fin is not None:
             return done(fin)
-        cand = [j for j in env.visible[cur] if j not in visited]
+        cand = [j for j in visible[cur] if j not in visited]
         if not cand:
             return EpisodeResult(False, p, task.l, steps, "nothing_visible", cur, traj, cells)
         if p >= limit:
@@ -160,40 +171,42 @@ def run_episode(
         fin = task.found_in_scan(env, cur, detected)
         if fin is not None:
             return done(fin)
-        drow = dist[cur]
         if rng is not None:
             draw = rng.random(len(cand))
             sub = cand[int(np.argmax(draw))]
         else:
-            sub = min(cand, key=lambda j: (missing[j], neg[j], drow[goal_cells[j]], ids[j]))
-        g = int(goal_cells[sub])
-        path = grid.path(cur, g)
-        T = len(path)
+            best = min(group[j] for j in cand)
+            ties = [j for j in cand if group[j] == best]
+            if len(ties) == 1:
+                sub = ties[0]
+            else:  # geodesic distance, then objectId (objects are sorted by id)
+                drow = dist[cur]
+                sub = min(ties, key=lambda j: (float(drow[goal_list[j]]), j))
+        g = goal_list[sub]
+        T = int(nodes[cur, g])
         prev = cur
         if fraction:
             if T - 1 <= S:
                 nxt = g
                 visited.add(sub)
-                moved = path
-                inc = float(S - 1) if seed_acc else grid.path_length(path)
+                k = T - 1
+                inc = float(S - 1) if seed_acc else float(dist[cur, g])
             else:
                 k = T // S
-                nxt = int(path[k])
-                moved = path[: k + 1]
-                inc = float(k) if seed_acc else grid.path_length(moved)
+                nxt = grid.step_along(cur, g, k)
+                inc = float(k) if seed_acc else float(dist[cur, nxt])
         else:
             k = min(S, T - 1)
-            nxt = int(path[k])
-            moved = path[: k + 1]
+            nxt = grid.step_along(cur, g, k)
             if nxt == g:
                 visited.add(sub)
-            inc = float(k) if seed_acc else grid.path_length(moved)
+            inc = float(k) if seed_acc else float(dist[cur, nxt])  # a prefix of a plan is a plan
         p += inc
         cur = nxt
         steps += 1
         if record:
             traj.append((prev, sub))
-            cells.extend(int(c) for c in moved[1:])
+            cells.extend(int(c) for c in grid.path(prev, g)[1 : k + 1])
         fin = task.found_near(env, prev)
         if fin is not None:
             return done(fin)

@@ -1,6 +1,53 @@
-"""Stage `nav_eval` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
-from pipeline.stage import StageContext, StageNotImplemented
+"""Stage `nav_eval`: Algorithm 1 on the cached sight, every embedding + baselines.
+
+Thin glue: reads the scene tables, the visibility table and the embedding store
+(latest version of every model, or the list in ``nav.models``), calls
+:func:`nav_eval.nav_run.evaluate`, writes ``artifacts/nav_eval/``:
+``episodes.parquet``, ``summary.json``, ``coverage.parquet``, ``examples.json``.
+"""
+from __future__ import annotations
+
+import json
+
+from pipeline.stage import StageContext
+
+OUT = "artifacts/nav_eval/"
+STORE = "artifacts/embeddings"
 
 
 def run(ctx: StageContext) -> None:
-    raise StageNotImplemented("stage 'nav_eval' is not implemented yet")
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from models.store import list_models, load_embeddings
+    from nav_eval.episodes import query_types, split_scene_names
+    from nav_eval.nav_env import build_scene_envs
+    from nav_eval.nav_run import NavConfig, evaluate
+
+    config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
+    scenes_dir = ctx.dep("data/scenes")
+    scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
+    objects = pd.read_parquet(scenes_dir / "objects.parquet", columns=["scene", "object_id", "object_type", "pos_x", "pos_z"])
+    reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
+    visibility = pd.read_parquet(
+        ctx.dep("data/visibility/visibility.parquet"),
+        columns=["scene", "cell", "object_id", "area_fraction", "visible_pixels"],
+    )
+    names = split_scene_names(scenes, config.split)
+    envs = build_scene_envs(scenes, objects, reachable, visibility, query_types(), config.visible_area_threshold,
+                            scene_names=names)
+
+    root = ctx.dep(STORE)
+    wanted = ctx.param("nav.models", "all")
+    models = list_models(root) if wanted in (None, "all") else list(wanted)
+    embeddings = {name: load_embeddings(name, "latest", root=root) for name in sorted(models)}
+    ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
+
+    result = evaluate(envs, embeddings, config, log=ctx.log.info)
+    result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
+
+    out = ctx.out(OUT)
+    pq.write_table(result.episodes, out / "episodes.parquet")
+    pq.write_table(result.coverage, out / "coverage.parquet")
+    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    (out / "examples.json").write_text(json.dumps(result.examples, indent=1, sort_keys=True) + "\n", encoding="utf-8")

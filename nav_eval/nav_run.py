@@ -1,0 +1,170 @@
+"""The whole evaluation: every agent (embedding or baseline) × protocol on the same
+episodes, the per-episode table, the summary, the coverage table and example
+trajectories. Pure library code: the stage only reads tables and writes results.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from nav_eval.episodes import (
+    EpisodeRecord, EpisodeSpec, baseline_scorer, make_episodes, play, query_types, select_scenes,
+)
+from nav_eval.metrics import COVERAGE_SCHEMA, episodes_table, summarize
+from nav_eval.nav_env import SceneEnv
+from nav_eval.policy import PolicyConfig, SimilarityScorer, run_episode
+from nav_eval.task import TaskConfig, make_task
+
+
+@dataclass(frozen=True)
+class NavConfig:
+    visible_area_threshold: float = 0.01
+    step_multiple: int = 5
+    move_mode: str = "fraction"
+    accounting: str = "seed"
+    protocols: tuple[str, ...] = ("seed", "objectnav")
+    success_distance: float = 1.0
+    seed_success_sq_distance: float = 5.0
+    max_path_factor: float = 10.0
+    episode_mode: str = "independent"
+    starts_per_pair: int = 5
+    split: str = "unseen"
+    baselines: tuple[str, ...] = ("random", "oracle")
+    bootstrap_samples: int = 1000
+    confidence: float = 0.95
+    seed: int = 33
+
+    @classmethod
+    def from_params(cls, nav: Mapping[str, Any], seed: int) -> "NavConfig":
+        known = {f for f in cls.__dataclass_fields__}
+        kw = {k: v for k, v in nav.items() if k in known}
+        for k in ("protocols", "baselines"):
+            if k in kw:
+                kw[k] = tuple(kw[k] or ())
+        return cls(**kw, seed=int(seed))
+
+    def policy(self) -> PolicyConfig:
+        return PolicyConfig(int(self.step_multiple), self.move_mode, float(self.max_path_factor))
+
+    def task(self, protocol: str) -> TaskConfig:
+        return TaskConfig(protocol, self.accounting, float(self.success_distance), float(self.seed_success_sq_distance))
+
+    def unit(self, protocol: str, cell_size: float = 0.25) -> float:
+        """Length of one node-step in the protocol's unit (for the l buckets)."""
+        if protocol == "objectnav" or self.accounting == "metric":
+            return cell_size
+        return 1.0
+
+
+@dataclass
+class NavResult:
+    episodes: pa.Table
+    summary: dict
+    coverage: pa.Table
+    examples: dict
+    specs: list[EpisodeSpec] = field(default_factory=list)
+
+
+def coverage_table(embeddings: Mapping[str, Any], envs: list[SceneEnv], specs: list[EpisodeSpec]) -> pa.Table:
+    """Per embedding, every query type played and every candidate type seen (above
+    the threshold from some cell): whether the embedding has the name."""
+    q_scenes: dict[str, set] = {}
+    for s in specs:
+        q_scenes.setdefault(s.query, set()).add(s.scene)
+    c_scenes: dict[str, set] = {}
+    for env in envs:
+        seen = np.unique([j for row in env.visible for j in row]) if env.visible else []
+        for j in seen:
+            c_scenes.setdefault(env.objects.types[int(j)], set()).add(env.scene)
+    rows = []
+    for name in sorted(embeddings):
+        has = embeddings[name].has
+        for role, table in (("query", q_scenes), ("candidate", c_scenes)):
+            for t in sorted(table):
+                rows.append((name, t, role, bool(has(t)), len(table[t])))
+    cols = list(zip(*rows)) if rows else [[] for _ in COVERAGE_SCHEMA]
+    return pa.table({f.name: list(c) for f, c in zip(COVERAGE_SCHEMA, cols)}, schema=COVERAGE_SCHEMA)
+
+
+def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: str, scorer, config: NavConfig) -> dict | None:
+    """One successful seed-protocol episode with several sub-goals, replayed with
+    its trajectory recorded (the first such in episode order, most moves first)."""
+    tc = config.task("seed")
+    best = None
+    for spec in specs:
+        env = envs[spec.scene]
+        task = make_task(env, spec.query, spec.start, tc)
+        r = run_episode(env, task, scorer.object_scores(env, spec.query), config.policy(), record=True)
+        if r.success and r.steps >= 3 and (best is None or r.steps > best[2].steps):
+            best = (spec, task, r)
+            if r.steps >= 6:
+                break
+    if best is None:
+        return None
+    spec, task, r = best
+    env = envs[spec.scene]
+    return {
+        "agent": agent, "scene": spec.scene, "room_type": spec.room_type, "query": spec.query,
+        "start": spec.start, "p": r.p, "l": r.l, "success": r.success,
+        "cells_xz": env.cells.round(4).tolist(),
+        "path": [int(c) for c in r.cells],
+        "subgoals": [{"from_cell": int(c), "object_id": env.objects.ids[j], "object_type": env.objects.types[j],
+                      "xz": env.objects.xz[j].round(4).tolist()} for c, j in r.trajectory],
+        "objects": [{"object_id": o, "object_type": t, "xz": xz.round(4).tolist()}
+                    for o, t, xz in zip(env.objects.ids, env.objects.types, env.objects.xz)],
+        "target_xz": env.objects.xz[task.target].round(4).tolist() if task.target >= 0 else None,
+    }
+
+
+def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Any], config: NavConfig, log=lambda *a: None) -> NavResult:
+    """Play every agent on every protocol. ``embeddings``: name -> object with
+    ``similarity_to_many(query, names)`` and ``has(name)`` (an EmbeddingTable)."""
+    envs = select_scenes(all_envs, config.split)
+    by_name = {e.scene: e for e in envs}
+    specs = make_episodes(envs, query_types(), config.starts_per_pair, config.seed)
+    log(f"nav_eval: {len(envs)} scenes, {len(specs)} episodes per agent and protocol")
+    agents: list[tuple[str, Any]] = []
+    for name in sorted(embeddings):
+        agents.append((name, SimilarityScorer(name, embeddings[name].similarity_to_many)))
+    for b in config.baselines:
+        agents.append((b, baseline_scorer(b, config.seed)))
+    records: list[EpisodeRecord] = []
+    for protocol in config.protocols:
+        tc = config.task(protocol)
+        for name, scorer in agents:
+            records.extend(play(by_name, specs, name, scorer, tc, config.policy(), config.episode_mode))
+    table = episodes_table(records)
+    df = table.to_pandas()
+    units = {p: config.unit(p) for p in config.protocols}
+    summary = summarize(df, units, config.bootstrap_samples, config.confidence, config.seed)
+    summary["config"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()}
+    summary["episodes_per_agent_protocol"] = len(specs)
+    summary["scenes"] = len(envs)
+    examples = {}
+    for name, scorer in agents:
+        if isinstance(scorer, SimilarityScorer):
+            ex = _example(by_name, specs, name, scorer, config)
+            if ex is not None:
+                examples[name] = ex
+    return NavResult(table, _clean(summary), coverage_table(embeddings, envs, specs), examples, specs)
+
+
+def _clean(obj):
+    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
