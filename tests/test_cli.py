@@ -1,0 +1,185 @@
+"""The `pipeline` command line, in-process (click's runner) and as whole processes."""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import click
+import pytest
+from click.testing import CliRunner
+
+from pipeline.cli import LazyGroup, cli
+from pipeline.testing import write_toy_project
+
+ROOT = Path(__file__).resolve().parents[1]
+HEAVY = ("numpy", "torch", "pandas", "pyarrow", "scipy", "networkx", "gensim", "matplotlib")
+
+
+@pytest.fixture(autouse=True)
+def _keep_logging():
+    """The CLI configures the root logger; give pytest its own back afterwards."""
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
+
+
+@pytest.fixture
+def toy(tmp_path: Path) -> Path:
+    return write_toy_project(tmp_path / "toy")
+
+
+def invoke(toy: Path, *args: str, env: dict[str, str] | None = None):
+    return CliRunner().invoke(cli, ["--project", str(toy), *args], env=env, catch_exceptions=False)
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TOY_")}
+    env.update(extra)
+    return env
+
+
+def test_status_exit_codes_and_reasons(toy: Path):
+    stale = invoke(toy, "status")
+    assert stale.exit_code == 1
+    assert "prepare: stale\n    never run\n" in stale.output
+    assert "6 of 6 stages stale" in stale.output
+    ran = invoke(toy, "run", "all")
+    assert ran.exit_code == 0, ran.output
+    fresh = invoke(toy, "status")
+    assert fresh.exit_code == 0 and "everything is fresh" in fresh.output
+    (toy / "raw" / "input.txt").write_text("7\n")
+    listed = invoke(toy, "status", "--json", "prepare", "summary")
+    assert listed.exit_code == 1
+    assert json.loads(listed.stdout) == {
+        "prepare": {"fresh": False, "reasons": ["dep raw/input.txt changed"]},
+        "summary": {"fresh": False, "reasons": ["upstream report is stale"]},
+    }
+    over = invoke(toy, "status", "report", "-P", "seed=9")
+    assert "param seed changed (7 -> 9)" in over.output
+
+
+def test_run_prints_a_timing_table_and_quiet_hides_it(toy: Path):
+    result = invoke(toy, "run")
+    assert result.exit_code == 0
+    assert "running prepare (never run)" in result.stderr  # progress goes to stderr
+    lines = result.stdout.splitlines()
+    assert lines[0].split() == ["stage", "result", "seconds"]
+    assert [line.split()[:2] for line in lines[2:8]] == [[n, "ran"] for n in
+                                                          ["prepare", "split", "count", "other", "report", "summary"]]
+    assert lines[8].startswith("total")
+    quiet = invoke(toy, "-q", "run")
+    assert quiet.exit_code == 0 and quiet.output == ""
+
+
+def test_run_dry_run_and_overrides_are_recorded(toy: Path):
+    invoke(toy, "run")
+    dry = invoke(toy, "run", "--dry-run", "-P", "b.offset=4")
+    assert dry.exit_code == 0
+    assert "would run split: param b.offset changed (1 -> 4)" in dry.output
+    assert "fresh     prepare" in dry.output and "nothing was changed" in dry.output
+    assert "offset: 1" in (toy / "pipeline.lock").read_text()
+    assert invoke(toy, "run", "-P", "b.offset=4").exit_code == 0
+    assert "offset: 4" in (toy / "pipeline.lock").read_text()
+
+
+def test_failing_stage_exits_1_with_a_clear_message(toy: Path):
+    result = CliRunner().invoke(cli, ["--project", str(toy), "run"], env=_env(TOY_NOT_IMPLEMENTED="count"))
+    assert result.exit_code == 1
+    assert "stage count failed: not implemented: stage 'count' is not implemented yet" in result.output
+    table = {line.split()[0]: line.split()[1] for line in result.stdout.splitlines()[2:8]}
+    assert table == {"prepare": "ran", "split": "ran", "count": "failed", "other": "ran", "report": "not",
+                     "summary": "not"}
+
+
+def test_usage_errors_exit_2(toy: Path, tmp_path: Path):
+    unknown = invoke(toy, "run", "nope")
+    assert unknown.exit_code == 2 and "no stage named 'nope'" in unknown.output
+    bad_key = invoke(toy, "params", "-P", "a.nope=1")
+    assert bad_key.exit_code == 2 and "has no key 'a.nope'" in bad_key.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    nowhere = invoke(empty, "status")
+    assert nowhere.exit_code == 2 and "needs params.yaml and pyproject.toml" in nowhere.output
+    (toy / "pyproject.toml").write_text("[tool.pipeline]\nstages = 'nomodule.registry:STAGES'\n")
+    broken = invoke(toy, "status")
+    assert broken.exit_code == 2 and "cannot import module 'nomodule.registry'" in broken.output
+
+
+def test_dag_text_and_dot(toy: Path):
+    text = invoke(toy, "dag").stdout.splitlines()
+    assert text[0].split() == ["prepare", "(source)"]
+    assert text[4].split() == ["report", "<-", "count,", "other"]
+    dot = invoke(toy, "dag", "--dot").output
+    assert dot.startswith("digraph pipeline {") and '"split" -> "count";' in dot and dot.rstrip().endswith("}")
+
+
+def test_params_prints_effective_values(toy: Path):
+    whole = invoke(toy, "params", "-P", "a.scale=[1, 2]")
+    assert "scale:\n  - 1\n  - 2" in whole.output or "scale:\n  - 1" in whole.output
+    key = invoke(toy, "params", "b.offset", "seed", "-P", "seed=3")
+    assert key.stdout == "b.offset: 1\nseed: 3\n"
+    missing = invoke(toy, "params", "b.nope")
+    assert missing.exit_code == 2 and "has no key 'b.nope'" in missing.output
+
+
+def test_dvc_command_writes_and_checks(toy: Path):
+    assert invoke(toy, "dvc", "--check").exit_code == 1
+    assert invoke(toy, "dvc").output.startswith("wrote")
+    assert invoke(toy, "dvc", "--check").exit_code == 0
+    assert "cmd: pipeline run summary --force --no-upstream" in (toy / "dvc.yaml").read_text()
+
+
+def test_lazy_commands_load_on_use_and_absent_ones_say_so():
+    @click.group(cls=LazyGroup, lazy_subcommands={
+        "ghost": ("pipeline.commands.no_such_module_xyz:cmd", "A command that has not landed."),
+        "real": ("pipeline.cli:dag", "An existing command, loaded lazily."),
+    })
+    def group():
+        pass
+
+    runner = CliRunner()
+    help_text = runner.invoke(group, ["--help"]).output
+    assert "ghost" in help_text and "A command that has not landed." in help_text
+    ghost = runner.invoke(group, ["ghost", "--anything"])
+    assert ghost.exit_code == 1 and "command 'ghost' is not available" in ghost.output
+    assert "pipeline.commands.no_such_module_xyz" in ghost.output
+    assert group.get_command(click.Context(group), "real") is cli.commands["dag"]
+
+
+def _modules_after(argv: list[str], cwd: Path) -> dict:
+    code = (
+        "import sys, json\n"
+        "from pipeline.cli import main\n"
+        "try:\n    main(%r)\nexcept SystemExit as e:\n    code = e.code\n"
+        "print(json.dumps({'code': code, 'modules': sorted(m for m in sys.modules)}))\n" % (argv,)
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=_env(), capture_output=True, text=True,
+                          timeout=60)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_no_op_path_imports_no_heavy_library(toy: Path):
+    assert invoke(toy, "run").exit_code == 0
+    for argv in (["status"], ["run", "all"], ["--help"]):
+        result = _modules_after(argv, toy)
+        assert result["code"] in (0, None), argv
+        heavy = [m for m in result["modules"] if m.split(".")[0] in HEAVY]
+        assert heavy == [], (argv, heavy)
+        assert not any(m.startswith("pipeline.commands.") for m in result["modules"]), argv
+    # The real project's registry must keep the no-op path light, too.
+    real = _modules_after(["status"], ROOT)
+    assert [m for m in real["modules"] if m.split(".")[0] in HEAVY] == []
+
+
+def test_python_dash_m_and_root_discovery_from_a_subfolder(toy: Path):
+    sub = toy / "raw"
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "dag"], cwd=sub, env=_env(), capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split()[0] == "prepare"
