@@ -130,7 +130,11 @@ nav:
   split: unseen                 # unseen (val+test scenes) | all (all 30 per room type)
   baselines: [random, oracle]
   models: all                   # all (every model in the store, latest version) or a list
+  bootstrap_samples: 1000       # 95% percentile-bootstrap intervals (seeded with `seed`)
+  confidence: 0.95
 
 report:
-  bootstrap_samples: 1000
-  confidence: 0.95
+  # Agent whose example trajectory is drawn (null = the first embedding by name).
+  example_agent: null
+  # Protocol of the Table-1 layout printed first (the paper's is seed).
+  main_protocol: seed

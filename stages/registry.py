@@ -82,7 +82,7 @@ STAGES = [
         deps=("data/scenes/", "data/visibility/", "artifacts/export_manifest.json", "artifacts/embeddings/index.json"),
         outs=("artifacts/nav_eval/",),
         params=("nav", "seed"),
-        code=("stages/nav_eval.py", "nav_eval/grid.py", "nav_eval/policy.py", "nav_eval/episodes.py", "nav_eval/metrics.py", "nav_eval/task.py"),
+        code=("stages/nav_eval.py", "nav_eval/grid.py", "nav_eval/policy.py", "nav_eval/episodes.py", "nav_eval/metrics.py", "nav_eval/task.py", "nav_eval/nav_env.py", "nav_eval/nav_run.py", "nav_eval/data/query_types.txt"),
         metrics=("artifacts/nav_eval/summary.json",),
         description="Algorithm 1 object-goal navigation: SR / SPL per embedding",
     ),
