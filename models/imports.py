@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -32,6 +33,7 @@ import numpy as np
 from models import names as _names
 from models.store import ROBOCSE_ALIAS, StoredVersion, write_version
 
+_FASTTEXT_MAGIC = 793712314  # first int32 of a fastText .bin
 FORMATS = ("spatialembeddings-graph", "spatialembeddings-robocse", "word2vec", "fasttext")
 
 
@@ -187,7 +189,7 @@ def read_word2vec(path: str | Path, names: Sequence[str] | None = None, binary: 
         binary = _is_binary_word2vec(path)
     try:
         kv = KeyedVectors.load_word2vec_format(str(path), binary=binary)
-    except (ValueError, EOFError, UnicodeDecodeError) as exc:
+    except (ValueError, EOFError, UnicodeDecodeError, struct.error, KeyError) as exc:
         raise ImportFormatError(f"{path}: not a {'binary' if binary else 'text'} word2vec file ({exc})") from None
     return _from_keyed_vectors(kv, "word2vec", path, names, {"binary": bool(binary)})
 
@@ -196,9 +198,13 @@ def read_fasttext(path: str | Path, names: Sequence[str] | None = None) -> Impor
     from gensim.models.fasttext import load_facebook_vectors
 
     path = _locate(Path(path), "model.bin")
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if len(head) < 4 or struct.unpack("<i", head)[0] != _FASTTEXT_MAGIC:
+        raise ImportFormatError(f"{path}: not a Facebook fastText .bin model (no fastText magic number)")
     try:
         kv = load_facebook_vectors(str(path))
-    except (ValueError, EOFError, NotImplementedError, AssertionError) as exc:
+    except (ValueError, EOFError, NotImplementedError, AssertionError, struct.error) as exc:
         raise ImportFormatError(f"{path}: not a Facebook fastText .bin model ({exc})") from None
     return _from_keyed_vectors(kv, "fasttext", path, names, {})
 
