@@ -131,6 +131,8 @@ class TrainResult:
     eval_seconds: float = 0.0
     #: Positive (KG) triples processed by training steps.
     triples_seen: int = 0
+    #: Wall time of each epoch's training steps (no evaluation).
+    epoch_seconds: list[float] = field(default_factory=list)
 
     @property
     def triples_per_second(self) -> float:
@@ -232,6 +234,7 @@ def train(
 
         best_mrr, best_epoch, best_state, best_valid = -math.inf, 0, None, {}
         history: list[dict[str, float]] = []
+        epoch_times: list[float] = []
         bad_evals = 0
         train_s = eval_s = 0.0
         seen = 0
@@ -256,7 +259,8 @@ def train(
                 nb += 1
             if not math.isfinite(total):
                 raise FloatingPointError(f"analogy: loss became {total} at epoch {epoch} (lower lr or reg_weight)")
-            train_s += time.perf_counter() - t0
+            epoch_times.append(time.perf_counter() - t0)
+            train_s += epoch_times[-1]
             seen += len(train_t)
             record = {"epoch": epoch, "loss": total / max(nb, 1)}
             if has_valid and (epoch % config.eval_every == 0 or epoch == config.epochs):
@@ -286,7 +290,7 @@ def train(
         if checkpoint is not None:
             Path(checkpoint).parent.mkdir(parents=True, exist_ok=True)
             torch.save({"state_dict": model.state_dict(), "config": config.to_dict(), "best_epoch": best_epoch}, checkpoint)
-        return TrainResult(model, scorer, config, best_epoch, epoch, best_valid, history, train_s, eval_s, seen)
+        return TrainResult(model, scorer, config, best_epoch, epoch, best_valid, history, train_s, eval_s, seen, epoch_times)
     finally:
         torch.set_num_threads(prev_threads)
         torch.use_deterministic_algorithms(prev_det)
