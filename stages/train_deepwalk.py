@@ -1,6 +1,61 @@
-"""Stage `train_deepwalk` (thin glue; the logic lives in kg/, models/, nav_eval/)."""
-from pipeline.stage import StageContext, StageNotImplemented
+"""Stage `train_deepwalk`: data/kg/ -> artifacts/models/deepwalk/ (thin glue over models.deepwalk)."""
+from __future__ import annotations
+
+import json
+import time
+
+from pipeline.stage import StageContext
+
+OUT = "artifacts/models/deepwalk/"
 
 
 def run(ctx: StageContext) -> None:
-    raise StageNotImplemented("stage 'train_deepwalk' is not implemented yet")
+    import numpy as np
+    import pandas as pd
+
+    from kg.graph import load_kg, read_relations
+    from models.deepwalk import DeepWalkConfig, kg_walk_graph, receptacle_check, small_pickupable_types, train_skipgram
+    from models.vectors import EntityVectors, write_vectors
+    from models.walks import random_walks
+
+    cfg = DeepWalkConfig.from_params(dict(ctx.param("deepwalk")), seed=ctx.param("seed"))
+    kg = load_kg(ctx.dep("data/kg"))
+    g = kg_walk_graph(kg, cfg.triple_splits)
+    t0 = time.perf_counter()
+    walks = random_walks(g, cfg.num_walks, cfg.walk_length, cfg.seed, weighted=cfg.weighted, workers=cfg.workers)
+    t1 = time.perf_counter()
+    vectors = train_skipgram(walks, g.num_nodes, cfg)
+    t2 = time.perf_counter()
+    ctx.log.info("train_deepwalk: %d walks in %.3f s, skip-gram %.2f s", len(walks), t1 - t0, t2 - t1)
+
+    objects_path = ctx.dep("data/scenes/objects.parquet")
+    if not objects_path.exists():
+        raise FileNotFoundError(f"{objects_path}: needed for the intrinsic check (pickupable types and sizes)")
+    objects = pd.read_parquet(objects_path, columns=["object_type", "pickupable", "aabb_sx", "aabb_sy", "aabb_sz"])
+    relations = read_relations(ctx.dep("data/relations/relations.parquet"))
+    small = small_pickupable_types(objects, float(ctx.param("deepwalk.small_volume", 0.001)))
+    check = receptacle_check(
+        vectors, kg.entities, relations, small,
+        exclude=ctx.param("deepwalk.intrinsic_exclude", ["Floor"]) or [],
+        k=int(ctx.param("deepwalk.intrinsic_k", 3)),
+        random_trials=int(ctx.param("deepwalk.intrinsic_random_trials", 100)),
+        seed=cfg.seed,
+    )
+    metrics = {
+        "model": "deepwalk",
+        "kg_source": kg.source,
+        "nodes": g.num_nodes,
+        "undirected_edges": int((g.num_edges + int(np.sum(g.indices == np.repeat(np.arange(g.num_nodes), g.degree())))) // 2),
+        "walks": int(len(walks)),
+        "tokens": int(walks.size),
+        "dim": cfg.dim,
+        "intrinsic_receptacle_top_k": check,
+    }
+    out = ctx.out(OUT)
+    write_vectors(out / "vectors.parquet", EntityVectors(
+        list(kg.entities), list(kg.kinds), vectors,
+        metadata={"model": "deepwalk", "params": cfg.to_dict(), "metrics": metrics},
+    ))
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    ctx.log.info("train_deepwalk: receptacle top-%d hit rate %s (random vectors %s)",
+                 check["k"], check.get("hit_rate"), check.get("random_vectors", {}).get("mean"))

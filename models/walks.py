@@ -1,0 +1,229 @@
+"""Vectorised random walks over a CSR adjacency (DeepWalk's first-order walks).
+
+All walkers of a chunk step together: one step is a few numpy gathers over the
+whole chunk, no Python loop over walkers. Walks are cut into fixed chunks of
+walkers, each with its own random stream spawned from the seed, so the walks
+depend only on (graph, num_walks, walk_length, seed, weighted) — not on the
+number of worker threads, which only decides how many chunks run at once
+(numpy releases the GIL in the gathers, so threads do run in parallel).
+
+A walker on a node without neighbours stays there (as if on a self-loop).
+"""
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: Walkers per chunk: small enough that a chunk's working arrays stay in cache.
+CHUNK = 1 << 14
+
+
+@dataclass(frozen=True)
+class CSRGraph:
+    """Compressed sparse rows: the neighbours of node u are ``indices[indptr[u]:indptr[u+1]]``."""
+
+    indptr: np.ndarray  # int64 (n + 1,)
+    indices: np.ndarray  # int32 (nnz,)
+    weights: np.ndarray | None = None  # float64 (nnz,), > 0
+
+    def __post_init__(self) -> None:
+        if self.indptr.ndim != 1 or len(self.indptr) < 1 or self.indptr[0] != 0 or self.indptr[-1] != len(self.indices):
+            raise ValueError("indptr must start at 0 and end at len(indices)")
+        if self.weights is not None and len(self.weights) != len(self.indices):
+            raise ValueError(f"{len(self.weights)} weights for {len(self.indices)} edges")
+
+    @property
+    def num_nodes(self) -> int:
+        return len(self.indptr) - 1
+
+    @property
+    def num_edges(self) -> int:
+        """Stored (directed) adjacency entries; an undirected edge counts twice, a self-loop once."""
+        return len(self.indices)
+
+    def degree(self) -> np.ndarray:
+        return np.diff(self.indptr)
+
+    def neighbours(self, u: int) -> np.ndarray:
+        return self.indices[self.indptr[u]:self.indptr[u + 1]]
+
+    @classmethod
+    def from_edges(
+        cls,
+        src: np.ndarray,
+        dst: np.ndarray,
+        num_nodes: int | None = None,
+        weights: np.ndarray | None = None,
+        undirected: bool = True,
+    ) -> "CSRGraph":
+        """CSR of an edge list; parallel edges are merged (weights summed), rows sorted.
+
+        ``undirected`` stores every edge in both directions (a self-loop once).
+        """
+        src = np.asarray(src, dtype=np.int64).reshape(-1)
+        dst = np.asarray(dst, dtype=np.int64).reshape(-1)
+        if len(src) != len(dst):
+            raise ValueError(f"{len(src)} sources but {len(dst)} targets")
+        if num_nodes is None:
+            num_nodes = int(max(src.max(initial=-1), dst.max(initial=-1))) + 1
+        if len(src) and (min(src.min(), dst.min()) < 0 or max(src.max(), dst.max()) >= num_nodes):
+            raise ValueError(f"node id out of range [0, {num_nodes})")
+        w = None if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+        if w is not None:
+            if len(w) != len(src):
+                raise ValueError(f"{len(w)} weights for {len(src)} edges")
+            if not (np.isfinite(w).all() and (w > 0).all()):
+                raise ValueError("edge weights must be finite and > 0")
+        if undirected:
+            loop = src == dst
+            src, dst = np.concatenate([src, dst[~loop]]), np.concatenate([dst, src[~loop]])
+            if w is not None:
+                w = np.concatenate([w, w[~loop]])
+        key = src * num_nodes + dst
+        order = np.argsort(key, kind="stable")
+        key = key[order]
+        first = np.ones(len(key), dtype=bool)
+        first[1:] = key[1:] != key[:-1]
+        ukey = key[first]
+        if w is not None:
+            w = np.add.reduceat(w[order], np.flatnonzero(first)) if len(key) else w
+        rows = ukey // num_nodes
+        indptr = np.zeros(num_nodes + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=num_nodes), out=indptr[1:])
+        return cls(indptr, (ukey % num_nodes).astype(np.int32), w)
+
+
+def _chunk_walks(
+    g: CSRGraph, starts: np.ndarray, walk_length: int, rng: np.random.Generator,
+    deg: np.ndarray, cum: np.ndarray | None, has_dead_ends: bool, out: np.ndarray,
+) -> None:
+    """Walk ``starts`` for ``walk_length`` nodes into ``out`` (len(starts), walk_length)."""
+    m = len(starts)
+    steps = np.empty((walk_length, m), dtype=np.int32)
+    steps[0] = starts
+    indptr, indices = g.indptr, g.indices
+    lo = np.empty(m, dtype=np.int64)
+    d = np.empty(m, dtype=np.uint64)
+    x = np.empty(m, dtype=np.uint64)
+    pos = x.view(np.int64)
+    shift = np.uint64(32)
+    for t in range(1, walk_length):
+        cur = steps[t - 1]
+        np.take(indptr, cur, out=lo)
+        np.take(deg, cur, out=d)
+        if cum is None:
+            # Lemire's multiply-shift: floor(r * d / 2^32) for a uniform 32-bit r is
+            # uniform on [0, d) up to a bias below d / 2^32; exact integer arithmetic.
+            x[:] = rng.integers(0, 1 << 32, size=m, dtype=np.uint32)
+            np.multiply(x, d, out=x)
+            np.right_shift(x, shift, out=x)
+            pos += lo
+        else:
+            hi = lo + d.view(np.int64)
+            base = np.where(lo > 0, cum[np.maximum(lo - 1, 0)], 0.0)
+            tot = cum[np.maximum(hi - 1, 0)] - base
+            pos[:] = np.searchsorted(cum, base + rng.random(m) * tot, side="right")
+            np.clip(pos, lo, np.maximum(hi - 1, lo), out=pos)
+        if has_dead_ends:
+            dead = d == 0
+            pos[dead] = 0
+            nxt = indices[pos] if len(indices) else np.zeros(m, dtype=np.int32)
+            steps[t] = np.where(dead, cur, nxt)
+        else:
+            np.take(indices, pos, out=steps[t])
+    out[:] = steps.T
+
+
+def random_walks(
+    g: CSRGraph,
+    num_walks: int,
+    walk_length: int,
+    seed: int,
+    weighted: bool = False,
+    workers: int = 1,
+) -> np.ndarray:
+    """``num_walks`` walks of ``walk_length`` nodes from every node: int32 (num_walks * n, walk_length).
+
+    Round k starts one walk at every node, in an order drawn from the seed
+    (DeepWalk shuffles the nodes each round). ``weighted`` picks the next node with
+    probability proportional to the edge weight, otherwise uniformly.
+    """
+    if num_walks < 1 or walk_length < 1:
+        raise ValueError(f"num_walks ({num_walks}) and walk_length ({walk_length}) must be >= 1")
+    if weighted and g.weights is None:
+        raise ValueError("weighted walks need a graph with weights")
+    n = g.num_nodes
+    ss = np.random.SeedSequence(int(seed))
+    order_ss, walk_ss = ss.spawn(2)
+    order_rng = np.random.default_rng(order_ss)
+    starts = np.concatenate([order_rng.permutation(n).astype(np.int32) for _ in range(num_walks)]) if n else np.zeros(0, np.int32)
+    total = len(starts)
+    out = np.empty((total, walk_length), dtype=np.int32)
+    deg = g.degree().astype(np.uint64)
+    has_dead_ends = bool(n) and bool((deg == 0).any())
+    cum = np.cumsum(g.weights) if weighted else None
+    bounds = list(range(0, total, CHUNK))
+    rngs = [np.random.default_rng(s) for s in walk_ss.spawn(len(bounds))]
+
+    def job(i: int) -> None:
+        a = bounds[i]
+        b = min(a + CHUNK, total)
+        _chunk_walks(g, starts[a:b], walk_length, rngs[i], deg, cum, has_dead_ends, out[a:b])
+
+    if workers <= 1 or len(bounds) <= 1:
+        for i in range(len(bounds)):
+            job(i)
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(job, range(len(bounds))))
+    return out
+
+
+# --------------------------------------------------------------------------- edge-list files
+
+def read_edgelist(path: Path, weighted: bool = False) -> tuple[CSRGraph, np.ndarray]:
+    """Read a whitespace/tab separated ``u v [w]`` edge list (PecanPy's ``.edg``) into an undirected CSR.
+
+    Node names may be any tokens; returns the graph and the names indexed by node id
+    (in order of first appearance). Integer names are parsed as integers.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    path = Path(path)
+    ncols = 3 if weighted else 2
+    try:
+        table = pcsv.read_csv(
+            path,
+            read_options=pcsv.ReadOptions(autogenerate_column_names=True),
+            parse_options=pcsv.ParseOptions(delimiter="\t"),
+        )
+    except (pa.ArrowInvalid, FileNotFoundError) as e:
+        raise ValueError(f"{path}: cannot read edge list ({e})") from None
+    if table.num_columns < ncols:
+        raise ValueError(f"{path}: expected {ncols} tab-separated columns (u v{' w' if weighted else ''}), got {table.num_columns}")
+    u = table.column(0).combine_chunks()
+    v = table.column(1).combine_chunks()
+    both = pa.concat_arrays([u, v])
+    if pa.types.is_integer(both.type):
+        arr = both.to_numpy()
+        names, inv = _first_appearance_ids(arr)
+    else:
+        enc = both.cast(pa.string()).dictionary_encode()
+        names = np.asarray(enc.dictionary.to_pylist(), dtype=object)
+        inv = enc.indices.to_numpy().astype(np.int64)
+    m = len(u)
+    w = table.column(2).to_numpy().astype(np.float64) if weighted else None
+    g = CSRGraph.from_edges(inv[:m], inv[m:], len(names), w, undirected=True)
+    return g, names
+
+
+def _first_appearance_ids(arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    uniq, first, inv = np.unique(arr, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # unique values by first appearance
+    rank = np.empty(len(uniq), dtype=np.int64)
+    rank[order] = np.arange(len(uniq))
+    return uniq[order], rank[inv.reshape(-1)]
