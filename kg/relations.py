@@ -26,7 +26,8 @@ Relations (DESIGN.md "Relations"), per scene, aggregated to object *types*:
     TowelHolder…). ``openable`` alone does not make a container: Toilet (lid),
     Laptop, Book, Blinds are openable and things rest *on* a Toilet.
 - ``near``: two objects whose axis-aligned boxes are closer than ``near_gap``
-  (surface to surface; 0 when they overlap) and neither lists the other as a parent.
+  (surface to surface; 0 when they overlap) and neither lists the other as a parent
+  (a dropped broken link does not count: a DiningTable listing a Chair is near it).
   Symmetric: rows (A, near, B) and (B, near, A) with the same count, the number of
   unordered instance pairs; (A, near, A) once.
 - ``in_room``: object type -> room type, count = instances.
@@ -249,9 +250,10 @@ def scene_relations(scene: Scene, opts: ExtractOptions) -> SceneRelations:
     gaps = box_gaps(objs)
     index = {o.object_id: i for i, o in enumerate(objs)}
     linked = np.zeros(gaps.shape, dtype=bool)
+    broken = set(dropped)
     for o in objs:
         for p in o.parent_ids:
-            if p in index:
+            if p in index and (o.object_id, p) not in broken:
                 linked[index[o.object_id], index[p]] = linked[index[p], index[o.object_id]] = True
     ii, jj = np.nonzero(np.triu((gaps < opts.near_gap) & ~linked, k=1))
     for i, j in zip(ii.tolist(), jj.tolist()):

@@ -162,3 +162,11 @@ def test_unknown_room_type_and_skip_invalid():
     assert res.invalid[0].field == "room_type"
     assert set(res.table.column("scene").to_pylist()) == {"FloorPlan2"}
     assert res.metrics["scenes"] == 1 and res.metrics["invalid_scenes"] == 1
+
+
+def test_broken_link_pair_can_be_near():
+    chair = obj("Chair|1", "Chair", (0.9, 0.45, 0), (0.5, 0.9, 0.5))
+    table = obj("DiningTable|1", "DiningTable", (0, 0.4, 0), (1.6, 0.8, 1.0), ["Chair|1"])
+    r = rels(scene_relations(scene([chair, table]), ExtractOptions()))
+    assert ("DiningTable", "on", "Chair") not in r
+    assert r[("DiningTable", "near", "Chair")] == r[("Chair", "near", "DiningTable")] == 1
