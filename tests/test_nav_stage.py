@@ -1,0 +1,128 @@
+"""The nav_eval stage end to end on the 120 real scenes.
+
+The visibility table here is the occlusion-free stand-in of nav_eval.nav_standin
+(written by the test, never a stage output) until the real visibility stage's
+table is used; the embeddings are the paper's released vectors imported into a
+temporary store with the real importer."""
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from nav_eval.episodes import make_episodes, query_types, split_scene_names
+from nav_eval.nav_env import build_scene_envs
+from nav_eval.nav_run import NavConfig, evaluate
+from nav_eval.nav_standin import standin_visibility
+from pipeline.stage import StageContext
+from tests.conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def tables(ithor_scenes):
+    scenes = pd.read_parquet(ithor_scenes / "scenes.parquet")
+    objects = pd.read_parquet(ithor_scenes / "objects.parquet")
+    reachable = pd.read_parquet(ithor_scenes / "reachable.parquet")
+    vis = standin_visibility(objects, reachable, query_types())
+    return scenes, objects, reachable, vis
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory, shared_data):
+    from models.imports import import_vectors
+
+    root = tmp_path_factory.mktemp("store") / "artifacts" / "embeddings"
+    src = shared_data / "spatialembeddings"
+    import_vectors("spatialembeddings-graph", src, "reference-graph", root=root)
+    import_vectors("spatialembeddings-robocse", src, "reference-robocse", root=root)
+    return root
+
+
+def test_objectnav_reachability_matches_design(tables):
+    scenes, objects, reachable, _ = tables
+    # DESIGN.md: 253 of 3,615 scene-type pairs have no reachable cell within 1.0 m
+    envs = build_scene_envs(scenes, objects, reachable, objects.iloc[:0].assign(
+        cell=[], area_fraction=[], visible_pixels=[]), query_types(), 0.01)
+    pairs = [(e, t) for e in envs for t in sorted(set(e.objects.types))]
+    far = sum(1 for e, t in pairs if (e.obj_dist2[e.type_indices(t)] > 1.0).all())
+    assert (len(pairs), far) == (3615, 253)
+
+
+def _subset(tables, names):
+    scenes, objects, reachable, vis = tables
+    return build_scene_envs(scenes, objects, reachable, vis, query_types(), 0.01, scene_names=names)
+
+
+def test_episodes_are_paired_and_deterministic(tables, store):
+    from models.store import load_embeddings
+
+    names = ["FloorPlan21", "FloorPlan226", "FloorPlan204"]  # 204: a split grid
+    embs = {n: load_embeddings(n, root=store) for n in ("reference-graph", "reference-robocse")}
+    cfg = NavConfig(split="all", bootstrap_samples=50)
+    a = evaluate(_subset(tables, names), embs, cfg)
+    b = evaluate(_subset(tables, names), embs, cfg)
+    assert a.episodes.equals(b.episodes) and a.summary == b.summary
+    df = a.episodes.to_pandas()
+    keys = ["scene", "query", "start", "draw"]
+    per_agent = {k: g[keys].reset_index(drop=True) for k, g in df[df.protocol == "seed"].groupby("embedding")}
+    first = next(iter(per_agent.values()))
+    assert all(g.equals(first) for g in per_agent.values())  # identical episodes for every agent
+    assert len(per_agent) == 4 and {"random", "oracle"} <= set(per_agent)
+    seed = df[df.protocol == "seed"]
+    orc = seed[seed.embedding == "oracle"]
+    assert orc.success.all() and np.allclose(orc.p, orc.l)
+    # seed accounting: l counts A* nodes, so at least 1
+    assert (seed.l >= 1).all()
+    on = df[(df.protocol == "objectnav") & (df.embedding == "oracle")]
+    assert set(on.reason) <= {"success", "no_success_cell"}
+    assert a.summary["protocols"]["seed"]["best_language_baseline"] is None
+
+
+def test_chained_mode_starts_where_the_last_ended(tables, store):
+    from models.store import load_embeddings
+
+    embs = {"reference-graph": load_embeddings("reference-graph", root=store)}
+    cfg = NavConfig(split="all", episode_mode="chained", protocols=("seed",), baselines=(), bootstrap_samples=20)
+    res = evaluate(_subset(tables, ["FloorPlan301"]), embs, cfg)
+    df = res.episodes.to_pandas()
+    for _, chain in df.groupby("draw", sort=False):
+        assert (chain["start"].to_numpy()[1:] == chain["final_cell"].to_numpy()[:-1]).all()
+
+
+@pytest.mark.slow
+def test_stage_writes_the_contract(tmp_path, ithor_scenes, tables, store):
+    scenes, objects, reachable, vis = tables
+    shutil.copytree(ithor_scenes, tmp_path / "data" / "scenes")
+    (tmp_path / "data" / "visibility").mkdir(parents=True)
+    vis.to_parquet(tmp_path / "data" / "visibility" / "visibility.parquet")
+    shutil.copytree(store, tmp_path / "artifacts" / "embeddings")
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["nav"]["bootstrap_samples"] = 200
+    from stages.nav_eval import run
+
+    run(StageContext(root=tmp_path, params=params))
+    out = tmp_path / "artifacts" / "nav_eval"
+    ep = pq.read_table(out / "episodes.parquet")
+    assert ep.schema.names[:13] == ["scene", "room_type", "query", "start", "draw", "embedding", "protocol",
+                                    "success", "p", "l", "steps", "reason", "final_cell"]
+    df = ep.to_pandas()
+    unseen = set(split_scene_names(scenes, "unseen"))
+    assert set(df.scene) == unseen and len(unseen) == 40
+    summary = json.loads((out / "summary.json").read_text())
+    for protocol in ("seed", "objectnav"):
+        agents = summary["protocols"][protocol]["agents"]
+        assert set(agents) == {"reference-graph", "reference-robocse", "random", "oracle"}
+        g = agents["reference-graph"]["overall"]
+        assert 0 < g["SPL"] < g["SR"] <= 1 and g["SR_ci"][0] <= g["SR"] <= g["SR_ci"][1]
+        assert set(agents["reference-graph"]) == {"overall", "Kitchen", "LivingRoom", "Bedroom", "Bathroom"}
+        # the similarity-guided agent beats random search on SPL
+        assert g["SPL"] > agents["random"]["overall"]["SPL"]
+    assert summary["protocols"]["objectnav"]["agents"]["oracle"]["overall"]["SR"] < 1.0
+    cov = pq.read_table(out / "coverage.parquet").to_pandas()
+    missing = cov[(cov.embedding == "reference-graph") & ~cov.present]
+    assert len(missing) > 0 and set(cov.role) == {"query", "candidate"}
+    ex = json.loads((out / "examples.json").read_text())
+    assert ex["reference-graph"]["success"] and len(ex["reference-graph"]["subgoals"]) >= 3
