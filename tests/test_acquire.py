@@ -75,3 +75,16 @@ def test_load_scenes_round_trip(ithor_scenes: Path, tmp_path: Path):
         a = hashlib.sha256((ithor_scenes / name).read_bytes()).hexdigest()
         b = hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
         assert a == b, name
+
+
+def test_dump_order_pairing_checked(wheelhouse: Path):
+    """The pairing of dump entries with FloorPlan layouts is what the check tests:
+    the dump's own order passes, a reversed order within each room type fails."""
+    from kg.sources.ithor import DUMP_KEYS, check_ithor_mapping, load_ithor
+    from kg.sources.wheels import ALFWORLD, PROCTHOR
+
+    wheels = (wheelhouse / PROCTHOR.filename, wheelhouse / ALFWORLD.filename)
+    assert check_ithor_mapping(load_ithor(*wheels)).ok
+    reversed_order = {k: list(range(29, -1, -1)) for k in DUMP_KEYS}
+    bad = check_ithor_mapping(load_ithor(*wheels, order=reversed_order))
+    assert not bad.ok and bad.objects == 1895
