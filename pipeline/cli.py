@@ -151,6 +151,13 @@ def run(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ...],
     from pipeline.engine import RunOptions, run as run_engine, timing_table
     from pipeline.errors import PipelineError
 
+    import signal
+
+    def _terminate(signum: int, frame: Any) -> None:
+        # SIGTERM as Ctrl-C: the running stage's temp outputs are cleaned, the report printed.
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         project = _load(ctx, overrides)
         options = RunOptions(targets=tuple(stages), downstream=downstream, force=force, dry_run=dry_run,
@@ -168,6 +175,8 @@ def run(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ...],
         click.echo("(dry run: nothing was changed)")
         return
     if ctx.obj["quiet"] == 0:
+        if all(r.action == "fresh" for r in report.results):
+            logging.getLogger("pipeline").info("nothing to run: every selected stage is fresh")
         click.echo(timing_table(report))
     if report.interrupted:
         sys.exit(EXIT_INTERRUPTED)
@@ -308,4 +317,12 @@ def dvc(ctx: click.Context, check: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> Any:
-    return cli.main(args=argv, prog_name="pipeline")
+    try:
+        code = cli.main(args=argv, prog_name="pipeline", standalone_mode=False)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except (click.Abort, KeyboardInterrupt):  # outside a stage (the engine handles it inside one)
+        click.echo("interrupted", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+    sys.exit(code if isinstance(code, int) else 0)

@@ -331,3 +331,17 @@ def test_two_projects_with_the_same_stage_package_in_one_process(tmp_path: Path)
     run(load_project(b))
     assert (a / "summary.txt").read_text() == "total 15 seed 7\n"
     assert (b / "summary.txt").read_text() == "total 21 seed 7\n"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_of_a_whole_process_run_cleans_up(toy: Path, sig):
+    run(load_project(toy))
+    (toy / "raw" / "input.txt").write_text("4\n5\n6\n")
+    proc, _ = _start_sleeper(toy, "split")
+    os.kill(proc.pid, sig)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert b"split: interrupted" in err
+    assert (toy / "data/split/part-0.txt").read_text() == "3\n"  # the old output
+    assert not (toy / ".pipeline/tmp/split").exists()  # cleaned on the way out
+    assert status_of(toy)["split"].reasons == ("dep data/prepared.txt changed",)
