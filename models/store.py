@@ -475,7 +475,7 @@ class EmbeddingTable:
         vec = np.array(vectors, dtype=np.float32, copy=True)
         vec.setflags(write=False)
         self._vectors = vec
-        norms = np.linalg.norm(vec.astype(np.float64), axis=1)
+        norms = np.sqrt(np.einsum("ij,ij->i", vec, vec, dtype=np.float64))
         with np.errstate(divide="ignore", invalid="ignore"):
             unit = np.where(norms[:, None] > 0, vec / norms[:, None], 0.0).astype(np.float32)
         unit.setflags(write=False)
@@ -629,10 +629,12 @@ class EmbeddingTable:
             raise ValueError(f"k must be a positive integer, got {k!r}")
         q = self._resolve(name)
         gnames, rows, sizes = self._groups
-        row_sims = (self._unit @ self._unit[q].T).max(axis=1)
-        if len(gnames) == len(self._entities):
-            order_rows = np.fromiter((r[0] for r in rows), dtype=np.intp, count=len(rows))
-            group_sims = row_sims[order_rows]
+        if len(q) == 1:
+            row_sims = self._unit @ self._unit[q[0]]
+        else:
+            row_sims = (self._unit @ self._unit[q].T).max(axis=1)
+        if len(gnames) == len(self._entities):  # no merged rows: group g is row g
+            group_sims = row_sims
         else:
             group_sims = np.array([row_sims[r].max() for r in rows])
         own = np.unique(self._row_group[q])

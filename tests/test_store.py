@@ -265,3 +265,13 @@ def test_index_survives_reload_and_rejects_garbage(tmp_path, thor_graph):
     (tmp_path / "index.json").write_text("{not json")
     with pytest.raises(StoreError, match="not a valid embedding-store index"):
         read_index(tmp_path)
+
+
+def test_io_benchmark_runs_small(capsys):
+    import runpy
+
+    bench = runpy.run_path(str(Path(__file__).resolve().parents[1] / "benchmarks" / "embeddings_io.py"))
+    res = bench["main"](["--entities", "300", "--dim", "16", "--repeats", "1", "--queries", "3"])
+    assert set(res) >= {"store_load_s", "store_most_similar_s", "gensim_load_w2v_bin_s"}
+    assert all(v > 0 for v in res.values())
+    assert "same top-10 as gensim: True" in capsys.readouterr().out
