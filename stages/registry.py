@@ -62,7 +62,8 @@ STAGES = [
         deps=("artifacts/models/deepwalk/", "artifacts/models/analogy/"),
         outs=("artifacts/export_manifest.json",),
         params=("export",),
-        code=("stages/export.py", "models/store.py", "models/language.py", "models/vectors.py"),
+        code=("stages/export.py", "models/store.py", "models/language.py", "models/vectors.py",
+              "models/names.py", "models/imports.py", "models/data/thor_types.txt"),
         description="Versioned, append-only embedding tables + language baselines",
     ),
     StageSpec(
