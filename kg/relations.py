@@ -6,7 +6,7 @@ Relations (DESIGN.md "Relations"), per scene, aggregated to object *types*:
   Parent links are the object's ``parentReceptacles``. Links that are physically
   impossible are dropped first (:func:`plausible_link`): the dump has broken ones
   (36 DiningTables list a Chair as parent, Floors list closed Cabinets, a CounterTop
-  lists a Cup). ``Floor`` itself is never on/in anything. Of the links left, the
+  lists a Cup, a DiningTable a Plate) — 74 of the 3,481 listed links of the 120 scenes. ``Floor`` itself is never on/in anything. Of the links left, the
   direct parent is the *innermost*: the candidate that has the most other candidates
   among its own (transitive) parents — Tomato on Plate on CounterTop -> Plate;
   Spatula in Pot on StoveBurner -> Pot — ties (the dump has cycles such as Plate <->
@@ -69,6 +69,10 @@ ENCLOSING_TYPES: frozenset[str] = frozenset(
 BASIN_TYPES: frozenset[str] = frozenset({"Sink", "SinkBasin", "Bathtub", "BathtubBasin"})
 
 FLOOR = "Floor"
+#: Parents that things hang from (a Towel's box lies below its TowelHolder's).
+HANGER_TYPES: frozenset[str] = frozenset({"TowelHolder", "HandTowelHolder", "ToiletPaperHanger"})
+#: A child whose box bottom is more than this (m) below its parent's is not on/in it.
+BELOW_TOLERANCE = 0.2
 #: Horizontal tolerance (m) of "the child's centre lies over the parent".
 FOOTPRINT_MARGIN = 0.05
 #: A child is in a basin when its box centre is this far (m) below the basin's top.
@@ -146,21 +150,27 @@ def box_volume(o: SceneObject) -> float:
 
 
 def plausible_link(child: SceneObject, parent: SceneObject) -> bool:
-    """Whether ``child`` can physically be on/in ``parent``: its box centre lies over
+    """Whether ``child`` can physically be on/in ``parent``. Its box bottom must not
+    lie more than 20 cm below the parent's (things hang below only from the
+    :data:`HANGER_TYPES`), and: its box centre lies over
     the parent's (x, z) footprint (+5 cm), or its footprint is not larger than the
     parent's, or it rests on the parent's upper half (its bottom at or above the
     parent's centre height) with at most 4x the parent's footprint (a Pan on a small
     StoveBurner). A larger object beside its "parent" is a broken link: drops
-    DiningTable->Chair, Floor->Cabinet, CounterTop->Cup/SinkBasin, Sofa->Chair.
+    DiningTable->Chair, Floor->Cabinet, CounterTop->Cup/SinkBasin, Sofa->Chair, and
+    by the height test DiningTable->Plate, Fridge->CounterTop.
     A Floor is never on/in anything."""
     if child.object_type == FLOOR or child.object_id == parent.object_id:
+        return False
+    child_bottom = child.aabb_center[1] - child.aabb_size[1] / 2
+    parent_bottom = parent.aabb_center[1] - parent.aabb_size[1] / 2
+    if parent.object_type not in HANGER_TYPES and child_bottom < parent_bottom - BELOW_TOLERANCE:
         return False
     if centre_over(child, parent):
         return True
     ca, pa_ = footprint_area(child), max(footprint_area(parent), 1e-9)
     if ca <= pa_:
         return True
-    child_bottom = child.aabb_center[1] - child.aabb_size[1] / 2
     return child_bottom >= parent.aabb_center[1] and ca <= 4 * pa_
 
 

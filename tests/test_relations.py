@@ -170,3 +170,16 @@ def test_broken_link_pair_can_be_near():
     r = rels(scene_relations(scene([chair, table]), ExtractOptions()))
     assert ("DiningTable", "on", "Chair") not in r
     assert r[("DiningTable", "near", "Chair")] == r[("Chair", "near", "DiningTable")] == 1
+
+
+def test_height_rule_and_hangers():
+    table = obj("DiningTable|1", "DiningTable", (0, 0.4, 0), (1.6, 0.8, 1.0), ["Plate|1"])
+    plate = obj("Plate|1", "Plate", (0, 0.81, 0), (0.25, 0.02, 0.25), ["DiningTable|1"])
+    holder = obj("TowelHolder|1", "TowelHolder", (2, 1.5, 0), (0.6, 0.05, 0.1))
+    towel = obj("Towel|1", "Towel", (2, 1.2, 0.02), (0.5, 0.6, 0.05), ["TowelHolder|1"])
+    assert not plausible_link(table, plate)  # its centre is over the plate, but it stands far below it
+    assert plausible_link(plate, table)
+    parents, dropped = direct_parents(scene([table, plate, holder, towel]))
+    assert parents["Plate|1"] == ("on", "DiningTable|1") and "DiningTable|1" not in parents
+    assert parents["Towel|1"] == ("on", "TowelHolder|1")
+    assert dropped == [("DiningTable|1", "Plate|1")]
