@@ -6,7 +6,8 @@ Relations (DESIGN.md "Relations"), per scene, aggregated to object *types*:
   Parent links are the object's ``parentReceptacles``. Links that are physically
   impossible are dropped first (:func:`plausible_link`): the dump has broken ones
   (36 DiningTables list a Chair as parent, Floors list closed Cabinets, a CounterTop
-  lists a Cup, a DiningTable a Plate) — 74 of the 3,481 listed links of the 120 scenes. ``Floor`` itself is never on/in anything. Of the links left, the
+  lists a Cup, a DiningTable a Plate): 74 of the 3,481 listed links of the 120
+  scenes. ``Floor`` itself is never on/in anything. Of the links left, the
   direct parent is the *innermost*: the candidate that has the most other candidates
   among its own (transitive) parents — Tomato on Plate on CounterTop -> Plate;
   Spatula in Pot on StoveBurner -> Pot — ties (the dump has cycles such as Plate <->
