@@ -1,0 +1,87 @@
+"""models.walks: CSR construction and the vectorised walk kernel."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from models.walks import CHUNK, CSRGraph, random_walks, read_edgelist
+
+
+def random_graph(n=3000, m=12000, seed=0):
+    rng = np.random.default_rng(seed)
+    return CSRGraph.from_edges(rng.integers(0, n, m), rng.integers(0, n, m), n)
+
+
+def edge_set(g: CSRGraph) -> set[tuple[int, int]]:
+    rows = np.repeat(np.arange(g.num_nodes), g.degree())
+    return set(zip(rows.tolist(), g.indices.tolist()))
+
+
+def test_from_edges_merges_symmetrises_and_sorts():
+    g = CSRGraph.from_edges([0, 1, 0, 2, 2], [1, 0, 2, 2, 3], 5, weights=[1.0, 2.0, 3.0, 4.0, 5.0])
+    assert g.indptr.tolist() == [0, 2, 3, 6, 7, 7]
+    assert g.indices.tolist() == [1, 2, 0, 0, 2, 3, 2]
+    # (0,1) and (1,0) merge: weight 3 both ways; the self-loop is stored once
+    assert g.weights.tolist() == [3.0, 3.0, 3.0, 3.0, 4.0, 5.0, 5.0]
+    d = CSRGraph.from_edges([0, 0], [1, 1], 2, undirected=False)
+    assert d.indptr.tolist() == [0, 1, 1] and d.indices.tolist() == [1]
+    with pytest.raises(ValueError, match="out of range"):
+        CSRGraph.from_edges([0], [5], 3)
+    with pytest.raises(ValueError, match="> 0"):
+        CSRGraph.from_edges([0], [1], 2, weights=[0.0])
+
+
+def test_walks_follow_edges_start_everywhere_and_are_seeded():
+    g = random_graph()
+    assert g.num_nodes * 20 > 2 * CHUNK  # several chunks
+    w = random_walks(g, 20, 8, seed=5)
+    assert w.shape == (20 * g.num_nodes, 8) and w.dtype == np.int32
+    assert (np.bincount(w[:, 0], minlength=g.num_nodes) == 20).all()
+    # round k starts every node once
+    for k in (0, 19):
+        assert sorted(w[k * g.num_nodes:(k + 1) * g.num_nodes, 0].tolist()) == list(range(g.num_nodes))
+    edges = edge_set(g)
+    dead = set(np.flatnonzero(g.degree() == 0).tolist())
+    steps = set(zip(w[:, :-1].ravel().tolist(), w[:, 1:].ravel().tolist()))
+    assert all(s in edges or (s[0] == s[1] and s[0] in dead) for s in steps)
+    assert np.array_equal(w, random_walks(g, 20, 8, seed=5))
+    assert np.array_equal(w, random_walks(g, 20, 8, seed=5, workers=2))
+    assert not np.array_equal(w, random_walks(g, 20, 8, seed=6))
+
+
+def test_uniform_and_weighted_transition_frequencies():
+    # star: 0 linked to 1..4 with weights 1, 2, 3, 4
+    g = CSRGraph.from_edges([0, 0, 0, 0], [1, 2, 3, 4], 5, weights=[1.0, 2.0, 3.0, 4.0])
+    n = 40000
+    for weighted, p in ((False, np.full(4, 0.25)), (True, np.arange(1, 5) / 10.0)):
+        w = random_walks(g, n, 3, seed=1, weighted=weighted)
+        nxt = w[w[:, 0] == 0, 1]
+        freq = np.bincount(nxt, minlength=5)[1:] / len(nxt)
+        sd = np.sqrt(p * (1 - p) / len(nxt))
+        assert np.all(np.abs(freq - p) < 5 * sd), (weighted, freq)
+        # from a leaf the only move is back to the hub
+        assert (w[w[:, 0] != 0, 1] == 0).all()
+    with pytest.raises(ValueError, match="weights"):
+        random_walks(CSRGraph.from_edges([0], [1], 2), 1, 3, seed=0, weighted=True)
+
+
+def test_isolated_node_stays_put():
+    g = CSRGraph.from_edges([0], [1], 3)
+    w = random_walks(g, 3, 5, seed=0)
+    assert (w[w[:, 0] == 2] == 2).all()
+    assert set(w[w[:, 0] == 0].ravel().tolist()) <= {0, 1}
+
+
+def test_read_edgelist_names_and_ints(tmp_path):
+    p = tmp_path / "g.edg"
+    p.write_text("a\tb\nb\tc\nc\ta\nd\ta\n")
+    g, names = read_edgelist(p)
+    assert names.tolist() == ["a", "b", "c", "d"]
+    assert g.neighbours(0).tolist() == [1, 2, 3]
+    q = tmp_path / "i.edg"
+    q.write_text("10\t7\t2.5\n7\t3\t1\n")
+    g, names = read_edgelist(q, weighted=True)
+    assert names.tolist() == [10, 7, 3]
+    assert g.neighbours(1).tolist() == [0, 2] and g.weights.tolist() == [2.5, 2.5, 1.0, 1.0]
+    with pytest.raises(ValueError, match="columns"):
+        read_edgelist(p, weighted=True)
