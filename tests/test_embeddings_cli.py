@@ -106,6 +106,11 @@ def test_import_word2vec_text_and_binary(tmp_path):
         assert t.meta.params["binary"] is binary and set(t.entities) == set(kv.index_to_key)
         np.testing.assert_allclose(t.vector("fridge"), kv["fridge"], atol=1e-6)
         assert t.similarity("bed", "pillow") == pytest.approx(float(kv.similarity("bed", "pillow")), abs=1e-5)
+    # a truncated binary file is a clear error, not a short table
+    data = (tmp_path / "w.bin").read_bytes()
+    (tmp_path / "cut.bin").write_bytes(data[: len(data) // 2])
+    r = cli(root, "import", "--format", "word2vec", tmp_path / "cut.bin", "--name", "cut")
+    assert r.exit_code == 2 and "not a binary word2vec file" in r.output, r.output
     # projected onto THOR names: CamelCase split, averaged over covered words
     names = tmp_path / "names.txt"
     names.write_text("Fridge\nLivingRoom\nSpaceship\n")
