@@ -103,10 +103,10 @@ class _Formatter(logging.Formatter):
         return text
 
 
-def _load(ctx: click.Context, overrides: tuple[str, ...] = ()):
+def _load(ctx: click.Context, overrides: tuple[str, ...] = (), use_parse_cache: bool = False):
     from pipeline.project import load_project
 
-    return load_project(ctx.obj["project"], overrides)
+    return load_project(ctx.obj["project"], overrides, use_parse_cache=use_parse_cache)
 
 
 def _fail(exc: Exception) -> None:
@@ -159,7 +159,7 @@ def run(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ...],
 
     signal.signal(signal.SIGTERM, _terminate)
     try:
-        project = _load(ctx, overrides)
+        project = _load(ctx, overrides, use_parse_cache=not dry_run)
         options = RunOptions(targets=tuple(stages), downstream=downstream, force=force, dry_run=dry_run,
                              upstream=not no_upstream, wait=wait)
         report = run_engine(project, options)
@@ -200,12 +200,13 @@ def status(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ..
     from pipeline.status import compute_status
 
     try:
-        project = _load(ctx, overrides)
+        project = _load(ctx, overrides, use_parse_cache=True)
         for name in stages:
             project.stage(name)
         cache = HashCache(project.root, project.state_dir / "state.json")
-        result = compute_status(project, cache, read_lock(project.lock_path))
+        result = compute_status(project, cache, read_lock(project.lock_path, project.parse_cache))
         cache.save()
+        project.parse_cache.save()
     except PipelineError as exc:
         _fail(exc)
         return

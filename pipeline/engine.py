@@ -278,7 +278,7 @@ def _own_reasons(project: Project, spec: StageSpec, cache: HashCache, lock: Mapp
 def dry_run(project: Project, options: RunOptions) -> RunReport:
     """What ``run`` would do: nothing is written, not even the hash cache."""
     cache = HashCache(project.root, project.state_dir / "state.json")
-    lock = read_lock(project.lock_path)
+    lock = read_lock(project.lock_path)  # no parse cache: nothing may be written
     selected = select_stages(project, options)
     forced = forced_stages(project, options)
     would: set[str] = set()
@@ -313,7 +313,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
     with run_lock(project, wait=options.wait):
         clean_tmp(project)
         cache = HashCache(project.root, project.state_dir / "state.json")
-        lock = read_lock(project.lock_path)
+        lock = read_lock(project.lock_path, project.parse_cache)
         selected = select_stages(project, options)
         forced = forced_stages(project, options)
         stopped = False  # Ctrl-C: nothing more runs
@@ -362,6 +362,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                 failed.add(name)
         finally:
             cache.save()
+            project.parse_cache.save()
     report.seconds = time.perf_counter() - started
     return report
 

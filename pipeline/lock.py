@@ -20,9 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import yaml
-
 from pipeline.errors import LockFileError
+from pipeline.parsecache import NO_CACHE, ParseCache
 
 SCHEMA = 1
 _FIELDS = ("code", "params", "deps", "outs")
@@ -43,13 +42,19 @@ class StageLock:
         return {"code": dict(self.code), "params": dict(self.params), "deps": dict(self.deps), "outs": dict(self.outs)}
 
 
-def read_lock(path: Path) -> dict[str, StageLock]:
-    if not path.exists():
-        return {}
+def _parse(path: Path, text: str) -> Any:
+    import yaml  # only when the lock changed since it was last parsed (see parsecache)
+
     try:
-        data = yaml.load(path.read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError as exc:
         raise LockFileError(f"{path}: invalid YAML ({exc}); delete it to rerun every stage") from exc
+
+
+def read_lock(path: Path, cache: ParseCache = NO_CACHE) -> dict[str, StageLock]:
+    if not path.exists():
+        return {}
+    data = cache.load(path, lambda text: _parse(path, text))
     if data is None:
         return {}
     if not isinstance(data, dict) or not isinstance(data.get("stages", {}), dict):
@@ -71,6 +76,8 @@ def read_lock(path: Path) -> dict[str, StageLock]:
 
 
 def render_lock(entries: Mapping[str, StageLock], order: Sequence[str]) -> str:
+    import yaml
+
     rank = {n: i for i, n in enumerate(order)}
     names = sorted(entries, key=lambda n: (rank.get(n, len(rank)), n))
     body = {"schema": SCHEMA, "stages": {n: entries[n].to_yaml_obj() for n in names}}

@@ -8,30 +8,27 @@ import copy
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-import yaml
-
 from pipeline.errors import ParamsError
-
-try:  # the C loader is ~10x faster than the pure-Python one
-    _Loader: Any = yaml.CSafeLoader
-except AttributeError:  # pragma: no cover - libyaml missing
-    _Loader = yaml.SafeLoader
+from pipeline.parsecache import NO_CACHE, ParseCache
 
 _MISSING = object()
 
 
 def load_yaml_text(text: str, source: str) -> Any:
+    import yaml  # imported only when a file must really be parsed (see parsecache)
+
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # the C loader is ~10x faster
     try:
-        return yaml.load(text, Loader=_Loader)
+        return yaml.load(text, Loader=loader)
     except yaml.YAMLError as exc:
         raise ParamsError(f"{source}: invalid YAML: {exc}") from exc
 
 
-def load_params(path: Path) -> dict[str, Any]:
+def load_params(path: Path, cache: ParseCache = NO_CACHE) -> dict[str, Any]:
     """The params file as nested dicts; a missing file is an empty mapping."""
     if not path.exists():
         return {}
-    data = load_yaml_text(path.read_text(encoding="utf-8"), str(path))
+    data = cache.load(path, lambda text: load_yaml_text(text, str(path)))
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -125,6 +122,8 @@ MISSING: Any = _Missing()
 def format_value(value: Any) -> str:
     if value is MISSING:
         return "<absent>"
+    import yaml
+
     text = yaml.dump(value, Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper), default_flow_style=True, width=10**6)
     text = text.strip()
     if text.endswith("\n...") or text.endswith("..."):

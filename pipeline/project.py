@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import importlib
 import sys
-import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 from pipeline.dag import Dag, build_dag
 from pipeline.errors import ProjectError
 from pipeline.params import apply_overrides, load_params, stage_param_values
+from pipeline.parsecache import NO_CACHE, ParseCache
 from pipeline.stage import StageSpec
 
 PARAMS_FILE = "params.yaml"
@@ -33,6 +33,8 @@ class Project:
     params: dict[str, Any]
     #: The overrides as given ("key=value"), for messages.
     overrides: tuple[str, ...] = ()
+    #: Parsed params.yaml / pipeline.lock / pyproject.toml by stat (NO_CACHE: parse every time).
+    parse_cache: ParseCache = field(default=NO_CACHE, compare=False, repr=False)
 
     @property
     def lock_path(self) -> Path:
@@ -69,12 +71,20 @@ def find_root(start: Path | None = None) -> Path:
     )
 
 
-def stage_list_ref(root: Path) -> str:
-    path = root / "pyproject.toml"
+def _parse_toml(path: Path, text: str) -> dict[str, Any]:
+    import tomllib
+
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ProjectError(f"{path}: invalid TOML: {exc}") from exc
+    # Only the engine's own table is kept (and cached).
+    return {"tool": {"pipeline": data.get("tool", {}).get("pipeline", {})}}
+
+
+def stage_list_ref(root: Path, cache: ParseCache = NO_CACHE) -> str:
+    path = root / "pyproject.toml"
+    data = cache.load(path, lambda text: _parse_toml(path, text))
     ref = data.get("tool", {}).get("pipeline", {}).get("stages")
     if not isinstance(ref, str) or ":" not in ref:
         raise ProjectError(f'{path}: [tool.pipeline] stages = "module:attribute" is missing or malformed (got {ref!r})')
@@ -113,18 +123,26 @@ def import_ref(ref: str, root: Path, what: str) -> Any:
         raise ProjectError(f"{what}: module {module_name!r} has no attribute {attr!r}") from None
 
 
-def load_project(root: Path | str | None = None, overrides: Sequence[str] = ()) -> Project:
+def load_project(
+    root: Path | str | None = None, overrides: Sequence[str] = (), use_parse_cache: bool = False
+) -> Project:
+    """Load the project at ``root`` (default: found from the working directory).
+
+    ``use_parse_cache`` keeps parsed YAML/TOML in ``.pipeline/parsed.json`` (the CLI's
+    fast no-op path); saved by :meth:`Project.save_caches`.
+    """
     root = find_root() if root is None else Path(root).resolve()
     if not (root / PARAMS_FILE).is_file() or not (root / "pyproject.toml").is_file():
         raise ProjectError(f"{root} is not a project: it needs {PARAMS_FILE} and pyproject.toml")
-    ref = stage_list_ref(root)
+    cache = ParseCache(root / STATE_DIR / "parsed.json") if use_parse_cache else NO_CACHE
+    ref = stage_list_ref(root, cache)
     stages = import_ref(ref, root, f"{root / 'pyproject.toml'} [tool.pipeline] stages")
     try:
         stages = tuple(stages)
     except TypeError:
         raise ProjectError(f"{ref} must be a list of StageSpec, got {type(stages).__name__}") from None
     dag = build_dag(stages)
-    params = apply_overrides(load_params(root / PARAMS_FILE), overrides, source=str(root / PARAMS_FILE))
+    params = apply_overrides(load_params(root / PARAMS_FILE, cache), overrides, source=str(root / PARAMS_FILE))
     for spec in stages:  # a declared param missing from params.yaml is a load-time error
         stage_param_values(params, spec.params, spec.name, source=str(root / PARAMS_FILE))
-    return Project(root=root, stages=stages, dag=dag, params=params, overrides=tuple(overrides))
+    return Project(root=root, stages=stages, dag=dag, params=params, overrides=tuple(overrides), parse_cache=cache)

@@ -6,6 +6,7 @@ import logging
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import click
@@ -166,12 +167,20 @@ def _modules_after(argv: list[str], cwd: Path) -> dict:
 
 def test_no_op_path_imports_no_heavy_library(toy: Path):
     assert invoke(toy, "run").exit_code == 0
+    # Age the inputs past the caches' racy window, as after any pause, then warm the caches.
+    old = time.time() - 60
+    for path in [p for p in toy.rglob("*") if p.is_file() and ".pipeline" not in p.parts]:
+        os.utime(path, (old, old))
+    assert _modules_after(["status"], toy)["code"] in (0, None)
     for argv in (["status"], ["run", "all"], ["--help"]):
         result = _modules_after(argv, toy)
         assert result["code"] in (0, None), argv
         heavy = [m for m in result["modules"] if m.split(".")[0] in HEAVY]
         assert heavy == [], (argv, heavy)
         assert not any(m.startswith("pipeline.commands.") for m in result["modules"]), argv
+        if argv != ["--help"]:
+            # Unchanged params.yaml / pipeline.lock / pyproject.toml come from the parse cache.
+            assert not [m for m in result["modules"] if m.split(".")[0] in ("yaml", "tomllib")], argv
     # The real project's registry must keep the no-op path light, too.
     real = _modules_after(["status"], ROOT)
     assert [m for m in real["modules"] if m.split(".")[0] in HEAVY] == []

@@ -12,6 +12,7 @@ from pipeline.dag import build_dag
 from pipeline.errors import DagError, LockFileError, ParamsError
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, render_lock, write_lock
+from pipeline.parsecache import ParseCache
 from pipeline.params import apply_overrides, diff_values, parse_override, stage_param_values
 from pipeline.stage import StageContext, StageSpec
 
@@ -214,3 +215,44 @@ def test_context_out_maps_files_inside_folder_outs_to_the_temporary_copy(tmp_pat
     assert ctx.param("a.b") == 1 and ctx.param("a.c", None) is None
     with pytest.raises(KeyError, match="no key 'a.c'"):
         ctx.param("a.c")
+
+
+# --------------------------------------------------------------------------- parse cache
+
+def test_parse_cache_serves_unchanged_files_and_reparses_changed_ones(tmp_path: Path):
+    f = tmp_path / "p.yaml"
+    f.write_text("a: 1")
+    _age(f)
+    calls = []
+
+    def parse(text):
+        calls.append(text)
+        return {"a": int(text.split(":")[1])}
+
+    cache_file = tmp_path / "parsed.json"
+    cache = ParseCache(cache_file)
+    assert cache.load(f, parse) == {"a": 1}
+    cache.save()
+    assert ParseCache(cache_file).load(f, parse) == {"a": 1} and len(calls) == 1
+    f.write_text("a: 2")
+    assert ParseCache(cache_file).load(f, parse) == {"a": 2} and len(calls) == 2
+
+
+@pytest.mark.parametrize("value", [{1: "int key"}, {"d": __import__("datetime").date(2020, 1, 2)}, {"t": (1, 2)}])
+def test_parse_cache_never_stores_what_json_would_change(tmp_path: Path, value):
+    f = tmp_path / "p.yaml"
+    f.write_text("x")
+    _age(f)
+    cache = ParseCache(tmp_path / "parsed.json")
+    assert cache.load(f, lambda text: value) == value
+    cache.save()
+    assert not (tmp_path / "parsed.json").exists()
+
+
+def test_parse_cache_skips_racy_files(tmp_path: Path):
+    f = tmp_path / "p.yaml"
+    f.write_text("x")  # just written: inside the racy window
+    cache = ParseCache(tmp_path / "parsed.json")
+    cache.load(f, lambda text: {"v": text})
+    cache.save()
+    assert not (tmp_path / "parsed.json").exists()

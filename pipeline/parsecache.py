@@ -1,0 +1,79 @@
+"""Parsed params.yaml / pipeline.lock / pyproject.toml, remembered as JSON by stat.
+
+Importing PyYAML costs more than the whole rest of a no-op `pipeline status`, so the
+no-op path reads the parsed content of these small files from
+``.pipeline/parsed.json`` when their (size, mtime_ns, inode) are unchanged, and
+imports the YAML/TOML parser only when a file changed. A value is only cached when
+JSON reproduces it exactly (no dates, no non-string keys) and the file was not
+written within the racy window of :mod:`pipeline.hashing`.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from pipeline.hashing import RACY_NS
+
+VERSION = 1
+
+
+def _same_in_json(value: Any) -> bool:
+    try:
+        return _strict_equal(json.loads(json.dumps(value)), value)
+    except (TypeError, ValueError):
+        return False
+
+
+def _strict_equal(a: Any, b: Any) -> bool:
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(_strict_equal(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(_strict_equal(x, y) for x, y in zip(a, b))
+    return a == b or (a != a and b != b)  # NaN
+
+
+class ParseCache:
+    """``load(path, parse)``: ``parse(text)`` of the file, from the cache when unchanged."""
+
+    def __init__(self, file: Path | None):
+        self.file = file
+        self._entries: dict[str, dict] = {}
+        self._dirty = False
+        if file is not None and file.exists():
+            try:
+                data = json.loads(file.read_text(encoding="utf-8"))
+                if data.get("version") == VERSION and isinstance(data.get("files"), dict):
+                    self._entries = data["files"]
+            except (ValueError, OSError, AttributeError):
+                self._entries = {}
+
+    def load(self, path: Path, parse: Callable[[str], Any]) -> Any:
+        st = path.stat()
+        signature = [st.st_size, st.st_mtime_ns, st.st_ino]
+        key = str(path)
+        entry = self._entries.get(key)
+        if entry is not None and entry.get("stat") == signature:
+            return entry["data"]
+        value = parse(path.read_text(encoding="utf-8"))
+        if self.file is not None and time.time_ns() - st.st_mtime_ns >= RACY_NS and _same_in_json(value):
+            self._entries[key] = {"stat": signature, "data": value}
+            self._dirty = True
+        return value
+
+    def save(self) -> None:
+        if not self._dirty or self.file is None:
+            return
+        self.file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.file.with_name(f"{self.file.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"version": VERSION, "files": self._entries}, separators=(",", ":")))
+        os.replace(tmp, self.file)
+        self._dirty = False
+
+
+#: A cache that never stores (the default: in-process use, dry runs).
+NO_CACHE = ParseCache(None)
