@@ -223,7 +223,11 @@ def read_vectors_file(fmt: str, path: str | Path, names: Sequence[str] | None = 
 
 def import_vectors(fmt: str, path: str | Path, name: str, root=None, names: Sequence[str] | None = None,
                    code_hash: str | None = None) -> StoredVersion:
-    """Read a vector file and add it to the store as model ``name`` (no duplicate if already there)."""
+    """Read a vector file and add it to the store as model ``name`` (no duplicate if already there).
+
+    Imported vectors come from outside the project: their ``code_hash`` is null unless given,
+    and ``input_hash`` is the SHA-256 of the files read.
+    """
     imp = read_vectors_file(fmt, path, names)
     return write_version(
         name, imp.entities, imp.kinds, imp.vectors, params=imp.params, input_hash=imp.input_hash,
@@ -312,7 +316,8 @@ def export_all(trained: dict[str, Path], baselines: Sequence[str], reference_pat
             log(f"export: skipping the paper's vectors: {skipped['reference']}")
         else:
             for fmt, name in (("spatialembeddings-graph", "reference-graph"), ("spatialembeddings-robocse", "reference-robocse")):
-                sv = import_vectors(fmt, reference_path, name, root=root, code_hash=code_hash(_EXPORT_CODE))
+                # same call as `pipeline embeddings import`: the same files give the same version
+                sv = import_vectors(fmt, reference_path, name, root=root)
                 versions.append(_entry_dict(sv, log))
     return {"versions": versions, "language_coverage": coverage, "skipped": skipped, "entities": len(names)}
 

@@ -118,3 +118,17 @@ def test_minilm_baseline_or_clean_skip(project):
         assert t.dim == 384 and len(t) == manifest["entities"]
     else:
         assert "minilm" in manifest["skipped"] and "minilm" not in list_models(project / "artifacts" / "embeddings")
+
+
+def test_stage_and_cli_imports_agree(project, shared_data):
+    """The paper's vectors imported by the stage and by `embeddings import` are one version, not two."""
+    from click.testing import CliRunner
+
+    from pipeline.commands.embeddings import embeddings
+
+    run(StageContext(root=project, params=params(language_baselines=[], reference_path=str(shared_data / "spatialembeddings"))))
+    store = project / "artifacts" / "embeddings"
+    r = CliRunner().invoke(embeddings, ["--root", str(store), "import", "--format", "spatialembeddings-graph",
+                                        str(shared_data / "spatialembeddings"), "--name", "reference-graph"])
+    assert r.exit_code == 0 and "already stored" in r.output
+    assert len(list_versions("reference-graph", store)) == 1
