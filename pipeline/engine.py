@@ -79,6 +79,7 @@ class StageFailed(PipelineError):
     pass
 
 
+@dataclass
 class EngineContext(StageContext):
     """The context the engine hands a stage: stricter than a hand-built one.
 
@@ -87,7 +88,7 @@ class EngineContext(StageContext):
     input that can change a result is tracked by the lock file.
     """
 
-    stage: StageSpec
+    stage: StageSpec = field(default_factory=lambda: StageSpec(name="?", entry="?:?"))
 
     def out(self, rel: str) -> Path:
         if rel not in self.out_paths and self._inside_folder_out(rel) is None:
@@ -244,8 +245,8 @@ def execute_stage(
         params=project.params,
         out_paths=out_paths,
         log=logging.getLogger(f"pipeline.stage.{spec.name}"),
+        stage=spec,
     )
-    ctx.stage = spec
     try:
         _entry_function(project, spec)(ctx)
         for out, path in out_paths.items():

@@ -126,6 +126,8 @@ class HashCache:
     def save(self) -> None:
         if not self._dirty or self.state_file is None:
             return
+        # Forget files that are gone (old outputs), so the state cannot grow forever.
+        self._entries = {k: v for k, v in self._entries.items() if (self.root / k).exists()}
         self.state_file.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.state_file.with_name(f"{self.state_file.name}.{os.getpid()}.tmp")
         tmp.write_text(json.dumps({"version": STATE_VERSION, "files": self._entries}, separators=(",", ":")))

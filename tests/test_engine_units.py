@@ -167,6 +167,23 @@ def test_recently_written_files_are_never_trusted_from_the_cache(tmp_path: Path)
     assert HashCache(tmp_path, state).hash_path("f.txt") != first
 
 
+def test_state_file_forgets_deleted_files(tmp_path: Path):
+    import json
+
+    for name in ("a", "b"):
+        (tmp_path / name).write_text(name)
+        _age(tmp_path / name)
+    state = tmp_path / "state.json"
+    cache = HashCache(tmp_path, state)
+    cache.hash_path("a")
+    cache.save()
+    (tmp_path / "a").unlink()
+    cache = HashCache(tmp_path, state)
+    cache.hash_path("b")
+    cache.save()
+    assert list(json.loads(state.read_text())["files"]) == ["b"]
+
+
 def test_corrupt_state_file_is_only_slower(tmp_path: Path):
     (tmp_path / "f").write_text("x")
     (tmp_path / "state.json").write_text("{not json")
