@@ -107,8 +107,13 @@ class EngineContext(StageContext):
         return super().param(dotted, default)
 
 
+def _named_targets(options: RunOptions) -> list[str]:
+    """The named stages; empty when the selection is every stage ("all" or nothing)."""
+    return [] if "all" in options.targets else list(options.targets)
+
+
 def select_stages(project: Project, options: RunOptions) -> list[str]:
-    targets = [t for t in options.targets if t != "all"]
+    targets = _named_targets(options)
     if not targets:
         return list(project.dag.order)
     for t in targets:
@@ -124,7 +129,7 @@ def select_stages(project: Project, options: RunOptions) -> list[str]:
 def forced_stages(project: Project, options: RunOptions) -> set[str]:
     if not options.force:
         return set()
-    targets = [t for t in options.targets if t != "all"]
+    targets = _named_targets(options)
     if not targets:
         return set(project.dag.order)
     forced = set(targets)

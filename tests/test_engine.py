@@ -176,6 +176,7 @@ def test_selection_upstream_downstream_and_force(toy: Path):
     assert actions(run(project, RunOptions(targets=("other",)))) == {"other": "ran"}
     assert not status_of(toy)["prepare"].fresh
     assert actions(run(project, RunOptions(force=True))) == {n: "ran" for n in ALL}
+    assert actions(run(project, RunOptions(targets=("other", "all"), force=True))) == {n: "ran" for n in ALL}
     with pytest.raises(ProjectError, match="no stage named 'nope'"):
         run(project, RunOptions(targets=("nope",)))
 
