@@ -18,6 +18,9 @@ data:
   wheelhouse: null
   # For procthor: at most this many houses (null = all).
   max_houses: null
+  # Only these scenes (a list of names, e.g. [FloorPlan1, FloorPlan26]); null = all.
+  # Small subsets make quick end-to-end runs (the e2e tests use one).
+  scenes: null
   # Reachable-cell grid size in metres (procthor rasterisation).
   grid_size: 0.25
   # Wheel cache folder (null = $SPATIAL_EMBEDDINGS_CACHE, $XDG_CACHE_HOME/spatial-embeddings/wheels
@@ -121,6 +124,8 @@ sight:
   summary_threshold: 0.01
   # Restrict to these scenes (a list of names; null = every scene).
   scenes: null
+  # Threads casting scenes in parallel (at most 2 here; output is the same for any value).
+  workers: 2
 
 nav:
   visible_area_threshold: 0.01  # VISIBLE_AREA_THRESHOLD of the paper

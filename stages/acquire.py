@@ -13,6 +13,19 @@ def _opt_path(value) -> Path | None:
     return None if value in (None, "") else Path(str(value)).expanduser()
 
 
+def select_scenes(scenes, names):
+    """Keep only the scenes named by `data.scenes` (null = all), in source order."""
+    if names is None:
+        return scenes
+    wanted = [str(n) for n in names]
+    known = {s.name for s in scenes}
+    unknown = [n for n in wanted if n not in known]
+    if unknown:
+        raise ValueError(f"params data.scenes: unknown scene(s) {unknown} (the source has {len(known)} scenes)")
+    keep = set(wanted)
+    return [s for s in scenes if s.name in keep]
+
+
 def run(ctx: StageContext) -> None:
     from kg.scenes import validate_scene, write_scenes
     from kg.sources.base import SourceOptions, load_source
@@ -30,9 +43,12 @@ def run(ctx: StageContext) -> None:
         cache_dir=_opt_path(ctx.param("data.cache_dir", None)),
     )
     result = load_source(opts)
-    for s in result.scenes:
+    scenes = select_scenes(result.scenes, ctx.param("data.scenes", None))
+    for s in scenes:
         validate_scene(s)
     extra = {"source": opts.source}
+    if len(scenes) != len(result.scenes):
+        extra["selected_scenes"] = [s.name for s in scenes]
     if result.mapping is not None:
         m = result.mapping
         extra["mapping_check"] = {
@@ -41,7 +57,7 @@ def run(ctx: StageContext) -> None:
         }
     if result.wheels:
         extra["wheels"] = result.wheels
-    metrics = write_scenes(result.scenes, ctx.out(OUT), extra)
+    metrics = write_scenes(scenes, ctx.out(OUT), extra)
     ctx.log.info(
         "acquire: %d scenes, %d objects, %d types, %d reachable cells (source %s, %.2f s)",
         metrics["scenes"], metrics["objects"], metrics["types"], metrics["reachable_cells"], opts.source,
