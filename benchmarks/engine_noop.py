@@ -11,7 +11,7 @@ interleaved round by round so that both see the same machine load:
 and prints the medians, the minima and the ratios. Every timed command is checked to
 have been a no-op (exit status, "up to date"). Python bytecode caching is left on
 (PYTHONDONTWRITEBYTECODE is removed from the environment, as on a user's machine);
-one extra row shows `pipeline status` with it off.
+one extra row shows `pipeline status` with it off, one the bare interpreter start.
 
     .venv/bin/python benchmarks/engine_noop.py [--runs 7]
 """
@@ -86,6 +86,7 @@ def main() -> None:
         }
         times: dict[str, list[float]] = {name: [] for name in cases}
         times["pipeline status (no .pyc)"] = []
+        times["python -c pass (startup)"] = []
         for _ in range(max(args.runs, 5)):
             for name, (cmd, expect) in cases.items():
                 seconds, out = _run(cmd, root, env)
@@ -94,6 +95,8 @@ def main() -> None:
                 times[name].append(seconds)
             seconds, _ = _run([pipeline, "status"], root, _env(bytecode=False))
             times["pipeline status (no .pyc)"].append(seconds)
+            seconds, _ = _run([sys.executable, "-c", "pass"], root, env)
+            times["python -c pass (startup)"].append(seconds)
 
     med = {name: statistics.median(ts) for name, ts in times.items()}
     print(f"no-op on a 6-stage DAG, whole processes, {len(times['dvc status'])} runs each (same run, interleaved)")
