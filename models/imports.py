@@ -239,7 +239,7 @@ def import_vectors(fmt: str, path: str | Path, name: str, root=None, names: Sequ
 
 #: The library files whose content is the export code (the `code_hash` of exported tables).
 _EXPORT_CODE = ("store.py", "imports.py", "vectors.py", "names.py", "data/thor_types.txt")
-_LANGUAGE_CODE = ("language.py", "names.py", "store.py", "data/thor_types.txt")
+_LANGUAGE_CODE = ("language.py", "names.py", "store.py", "imports.py", "data/thor_types.txt")
 
 
 def code_hash(files: Sequence[str]) -> str:
@@ -263,8 +263,12 @@ def export_trained(model: str, vectors_path: Path, root) -> StoredVersion:
     meta = dict(ev.metadata)
     input_hash = meta.get("input_hash") or meta.get("kg_hash") or _hash_files(Path(vectors_path))
     code = meta.get("code_hash") or code_hash(_EXPORT_CODE)
+    params = dict(meta.get("params", {}) or {})
+    extra = {k: v for k, v in meta.items() if k not in ("model", "params", "metrics", "input_hash", "kg_hash", "code_hash")}
+    if extra:  # e.g. analogy's vector `layout`: kept, under params
+        params["vectors_metadata"] = extra
     return write_version(
-        model, ev.entities, ev.kinds, ev.vectors, params=meta.get("params", {}) or {}, input_hash=input_hash,
+        model, ev.entities, ev.kinds, ev.vectors, params=params, input_hash=input_hash,
         code_hash=code, metrics=meta.get("metrics", {}) or {}, alias=None, source=f"train:{meta.get('model', model)}",
         root=root,
     )
