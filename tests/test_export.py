@@ -37,7 +37,8 @@ def project(tmp_path, shared_data):
         out.mkdir(parents=True)
         write_vectors(out / "vectors.parquet", EntityVectors(
             ents, [kind_of(e) for e in ents], vecs,
-            {"model": model, "params": {"dim": int(vecs.shape[1])}, "metrics": {"rows": len(ents)}}))
+            {"model": model, "params": {"dim": int(vecs.shape[1])}, "metrics": {"rows": len(ents)},
+             **({"layout": "real then complex"} if model == "analogy" else {})}))
     return tmp_path
 
 
@@ -58,6 +59,7 @@ def test_export_writes_versions_and_manifest(project):
     assert dw.meta.params == {"dim": 25} and dw.meta.metrics == {"rows": len(dw)}
     assert dw.meta.input_hash and dw.meta.code_hash
     assert set(an.entities) < set(dw.entities)
+    assert an.meta.params == {"dim": 25, "vectors_metadata": {"layout": "real then complex"}}
     assert gl.entities == sorted(set(dw.entities) | set(an.entities)) and gl.dim == 50
     assert gl.meta.metrics["coverage"] == 1.0 and manifest["language_coverage"]["glove50"]["missing"] == []
     assert gl.kinds[gl.entities.index("Kitchen")] == "room"
