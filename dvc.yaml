@@ -76,6 +76,9 @@ stages:
     - models/store.py
     - models/language.py
     - models/vectors.py
+    - models/names.py
+    - models/imports.py
+    - models/data/thor_types.txt
     - artifacts/models/deepwalk
     - artifacts/models/analogy
     params:
