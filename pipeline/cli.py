@@ -147,7 +147,11 @@ def cli(ctx: click.Context, project: Path | None, verbose: int, quiet: int) -> N
 @click.pass_context
 def run(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ...], downstream: bool, force: bool,
         dry_run: bool, no_upstream: bool, wait: bool) -> None:
-    """Run STAGES (default: all) that are stale, in DAG order, with their stale upstream."""
+    """Run STAGES (default: all) that are stale, in DAG order, with their stale upstream.
+
+    A failed stage skips only the stages below it. Exit status: 0 success, 1 a stage
+    failed, 2 bad usage or project, 3 another run holds the project, 130 interrupted.
+    """
     from pipeline.engine import RunOptions, run as run_engine, timing_table
     from pipeline.errors import PipelineError
 
