@@ -50,6 +50,10 @@ class SceneSight:
     counts: np.ndarray  # (C, V, N) int32
     bbox: np.ndarray  # (C, V, N, 4) int16
     overflow: int  # pixels whose hit list overflowed (farthest hits dropped)
+    #: (N, N) ``blocked[t, o]``: target pixels (all views) whose nearest hiding box was o.
+    blocked: np.ndarray | None = None
+    #: (C, N) boxes ignored at each cell (the camera rule).
+    ignored: np.ndarray | None = None
 
     def area_fraction(self) -> np.ndarray:
         b = self.bbox.astype(np.int64)
@@ -153,7 +157,7 @@ def pixel_tangents_nb(size, tan_half):
 
 @nb.njit(cache=True, nogil=True, fastmath=False)
 def _view(eye, m, center, axes, half, active, cand, hide, size, tan_half, near, tile, max_hits,
-          counts, bbox, scratch_d, scratch_i):
+          counts, bbox, scratch_d, scratch_i, blocked):
     n = center.shape[0]
     tg = pixel_tangents_nb(size, tan_half)
     # Per box: ray-direction transform A (box axes . camera basis), origin in box frame, pixel rect.
@@ -319,6 +323,7 @@ def _view(eye, m, center, axes, half, active, cand, hide, size, tan_half, near, 
                         for jj in range(k):
                             if hide[t, scratch_i[jj]] and scratch_d[jj] < scratch_d[k]:
                                 vis = False
+                                blocked[t, scratch_i[jj]] += 1  # the nearest box hiding t here
                                 break
                         if vis:
                             if counts[t] == 0:
@@ -340,7 +345,7 @@ def _view(eye, m, center, axes, half, active, cand, hide, size, tan_half, near, 
 
 @nb.njit(cache=True, nogil=True)
 def _scene(eyes, bases, center, axes, half, ignored, cand, hide, size, tan_half, near, tile, max_hits,
-           counts, bbox):
+           counts, bbox, blocked):
     n_cells, n_views = counts.shape[0], counts.shape[1]
     scratch_d = np.empty(max_hits + 1)
     scratch_i = np.empty(max_hits + 1, np.int64)
@@ -354,7 +359,7 @@ def _scene(eyes, bases, center, axes, half, ignored, cand, hide, size, tan_half,
             c_tmp[:] = 0
             b_tmp[:] = -1
             overflow += _view(eyes[c], bases[v], center, axes, half, active, cand, hide, size, tan_half,
-                              near, tile, max_hits, c_tmp, b_tmp, scratch_d, scratch_i)
+                              near, tile, max_hits, c_tmp, b_tmp, scratch_d, scratch_i, blocked)
             for b in range(n):
                 counts[c, v, b] = c_tmp[b]
                 for k in range(4):
@@ -380,10 +385,11 @@ def cast_scene(
     n = len(boxes)
     counts = np.zeros((len(eyes), cam.views, n), dtype=np.int32)
     bbox = np.full((len(eyes), cam.views, n, 4), -1, dtype=np.int16)
+    blocked = np.zeros((n, n), dtype=np.int64)
     overflow = _scene(
         eyes, bases, np.ascontiguousarray(boxes.center), np.ascontiguousarray(boxes.axes),
         np.ascontiguousarray(boxes.half), ignored, np.asarray(candidates, dtype=np.bool_), hide,
-        size, cam.tan_half, NEAR, int(tile), int(max_hits), counts, bbox,
+        size, cam.tan_half, NEAR, int(tile), int(max_hits), counts, bbox, blocked,
     )
     return SceneSight(render_size=size, image_size=cam.image_size, counts=counts, bbox=bbox,
-                      overflow=int(overflow))
+                      overflow=int(overflow), blocked=blocked, ignored=ignored)

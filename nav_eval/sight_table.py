@@ -44,9 +44,35 @@ class SightParams:
     use_obb: bool = False
 
 
+def never_seen(boxes, sight, candidates: np.ndarray) -> list[dict]:
+    """Why each candidate with no visible pixel from any cell is never seen:
+    ``closed_container`` (a closed openable ancestor), ``ignored_at_every_cell``
+    (the camera rule), ``never_in_view`` (no ray of any view hits it), or
+    ``occluded`` with the box that most often hides it."""
+    from nav_eval.occlusion import ancestors
+
+    anc = ancestors(boxes)
+    closed = boxes.openable & ~boxes.is_open
+    out = []
+    for t in np.flatnonzero(candidates & (sight.counts.sum(axis=(0, 1)) == 0)):
+        row = {"object_id": boxes.object_id[t], "object_type": boxes.object_type[t]}
+        if any(closed[a] for a in anc[t]):
+            row["reason"] = "closed_container"
+        elif sight.ignored is not None and sight.ignored[:, t].all():
+            row["reason"] = "ignored_at_every_cell"
+        elif sight.blocked is None or sight.blocked[t].sum() == 0:
+            row["reason"] = "never_in_view"
+        else:
+            o = int(np.argmax(sight.blocked[t]))
+            row.update(reason="occluded", hidden_by=boxes.object_id[o], hidden_by_type=boxes.object_type[o],
+                       hidden_share=round(float(sight.blocked[t, o] / sight.blocked[t].sum()), 3))
+        out.append(row)
+    return out
+
+
 def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: SightParams,
-               query_types: Iterable[str]) -> tuple[pd.DataFrame, int]:
-    """Rows of one scene (sorted by cell, view, object_id) and its overflow pixel count."""
+               query_types: Iterable[str]) -> tuple[pd.DataFrame, dict]:
+    """Rows of one scene (sorted by cell, view, object_id) and its facts (overflow, never seen)."""
     objects = objects.sort_values("object_id", kind="stable").reset_index(drop=True)
     boxes = boxes_from_frame(objects, use_obb=params.use_obb)
     cand = candidate_mask(boxes, query_types)
@@ -65,32 +91,51 @@ def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: 
         "area_fraction": area.astype(np.float32),
         "visible_pixels": pixels.astype(np.int32),
     })
-    return frame, sight.overflow
+    never = [{"scene": scene, **r} for r in never_seen(boxes, sight, cand)]
+    return frame, {"overflow": sight.overflow, "never_seen": never}
 
 
 def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParams,
                      query_types: Iterable[str] | None = None,
                      scenes: Iterable[str] | None = None,
-                     progress: Callable[[Iterable[str]], Iterable[str]] | None = None) -> tuple[pa.Table, dict]:
-    """The whole table (scenes in name order) and run facts (views, overflow)."""
+                     progress: Callable[[Iterable], Iterable] | None = None,
+                     workers: int = 1) -> tuple[pa.Table, dict]:
+    """The whole table (scenes in name order) and run facts (views, overflow, never seen).
+
+    ``workers`` > 1 casts scenes on that many threads (the kernel releases the
+    GIL); results are gathered in scene order, so the output does not change."""
     query = list(query_types) if query_types is not None else load_query_types()
     names = sorted(set(scenes) if scenes is not None else set(reachable["scene"]))
     by_obj = dict(tuple(objects.groupby("scene", sort=False)))
     by_cell = dict(tuple(reachable.groupby("scene", sort=False)))
-    frames, views, overflow = [], 0, 0
-    for name in (progress(names) if progress else names):
-        cells = by_cell[name][["x", "z"]].to_numpy(np.float64)  # row order = cell index
-        frame, ov = scene_rows(name, by_obj[name], cells, params, query)
-        frames.append(frame)
-        views += len(cells) * params.camera.views
-        overflow += ov
+    cells = {n: by_cell[n][["x", "z"]].to_numpy(np.float64) for n in names}  # row order = cell index
+
+    def one(name):
+        return scene_rows(name, by_obj[name], cells[name], params, query)
+
+    if workers > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            results = pool.map(one, names)  # in order
+            results = list(progress(results) if progress else results)
+    else:
+        results = [one(n) for n in (progress(names) if progress else names)]
+    frames = [r[0] for r in results]
+    facts = {
+        "views": int(sum(len(cells[n]) for n in names) * params.camera.views),
+        "overflow_pixels": int(sum(r[1]["overflow"] for r in results)),
+        "never_seen": [row for r in results for row in r[1]["never_seen"]],
+        "scenes": names,
+    }
     table = pa.Table.from_pandas(pd.concat(frames, ignore_index=True), schema=SCHEMA, preserve_index=False)
-    return table, {"views": views, "overflow_pixels": overflow, "scenes": names}
+    return table, facts
 
 
 def visibility_summary(table: pd.DataFrame, objects: pd.DataFrame, scenes: pd.DataFrame,
                        threshold: float, query_types: Iterable[str] | None = None,
-                       rendered: Iterable[str] | None = None) -> dict:
+                       rendered: Iterable[str] | None = None,
+                       never_seen_rows: list[dict] | None = None) -> dict:
     """Per room type: query-list objects present, seen (>= 1 pixel) and visible
     (area fraction > threshold) from at least one cell; objects never seen.
     ``rendered``: the scenes that were cast (default: every scene of ``scenes``)."""
@@ -118,4 +163,11 @@ def visibility_summary(table: pd.DataFrame, objects: pd.DataFrame, scenes: pd.Da
         }
         never += [{"scene": s, "object_id": o, "object_type": t, "room_type": rt}
                   for s, o, t in zip(rows["scene"], rows["object_id"], rows["object_type"]) if (s, o) not in seen]
-    return {"threshold": threshold, "per_room_type": per_room, "never_seen": never}
+    if never_seen_rows is not None:  # the casters' diagnostics: why each is never seen
+        why = {(r["scene"], r["object_id"]): r for r in never_seen_rows}
+        never = [{**why.get((r["scene"], r["object_id"]), {}), **r} for r in never]
+    reasons: dict[str, int] = {}
+    for r in never:
+        reasons[r.get("reason", "unknown")] = reasons.get(r.get("reason", "unknown"), 0) + 1
+    return {"threshold": threshold, "per_room_type": per_room, "never_seen_count": len(never),
+            "never_seen_reasons": dict(sorted(reasons.items())), "never_seen": never}

@@ -36,14 +36,17 @@ def run(ctx: StageContext) -> None:
     t0 = time.perf_counter()
     table, facts = visibility_table(
         objects, reachable, params, scenes=only,
-        progress=lambda names: tqdm(names, desc="visibility", unit="scene"),
+        progress=lambda items: tqdm(items, total=len(only or reachable["scene"].unique()), desc="visibility",
+                                    unit="scene"),
+        workers=int(ctx.param("sight.workers", 1)),
     )
     seconds = time.perf_counter() - t0
 
     out = ctx.out("data/visibility/")
     pq.write_table(table, out / "visibility.parquet", compression="zstd")
     threshold = float(ctx.param("sight.summary_threshold"))
-    summary = visibility_summary(table.to_pandas(), objects, scenes, threshold, rendered=facts["scenes"])
+    summary = visibility_summary(table.to_pandas(), objects, scenes, threshold, rendered=facts["scenes"],
+                                 never_seen_rows=facts["never_seen"])
     metrics = {
         "scenes": len(facts["scenes"]),
         "views": facts["views"],
@@ -53,6 +56,7 @@ def run(ctx: StageContext) -> None:
         "render_size": params.render_size,
         "image_size": cam.image_size,
         "boxes": boxes,
+        "workers": int(ctx.param("sight.workers", 1)),
         "overflow_pixels": facts["overflow_pixels"],
         **summary,
     }
