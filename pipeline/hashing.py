@@ -16,12 +16,15 @@ import hashlib
 import json
 import os
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
 #: A cache entry is trusted only if the file was this much older than its hashing.
 RACY_NS = 2_000_000_000
 _CHUNK = 1 << 20
+#: Re-hashing a folder with more than this many uncached bytes shows a progress bar.
+PROGRESS_BYTES = 512 << 20
 _SKIP_DIRS = {"__pycache__"}
 _SKIP_SUFFIXES = (".pyc",)
 STATE_VERSION = 1
@@ -57,6 +60,20 @@ def iter_files(folder: Path) -> Iterator[tuple[str, os.stat_result, Path]]:
     return iter(entries)
 
 
+@contextmanager
+def _progress(label: str, files: list[tuple[str, os.stat_result]], is_cached) -> Iterator:
+    """A tqdm bar (bytes) when a folder needs more than PROGRESS_BYTES re-read, else nothing."""
+    todo = sum(st.st_size for rel, st in files if not is_cached(rel, st))
+    if todo < PROGRESS_BYTES:
+        yield lambda n: None
+        return
+    from tqdm import tqdm  # only for big re-hashes: the no-op path never gets here
+
+    with tqdm(total=sum(st.st_size for _, st in files), unit="B", unit_scale=True, desc=f"hashing {label}",
+              leave=False, disable=None) as bar:
+        yield bar.update
+
+
 class HashCache:
     """Hashes paths relative to ``root``, remembering them by stat in ``state_file``."""
 
@@ -72,6 +89,10 @@ class HashCache:
                     self._entries = data["files"]
             except (ValueError, OSError, AttributeError):
                 self._entries = {}  # a corrupt cache is only a slower run
+
+    def _is_cached(self, rel: str, st: os.stat_result) -> bool:
+        cached = self._entries.get(rel)
+        return cached is not None and tuple(cached[:3]) == (st.st_size, st.st_mtime_ns, st.st_ino)
 
     def _file_hash(self, rel: str, path: Path, st: os.stat_result) -> str:
         key = (st.st_size, st.st_mtime_ns, st.st_ino)
@@ -100,7 +121,12 @@ class HashCache:
         if os.path.isdir(path):
             if not rel.endswith("/"):
                 rel += "/"
-            lines = [f"{sub}\t{self._file_hash(rel + sub, p, s)}\n" for sub, s, p in iter_files(path)]
+            files = list(iter_files(path))
+            with _progress(rel, [(rel + sub, s) for sub, s, _ in files], self._is_cached) as advance:
+                lines = []
+                for sub, s, p in files:
+                    lines.append(f"{sub}\t{self._file_hash(rel + sub, p, s)}\n")
+                    advance(s.st_size)
             return hashlib.md5("".join(lines).encode(), usedforsecurity=False).hexdigest() + ".dir"
         if rel.endswith("/"):
             return None  # declared a folder, found a file: treated as missing

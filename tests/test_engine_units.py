@@ -273,3 +273,12 @@ def test_parse_cache_skips_racy_files(tmp_path: Path):
     cache.load(f, lambda text: {"v": text})
     cache.save()
     assert not (tmp_path / "parsed.json").exists()
+
+
+def test_big_folder_rehash_with_progress_bar_gives_the_same_hash(tmp_path: Path, monkeypatch):
+    (tmp_path / "d").mkdir()
+    for i in range(3):
+        (tmp_path / "d" / f"{i}.bin").write_bytes(bytes([i]) * 1000)
+    plain = HashCache(tmp_path).hash_path("d/")
+    monkeypatch.setattr(hashing, "PROGRESS_BYTES", 10)
+    assert HashCache(tmp_path).hash_path("d/") == plain
