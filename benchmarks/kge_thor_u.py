@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> dict:
     summary = {
         "benchmark": "kge_thor_u",
         "data": str(args.data),
-        "protocol": "RoboCSE: filtered by gt2id, head+tail averaged, test split, ties=mean",
+        "protocol": f"filtered by {'+'.join(config.filter_splits)}, head+tail averaged, test split, ties={config.ties}",
         "seeds": args.seeds,
         "settings": config.to_dict() | {"seed": list(range(args.seeds))},
         **{k: round(statistics.mean(r[k] for r in rows), 4) for k in KEYS},

@@ -126,3 +126,17 @@ def test_bad_splits_are_rejected() -> None:
         TripleSplits(3, 1, {"train": np.array([[0, 0, 3]])})
     with pytest.raises(ValueError, match="no training triples"):
         TripleSplits(3, 1, {"valid": np.array([[0, 0, 1]])})
+
+
+@pytest.mark.slow
+def test_thor_u_preset_reaches_the_goal_on_one_seed(thor_u: TripleSplits) -> None:
+    """The tuned preset under RoboCSE's protocol (filter gt2id, test split), seed 0.
+
+    The 5-seed mean is benchmarks/kge_thor_u.py's job; one seed must already clear
+    RoboCSE's reported ANALOGY figures (MRR 0.64, Hits@10 0.86) by a margin.
+    """
+    from models.kge_run import make_config, run_experiment
+
+    exp = run_experiment(thor_u, make_config(preset_name="thor_u", filter_splits=["gt"], seed=0))
+    assert exp.test["mrr"] >= 0.70 and exp.test["hits@10"] >= 0.88
+    assert exp.result.epochs_run < exp.result.config.epochs  # early stopping kicked in
