@@ -91,22 +91,24 @@ def coverage_table(embeddings: Mapping[str, Any], envs: list[SceneEnv], specs: l
     return pa.table({f.name: list(c) for f, c in zip(COVERAGE_SCHEMA, cols)}, schema=COVERAGE_SCHEMA)
 
 
-def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: str, scorer, config: NavConfig) -> dict | None:
-    """One successful seed-protocol episode with several sub-goals, replayed with
-    its trajectory recorded (the first such in episode order, most moves first)."""
+def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: str, scorer, config: NavConfig,
+             limit: int = 1500) -> dict | None:
+    """One successful seed-protocol episode with at least 3 sub-goals, replayed with
+    its trajectory recorded: the most efficient (highest SPL term) among the first
+    ``limit`` episodes, ties to the first."""
     tc = config.task("seed")
     best = None
-    for spec in specs:
+    for spec in specs[:limit]:
         env = envs[spec.scene]
         task = make_task(env, spec.query, spec.start, tc)
         r = run_episode(env, task, scorer.object_scores(env, spec.query), config.policy(), record=True)
-        if r.success and r.steps >= 3 and (best is None or r.steps > best[2].steps):
-            best = (spec, task, r)
-            if r.steps >= 6:
-                break
+        if r.success and r.steps >= 3:
+            eff = r.l / max(r.p, r.l)
+            if best is None or eff > best[3]:
+                best = (spec, task, r, eff)
     if best is None:
         return None
-    spec, task, r = best
+    spec, task, r, _ = best
     env = envs[spec.scene]
     return {
         "agent": agent, "scene": spec.scene, "room_type": spec.room_type, "query": spec.query,

@@ -155,7 +155,7 @@ def run_episode(
 
     def done(fin: Finish) -> EpisodeResult:
         if record and fin.final_cell != cells[-1]:
-            cells.append(fin.final_cell)
+            cells.extend(int(c) for c in grid.path(cells[-1], fin.final_cell)[1:])
         return EpisodeResult(fin.success, p + fin.cost, task.l, steps, fin.reason, fin.final_cell, traj, cells)
 
     for _ in range(config.max_iterations):
