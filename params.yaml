@@ -75,9 +75,10 @@ deepwalk:
 
 analogy:
   # Defaults = the tuned protocol (models.kge_presets "thor_u"): on RoboCSE's THOR_U
-  # it gives MRR 0.75 / Hits@10 0.91 (5 seeds) vs 0.63 / 0.85 for the paper's
-  # softplus protocol (preset "robocse": loss softplus, negatives 50, l2 1e-4, dim 100).
-  dim: 200            # entity dimension (d/2 real + d/4 complex pairs)
+  # it gives test MRR 0.754 / Hits@10 0.913 (5 seeds) vs 0.602 / 0.842 for the paper's
+  # softplus protocol (preset "robocse": loss softplus, negatives 50, l2 1e-4); on the
+  # project KG (iTHOR train scenes) 0.316 vs 0.243 (3 seeds).
+  dim: 100            # entity dimension (d/2 real + d/4 complex pairs)
   epochs: 200
   batch_size: 128
   lr: 0.1             # learning rate

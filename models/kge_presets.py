@@ -5,7 +5,7 @@
   AdaGrad lr 0.1, L2, d = 100.
 * ``thor_u`` — the tuned protocol that reaches MRR >= 0.70 / Hits@10 >= 0.90 on
   RoboCSE's THOR_U (benchmarks/kge_thor_u.py): 1-vs-all cross-entropy with
-  reciprocal relations and N3 (Lacroix et al. 2018), d = 200, AdaGrad lr 0.1,
+  reciprocal relations and N3 (Lacroix et al. 2018), d = 100, AdaGrad lr 0.1,
   small normal init, early stopping on validation MRR every 5 epochs.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ PRESETS: dict[str, dict] = {
         "patience": 5,
     },
     "thor_u": {
-        "dim": 200,
+        "dim": 100,
         "loss": "cross_entropy",
         "regularizer": "n3",
         "reg_weight": 0.05,
