@@ -231,7 +231,7 @@ EPISODE_SCHEMA = pa.schema([
     ("scene", pa.string()), ("room_type", pa.string()), ("query", pa.string()), ("start", pa.int32()),
     ("draw", pa.int32()), ("embedding", pa.string()), ("protocol", pa.string()), ("success", pa.bool_()),
     ("p", pa.float64()), ("l", pa.float64()), ("steps", pa.int32()), ("reason", pa.string()),
-    ("final_cell", pa.int32()),
+    ("final_cell", pa.int32()), ("spl", pa.float64()),
 ])
 
 COVERAGE_SCHEMA = pa.schema([
@@ -241,5 +241,8 @@ COVERAGE_SCHEMA = pa.schema([
 
 
 def episodes_table(records) -> pa.Table:
-    cols = {f.name: [getattr(r, f.name) for r in records] for f in EPISODE_SCHEMA}
+    """The per-episode table; ``spl`` is the SPL metric emitted per episode."""
+    cols = {f.name: [getattr(r, f.name) for r in records] for f in EPISODE_SCHEMA if f.name != "spl"}
+    cols["spl"] = spl_terms(np.asarray(cols["success"], dtype=bool), np.asarray(cols["p"], dtype=np.float64),
+                            np.asarray(cols["l"], dtype=np.float64)).tolist()
     return pa.table(cols, schema=EPISODE_SCHEMA)

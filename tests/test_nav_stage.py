@@ -106,9 +106,12 @@ def test_stage_writes_the_contract(tmp_path, ithor_scenes, tables, store):
     run(StageContext(root=tmp_path, params=params))
     out = tmp_path / "artifacts" / "nav_eval"
     ep = pq.read_table(out / "episodes.parquet")
-    assert ep.schema.names[:13] == ["scene", "room_type", "query", "start", "draw", "embedding", "protocol",
-                                    "success", "p", "l", "steps", "reason", "final_cell"]
+    assert ep.schema.names == ["scene", "room_type", "query", "start", "draw", "embedding", "protocol",
+                               "success", "p", "l", "steps", "reason", "final_cell", "spl"]
     df = ep.to_pandas()
+    g = df[(df.embedding == "reference-graph") & (df.protocol == "seed")]
+    assert g.spl.mean() == pytest.approx(json.loads((out / "summary.json").read_text())
+                                         ["protocols"]["seed"]["agents"]["reference-graph"]["overall"]["SPL"])
     unseen = set(split_scene_names(scenes, "unseen"))
     assert set(df.scene) == unseen and len(unseen) == 40
     summary = json.loads((out / "summary.json").read_text())
