@@ -1,333 +1,71 @@
-"""The `pipeline` command line.
+"""The `pipeline` command (console script ``pipeline = pipeline.cli:main``).
 
-Kept cheap to import: the engine modules are imported inside the commands, and
-the extra command modules (`kge-eval`, `embeddings`) only when they are invoked, so
-that `pipeline status` never loads numpy, torch, pandas or pyarrow.
+The two no-op-critical invocations, ``pipeline [-q|-v|--project DIR] status [STAGE...]``
+and ``pipeline [...] run [all|STAGE...]`` without options, are parsed here without
+importing click (a third of a no-op's start-up); they call the same functions
+(pipeline/actions.py) as the click commands. Everything else goes to the click app
+in pipeline/cli_app.py, which also lists the lazily loaded extra commands.
 """
 from __future__ import annotations
 
-import importlib
-import logging
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
-import click
-
-#: name -> ("module:attribute", one-line help shown without importing the module)
-LAZY_COMMANDS: dict[str, tuple[str, str]] = {
-    "kge-eval": ("pipeline.commands.kge:kge_eval", "Link-prediction evaluation of knowledge-graph embeddings."),
-    "embeddings": ("pipeline.commands.embeddings:embeddings", "The embedding store: list, show, import, export."),
-}
-
-EXIT_STALE_OR_FAILED = 1
-EXIT_USAGE = 2
-EXIT_LOCKED = 3
-EXIT_INTERRUPTED = 130
+_CLICK_NAMES = ("cli", "LazyGroup", "LAZY_COMMANDS", "run_click")
 
 
-class LazyGroup(click.Group):
-    """A group whose listed subcommands are imported only when invoked."""
+def __getattr__(name: str) -> Any:
+    # `from pipeline.cli import cli` keeps working; click is imported only then.
+    if name in _CLICK_NAMES:
+        from pipeline import cli_app
 
-    def __init__(self, *args: Any, lazy_subcommands: dict[str, tuple[str, str]] | None = None, **kwargs: Any):
-        super().__init__(*args, **kwargs)
-        self.lazy_subcommands = dict(lazy_subcommands or {})
-
-    def list_commands(self, ctx: click.Context) -> list[str]:
-        return sorted(set(super().list_commands(ctx)) | set(self.lazy_subcommands))
-
-    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
-        if cmd_name in self.lazy_subcommands:
-            return self._load(cmd_name)
-        return super().get_command(ctx, cmd_name)
-
-    def _load(self, name: str) -> click.Command:
-        ref, help_text = self.lazy_subcommands[name]
-        module_name, _, attr = ref.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            # Only "the command module itself is absent" means not available; a missing
-            # dependency inside it is a real error and propagates.
-            if exc.name is None or not module_name.startswith(exc.name):
-                raise
-            return _unavailable(name, f"{module_name} is not installed in this checkout yet", help_text)
-        command = getattr(module, attr, None)
-        if not isinstance(command, click.Command):
-            return _unavailable(name, f"{ref} is not a click command", help_text)
-        return command
-
-    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
-        rows = []
-        for name in self.list_commands(ctx):
-            if name in self.lazy_subcommands:
-                rows.append((name, self.lazy_subcommands[name][1]))
-            else:
-                cmd = super().get_command(ctx, name)
-                if cmd is not None and not cmd.hidden:
-                    rows.append((name, cmd.get_short_help_str(limit=formatter.width - 6 - 14)))
-        if rows:
-            with formatter.section("Commands"):
-                formatter.write_dl(rows)
+        return getattr(cli_app, name)
+    raise AttributeError(f"module 'pipeline.cli' has no attribute {name!r}")
 
 
-def _unavailable(name: str, why: str, help_text: str) -> click.Command:
-    @click.command(name=name, help=f"{help_text} (not available: {why})",
-                   context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-    def command() -> None:
-        raise click.ClickException(f"command {name!r} is not available: {why}")
+def _fast_path(args: Sequence[str]) -> int | None:
+    """Exit status of a plain `status`/`run` invocation, or None to let click parse it."""
+    verbose = quiet = 0
+    project: Path | None = None
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        if arg in ("-q", "--quiet"):
+            quiet += 1
+        elif arg in ("-v", "--verbose"):
+            verbose += 1
+        elif arg == "--project" and i + 1 < len(args) and not args[i + 1].startswith("-"):
+            project = Path(args[i + 1])
+            i += 1
+        elif arg.startswith("--project="):
+            project = Path(arg.split("=", 1)[1])
+        else:
+            break
+        i += 1
+    if i >= len(args) or args[i] not in ("status", "run"):
+        return None
+    command, rest = args[i], list(args[i + 1 :])
+    if any(a.startswith("-") or not a for a in rest) or (project is not None and not project.is_dir()):
+        return None  # options, or a bad --project: click parses and reports them
+    from pipeline import actions
 
-    return command
-
-
-def _setup_logging(verbose: int, quiet: int) -> None:
-    level = logging.INFO - 10 * verbose + 10 * quiet
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_Formatter())
-    root = logging.getLogger()
-    root.handlers[:] = [handler]
-    root.setLevel(max(logging.DEBUG, min(level, logging.CRITICAL)))
-
-
-class _Formatter(logging.Formatter):
-    def format(self, record: logging.LogRecord) -> str:
-        name = record.name
-        prefix = f"[{name.removeprefix('pipeline.stage.')}] " if name.startswith("pipeline.stage.") else ""
-        if record.levelno >= logging.ERROR:
-            prefix = "error: " + prefix
-        elif record.levelno >= logging.WARNING:
-            prefix = "warning: " + prefix
-        text = prefix + record.getMessage()
-        if record.exc_info:
-            text += "\n" + self.formatException(record.exc_info)
-        return text
-
-
-def _load(ctx: click.Context, overrides: tuple[str, ...] = (), use_parse_cache: bool = False):
-    from pipeline.project import load_project
-
-    return load_project(ctx.obj["project"], overrides, use_parse_cache=use_parse_cache)
-
-
-def _fail(exc: Exception) -> None:
-    from pipeline.errors import RunLockedError
-
-    click.echo(f"error: {exc}", err=True)
-    sys.exit(EXIT_LOCKED if isinstance(exc, RunLockedError) else EXIT_USAGE)
-
-
-_override_option = click.option(
-    "-P", "--param", "overrides", multiple=True, metavar="KEY=VALUE",
-    help="Override a params.yaml key (YAML value), e.g. -P deepwalk.dim=32. Repeatable.",
-)
-
-
-@click.group(cls=LazyGroup, lazy_subcommands=LAZY_COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("--project", "project", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Project root (default: the nearest folder upwards with params.yaml and pyproject.toml).")
-@click.option("-v", "--verbose", count=True, help="More logging (repeatable).")
-@click.option("-q", "--quiet", count=True, help="Less logging (repeatable); -q also hides the timing table.")
-@click.pass_context
-def cli(ctx: click.Context, project: Path | None, verbose: int, quiet: int) -> None:
-    """Staged, cached, reproducible pipeline: AI2-THOR scenes -> knowledge graph ->
-    embeddings -> object-goal navigation."""
-    ctx.ensure_object(dict)
-    ctx.obj.update(project=project, verbose=verbose, quiet=quiet)
-    _setup_logging(verbose, quiet)
-
-
-@cli.command()
-@click.argument("stages", nargs=-1)
-@_override_option
-@click.option("--downstream", is_flag=True, help="Also run the stages that depend on the named ones.")
-@click.option("--force", "-f", is_flag=True, help="Rerun the named stages (all with `all`) even if fresh.")
-@click.option("--dry-run", "-n", is_flag=True, help="Print what would run and why; change nothing.")
-@click.option("--no-upstream", is_flag=True, help="Do not run stale upstream stages of the named ones.")
-@click.option("--wait", is_flag=True, help="If another run holds the project, wait for it instead of failing.")
-@click.pass_context
-def run(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ...], downstream: bool, force: bool,
-        dry_run: bool, no_upstream: bool, wait: bool) -> None:
-    """Run STAGES (default: all) that are stale, in DAG order, with their stale upstream.
-
-    A failed stage skips only the stages below it. Exit status: 0 success, 1 a stage
-    failed, 2 bad usage or project, 3 another run holds the project, 130 interrupted.
-    """
-    from pipeline.engine import RunOptions, run as run_engine, timing_table
-    from pipeline.errors import PipelineError
-
-    import signal
-
-    def _terminate(signum: int, frame: Any) -> None:
-        # SIGTERM as Ctrl-C: the running stage's temp outputs are cleaned, the report printed.
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _terminate)
+    actions.setup_logging(verbose, quiet)
     try:
-        project = _load(ctx, overrides, use_parse_cache=not dry_run)
-        options = RunOptions(targets=tuple(stages), downstream=downstream, force=force, dry_run=dry_run,
-                             upstream=not no_upstream, wait=wait)
-        report = run_engine(project, options)
-    except PipelineError as exc:
-        _fail(exc)
-        return
-    if dry_run:
-        for r in report.results:
-            if r.action == "would run":
-                click.echo(f"would run {r.name}: " + "; ".join(r.reasons))
-            else:
-                click.echo(f"fresh     {r.name}")
-        click.echo("(dry run: nothing was changed)")
-        return
-    if ctx.obj["quiet"] == 0:
-        if all(r.action == "fresh" for r in report.results):
-            logging.getLogger("pipeline").info("nothing to run: every selected stage is fresh")
-        click.echo(timing_table(report))
-    if report.interrupted:
-        sys.exit(EXIT_INTERRUPTED)
-    if not report.ok:
-        failed = [r for r in report.results if r.action == "failed"]
-        for r in failed:
-            click.echo(f"error: stage {r.name} failed: {r.error}", err=True)
-        sys.exit(EXIT_STALE_OR_FAILED)
+        if command == "status":
+            return actions.do_status(project, rest)
+        return actions.do_run(project, rest, quiet=quiet)
+    except KeyboardInterrupt:
+        actions.err("interrupted")
+        return actions.EXIT_INTERRUPTED
 
 
-@cli.command()
-@click.argument("stages", nargs=-1)
-@_override_option
-@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
-@click.pass_context
-def status(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ...], as_json: bool) -> None:
-    """Whether each stage is fresh or stale, and why. Exit code 0 when all fresh, 1 otherwise."""
-    from pipeline.errors import PipelineError
-    from pipeline.hashing import HashCache
-    from pipeline.lock import read_lock
-    from pipeline.status import compute_status
+def main(argv: Sequence[str] | None = None) -> None:
+    args = list(sys.argv[1:] if argv is None else argv)
+    code = _fast_path(args)
+    if code is None:
+        from pipeline.cli_app import run_click
 
-    try:
-        project = _load(ctx, overrides, use_parse_cache=True)
-        for name in stages:
-            project.stage(name)
-        cache = HashCache(project.root, project.state_dir / "state.json")
-        result = compute_status(project, cache, read_lock(project.lock_path, project.parse_cache))
-        cache.save()
-        project.parse_cache.save()
-    except PipelineError as exc:
-        _fail(exc)
-        return
-    shown = [result[n] for n in project.dag.order if not stages or n in stages]
-    if as_json:
-        import json
-
-        click.echo(json.dumps({s.name: {"fresh": s.fresh, "reasons": list(s.reasons)} for s in shown}, indent=2))
-    else:
-        for s in shown:
-            click.echo(f"{s.name}: {'fresh' if s.fresh else 'stale'}")
-            for reason in s.reasons:
-                click.echo(f"    {reason}")
-        stale = sum(not s.fresh for s in shown)
-        click.echo("everything is fresh" if not stale else f"{stale} of {len(shown)} stages stale")
-    if any(not s.fresh for s in shown):
-        sys.exit(EXIT_STALE_OR_FAILED)
-
-
-@cli.command()
-@click.option("--dot", is_flag=True, help="Graphviz dot instead of text.")
-@click.pass_context
-def dag(ctx: click.Context, dot: bool) -> None:
-    """The stage graph (derived from outs -> deps)."""
-    from pipeline.errors import PipelineError
-
-    try:
-        project = _load(ctx)
-    except PipelineError as exc:
-        _fail(exc)
-        return
-    if dot:
-        click.echo("digraph pipeline {")
-        click.echo("  rankdir=LR;")
-        for name in project.dag.order:
-            click.echo(f'  "{name}";')
-        for name in project.dag.order:
-            for up in project.dag.upstream[name]:
-                click.echo(f'  "{up}" -> "{name}";')
-        click.echo("}")
-        return
-    width = max(len(n) for n in project.dag.order) if project.dag.order else 0
-    for name in project.dag.order:
-        ups = project.dag.upstream[name]
-        spec = project.stage(name)
-        arrow = ("<- " + ", ".join(ups)) if ups else "(source)"
-        click.echo(f"{name:<{width}}  {arrow}")
-        if ctx.obj["verbose"] and spec.description:
-            click.echo(f"{'':<{width}}    {spec.description}")
-
-
-@cli.command()
-@click.argument("keys", nargs=-1)
-@_override_option
-@click.pass_context
-def params(ctx: click.Context, keys: tuple[str, ...], overrides: tuple[str, ...]) -> None:
-    """The effective params (params.yaml with -P overrides), whole or for KEYS."""
-    import yaml
-
-    from pipeline.errors import PipelineError
-    from pipeline.params import lookup
-
-    try:
-        project = _load(ctx, overrides)
-    except PipelineError as exc:
-        _fail(exc)
-        return
-    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
-    if not keys:
-        click.echo(yaml.dump(project.params, Dumper=dumper, sort_keys=False).rstrip())
-        return
-    for key in keys:
-        try:
-            value = lookup(project.params, key)
-        except KeyError:
-            click.echo(f"error: {project.params_path} has no key {key!r}", err=True)
-            sys.exit(EXIT_USAGE)
-        click.echo(yaml.dump({key: value}, Dumper=dumper, sort_keys=False).rstrip())
-
-
-@cli.command()
-@click.option("--check", is_flag=True, help="Do not write; exit 1 if dvc.yaml differs from the registry.")
-@click.pass_context
-def dvc(ctx: click.Context, check: bool) -> None:
-    """Write dvc.yaml from the stage registry (the same DAG for `dvc repro`)."""
-    from pipeline.dvcgen import render_dvc_yaml
-    from pipeline.errors import PipelineError
-    from pipeline.lock import write_text_atomic
-
-    try:
-        project = _load(ctx)
-    except PipelineError as exc:
-        _fail(exc)
-        return
-    text = render_dvc_yaml(project)
-    path = project.root / "dvc.yaml"
-    current = path.read_text(encoding="utf-8") if path.exists() else None
-    if check:
-        if current != text:
-            click.echo(f"{path} is out of date: run `pipeline dvc`", err=True)
-            sys.exit(EXIT_STALE_OR_FAILED)
-        click.echo(f"{path} is up to date")
-        return
-    if current == text:
-        click.echo(f"{path} is up to date")
-    else:
-        write_text_atomic(path, text)
-        click.echo(f"wrote {path}")
-
-
-def main(argv: list[str] | None = None) -> Any:
-    try:
-        code = cli.main(args=argv, prog_name="pipeline", standalone_mode=False)
-    except click.ClickException as exc:
-        exc.show()
-        sys.exit(exc.exit_code)
-    except (click.Abort, KeyboardInterrupt):  # outside a stage (the engine handles it inside one)
-        click.echo("interrupted", err=True)
-        sys.exit(EXIT_INTERRUPTED)
-    sys.exit(code if isinstance(code, int) else 0)
+        code = run_click(args)
+    sys.stdout.flush()
+    sys.exit(code)

@@ -139,7 +139,7 @@ def test_dvc_command_writes_and_checks(toy: Path):
 def test_lazy_commands_load_on_use_and_absent_ones_say_so():
     @click.group(cls=LazyGroup, lazy_subcommands={
         "ghost": ("pipeline.commands.no_such_module_xyz:cmd", "A command that has not landed."),
-        "real": ("pipeline.cli:dag", "An existing command, loaded lazily."),
+        "real": ("pipeline.cli_app:dag", "An existing command, loaded lazily."),
     })
     def group():
         pass
@@ -179,8 +179,9 @@ def test_no_op_path_imports_no_heavy_library(toy: Path):
         assert heavy == [], (argv, heavy)
         assert not any(m.startswith("pipeline.commands.") for m in result["modules"]), argv
         if argv != ["--help"]:
-            # Unchanged params.yaml / pipeline.lock / pyproject.toml come from the parse cache.
-            assert not [m for m in result["modules"] if m.split(".")[0] in ("yaml", "tomllib")], argv
+            # Unchanged params.yaml / pipeline.lock / pyproject.toml come from the parse cache,
+            # and plain status/run are parsed without click.
+            assert not [m for m in result["modules"] if m.split(".")[0] in ("yaml", "tomllib", "click")], argv
     # The real project's registry must keep the no-op path light, too.
     real = _modules_after(["status"], ROOT)
     assert [m for m in real["modules"] if m.split(".")[0] in HEAVY] == []
@@ -192,3 +193,32 @@ def test_python_dash_m_and_root_discovery_from_a_subfolder(toy: Path):
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split()[0] == "prepare"
+
+
+def _process(args: list[str], cwd: Path, **env: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=cwd, env=_env(**env), capture_output=True,
+                          text=True, timeout=60)
+
+
+@pytest.mark.parametrize("args", [
+    ["status"], ["status", "count", "other"], ["-q", "status"], ["status", "nope"], ["run", "nope"],
+])
+def test_fast_path_and_click_path_agree(toy: Path, args):
+    """`pipeline status`/`run` without options skip click; the result must be the same."""
+    assert invoke(toy, "run").exit_code == 0
+    (toy / "raw" / "input.txt").write_text("8\n")
+    fast = _process(["--project", str(toy), *args], toy)
+    slow = CliRunner().invoke(cli, ["--project", str(toy), *args])
+    assert (fast.returncode, fast.stdout, fast.stderr.strip()) == (slow.exit_code, slow.stdout, slow.stderr.strip())
+
+
+def test_fast_path_run_matches_click_run(tmp_path: Path):
+    a, b = write_toy_project(tmp_path / "a"), write_toy_project(tmp_path / "b")
+    fast = _process(["run", "count"], a)
+    slow = CliRunner().invoke(cli, ["--project", str(b), "run", "count"])
+    assert fast.returncode == slow.exit_code == 0
+    assert [line.split()[:2] for line in fast.stdout.splitlines()[:5]] == \
+           [line.split()[:2] for line in slow.stdout.splitlines()[:5]]
+    assert (a / "pipeline.lock").read_text() == (b / "pipeline.lock").read_text()
+    failing = _process(["run"], a, TOY_NOT_IMPLEMENTED="report")
+    assert failing.returncode == 1 and "stage report failed: not implemented" in failing.stderr

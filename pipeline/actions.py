@@ -1,0 +1,132 @@
+"""The bodies of `pipeline status` and `pipeline run`, free of click.
+
+Both the click commands (pipeline/cli_app.py) and the no-click fast path of
+pipeline/cli.py call these, so the two ways in behave identically. Each returns
+the process exit status.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+EXIT_OK = 0
+EXIT_STALE_OR_FAILED = 1
+EXIT_USAGE = 2
+EXIT_LOCKED = 3
+EXIT_INTERRUPTED = 130
+
+
+def out(text: str) -> None:
+    sys.stdout.write(text + "\n")
+
+
+def err(text: str) -> None:
+    sys.stderr.write(text + "\n")
+
+
+class _Formatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        name = record.name
+        prefix = f"[{name.removeprefix('pipeline.stage.')}] " if name.startswith("pipeline.stage.") else ""
+        if record.levelno >= logging.ERROR:
+            prefix = "error: " + prefix
+        elif record.levelno >= logging.WARNING:
+            prefix = "warning: " + prefix
+        text = prefix + record.getMessage()
+        if record.exc_info:
+            text += "\n" + self.formatException(record.exc_info)
+        return text
+
+
+def setup_logging(verbose: int, quiet: int) -> None:
+    """Root logging to stderr: INFO by default, each -v one level more, each -q one less."""
+    level = logging.INFO - 10 * verbose + 10 * quiet
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter())
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(max(logging.DEBUG, min(level, logging.CRITICAL)))
+
+
+def fail(exc: Exception) -> int:
+    from pipeline.errors import RunLockedError
+
+    err(f"error: {exc}")
+    return EXIT_LOCKED if isinstance(exc, RunLockedError) else EXIT_USAGE
+
+
+def do_status(project_dir: Path | None, stages: Sequence[str] = (), overrides: Sequence[str] = (),
+              as_json: bool = False) -> int:
+    """Print every (or the named) stage's status and why; 0 when all fresh, 1 otherwise."""
+    from pipeline.errors import PipelineError
+    from pipeline.hashing import HashCache
+    from pipeline.lock import read_lock
+    from pipeline.project import load_project
+    from pipeline.status import compute_status
+
+    try:
+        project = load_project(project_dir, overrides, use_parse_cache=True)
+        for name in stages:
+            project.stage(name)
+        cache = HashCache(project.root, project.state_dir / "state.json")
+        result = compute_status(project, cache, read_lock(project.lock_path, project.parse_cache))
+        cache.save()
+        project.parse_cache.save()
+    except PipelineError as exc:
+        return fail(exc)
+    shown = [result[n] for n in project.dag.order if not stages or n in stages]
+    if as_json:
+        import json
+
+        out(json.dumps({s.name: {"fresh": s.fresh, "reasons": list(s.reasons)} for s in shown}, indent=2))
+    else:
+        for s in shown:
+            out(f"{s.name}: {'fresh' if s.fresh else 'stale'}")
+            for reason in s.reasons:
+                out(f"    {reason}")
+        stale = sum(not s.fresh for s in shown)
+        out("everything is fresh" if not stale else f"{stale} of {len(shown)} stages stale")
+    return EXIT_STALE_OR_FAILED if any(not s.fresh for s in shown) else EXIT_OK
+
+
+def do_run(project_dir: Path | None, stages: Sequence[str] = (), overrides: Sequence[str] = (), *,
+           downstream: bool = False, force: bool = False, dry_run: bool = False, no_upstream: bool = False,
+           wait: bool = False, quiet: int = 0) -> int:
+    """Run the selected stale stages; print the timing table (unless quiet) or the dry-run plan."""
+    import signal
+
+    from pipeline.engine import RunOptions, run as run_engine, timing_table
+    from pipeline.errors import PipelineError
+    from pipeline.project import load_project
+
+    def _terminate(signum: int, frame: Any) -> None:
+        # SIGTERM as Ctrl-C: the running stage's temp outputs are cleaned, the report printed.
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
+    try:
+        project = load_project(project_dir, overrides, use_parse_cache=not dry_run)
+        options = RunOptions(targets=tuple(stages), downstream=downstream, force=force, dry_run=dry_run,
+                             upstream=not no_upstream, wait=wait)
+        report = run_engine(project, options)
+    except PipelineError as exc:
+        return fail(exc)
+    if dry_run:
+        for r in report.results:
+            out(f"would run {r.name}: " + "; ".join(r.reasons) if r.action == "would run" else f"fresh     {r.name}")
+        out("(dry run: nothing was changed)")
+        return EXIT_OK
+    if quiet == 0:
+        if all(r.action == "fresh" for r in report.results):
+            logging.getLogger("pipeline").info("nothing to run: every selected stage is fresh")
+        out(timing_table(report))
+    if report.interrupted:
+        return EXIT_INTERRUPTED
+    if not report.ok:
+        for r in report.results:
+            if r.action == "failed":
+                err(f"error: stage {r.name} failed: {r.error}")
+        return EXIT_STALE_OR_FAILED
+    return EXIT_OK
