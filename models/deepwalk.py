@@ -19,7 +19,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from models.walks import CSRGraph, random_walks
+from models.walks import CSRGraph, random_walks, token_counts, walks_to_corpus
 
 
 def stable_hash(value: object) -> int:
@@ -85,15 +85,14 @@ def train_skipgram(walks: np.ndarray, num_nodes: int, cfg: DeepWalkConfig) -> np
     from gensim.models import Word2Vec
 
     walks = np.asarray(walks)
-    counts = np.bincount(walks.reshape(-1), minlength=num_nodes)
-    freq = {int(i): int(c) for i, c in enumerate(counts.tolist()) if c > 0}
+    freq = token_counts(walks, num_nodes)
     model = Word2Vec(
         vector_size=cfg.dim, window=cfg.window, min_count=cfg.min_count, sg=1, hs=0, negative=cfg.negative,
         workers=1, seed=cfg.seed, hashfxn=stable_hash, epochs=cfg.epochs,
     )
     model.build_vocab_from_freq(freq)
-    corpus = walks.tolist()
-    model.train(corpus_iterable=corpus, total_examples=len(corpus), total_words=int(counts.sum()), epochs=cfg.epochs)
+    corpus = walks_to_corpus(walks)
+    model.train(corpus_iterable=corpus, total_examples=len(corpus), total_words=int(walks.size), epochs=cfg.epochs)
     out = np.zeros((num_nodes, cfg.dim), dtype=np.float32)
     keys = np.asarray(model.wv.index_to_key, dtype=np.int64)
     out[keys] = model.wv.vectors

@@ -11,6 +11,7 @@ A walker on a node without neighbours stays there (as if on a self-loop).
 """
 from __future__ import annotations
 
+import gc
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,12 +84,19 @@ class CSRGraph:
             if w is not None:
                 w = np.concatenate([w, w[~loop]])
         key = src * num_nodes + dst
-        order = np.argsort(key, kind="stable")
-        key = key[order]
-        first = np.ones(len(key), dtype=bool)
-        first[1:] = key[1:] != key[:-1]
-        ukey = key[first]
-        if w is not None:
+        if w is None:
+            ukey = np.sort(key)  # unstable sort of the keys alone: far faster than an argsort
+            if len(ukey):
+                keep = np.empty(len(ukey), dtype=bool)
+                keep[0] = True
+                np.not_equal(ukey[1:], ukey[:-1], out=keep[1:])
+                ukey = ukey[keep]
+        else:
+            order = np.argsort(key, kind="stable")
+            key = key[order]
+            first = np.ones(len(key), dtype=bool)
+            first[1:] = key[1:] != key[:-1]
+            ukey = key[first]
             w = np.add.reduceat(w[order], np.flatnonzero(first)) if len(key) else w
         rows = ukey // num_nodes
         indptr = np.zeros(num_nodes + 1, dtype=np.int64)
@@ -182,13 +190,38 @@ def random_walks(
     return out
 
 
+def walks_to_corpus(walks: np.ndarray) -> list[list[int]]:
+    """The walk array as gensim sentences: one list of int node ids per walk.
+
+    gensim accepts any hashable token, so no string conversion is needed. The
+    cyclic garbage collector is paused while the lists are made (lists of ints hold
+    no cycles; with it running, millions of new lists trigger repeated full
+    collections and the conversion takes several times longer).
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return np.asarray(walks).tolist()
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def token_counts(walks: np.ndarray, num_nodes: int) -> dict[int, int]:
+    """{node id: occurrences} of the nodes that occur: gensim's ``build_vocab_from_freq`` input."""
+    counts = np.bincount(np.asarray(walks).reshape(-1), minlength=num_nodes)
+    nz = np.flatnonzero(counts)
+    return dict(zip(nz.tolist(), counts[nz].tolist()))
+
+
 # --------------------------------------------------------------------------- edge-list files
 
-def read_edgelist(path: Path, weighted: bool = False) -> tuple[CSRGraph, np.ndarray]:
-    """Read a whitespace/tab separated ``u v [w]`` edge list (PecanPy's ``.edg``) into an undirected CSR.
+def read_edge_arrays(path: Path, weighted: bool = False, use_threads: bool = True):
+    """Read a tab-separated ``u v [w]`` edge list (PecanPy's ``.edg``).
 
-    Node names may be any tokens; returns the graph and the names indexed by node id
-    (in order of first appearance). Integer names are parsed as integers.
+    Returns ``(src, dst, weights or None, names)``: int64 node ids and the names indexed
+    by id. String names are numbered in order of first appearance; integer names stay
+    integers and are numbered in increasing order.
     """
     import pyarrow as pa
     import pyarrow.csv as pcsv
@@ -198,7 +231,7 @@ def read_edgelist(path: Path, weighted: bool = False) -> tuple[CSRGraph, np.ndar
     try:
         table = pcsv.read_csv(
             path,
-            read_options=pcsv.ReadOptions(autogenerate_column_names=True),
+            read_options=pcsv.ReadOptions(autogenerate_column_names=True, use_threads=use_threads),
             parse_options=pcsv.ParseOptions(delimiter="\t"),
         )
     except (pa.ArrowInvalid, FileNotFoundError) as e:
@@ -207,23 +240,34 @@ def read_edgelist(path: Path, weighted: bool = False) -> tuple[CSRGraph, np.ndar
         raise ValueError(f"{path}: expected {ncols} tab-separated columns (u v{' w' if weighted else ''}), got {table.num_columns}")
     u = table.column(0).combine_chunks()
     v = table.column(1).combine_chunks()
-    both = pa.concat_arrays([u, v])
-    if pa.types.is_integer(both.type):
-        arr = both.to_numpy()
-        names, inv = _first_appearance_ids(arr)
+    m = len(u)
+    if pa.types.is_integer(u.type) and pa.types.is_integer(v.type):
+        names, inv = _first_appearance_ids(np.concatenate([u.to_numpy(), v.to_numpy()]))
     else:
-        enc = both.cast(pa.string()).dictionary_encode()
+        both = pa.concat_arrays([u.cast(pa.string()), v.cast(pa.string())])
+        enc = both.dictionary_encode()  # dictionary in order of first appearance
         names = np.asarray(enc.dictionary.to_pylist(), dtype=object)
         inv = enc.indices.to_numpy().astype(np.int64)
-    m = len(u)
     w = table.column(2).to_numpy().astype(np.float64) if weighted else None
-    g = CSRGraph.from_edges(inv[:m], inv[m:], len(names), w, undirected=True)
-    return g, names
+    return inv[:m], inv[m:], w, names
+
+
+def read_edgelist(path: Path, weighted: bool = False, use_threads: bool = True) -> tuple[CSRGraph, np.ndarray]:
+    """An edge-list file as an undirected CSR graph plus the node names indexed by id."""
+    src, dst, w, names = read_edge_arrays(path, weighted, use_threads)
+    return CSRGraph.from_edges(src, dst, len(names), w, undirected=True), names
 
 
 def _first_appearance_ids(arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    uniq, first, inv = np.unique(arr, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")  # unique values by first appearance
-    rank = np.empty(len(uniq), dtype=np.int64)
-    rank[order] = np.arange(len(uniq))
-    return uniq[order], rank[inv.reshape(-1)]
+    """Integer names -> (names, ids): ids number the distinct names in increasing order."""
+    arr = np.asarray(arr, dtype=np.int64)
+    if not len(arr):
+        return arr, arr
+    lo, hi = int(arr.min()), int(arr.max())
+    if hi - lo < 4 * len(arr) + 1024:  # dense range: a presence table, no sort
+        present = np.zeros(hi - lo + 1, dtype=bool)
+        present[arr - lo] = True
+        rank = np.cumsum(present) - 1
+        return np.flatnonzero(present) + lo, rank[arr - lo]
+    names, inv = np.unique(arr, return_inverse=True)
+    return names, inv.reshape(-1)

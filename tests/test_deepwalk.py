@@ -205,3 +205,22 @@ def test_real_ithor_kg_deepwalk(tmp_path, ithor_relations, ithor_scenes):
     best = [rooms[int(np.argmax(r @ u[idx[h]]))] for h in one.index]
     acc = np.mean([b == t[0] for b, t in zip(best, one)])
     assert len(one) >= 30 and acc >= 0.5, acc
+
+
+def test_int_corpus_and_bincount_vocab_match_gensims_own_scan():
+    from gensim.models import Word2Vec
+
+    from models.walks import random_walks, token_counts, walks_to_corpus
+
+    g, _ = two_cliques(6)
+    walks = random_walks(g, 5, 7, seed=0)
+    corpus = walks_to_corpus(walks)
+    assert len(corpus) == len(walks) and corpus[3] == walks[3].tolist() and type(corpus[0][0]) is int
+    scanned = Word2Vec(vector_size=4, min_count=0, sg=1, workers=1, seed=0)
+    scanned.build_vocab(corpus)
+    given = Word2Vec(vector_size=4, min_count=0, sg=1, workers=1, seed=0)
+    given.build_vocab_from_freq(token_counts(walks, g.num_nodes))
+    assert sorted(scanned.wv.index_to_key) == sorted(given.wv.index_to_key) == list(range(g.num_nodes))
+    for key in range(g.num_nodes):
+        assert scanned.wv.get_vecattr(key, "count") == given.wv.get_vecattr(key, "count")
+    assert scanned.corpus_total_words == sum(token_counts(walks, g.num_nodes).values()) == walks.size

@@ -81,7 +81,11 @@ def test_read_edgelist_names_and_ints(tmp_path):
     q = tmp_path / "i.edg"
     q.write_text("10\t7\t2.5\n7\t3\t1\n")
     g, names = read_edgelist(q, weighted=True)
-    assert names.tolist() == [10, 7, 3]
-    assert g.neighbours(1).tolist() == [0, 2] and g.weights.tolist() == [2.5, 2.5, 1.0, 1.0]
+    assert names.tolist() == [3, 7, 10]
+    assert g.neighbours(1).tolist() == [0, 2] and g.weights.tolist() == [1.0, 1.0, 2.5, 2.5]
+    r = tmp_path / "sparse.edg"
+    r.write_text("1000000000\t5\n5\t7\n")
+    g, names = read_edgelist(r)
+    assert names.tolist() == [5, 7, 1000000000] and g.neighbours(0).tolist() == [1, 2]
     with pytest.raises(ValueError, match="columns"):
         read_edgelist(p, weighted=True)

@@ -1,0 +1,205 @@
+"""Walk generation: ours (models.walks, numpy) vs PecanPy (numba), same graph, same work.
+
+    .venv/bin/python benchmarks/walks.py \
+        --pecanpy-python .bench-venvs/pecanpy/bin/python [--repeats 5] [--workers 1 2]
+
+PecanPy lives in its own environment (``python -m venv .bench-venvs/pecanpy &&
+.bench-venvs/pecanpy/bin/pip install pecanpy``); each measurement runs in a fresh
+process of the right interpreter. The graph: ``--nodes`` 100,000 nodes and
+``--edges`` 1,000,000 distinct undirected edges drawn uniformly (seeded), written
+once as PecanPy's tab-separated ``.edg`` file that both sides read.
+
+Same work: PecanPy's ``walk_length`` 8 means 8 moves, i.e. 9 nodes per walk (its
+walk matrix has walk_length + 1 node columns); ours counts nodes, so ours runs
+with 9. ``num_walks`` 20 walks from every node: 2,000,000 walks, 18,000,000 nodes.
+
+Measured, each a median over ``--repeats`` fresh processes:
+* kernel: walk generation alone on a loaded graph (PecanPy's ``_random_walks`` after
+  a warm-up call, so numba's compilation is excluded; ours ``random_walks``).
+* end to end, what a user waits for from the edge file to a gensim ``Word2Vec``
+  ready to train: load the edge file, compile (CSR / PecanPy's preprocessing), the
+  walks (PecanPy's first call, numba compilation included, as in its CLI), and the
+  corpus handed to gensim with its vocabulary built. PecanPy: node-id string lists
+  (``simulate_walks``' mapping) and ``Word2Vec.build_vocab`` over them. Ours: the
+  int32 walk array as lists of int node ids (``walks_to_corpus``: gensim accepts any
+  hashable key; made with the cyclic GC paused) and ``build_vocab_from_freq`` of
+  ``np.bincount(walks)`` (``token_counts``) -- the same counts gensim's scan finds
+  (a test checks it), without scanning 18M tokens in Python.
+
+Prints one JSON object (all seconds, medians) and a small table with the ratios.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+OURS = r"""
+import json, sys, time
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from models.walks import CSRGraph, random_walks, read_edge_arrays, token_counts, walks_to_corpus
+path, workers, num_walks, walk_nodes, mode = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+import pyarrow as pa, pyarrow.csv  # noqa: E401  imports are not timed, on either side
+from gensim.models import Word2Vec
+pa.set_cpu_count(max(workers, 1)); pa.set_io_thread_count(max(workers, 1))
+out = {}
+t0 = time.perf_counter()
+src, dst, _, names = read_edge_arrays(path, use_threads=workers > 1)
+t1 = time.perf_counter()
+g = CSRGraph.from_edges(src, dst, len(names), undirected=True)
+t2 = time.perf_counter()
+walks = random_walks(g, num_walks, walk_nodes, seed=0, workers=workers)
+t3 = time.perf_counter()
+out.update(load=t1 - t0, compile=t2 - t1, first_walks=t3 - t2)
+if mode == "e2e":
+    t4 = time.perf_counter()
+    corpus = walks_to_corpus(walks)
+    model = Word2Vec(vector_size=25, window=3, min_count=0, sg=1, workers=workers, seed=0)
+    model.build_vocab_from_freq(token_counts(walks, g.num_nodes))
+    t5 = time.perf_counter()
+    out.update(corpus=t5 - t4, end_to_end=t5 - t0, tokens=int(sum(map(len, corpus))), vocab=len(model.wv))
+else:
+    ks = []
+    for _ in range(3):
+        a = time.perf_counter(); random_walks(g, num_walks, walk_nodes, seed=1, workers=workers); ks.append(time.perf_counter() - a)
+    out.update(kernel=sorted(ks)[1], walks=int(walks.shape[0]), nodes_per_walk=int(walks.shape[1]))
+print("RESULT " + json.dumps(out))
+"""
+
+PECANPY = r"""
+import json, sys, time
+path, workers, num_walks, walk_length, mode = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+import numpy as np
+from pecanpy import pecanpy
+from numba_progress import ProgressBar
+from gensim.models import Word2Vec  # imports are not timed, on either side
+out = {}
+t0 = time.perf_counter()
+g = pecanpy.FirstOrderUnweighted(p=1, q=1, workers=workers, verbose=False, random_state=0)
+g.read_edg(path, weighted=False, directed=False)
+t1 = time.perf_counter()
+g._preprocess_transition_probs()
+nodes = np.array(range(g.num_nodes), dtype=np.uint32)
+start = np.concatenate([nodes] * num_walks)
+np.random.seed(0); np.random.shuffle(start)
+move_forward = g.get_move_forward(); has_nbrs = g.get_has_nbrs()
+t2 = time.perf_counter()
+def kernel(seed):
+    with ProgressBar(total=len(start), disable=True) as bar:
+        return g._random_walks(len(start), walk_length, seed, start, has_nbrs, move_forward, bar)
+mat = kernel(0)  # first call: numba compiles move_forward and the kernel
+t3 = time.perf_counter()
+out.update(load=t1 - t0, compile=t2 - t1, first_walks=t3 - t2)
+if mode == "e2e":
+    t4 = time.perf_counter()
+    walks = [g._map_walk(w) for w in mat]
+    model = Word2Vec(vector_size=25, window=3, min_count=0, sg=1, workers=workers, seed=0)
+    model.build_vocab(walks)
+    t5 = time.perf_counter()
+    out.update(corpus=t5 - t4, end_to_end=t5 - t0, tokens=int(sum(map(len, walks))), vocab=len(model.wv))
+else:
+    ks = []
+    for s in range(3):
+        a = time.perf_counter(); kernel(s + 1); ks.append(time.perf_counter() - a)
+    out.update(kernel=sorted(ks)[1], walks=int(mat.shape[0]), nodes_per_walk=int(mat.shape[1] - 1))
+print("RESULT " + json.dumps(out))
+"""
+
+
+def write_graph(path: Path, nodes: int, edges: int, seed: int) -> None:
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    keys = np.zeros(0, dtype=np.int64)
+    while len(keys) < edges:  # distinct undirected edges, no self-loops
+        a = rng.integers(0, nodes, 2 * edges)
+        b = rng.integers(0, nodes, 2 * edges)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        keys = np.unique(np.concatenate([keys, (lo * nodes + hi)[lo != hi]]))
+    keys = rng.permutation(keys)[:edges]
+    u, v = keys // nodes, keys % nodes
+    # every node appears in the file (PecanPy numbers only the nodes it sees)
+    missing = np.setdiff1d(np.arange(nodes), np.concatenate([u, v]))
+    if len(missing):
+        raise SystemExit(f"{len(missing)} nodes without edges; raise --edges")
+    with open(path, "w") as f:
+        for a, b in zip(u.tolist(), v.tolist()):
+            f.write(f"{a}\t{b}\n")
+
+
+def run_one(python: str, code: str, args: list[str], workers: int) -> dict:
+    env = dict(os.environ, OMP_NUM_THREADS=str(workers), NUMBA_NUM_THREADS=str(workers),
+               OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONHASHSEED="0")
+    proc = subprocess.run([python, "-c", code, str(ROOT), *args], capture_output=True, text=True, env=env)
+    for line in proc.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    raise SystemExit(f"{python} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}")
+
+
+def median_runs(python, code, args, workers, repeats):
+    runs = [run_one(python, code, args, workers) for _ in range(repeats)]
+    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--pecanpy-python", default=str(ROOT / ".bench-venvs/pecanpy/bin/python"))
+    ap.add_argument("--nodes", type=int, default=100_000)
+    ap.add_argument("--edges", type=int, default=1_000_000)
+    ap.add_argument("--num-walks", type=int, default=20)
+    ap.add_argument("--walk-length", type=int, default=8, help="moves per walk (PecanPy's meaning); ours walks +1 nodes")
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", choices=["ours", "pecanpy"], default=None)
+    a = ap.parse_args()
+
+    results: dict = {"nodes": a.nodes, "edges": a.edges, "num_walks": a.num_walks, "walk_length_moves": a.walk_length,
+                     "repeats": a.repeats, "cpus": os.cpu_count(), "load_average": os.getloadavg()}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "graph.edg"
+        write_graph(path, a.nodes, a.edges, a.seed)
+        sides = [("ours", sys.executable, OURS, a.walk_length + 1), ("pecanpy", a.pecanpy_python, PECANPY, a.walk_length)]
+        for w in a.workers:
+            for name, python, code, length in sides:
+                if a.only and name != a.only:
+                    continue
+                args = [str(path), str(w), str(a.num_walks), str(length)]
+                kern = median_runs(python, code, args + ["kernel"], w, a.repeats)
+                e2e = median_runs(python, code, args + ["e2e"], w, a.repeats)
+                steps = kern["walks"] * kern["nodes_per_walk"]
+                results[f"{name}_w{w}"] = {
+                    "kernel_s": kern["kernel"], "walks_per_s": kern["walks"] / kern["kernel"],
+                    "node_steps_per_s": steps / kern["kernel"], "nodes_per_walk": kern["nodes_per_walk"],
+                    "end_to_end_s": e2e["end_to_end"], "load_s": e2e["load"], "compile_s": e2e["compile"],
+                    "first_walks_s": e2e["first_walks"], "corpus_s": e2e["corpus"], "tokens": e2e["tokens"],
+                    "vocab": e2e["vocab"],
+                }
+                print(f"# {name} workers={w}: {json.dumps(results[f'{name}_w{w}'])}", file=sys.stderr, flush=True)
+    for w in a.workers:
+        o, p = results.get(f"ours_w{w}"), results.get(f"pecanpy_w{w}")
+        if o and p:
+            results[f"ratio_w{w}"] = {"kernel": p["kernel_s"] / o["kernel_s"], "end_to_end": p["end_to_end_s"] / o["end_to_end_s"]}
+    print(json.dumps(results, indent=2))
+    print(f"\n{'':12s} {'kernel s':>9s} {'Mnode-steps/s':>14s} {'e2e s':>7s} {'load':>6s} {'compile':>7s} {'walks':>6s} {'corpus':>7s}")
+    for key, r in results.items():
+        if isinstance(r, dict) and "kernel_s" in r:
+            print(f"{key:12s} {r['kernel_s']:9.3f} {r['node_steps_per_s'] / 1e6:14.1f} {r['end_to_end_s']:7.2f} "
+                  f"{r['load_s']:6.2f} {r['compile_s']:7.2f} {r['first_walks_s']:6.2f} {r['corpus_s']:7.2f}")
+    for w in a.workers:
+        if f"ratio_w{w}" in results:
+            r = results[f"ratio_w{w}"]
+            print(f"workers={w}: ours is {r['kernel']:.2f}x PecanPy's kernel, {r['end_to_end']:.2f}x end to end")
+
+
+if __name__ == "__main__":
+    main()
