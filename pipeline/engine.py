@@ -16,9 +16,7 @@ from __future__ import annotations
 import fcntl
 import logging
 import os
-import shutil
 import time
-import traceback
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -146,6 +144,8 @@ def tmp_root(project: Project) -> Path:
 
 def _remove(path: Path) -> None:
     if path.is_dir() and not path.is_symlink():
+        import shutil  # (not at the top: the no-op run never removes anything)
+
         shutil.rmtree(path)
     elif path.exists() or path.is_symlink():
         path.unlink()
@@ -356,6 +356,8 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                     error = str(exc)
                     log.error("%s: %s", name, error)
                 except Exception as exc:  # the stage's own bug: show where
+                    import traceback
+
                     error = f"{type(exc).__name__}: {exc}"
                     log.error("%s failed:\n%s", name, traceback.format_exc().rstrip())
                 else:
