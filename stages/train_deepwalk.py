@@ -45,7 +45,7 @@ def run(ctx: StageContext) -> None:
         "model": "deepwalk",
         "kg_source": kg.source,
         "nodes": g.num_nodes,
-        "undirected_edges": int((g.num_edges + int(np.sum(g.indices == np.repeat(np.arange(g.num_nodes), g.degree())))) // 2),
+        "undirected_edges": int((np.repeat(np.arange(g.num_nodes), g.degree()) <= g.indices).sum()),
         "walks": int(len(walks)),
         "tokens": int(walks.size),
         "dim": cfg.dim,

@@ -224,3 +224,28 @@ def test_int_corpus_and_bincount_vocab_match_gensims_own_scan():
     for key in range(g.num_nodes):
         assert scanned.wv.get_vecattr(key, "count") == given.wv.get_vecattr(key, "count")
     assert scanned.corpus_total_words == sum(token_counts(walks, g.num_nodes).values()) == walks.size
+
+
+@pytest.mark.slow
+def test_thor_u_deepwalk_rebuilds_the_papers_graph_embedding(shared_data):
+    """DeepWalk on RoboCSE's THOR_U KB (the paper's source) with the paper's settings:
+    the pairwise cosine similarities agree with the paper's released vectors far beyond
+    chance (random vectors: ~0)."""
+    from scipy.stats import spearmanr
+
+    from kg.graph import kg_from_openke
+
+    kg = kg_from_openke(shared_data / "robocse_thor_u")
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    vec, _ = deepwalk(kg_walk_graph(kg), DeepWalkConfig.from_params(params["deepwalk"], params["seed"]))
+    names = (shared_data / "spatialembeddings" / "graph_columns.tsv").read_text().split()
+    ref = np.loadtxt(shared_data / "spatialembeddings" / "graph_vectors.tsv")
+    ours = vec[[kg.entity_index[n] for n in names]]
+
+    def cos(x):
+        u = x / np.linalg.norm(x, axis=1, keepdims=True)
+        return (u @ u.T)[np.triu_indices(len(x), 1)]
+
+    rho = spearmanr(cos(ours), cos(ref)).statistic
+    rand = spearmanr(cos(np.random.default_rng(0).standard_normal(ours.shape)), cos(ref)).statistic
+    assert rho > 0.6 and abs(rand) < 0.1, (rho, rand)
