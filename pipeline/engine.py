@@ -89,6 +89,8 @@ class EngineContext(StageContext):
     stage: StageSpec = field(default_factory=lambda: StageSpec(name="?", entry="?:?"))
 
     def out(self, rel: str) -> Path:
+        if rel not in self.out_paths and rel + "/" in self.out_paths:
+            rel += "/"  # a folder out named without its trailing slash
         if rel not in self.out_paths and self._inside_folder_out(rel) is None:
             raise KeyError(
                 f"stage {self.stage.name!r} writes {rel!r}, which is not among its declared outs "

@@ -282,3 +282,17 @@ def test_big_folder_rehash_with_progress_bar_gives_the_same_hash(tmp_path: Path,
     plain = HashCache(tmp_path).hash_path("d/")
     monkeypatch.setattr(hashing, "PROGRESS_BYTES", 10)
     assert HashCache(tmp_path).hash_path("d/") == plain
+
+
+def test_engine_context_accepts_a_folder_out_without_its_slash(tmp_path: Path):
+    from pipeline.engine import EngineContext
+
+    spec = StageSpec(name="s", entry="m:f", outs=("data/kg/",), params=("kg",))
+    ctx = EngineContext(tmp_path, {"kg": {"a": 1}, "seed": 3}, {"data/kg/": tmp_path / "t/kg"}, stage=spec)
+    assert ctx.out("data/kg") == tmp_path / "t/kg" and (tmp_path / "t/kg").is_dir()
+    assert ctx.out("data/kg/x.json") == tmp_path / "t/kg/x.json"
+    with pytest.raises(KeyError, match="not among its declared outs"):
+        ctx.out("data/kgx.json")
+    assert ctx.param("kg.a") == 1
+    with pytest.raises(KeyError, match="does not declare"):
+        ctx.param("seed")
