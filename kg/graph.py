@@ -81,7 +81,7 @@ class KGConfig:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class KnowledgeGraph:
     """Unique typed triples over named entities; ids index ``entities`` / ``relations``.
 
@@ -393,7 +393,7 @@ def kg_from_openke(folder: Path, relations: Sequence[str] | None = None) -> Know
         p_tail=p_tail.astype(np.float64),
         split=label,
         source="openke",
-        info={"openke_path": str(folder)},
+        info={"openke_kb": Path(folder).name},
     )
 
 
