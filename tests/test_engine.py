@@ -297,6 +297,7 @@ def read_lock_bytes(data: bytes, tmp: Path):
     return read_lock(path)
 
 
+@pytest.mark.slow
 def test_concurrent_run_is_refused_or_waits(toy: Path):
     proc, _ = _start_sleeper(toy, "prepare", "2.5")
     try:
