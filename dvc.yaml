@@ -59,9 +59,14 @@ stages:
     deps:
     - stages/train_analogy.py
     - models/analogy.py
+    - models/kge_data.py
+    - models/kge_loss.py
     - models/kge_train.py
     - models/kge_eval.py
+    - models/kge_run.py
+    - models/kge_presets.py
     - models/vectors.py
+    - kg/openke.py
     - data/kg
     params:
     - analogy

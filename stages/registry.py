@@ -52,7 +52,11 @@ STAGES = [
         deps=("data/kg/",),
         outs=("artifacts/models/analogy/",),
         params=("analogy", "seed"),
-        code=("stages/train_analogy.py", "models/analogy.py", "models/kge_train.py", "models/kge_eval.py", "models/vectors.py"),
+        code=(
+            "stages/train_analogy.py", "models/analogy.py", "models/kge_data.py", "models/kge_loss.py",
+            "models/kge_train.py", "models/kge_eval.py", "models/kge_run.py", "models/kge_presets.py",
+            "models/vectors.py", "kg/openke.py",
+        ),
         metrics=("artifacts/models/analogy/metrics.json",),
         description="ANALOGY multi-relational embeddings with filtered link-prediction evaluation",
     ),
