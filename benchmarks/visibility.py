@@ -1,0 +1,135 @@
+"""Benchmark of the `visibility` stage: cold stage time and views/s for every view
+of the 120 iTHOR scenes (14,642 cells x 4), at the render size params.yaml sets,
+with the fast caster's agreement with the exact 300x300 reference.
+
+    .venv/bin/python benchmarks/visibility.py                  # all of it
+    .venv/bin/python benchmarks/visibility.py --agreement-views 200 --sizes 300,150,100
+    .venv/bin/python benchmarks/visibility.py --scenes-dir data/scenes --skip-stage
+
+"Cold" = a fresh process, an empty output folder and an empty numba cache (the
+kernel's compile time is included). The scene tables are made by the real
+`acquire` stage offline from the shared wheelhouse unless --scenes-dir is given.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+STAGE_SCRIPT = """
+import json, sys, time, yaml
+from pathlib import Path
+t0 = time.perf_counter()
+from pipeline.stage import StageContext
+from stages.visibility import run
+root = Path(sys.argv[1]); params = yaml.safe_load(open(sys.argv[2]))
+params["sight"].update(json.loads(sys.argv[3]))
+run(StageContext(root=root, params=params))
+print(json.dumps({"process_seconds": time.perf_counter() - t0}))
+"""
+
+
+def acquire(root: Path, wheelhouse: Path) -> Path:
+    from pipeline.stage import StageContext
+    from stages.acquire import run
+
+    params = {"data": {"source": "ithor", "path": None, "wheelhouse": str(wheelhouse),
+                       "cache_dir": str(root / "wheel-cache"), "max_houses": None, "grid_size": 0.25}}
+    run(StageContext(root=root, params=params))
+    return root / "data" / "scenes"
+
+
+def cold_stage(scenes_dir: Path, overrides: dict) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        (root / "data").mkdir()
+        (root / "data" / "scenes").symlink_to(scenes_dir.resolve())
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(root / "numba-cache"))
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", STAGE_SCRIPT, str(root), str(ROOT / "params.yaml"),
+                               json.dumps(overrides)], env=env, cwd=ROOT, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode:
+            raise RuntimeError(proc.stderr[-3000:])
+        metrics = json.loads((root / "data" / "visibility" / "metrics.json").read_text())
+        size = (root / "data" / "visibility" / "visibility.parquet").stat().st_size
+    keep = ("scenes", "views", "rows", "seconds", "views_per_s", "render_size", "workers", "overflow_pixels",
+            "never_seen_count", "never_seen_reasons")
+    out = {k: metrics[k] for k in keep if k in metrics}
+    out.update(cold_wall_seconds=round(wall, 1), ms_per_view=round(1000 * metrics["seconds"] / metrics["views"], 3),
+               parquet_bytes=size,
+               per_room_type={r: {k: v for k, v in d.items() if k != "types_never_above_threshold"}
+                              for r, d in metrics["per_room_type"].items()},
+               types_never_above_threshold={r: d["types_never_above_threshold"]
+                                            for r, d in metrics["per_room_type"].items()})
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes-dir", type=Path, help="an acquired data/scenes/ folder (default: acquire now)")
+    ap.add_argument("--wheelhouse", type=Path, default=ROOT.parent / "shared" / "data" / "wheels")
+    ap.add_argument("--agreement-views", type=int, default=200)
+    ap.add_argument("--sizes", default=None, help="render sizes for the agreement (default: params.yaml's)")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--workers", type=int, default=None, help="override sight.workers")
+    ap.add_argument("--speed-scenes", type=int, default=12,
+                    help="casting speed per render size on this many scenes (one thread)")
+    ap.add_argument("--skip-stage", action="store_true")
+    ap.add_argument("--out", type=Path, help="write the JSON result here too")
+    args = ap.parse_args()
+
+    import pandas as pd
+    import yaml
+
+    from nav_eval.camera import CameraSpec
+    from nav_eval.sight_agreement import agreement, sample_views
+    from nav_eval.sight_table import SightParams, visibility_table
+
+    sight = yaml.safe_load((ROOT / "params.yaml").read_text())["sight"]
+    with tempfile.TemporaryDirectory() as tmp:
+        scenes_dir = args.scenes_dir or acquire(Path(tmp), args.wheelhouse)
+        result: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                                    "load_avg_start": os.getloadavg()}}
+        if not args.skip_stage:
+            overrides = {} if args.workers is None else {"workers": args.workers}
+            result["stage"] = cold_stage(scenes_dir, overrides)
+        objects = pd.read_parquet(scenes_dir / "objects.parquet")
+        reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
+    cam = CameraSpec(image_size=sight["image_size"], fov_deg=sight["fov_deg"], horizon_deg=sight["horizon_deg"],
+                     eye_above_floor_top=sight["eye_above_floor_top"], views=sight["views"])
+    views = sample_views(reachable, args.agreement_views, seed=args.seed, views_per_cell=cam.views)
+    sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else [int(sight["render_size"])]
+    names = sorted(reachable["scene"].unique())
+    speed_scenes = names[:: max(1, len(names) // max(1, args.speed_scenes))][: args.speed_scenes]
+    n_speed_views = int(reachable["scene"].isin(speed_scenes).sum()) * cam.views
+    result["agreement"] = []
+    for size in sizes:
+        params = SightParams(camera=cam, render_size=size, use_obb=sight["boxes"] == "obb")
+        visibility_table(objects, reachable, params, scenes=speed_scenes[:1])  # compile / load the kernel
+        t0 = time.perf_counter()
+        visibility_table(objects, reachable, params, scenes=speed_scenes, workers=1)
+        cast_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        agr = agreement(objects, reachable, params, views)
+        result["agreement"].append({**agr.summary(), "seconds": round(time.perf_counter() - t0, 1),
+                                    "speed_scenes": len(speed_scenes), "speed_views": n_speed_views,
+                                    "views_per_s_one_thread": round(n_speed_views / cast_s, 1)})
+    result["machine"]["load_avg_end"] = os.getloadavg()
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
