@@ -127,20 +127,26 @@ def play(
     task_config: TaskConfig,
     policy_config: PolicyConfig,
     mode: str = "independent",
+    task_cache: dict | None = None,
 ) -> Iterator[EpisodeRecord]:
     """Play every episode with one agent. ``scorer``: a Scorer, or None for the
     oracle. In ``chained`` mode the start of each episode after the first of its
-    (scene, draw) chain is where the previous one ended."""
+    (scene, draw) chain is where the previous one ended. ``task_cache``: a dict
+    shared between agents, so each task is made once."""
     if mode not in EPISODE_MODES:
         raise ValueError(f"episode mode must be one of {EPISODE_MODES}")
     score_cache: dict[tuple[str, str], tuple[np.ndarray, list[int]]] = {}
+    tasks = {} if task_cache is None else task_cache
     last_end: dict[tuple[str, int], int] = {}
     for spec in episodes:
         env = envs[spec.scene]
         start = spec.start
         if mode == "chained":
             start = last_end.get((spec.scene, spec.draw), spec.start)
-        task = make_task(env, spec.query, start, task_config)
+        tkey = (spec.scene, spec.query, start, task_config)
+        task = tasks.get(tkey)
+        if task is None:
+            task = tasks[tkey] = make_task(env, spec.query, start, task_config)
         if scorer is None:
             res = run_oracle(env, task)
         else:

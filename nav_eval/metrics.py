@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import ast
+import math
 import re
 from dataclasses import dataclass
 from typing import Callable
@@ -85,18 +86,23 @@ def playable(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def bootstrap_ci(values: np.ndarray, samples: int, confidence: float, rng: np.random.Generator) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean."""
+    """Percentile bootstrap interval of the mean. For 0/1 values the bootstrap
+    mean is exactly Binomial(n, mean)/n, drawn directly."""
     v = np.asarray(values, dtype=np.float64)
     n = len(v)
     if n == 0:
         return (float("nan"), float("nan"))
+    alpha = (1.0 - confidence) / 2.0
+    if np.all((v == 0.0) | (v == 1.0)):
+        means = rng.binomial(n, float(v.mean()), size=samples) / n
+        lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
+        return (float(lo), float(hi))
     means = np.empty(samples)
     chunk = max(1, 2_000_000 // n)
     for a in range(0, samples, chunk):
         b = min(samples, a + chunk)
-        idx = rng.integers(0, n, size=(b - a, n))
+        idx = rng.integers(0, n, size=(b - a, n), dtype=np.int32)
         means[a:b] = v[idx].mean(axis=1)
-    alpha = (1.0 - confidence) / 2.0
     lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
     return (float(lo), float(hi))
 
@@ -134,8 +140,6 @@ def paired_test(a: pd.DataFrame, b: pd.DataFrame, samples: int, confidence: floa
     """Paired comparison of agent a vs b on the same episodes (matched by scene,
     query, draw): mean SPL difference a - b, its paired-bootstrap interval, the
     Wilcoxon signed-rank p-value of the SPL terms, and the SR difference."""
-    from scipy.stats import wilcoxon
-
     keys = ["scene", "query", "draw"]
     pa_, pb_ = playable(a), playable(b)
     m = pa_.merge(pb_, on=keys, suffixes=("_a", "_b"))
@@ -149,7 +153,7 @@ def paired_test(a: pd.DataFrame, b: pd.DataFrame, samples: int, confidence: floa
     if np.allclose(diff, 0):
         pval = 1.0
     else:
-        pval = float(wilcoxon(sa, sb, zero_method="zsplit").pvalue)
+        pval = wilcoxon_p(diff)
     return {
         "episodes": int(len(m)),
         "SPL_diff": float(diff.mean()),
@@ -157,6 +161,25 @@ def paired_test(a: pd.DataFrame, b: pd.DataFrame, samples: int, confidence: floa
         "SR_diff": float(m["success_a"].mean() - m["success_b"].mean()),
         "wilcoxon_p": pval,
     }
+
+
+def wilcoxon_p(diff: np.ndarray) -> float:
+    """Two-sided Wilcoxon signed-rank p-value of paired differences, normal
+    approximation with tie correction, zero differences split between the signs
+    (scipy's ``zero_method="zsplit"``, no continuity correction)."""
+    d = np.asarray(diff, dtype=np.float64)
+    n = len(d)
+    if n == 0:
+        return 1.0
+    ranks = pd.Series(np.abs(d)).rank(method="average").to_numpy()
+    r_plus = ranks[d > 0].sum() + ranks[d == 0].sum() / 2.0
+    mean = n * (n + 1) / 4.0
+    _, counts = np.unique(ranks, return_counts=True)
+    var = n * (n + 1) * (2 * n + 1) / 24.0 - (counts ** 3 - counts).sum() / 48.0
+    if var <= 0:
+        return 1.0
+    z = (r_plus - mean) / np.sqrt(var)
+    return float(math.erfc(abs(z) / math.sqrt(2.0)))
 
 
 def is_language_baseline(name: str) -> bool:

@@ -136,10 +136,11 @@ def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Any], config: Na
     for b in config.baselines:
         agents.append((b, baseline_scorer(b, config.seed)))
     records: list[EpisodeRecord] = []
+    tasks: dict = {}
     for protocol in config.protocols:
         tc = config.task(protocol)
         for name, scorer in agents:
-            records.extend(play(by_name, specs, name, scorer, tc, config.policy(), config.episode_mode))
+            records.extend(play(by_name, specs, name, scorer, tc, config.policy(), config.episode_mode, tasks))
     table = episodes_table(records)
     df = table.to_pandas()
     units = {p: config.unit(p) for p in config.protocols}

@@ -23,6 +23,7 @@ shortest path (:func:`run_oracle`).
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -61,7 +62,7 @@ class Scorer(Protocol):
     def object_scores(self, env: SceneEnv, query: str) -> np.ndarray:
         """(M,) similarity of every scene object's type to the query (nan = missing)."""
 
-    def rng(self, key: tuple) -> np.random.Generator | None:
+    def rng(self, key: tuple) -> random.Random | None:
         """A per-episode generator for randomised scorers, else None."""
 
 
@@ -95,8 +96,9 @@ class SimilarityScorer:
 
 @dataclass
 class RandomScorer:
-    """The random sub-goal baseline: a fresh uniform score per candidate per scan,
-    from a generator seeded per episode."""
+    """The random sub-goal baseline: a uniformly random unvisited visible object
+    per scan, from a generator seeded per episode (seed, scene, query, draw,
+    protocol)."""
 
     seed: int
     name: str = "random"
@@ -104,10 +106,9 @@ class RandomScorer:
     def object_scores(self, env: SceneEnv, query: str) -> np.ndarray:
         return np.zeros(len(env.objects.ids))
 
-    def rng(self, key: tuple) -> np.random.Generator:
-        from nav_eval.episodes import stable_seed
-
-        return np.random.default_rng([self.seed, *stable_seed(*map(str, key))])
+    def rng(self, key: tuple) -> random.Random:
+        # str seeds are hashed with SHA-512 by Python: stable across runs and platforms
+        return random.Random("/".join([str(self.seed), *map(str, key)]))
 
 
 def score_ranks(scores: np.ndarray) -> list[int]:
@@ -122,7 +123,7 @@ def run_episode(
     task: Task,
     scores: np.ndarray,
     config: PolicyConfig,
-    rng: np.random.Generator | None = None,
+    rng: random.Random | None = None,
     record: bool = False,
     ranks: list[int] | None = None,
 ) -> EpisodeResult:
@@ -172,8 +173,7 @@ def run_episode(
         if fin is not None:
             return done(fin)
         if rng is not None:
-            draw = rng.random(len(cand))
-            sub = cand[int(np.argmax(draw))]
+            sub = cand[rng.randrange(len(cand))]  # uniform among the candidates
         else:
             best = min(group[j] for j in cand)
             ties = [j for j in cand if group[j] == best]

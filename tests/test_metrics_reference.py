@@ -54,3 +54,24 @@ def test_summary_paired_against_best_language(reference):
     assert abs(t["SPL_diff"] - (0.69266 - 0.68255)) < 1e-3
     assert 0.0 <= t["wilcoxon_p"] <= 1.0
     assert "LivingRoom" in proto["agents"]["graph"]
+
+
+def test_wilcoxon_matches_scipy():
+    from scipy.stats import wilcoxon
+
+    from nav_eval.metrics import wilcoxon_p
+
+    rng = np.random.default_rng(0)
+    a = np.round(rng.random(300), 2)
+    b = np.where(rng.random(300) < 0.3, a, np.round(rng.random(300), 2))  # ties and zeros
+    ref = wilcoxon(a, b, zero_method="zsplit", correction=False, method="approx").pvalue
+    assert wilcoxon_p(a - b) == pytest.approx(ref, rel=1e-6)
+
+
+def test_binary_bootstrap_interval_is_the_resampling_one():
+    from nav_eval.metrics import bootstrap_ci
+
+    v = (np.arange(400) % 5 == 0).astype(float)  # SR 0.2
+    lo, hi = bootstrap_ci(v, 4000, 0.95, np.random.default_rng(1))
+    half = 1.96 * np.sqrt(0.2 * 0.8 / 400)
+    assert lo == pytest.approx(0.2 - half, abs=0.01) and hi == pytest.approx(0.2 + half, abs=0.01)
