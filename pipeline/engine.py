@@ -25,7 +25,6 @@ from typing import Any, Iterator, Mapping, Sequence
 from pipeline.errors import PipelineError, RunLockedError
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, write_lock
-from pipeline.params import lookup
 from pipeline.project import Project, import_ref
 from pipeline.stage import StageContext, StageNotImplemented, StageSpec
 from pipeline.status import current_inputs, current_outs, stage_status
