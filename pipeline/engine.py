@@ -20,7 +20,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Iterator, Mapping
 
 from pipeline.errors import PipelineError, RunLockedError
 from pipeline.hashing import HashCache
@@ -384,7 +384,3 @@ def timing_table(report: RunReport) -> str:
     lines.append("  ".join("-" * w for w in widths))
     lines += [f"{a:<{widths[0]}}  {b:<{widths[1]}}  {c:>{widths[2]}}" for a, b, c in rows]
     return "\n".join(lines)
-
-
-def selected_names(results: Sequence[StageResult], action: str) -> list[str]:
-    return [r.name for r in results if r.action == action]
