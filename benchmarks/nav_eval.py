@@ -9,6 +9,7 @@ model of artifacts/embeddings when it exists, else the paper's released vectors
 imported into a temporary store. Prints medians of --repeats runs.
 
     .venv/bin/python benchmarks/nav_eval.py [--split unseen|all] [--repeats 5]
+        [--scenes DIR] [--visibility FILE] [--store DIR]
 """
 from __future__ import annotations
 
@@ -23,14 +24,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def load_inputs(tmp: Path):
+def load_inputs(tmp: Path, scenes_arg: str | None = None, vis_arg: str | None = None):
     import pandas as pd
 
     from nav_eval.episodes import query_types
     from nav_eval.nav_standin import standin_visibility
 
-    scenes_dir = ROOT / "data" / "scenes"
-    if not (scenes_dir / "reachable.parquet").is_file():
+    scenes_dir = Path(scenes_arg) if scenes_arg else ROOT / "data" / "scenes"
+    if not (scenes_dir / "reachable.parquet").is_file() or len(pd.read_parquet(scenes_dir / "scenes.parquet")) < 120:
         from pipeline.stage import StageContext
         from stages.acquire import run
 
@@ -41,18 +42,18 @@ def load_inputs(tmp: Path):
     scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
     objects = pd.read_parquet(scenes_dir / "objects.parquet")
     reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
-    vis_path = ROOT / "data" / "visibility" / "visibility.parquet"
+    vis_path = Path(vis_arg) if vis_arg else ROOT / "data" / "visibility" / "visibility.parquet"
     if vis_path.is_file():
-        vis, sight = pd.read_parquet(vis_path), f"cached visibility table {vis_path.relative_to(ROOT)}"
+        vis, sight = pd.read_parquet(vis_path), f"cached visibility table {vis_path}"
     else:
         vis, sight = standin_visibility(objects, reachable, query_types()), "STAND-IN sight (no occlusion; no visibility table yet)"
     return scenes, objects, reachable, vis, sight
 
 
-def load_embeddings_all(tmp: Path):
+def load_embeddings_all(tmp: Path, store_arg: str | None = None):
     from models.store import list_models, load_embeddings
 
-    root = ROOT / "artifacts" / "embeddings"
+    root = Path(store_arg) if store_arg else ROOT / "artifacts" / "embeddings"
     if not (root / "index.json").is_file():
         from models.imports import import_vectors
 
@@ -67,6 +68,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--split", default="unseen")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--scenes", help="a data/scenes/ folder (default: the project's, if it has all 120 scenes)")
+    ap.add_argument("--visibility", help="a visibility.parquet (default: data/visibility/visibility.parquet)")
+    ap.add_argument("--store", help="an embedding store root (default: artifacts/embeddings)")
     args = ap.parse_args()
 
     from nav_eval.episodes import make_episodes, play, query_types, split_scene_names
@@ -76,8 +80,8 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
-        scenes, objects, reachable, vis, sight = load_inputs(tmp)
-        embs = load_embeddings_all(tmp)
+        scenes, objects, reachable, vis, sight = load_inputs(tmp, args.scenes, args.visibility)
+        embs = load_embeddings_all(tmp, args.store)
         cfg = NavConfig(split=args.split)
         names = split_scene_names(scenes, args.split)
         t0 = time.perf_counter()
