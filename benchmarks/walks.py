@@ -16,15 +16,16 @@ with 9. ``num_walks`` 20 walks from every node: 2,000,000 walks, 18,000,000 node
 Measured, each a median over ``--repeats`` fresh processes:
 * kernel: walk generation alone on a loaded graph (PecanPy's ``_random_walks`` after
   a warm-up call, so numba's compilation is excluded; ours ``random_walks``).
-* end to end, what a user waits for from the edge file to a gensim ``Word2Vec``
-  ready to train: load the edge file, compile (CSR / PecanPy's preprocessing), the
-  walks (PecanPy's first call, numba compilation included, as in its CLI), and the
-  corpus handed to gensim with its vocabulary built. PecanPy: node-id string lists
-  (``simulate_walks``' mapping) and ``Word2Vec.build_vocab`` over them. Ours: the
+* end to end, from the edge file to the corpus in the form gensim takes: load the
+  edge file, compile (CSR / PecanPy's preprocessing), the walks (PecanPy's first
+  call, numba compilation included, as in its CLI), and the corpus. PecanPy: node-id
+  string lists (``simulate_walks``' mapping). Ours: the
   int32 walk array as lists of int node ids (``walks_to_corpus``: gensim accepts any
-  hashable key; made with the cyclic GC paused) and ``build_vocab_from_freq`` of
-  ``np.bincount(walks)`` (``token_counts``) -- the same counts gensim's scan finds
-  (a test checks it), without scanning 18M tokens in Python.
+  hashable key; made with the cyclic GC paused).
+* gensim's vocabulary build, reported apart (``vocab``; both sides pay gensim's
+  per-word ``prepare_vocab``): PecanPy ``Word2Vec.build_vocab`` (a Python scan of
+  all tokens); ours ``build_vocab_from_freq`` of ``np.bincount(walks)``
+  (``token_counts``), the same counts gensim's scan finds (a test checks it).
 
 Prints one JSON object (all seconds, medians) and a small table with the ratios.
 """
@@ -62,10 +63,11 @@ out.update(load=t1 - t0, compile=t2 - t1, first_walks=t3 - t2)
 if mode == "e2e":
     t4 = time.perf_counter()
     corpus = walks_to_corpus(walks)
+    t5 = time.perf_counter()
     model = Word2Vec(vector_size=25, window=3, min_count=0, sg=1, workers=workers, seed=0)
     model.build_vocab_from_freq(token_counts(walks, g.num_nodes))
-    t5 = time.perf_counter()
-    out.update(corpus=t5 - t4, end_to_end=t5 - t0, tokens=int(sum(map(len, corpus))), vocab=len(model.wv))
+    t6 = time.perf_counter()
+    out.update(corpus=t5 - t4, end_to_end=t5 - t0, vocab_build=t6 - t5, tokens=int(sum(map(len, corpus))), vocab=len(model.wv))
 else:
     ks = []
     for _ in range(3):
@@ -101,10 +103,11 @@ out.update(load=t1 - t0, compile=t2 - t1, first_walks=t3 - t2)
 if mode == "e2e":
     t4 = time.perf_counter()
     walks = [g._map_walk(w) for w in mat]
+    t5 = time.perf_counter()
     model = Word2Vec(vector_size=25, window=3, min_count=0, sg=1, workers=workers, seed=0)
     model.build_vocab(walks)
-    t5 = time.perf_counter()
-    out.update(corpus=t5 - t4, end_to_end=t5 - t0, tokens=int(sum(map(len, walks))), vocab=len(model.wv))
+    t6 = time.perf_counter()
+    out.update(corpus=t5 - t4, end_to_end=t5 - t0, vocab_build=t6 - t5, tokens=int(sum(map(len, walks))), vocab=len(model.wv))
 else:
     ks = []
     for s in range(3):
@@ -181,24 +184,29 @@ def main() -> None:
                     "kernel_s": kern["kernel"], "walks_per_s": kern["walks"] / kern["kernel"],
                     "node_steps_per_s": steps / kern["kernel"], "nodes_per_walk": kern["nodes_per_walk"],
                     "end_to_end_s": e2e["end_to_end"], "load_s": e2e["load"], "compile_s": e2e["compile"],
-                    "first_walks_s": e2e["first_walks"], "corpus_s": e2e["corpus"], "tokens": e2e["tokens"],
+                    "first_walks_s": e2e["first_walks"], "corpus_s": e2e["corpus"], "vocab_build_s": e2e["vocab_build"],
+                    "tokens": e2e["tokens"],
                     "vocab": e2e["vocab"],
                 }
                 print(f"# {name} workers={w}: {json.dumps(results[f'{name}_w{w}'])}", file=sys.stderr, flush=True)
     for w in a.workers:
         o, p = results.get(f"ours_w{w}"), results.get(f"pecanpy_w{w}")
         if o and p:
-            results[f"ratio_w{w}"] = {"kernel": p["kernel_s"] / o["kernel_s"], "end_to_end": p["end_to_end_s"] / o["end_to_end_s"]}
+            results[f"ratio_w{w}"] = {
+                "kernel": p["kernel_s"] / o["kernel_s"], "end_to_end": p["end_to_end_s"] / o["end_to_end_s"],
+                "end_to_end_with_vocab": (p["end_to_end_s"] + p["vocab_build_s"]) / (o["end_to_end_s"] + o["vocab_build_s"]),
+            }
     print(json.dumps(results, indent=2))
-    print(f"\n{'':12s} {'kernel s':>9s} {'Mnode-steps/s':>14s} {'e2e s':>7s} {'load':>6s} {'compile':>7s} {'walks':>6s} {'corpus':>7s}")
+    print(f"\n{'':12s} {'kernel s':>9s} {'Mnode-steps/s':>14s} {'e2e s':>7s} {'load':>6s} {'compile':>7s} {'walks':>6s} {'corpus':>7s} {'(vocab)':>8s}")
     for key, r in results.items():
         if isinstance(r, dict) and "kernel_s" in r:
             print(f"{key:12s} {r['kernel_s']:9.3f} {r['node_steps_per_s'] / 1e6:14.1f} {r['end_to_end_s']:7.2f} "
-                  f"{r['load_s']:6.2f} {r['compile_s']:7.2f} {r['first_walks_s']:6.2f} {r['corpus_s']:7.2f}")
+                  f"{r['load_s']:6.2f} {r['compile_s']:7.2f} {r['first_walks_s']:6.2f} {r['corpus_s']:7.2f} {r['vocab_build_s']:8.2f}")
     for w in a.workers:
         if f"ratio_w{w}" in results:
             r = results[f"ratio_w{w}"]
-            print(f"workers={w}: ours is {r['kernel']:.2f}x PecanPy's kernel, {r['end_to_end']:.2f}x end to end")
+            print(f"workers={w}: ours is {r['kernel']:.2f}x PecanPy's kernel, {r['end_to_end']:.2f}x end to end "
+                  f"({r['end_to_end_with_vocab']:.2f}x with gensim's vocabulary build)")
 
 
 if __name__ == "__main__":
