@@ -169,6 +169,8 @@ def random_walks(
     order_rng = np.random.default_rng(order_ss)
     starts = np.concatenate([order_rng.permutation(n).astype(np.int32) for _ in range(num_walks)]) if n else np.zeros(0, np.int32)
     total = len(starts)
+    if g.num_edges == 0:  # nowhere to go: every walker stays at its start
+        return np.repeat(starts[:, None], walk_length, axis=1)
     out = np.empty((total, walk_length), dtype=np.int32)
     deg = g.degree().astype(np.uint64)
     has_dead_ends = bool(n) and bool((deg == 0).any())

@@ -70,6 +70,11 @@ def test_isolated_node_stays_put():
     w = random_walks(g, 3, 5, seed=0)
     assert (w[w[:, 0] == 2] == 2).all()
     assert set(w[w[:, 0] == 0].ravel().tolist()) <= {0, 1}
+    wg = CSRGraph.from_edges([0, 1], [1, 2], 4, weights=[1.0, 2.0])  # node 3 last and isolated
+    ww = random_walks(wg, 4, 5, seed=0, weighted=True)
+    assert (ww[ww[:, 0] == 3] == 3).all()
+    empty = random_walks(CSRGraph.from_edges([], [], 3), 2, 4, seed=0)
+    assert empty.shape == (6, 4) and (empty == empty[:, :1]).all()
 
 
 def test_read_edgelist_names_and_ints(tmp_path):
