@@ -117,3 +117,32 @@ def test_random_baseline_is_seeded_and_oracle_walks_l():
     assert a.trajectory == b.trajectory and a.p == b.p
     o = run_oracle(env, task)
     assert o.success and o.p == o.l == 17
+
+
+def test_seed_protocol_metric_accounting_counts_metres():
+    env = corridor_env()
+    task, r = play(env, accounting="metric")
+    assert task.l == pytest.approx(16 * 0.25)  # geodesic metres to cell 16
+    # same moves as the reference accounting, true lengths: 0.75 + 3 * 0.5 + 0.25,
+    # then the plan from the pre-move cell 9 to cell 16: 1.75 m
+    assert r.success and r.steps == 5 and r.p == pytest.approx(2.5 + 1.75)
+
+
+def test_start_draws():
+    from nav_eval.episodes import draw_starts, eligible_starts, make_episodes
+
+    env = corridor_env()
+    a = draw_starts(env, "Apple", 5, 33)
+    assert a == draw_starts(env, "Apple", 5, 33) and len(set(a)) == 5
+    assert a != draw_starts(env, "Apple", 5, 42)
+    # a second component (an island at x = 10 m) holds no apple's nearest cell
+    cells = np.concatenate([env.cells, [[10.0, 0.0], [10.25, 0.0]]])
+    island = build_scene_env("Hand2", "LivingRoom", "val", cells, list(env.objects.ids), list(env.objects.types),
+                             env.objects.xz, np.zeros(0, np.int64), [], np.zeros(0, np.float32),
+                             np.zeros(0, np.int64), QUERY, 0.01)
+    assert island.grids["seed"].component.max() == 1
+    assert set(eligible_starts(island, "Apple")) == set(range(20))
+    assert all(s < 20 for s in draw_starts(island, "Apple", 22, 33))
+    eps = make_episodes([env], ["Apple", "Sofa", "Bed"], 5, 33)
+    assert [e.query for e in eps] == ["Apple"] * 5 + ["Sofa"] * 5  # Bed absent from the scene
+    assert [e.start for e in eps[:5]] == a
