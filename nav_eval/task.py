@@ -61,7 +61,8 @@ class Task:
     target: int = -1  # seed: the target instance (object index)
     target_cell: int = -1
     success_mask: np.ndarray | None = None  # objectnav: (N,) bool
-    sq_distance: float = 5.0
+    sq_distance: float = 5.0  # seed: squared distance of the reference code's check
+    success_distance: float = 1.0  # objectnav: metres
 
     @property
     def accounting(self) -> str:
@@ -110,9 +111,7 @@ class Task:
         return None
 
     def _succ_d2(self) -> float:
-        return self._success_distance ** 2 + 1e-12
-
-    _success_distance: float = 1.0
+        return self.success_distance ** 2 + 1e-12
 
 
 def make_task(env: SceneEnv, query: str, start: int, config: TaskConfig) -> Task:
@@ -142,7 +141,7 @@ def make_task(env: SceneEnv, query: str, start: int, config: TaskConfig) -> Task
         task = Task(
             "objectnav", query, start, grid, l if np.isfinite(l) else float("nan"),
             "" if np.isfinite(l) else "no_success_cell", success_mask=mask,
-            _success_distance=config.success_distance,
+            success_distance=config.success_distance,
         )
         return task
     raise ValueError(f"unknown protocol {config.protocol!r}; expected one of {PROTOCOLS}")
