@@ -124,8 +124,11 @@ def cast_view_exact(
     eye = np.asarray(eye, dtype=np.float64)
     n = len(boxes)
     active = ~ignored_by_camera(boxes, eye[None])[0]
-    rays = _apply(camera_rays(size, cam.tan_half), view_basis(yaw_deg, cam.horizon_deg))
-    idx = np.flatnonzero(active)
+    basis = view_basis(yaw_deg, cam.horizon_deg)
+    rays = _apply(camera_rays(size, cam.tan_half), basis)
+    # Boxes wholly behind the near plane cannot be hit (rays have unit forward component).
+    ahead = ((boxes.corners - eye) @ basis[:, 2]).max(axis=1) >= NEAR
+    idx = np.flatnonzero(active & ahead)
     depth = _entry_depths(boxes, idx, eye, rays)
     pos = {b: r for r, b in enumerate(idx)}
     counts = np.zeros(n, dtype=np.int64)
@@ -375,10 +378,13 @@ def cast_scene(
     render_size: int | None = None,
     tile: int = 16,
     max_hits: int = 32,
+    eyes: np.ndarray | None = None,
 ) -> SceneSight:
-    """Fast cast of every view (``cam.views`` yaws) of every cell of a scene."""
+    """Fast cast of every view (``cam.views`` yaws) of every cell of a scene.
+
+    ``eyes`` (C, 3) replaces the eyes made from the cells and the Floor's top."""
     size = int(render_size or cam.image_size)
-    eyes = scene_eyes(boxes, cells_xz, cam)
+    eyes = scene_eyes(boxes, cells_xz, cam) if eyes is None else np.asarray(eyes, dtype=np.float64).reshape(-1, 3)
     ignored = ignored_by_camera(boxes, eyes)
     hide = hide_matrix(boxes).astype(np.uint8)
     bases = np.stack([view_basis(y, cam.horizon_deg) for y in cam.yaws])

@@ -214,3 +214,35 @@ def test_lower_render_size_scales_pixels():
     assert full.visible_pixels()[0, 0, t] == pytest.approx(half.visible_pixels()[0, 0, t], rel=0.1)
     assert full.area_fraction()[0, 0, t] == pytest.approx(half.area_fraction()[0, 0, t], rel=0.1)
     assert isinstance(cast_view_exact(b, np.array([0, EYE_Y, 0.0]), 0.0, CAM, cand, size=60), ViewHits)
+
+
+def test_fast_equals_exact_on_random_oriented_boxes_and_tilted_cameras():
+    rng = np.random.default_rng(5)
+    n = 25
+    types = [QUERY[i] for i in rng.integers(0, len(QUERY), n)]
+    centers = np.c_[rng.uniform(-4, 4, n), rng.uniform(0.2, 2.5, n), rng.uniform(-4, 4, n)]
+    sizes = rng.uniform(0.05, 1.2, (n, 3))
+    corners = []
+    for c, s in zip(centers, sizes):  # yaw-rotated boxes, AI2-THOR corner order
+        a = rng.uniform(0, np.pi)
+        e0, e1, e2 = s[0] * np.array([np.cos(a), 0, -np.sin(a)]), s[2] * np.array([np.sin(a), 0, np.cos(a)]), \
+            np.array([0, s[1], 0])
+        c0 = c - (e0 + e1 + e2) / 2
+        corners.append(np.ravel([c0, c0 + e0, c0 + e0 + e1, c0 + e1, c0 + e2, c0 + e0 + e2, c0 + e0 + e1 + e2,
+                                 c0 + e1 + e2]))
+    parents = [(f"o{rng.integers(0, n)}",) if rng.random() < 0.3 else () for _ in range(n)]
+    b = make_boxes([f"o{i}" for i in range(n)], types, centers, sizes, parents, rng.random(n) < 0.3,
+                   rng.random(n) < 0.3, corners, use_obb=True)
+    cam = CameraSpec(horizon_deg=30.0, views=3)  # yaws 0 / 120 / 240, looking down
+    cand = candidate_mask(b, QUERY)
+    eyes = np.array([[0.3, 1.5, -0.2], [2.1, 1.2, 1.7]])
+    fast = cast_scene(b, eyes[:, [0, 2]], cam, cand, render_size=80, eyes=eyes)
+    seen = 0
+    for c in range(len(eyes)):
+        for v, yaw in enumerate(cam.yaws):
+            ex = cast_view_exact(b, eyes[c], yaw, cam, cand, size=80)
+            np.testing.assert_array_equal(fast.counts[c, v], ex.counts)
+            vis = ex.counts > 0
+            np.testing.assert_array_equal(fast.bbox[c, v][vis], ex.bbox[vis])
+            seen += int(vis.sum())
+    assert seen > 5

@@ -43,6 +43,14 @@ def test_fast_agrees_with_exact_on_200_sampled_views(tables):
     assert s["identical_views"] >= 0.9 * len(views)
 
 
+def test_fast_agrees_with_exact_with_oriented_boxes(tables):
+    objects, reachable, _ = tables
+    views = sample_views(reachable, 20, seed=11)
+    s = agreement(objects, reachable, SightParams(use_obb=True), views).summary()
+    assert s["mean_jaccard_threshold"] >= 0.95 and s["mean_jaccard_seen"] >= 0.95
+    assert s["identical_views"] >= 18
+
+
 def test_eggs_in_closed_fridges_never_seen_others_are(tables):
     objects, reachable, _ = tables
     eggs = objects[objects["object_type"] == "Egg"]
