@@ -48,9 +48,9 @@ def acquire(root: Path, wheelhouse: Path) -> Path:
     return root / "data" / "scenes"
 
 
-def cold_stage(scenes_dir: Path, overrides: dict) -> dict:
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
+def cold_stage(scenes_dir: Path, overrides: dict, root: Path) -> dict:
+    """Run the stage cold in a fresh process under ``root`` (its outputs stay there)."""
+    if True:
         (root / "data").mkdir()
         (root / "data" / "scenes").symlink_to(scenes_dir.resolve())
         env = dict(os.environ, NUMBA_CACHE_DIR=str(root / "numba-cache"))
@@ -71,6 +71,37 @@ def cold_stage(scenes_dir: Path, overrides: dict) -> dict:
                               for r, d in metrics["per_room_type"].items()},
                types_never_above_threshold={r: d["types_never_above_threshold"]
                                             for r, d in metrics["per_room_type"].items()})
+    return out
+
+
+def from_start_cells(scenes, objects, reachable, table) -> dict:
+    """Per room type: query-list objects visible (> nav.visible_area_threshold) in the
+    scan of at least one episode start cell (nav_eval's episodes: params.yaml's seed
+    and nav.starts_per_pair, all 30 scenes per room type)."""
+    import yaml
+
+    try:
+        from nav_eval.episodes import make_episodes
+        from nav_eval.nav_env import build_scene_envs
+        from nav_eval.sight_table import load_query_types
+    except ImportError as exc:  # the navigation library is another issue's
+        return {"unavailable": str(exc)}
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    query = load_query_types()
+    thr = float(params["nav"]["visible_area_threshold"])
+    envs = build_scene_envs(scenes, objects, reachable, table, query, thr)
+    episodes = make_episodes(envs, query, int(params["nav"]["starts_per_pair"]), int(params["seed"]))
+    starts: dict[str, set[int]] = {}
+    for e in episodes:
+        starts.setdefault(e.scene, set()).add(int(e.start))
+    out: dict = {"threshold": thr, "episodes": len(episodes)}
+    for env in envs:
+        cells = sorted(starts.get(env.scene, ()))
+        row = out.setdefault(env.room_type, {"start_cells": 0, "query_objects": 0, "visible_from_a_start": 0})
+        row["start_cells"] += len(cells)
+        row["query_objects"] += len(env.objects.ids)
+        if cells:
+            row["visible_from_a_start"] += int((env.area[cells] > thr).any(axis=0).sum())
     return out
 
 
@@ -100,11 +131,16 @@ def main() -> None:
         scenes_dir = args.scenes_dir or acquire(Path(tmp), args.wheelhouse)
         result: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                                     "load_avg_start": os.getloadavg()}}
-        if not args.skip_stage:
-            overrides = {} if args.workers is None else {"workers": args.workers}
-            result["stage"] = cold_stage(scenes_dir, overrides)
         objects = pd.read_parquet(scenes_dir / "objects.parquet")
         reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
+        scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
+        if not args.skip_stage:
+            overrides = {} if args.workers is None else {"workers": args.workers}
+            stage_root = Path(tmp) / "stage"
+            stage_root.mkdir()
+            result["stage"] = cold_stage(scenes_dir, overrides, stage_root)
+            table = pd.read_parquet(stage_root / "data" / "visibility" / "visibility.parquet")
+            result["from_start_cells"] = from_start_cells(scenes, objects, reachable, table)
     cam = CameraSpec(image_size=sight["image_size"], fov_deg=sight["fov_deg"], horizon_deg=sight["horizon_deg"],
                      eye_above_floor_top=sight["eye_above_floor_top"], views=sight["views"])
     views = sample_views(reachable, args.agreement_views, seed=args.seed, views_per_cell=cam.views)
