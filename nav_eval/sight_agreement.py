@@ -22,6 +22,7 @@ class Agreement:
     area_abs_diff: np.ndarray  # per (view, object seen by either) |fast - exact| area fraction
     identical_views: int  # views whose pixel counts and bboxes match exactly
     threshold: float
+    nonempty_threshold: np.ndarray | None = None  # per view: either set above threshold non-empty
 
     def summary(self) -> dict:
         return {
@@ -30,6 +31,9 @@ class Agreement:
             "threshold": self.threshold,
             "mean_jaccard_threshold": float(self.jaccard_threshold.mean()),
             "min_jaccard_threshold": float(self.jaccard_threshold.min()),
+            "views_with_objects_above_threshold": int(self.nonempty_threshold.sum()),
+            "mean_jaccard_threshold_those_views": float(self.jaccard_threshold[self.nonempty_threshold].mean())
+            if self.nonempty_threshold.any() else 1.0,
             "mean_jaccard_seen": float(self.jaccard_seen.mean()),
             "min_jaccard_seen": float(self.jaccard_seen.min()),
             "area_mean_abs_diff": float(self.area_abs_diff.mean()) if len(self.area_abs_diff) else 0.0,
@@ -64,7 +68,7 @@ def agreement(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParam
     """Fast caster (``params.render_size``) against the exact reference (``camera.image_size``)."""
     query = list(query_types) if query_types is not None else load_query_types()
     cam = params.camera
-    jt, js, diffs, same = [], [], [], 0
+    jt, js, diffs, same, nonempty = [], [], [], 0, []
     by_obj = dict(tuple(objects.groupby("scene", sort=False)))
     by_cell = dict(tuple(reachable.groupby("scene", sort=False)))
     cache: dict[str, tuple] = {}
@@ -79,7 +83,9 @@ def agreement(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParam
         exact = cast_view_exact(boxes, scene_eyes(boxes, xz, cam)[0], cam.yaws[view], cam, cand, hide)
         fa, ea = fast.area_fraction()[0, view], exact.area_fraction()
         fc, ec = fast.counts[0, view], exact.counts
-        jt.append(_jaccard(set(np.flatnonzero(fa > threshold)), set(np.flatnonzero(ea > threshold))))
+        a, b = set(np.flatnonzero(fa > threshold)), set(np.flatnonzero(ea > threshold))
+        jt.append(_jaccard(a, b))
+        nonempty.append(bool(a | b))
         js.append(_jaccard(set(np.flatnonzero(fc > 0)), set(np.flatnonzero(ec > 0))))
         either = (fc > 0) | (ec > 0)
         diffs.append(np.abs(fa - ea)[either])
@@ -89,5 +95,5 @@ def agreement(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParam
     return Agreement(
         render_size=params.render_size, views=list(views), jaccard_threshold=np.array(jt),
         jaccard_seen=np.array(js), area_abs_diff=np.concatenate(diffs) if diffs else np.zeros(0),
-        identical_views=same, threshold=threshold,
+        identical_views=same, threshold=threshold, nonempty_threshold=np.array(nonempty, dtype=bool),
     )
