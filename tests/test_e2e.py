@@ -1,0 +1,193 @@
+"""End to end, as a user would (issue 9), on a small real subset of the iTHOR scenes.
+
+A copy of this checkout (tracked and untracked-but-not-ignored files: what a clone
+holds) is run with the real `pipeline` console script in subprocesses. The subset
+(two scenes per room type: one train, one test) keeps a full run near a minute; the
+full 120-scene figures come from benchmarks/e2e.py.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.conftest import ROOT
+
+pytestmark = pytest.mark.slow
+
+PIPELINE = Path(sys.executable).with_name("pipeline")
+SUBSET = ["FloorPlan1", "FloorPlan26", "FloorPlan201", "FloorPlan227",
+          "FloorPlan301", "FloorPlan328", "FloorPlan401", "FloorPlan429"]
+# Creation times of store versions: the one file meant to differ between runs.
+TIME_STAMPED = {"artifacts/embeddings/index.json"}
+
+
+def copy_checkout(dest: Path) -> Path:
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT, check=True, capture_output=True
+    ).stdout.decode().split("\0")
+    for rel in filter(None, files):
+        src = ROOT / rel
+        if src.is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+    (dest / "pipeline.lock").unlink(missing_ok=True)
+    return dest
+
+
+def make_project(dest: Path, wheelhouse: Path) -> Path:
+    project = copy_checkout(dest)
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["data"]["scenes"] = SUBSET
+    params["data"]["wheelhouse"] = str(wheelhouse)
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    return project
+
+
+def run_pipeline(project: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    env = dict(os.environ, XDG_CACHE_HOME=str(project.parent / f"{project.name}-cache"))
+    proc = subprocess.run([str(PIPELINE), "--project", str(project), *args], env=env, text=True, capture_output=True)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"pipeline {' '.join(args)} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def stages_ran(proc: subprocess.CompletedProcess) -> set[str]:
+    return set(re.findall(r"^running (\w+)", proc.stdout + proc.stderr, re.M))
+
+
+def artifact_hashes(project: Path) -> dict[str, str]:
+    out = {}
+    for top in ("data", "artifacts", "reports"):
+        for path in sorted((project / top).rglob("*")):
+            if path.is_file():
+                out[str(path.relative_to(project))] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
+
+
+def differing(a: dict[str, str], b: dict[str, str]) -> list[str]:
+    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in TIME_STAMPED)
+
+
+@pytest.fixture(scope="module")
+def done_project(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], subprocess.CompletedProcess]:
+    project = make_project(tmp_path_factory.mktemp("e2e") / "a", wheelhouse)
+    first = run_pipeline(project, "run", "all")
+    return project, artifact_hashes(project), first
+
+
+def test_full_run_produces_every_artifact(done_project):
+    project, hashes, first = done_project
+    assert stages_ran(first) == {"acquire", "extract", "build_kg", "train_deepwalk", "train_analogy",
+                                 "export", "visibility", "nav_eval", "report"}
+    for rel in ("reports/nav_eval.md", "reports/index.html", "artifacts/nav_eval/episodes.parquet",
+                "artifacts/export_manifest.json", "data/visibility/visibility.parquet"):
+        assert rel in hashes, rel
+    summary = (project / "reports/nav_eval.md").read_text()
+    assert "deepwalk" in summary and "analogy" in summary
+
+
+def test_second_run_does_nothing_and_status_is_clean(done_project):
+    project, hashes, _ = done_project
+    again = run_pipeline(project, "run", "all")
+    assert stages_ran(again) == set()
+    assert "nothing to run" in (again.stdout + again.stderr).lower()
+    assert run_pipeline(project, "status", check=False).returncode == 0
+    assert differing(hashes, artifact_hashes(project)) == []
+
+
+def test_param_changes_rerun_only_what_reads_them(done_project):
+    project, hashes, _ = done_project
+    nav = run_pipeline(project, "run", "all", "-P", "nav.step_multiple=4")
+    assert stages_ran(nav) == {"nav_eval", "report"}
+    walk = run_pipeline(project, "run", "all", "-P", "deepwalk.window=2")
+    # nav.step_multiple is back to its params.yaml value, so nav_eval reruns anyway.
+    assert stages_ran(walk) == {"train_deepwalk", "export", "nav_eval", "report"}
+    assert "train_analogy" not in stages_ran(walk) and "visibility" not in stages_ran(walk)
+    back = run_pipeline(project, "run", "all")
+    assert stages_ran(back) == {"train_deepwalk", "export", "nav_eval", "report"}
+    # Same params again -> the same artifacts, byte for byte (the store keeps the
+    # other deepwalk version too: it is append-only).
+    now = artifact_hashes(project)
+    assert [k for k in differing(hashes, now) if not k.startswith("artifacts/embeddings/deepwalk/")] == []
+
+
+def test_truncated_output_is_detected_and_rebuilt(done_project):
+    project, hashes, _ = done_project
+    victim = project / "data/visibility/visibility.parquet"
+    victim.chmod(0o644)
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    status = run_pipeline(project, "status", check=False)
+    assert status.returncode == 1
+    assert "visibility" in status.stdout and "data/visibility" in status.stdout
+    rerun = run_pipeline(project, "run", "all")
+    assert "visibility" in stages_ran(rerun)
+    assert artifact_hashes(project)["data/visibility/visibility.parquet"] == hashes["data/visibility/visibility.parquet"]
+
+
+def test_bad_scene_file_fails_clearly_and_loses_nothing(done_project, tmp_path):
+    project, _, _ = done_project
+    before = artifact_hashes(project)
+    lock_before = (project / "pipeline.lock").read_bytes()
+    dumps = tmp_path / "dumps"
+    dumps.mkdir()
+    bad_object = {
+        "objectId": "Apple|1|2|3", "objectType": "Apple", "name": "Apple_1",
+        "position": {"x": float("nan"), "y": 0.9, "z": 1.0}, "rotation": {"x": 0, "y": 0, "z": 0},
+        "axisAlignedBoundingBox": {"center": {"x": 0, "y": 0.9, "z": 1.0}, "size": {"x": 0.1, "y": 0.1, "z": 0.1}},
+        "parentReceptacles": None, "receptacleObjectIds": None,
+        "openable": False, "isOpen": False, "pickupable": True, "receptacle": False,
+    }
+    (dumps / "FloorPlan5.json").write_text(json.dumps({"sceneName": "FloorPlan5", "objects": [bad_object]}))
+    failed = run_pipeline(project, "run", "acquire", "-P", "data.source=metadata_dir", "-P", f"data.path={dumps}",
+                          "-P", "data.scenes=null", check=False)
+    assert failed.returncode != 0
+    message = failed.stdout + failed.stderr
+    assert "FloorPlan5" in message and "Apple|1|2|3" in message and "position" in message
+    assert artifact_hashes(project) == before
+    assert (project / "pipeline.lock").read_bytes() == lock_before
+
+
+def test_sigkill_mid_stage_then_rerun_equals_an_uninterrupted_run(done_project, tmp_path, wheelhouse):
+    """Also the determinism check: a second project from scratch gives the same bytes."""
+    _, expected, _ = done_project
+    project = make_project(tmp_path / "b", wheelhouse)
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "cache"))
+    proc = subprocess.Popen([str(PIPELINE), "--project", str(project), "run", "all"], env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    killed = False
+    for line in proc.stdout:
+        if line.startswith("running visibility"):
+            time.sleep(2.0)
+            os.killpg(proc.pid, signal.SIGKILL)
+            killed = True
+            break
+    proc.wait()
+    assert killed, "visibility never started"
+    assert not (project / "data/visibility").exists()
+    status = run_pipeline(project, "status", check=False)
+    assert status.returncode == 1 and "visibility: stale" in status.stdout
+    resumed = run_pipeline(project, "run", "all")
+    assert "acquire" not in stages_ran(resumed) and "visibility" in stages_ran(resumed)
+    assert differing(expected, artifact_hashes(project)) == []
+
+
+def test_readme_consumer_example_runs(done_project):
+    project, _, _ = done_project
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Consuming the embeddings", 1)[1]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    env = dict(os.environ, SPATIAL_EMBEDDINGS_ROOT=str(project / "artifacts/embeddings"))
+    proc = subprocess.run([sys.executable, "-c", code], env=env, text=True, capture_output=True, cwd=project)
+    assert proc.returncode == 0, proc.stderr
+    assert "deepwalk" in proc.stdout
