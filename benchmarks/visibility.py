@@ -105,6 +105,45 @@ def from_start_cells(scenes, objects, reachable, table) -> dict:
     return out
 
 
+def scan_figure(objects, reachable, cam, scene: str, cell: int, path: Path, threshold: float = 0.01) -> None:
+    """The 4 views of one cell: nearest box per pixel (exact cast), and the visible-pixel
+    bbox of every query object above the threshold (fast caster)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from nav_eval.boxes import boxes_from_frame
+    from nav_eval.sight import candidate_mask, cast_scene, nearest_box_buffer, scene_eyes
+    from nav_eval.sight_table import load_query_types
+
+    g = objects[objects["scene"] == scene].sort_values("object_id", kind="stable").reset_index(drop=True)
+    boxes = boxes_from_frame(g)
+    xz = reachable[reachable["scene"] == scene][["x", "z"]].to_numpy()[cell:cell + 1]
+    eye = scene_eyes(boxes, xz, cam)[0]
+    sight = cast_scene(boxes, xz, cam, candidate_mask(boxes, load_query_types()))
+    area = sight.area_fraction()[0]
+    fig, axs = plt.subplots(1, cam.views, figsize=(4 * cam.views, 4.4))
+    palette = np.random.default_rng(0).uniform(0.25, 1.0, (len(boxes) + 1, 3))
+    palette[-1] = 0.0
+    for v, ax in enumerate(np.atleast_1d(axs)):
+        buf = nearest_box_buffer(boxes, eye, cam.yaws[v], cam)
+        ax.imshow(palette[buf])
+        for b in np.flatnonzero(area[v] > threshold):
+            r0, r1, c0, c1 = sight.bbox[0, v, b]
+            ax.add_patch(plt.Rectangle((c0 - 0.5, r0 - 0.5), c1 - c0 + 1, r1 - r0 + 1, fill=False, lw=1.2,
+                                       ec="red"))
+            ax.text(c0, r0 - 2, f"{boxes.object_type[b]} {area[v, b]:.3f}", fontsize=6, color="red")
+        ax.set_title(f"yaw {cam.yaws[v]:.0f}")
+        ax.axis("off")
+    fig.suptitle(f"{scene} cell {cell}: nearest box per pixel; red = query objects with visible-bbox "
+                 f"area > {threshold}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes-dir", type=Path, help="an acquired data/scenes/ folder (default: acquire now)")
@@ -117,6 +156,8 @@ def main() -> None:
                     help="casting speed per render size on this many scenes (one thread)")
     ap.add_argument("--skip-stage", action="store_true")
     ap.add_argument("--out", type=Path, help="write the JSON result here too")
+    ap.add_argument("--figure", type=Path, help="write a PNG of one cell's 4-view scan here")
+    ap.add_argument("--figure-view", default="FloorPlan201:40", help="scene:cell of the figure")
     args = ap.parse_args()
 
     import pandas as pd
@@ -160,6 +201,9 @@ def main() -> None:
         result["agreement"].append({**agr.summary(), "seconds": round(time.perf_counter() - t0, 1),
                                     "speed_scenes": len(speed_scenes), "speed_views": n_speed_views,
                                     "views_per_s_one_thread": round(n_speed_views / cast_s, 1)})
+    if args.figure:
+        scene, cell = args.figure_view.split(":")
+        scan_figure(objects, reachable, cam, scene, int(cell), args.figure)
     result["machine"]["load_avg_end"] = os.getloadavg()
     text = json.dumps(result, indent=2)
     print(text)

@@ -148,6 +148,21 @@ def cast_view_exact(
     return ViewHits(size=size, counts=counts, bbox=bbox)
 
 
+def nearest_box_buffer(boxes: SceneBoxes, eye: np.ndarray, yaw_deg: float, cam: CameraSpec,
+                       size: int | None = None) -> np.ndarray:
+    """(size, size) index of the nearest box each pixel ray enters (-1: none), boxes the
+    camera rule ignores left out: a picture of the scene as the casters see it."""
+    size = size or cam.image_size
+    eye = np.asarray(eye, dtype=np.float64)
+    idx = np.flatnonzero(~ignored_by_camera(boxes, eye[None])[0])
+    rays = _apply(camera_rays(size, cam.tan_half), view_basis(yaw_deg, cam.horizon_deg))
+    depth = _entry_depths(boxes, idx, eye, rays)
+    if not len(idx):
+        return np.full((size, size), -1, dtype=np.int64)
+    near = depth.argmin(axis=0)
+    return np.where(np.isfinite(depth.min(axis=0)), idx[near], -1).reshape(size, size)
+
+
 # --------------------------------------------------------------------------- fast
 
 
