@@ -246,3 +246,14 @@ def test_fast_equals_exact_on_random_oriented_boxes_and_tilted_cameras():
             np.testing.assert_array_equal(fast.bbox[c, v][vis], ex.bbox[vis])
             seen += int(vis.sum())
     assert seen > 5
+
+
+def test_nearest_box_buffer_shows_the_wall_in_front():
+    from nav_eval.sight import nearest_box_buffer
+
+    b = scene(obj("TV|x", "Television", (0.0, EYE_Y, 4.0), (1.0, 0.6, 0.1)),
+              obj("Wall|x", "Wall", (0.0, 1.5, 2.0), (6.0, 3.0, 0.2)))
+    buf = nearest_box_buffer(b, np.array([0.0, EYE_Y, 0.0]), 0.0, CAM, size=60)
+    assert buf[30, 30] == index(b, "Wall|x")
+    assert (buf == index(b, "Floor|0")).sum() == 0  # the Floor is ignored (camera above it)
+    assert buf[0, 0] == -1  # top-left looks over the wall
