@@ -5,7 +5,7 @@ Two casters with the same meaning (pixel-centre rays, the rules of
 
 - :func:`cast_view_exact`, the reference: a plain numpy per-pixel ray/box slab
   test of every box, then, per target, the nearest entry depth of the boxes that
-  may hide it (~0.1 s a view at 300x300).
+  may hide it (0.15-0.3 s a view at 300x300 on the busy 2-core machine).
 - :func:`cast_scene`, the fast one: a numba kernel, pixel-major over image tiles
   (each box is binned to the tiles its clipped projection's bounding rectangle
   covers), per-pixel depth-sorted hit list, then the occlusion walk; all views of
@@ -23,7 +23,7 @@ import numba as nb
 import numpy as np
 
 from nav_eval.boxes import SceneBoxes
-from nav_eval.camera import NEAR, CameraSpec, camera_rays, eye_positions, pixel_tangents, view_basis
+from nav_eval.camera import NEAR, CameraSpec, camera_rays, eye_positions, view_basis
 from nav_eval.occlusion import hide_matrix, ignored_by_camera
 
 

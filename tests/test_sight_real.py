@@ -3,6 +3,7 @@ rule, the broken-link scenes, and the `visibility` stage itself."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -126,7 +127,7 @@ def test_visibility_stage_on_real_scenes(tables, ithor_scenes, tmp_path):
 
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "scenes").symlink_to(ithor_scenes)
-    params = yaml.safe_load(open(pytest.importorskip("pathlib").Path(__file__).parents[1] / "params.yaml"))
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
     names = ["FloorPlan1", "FloorPlan212", "FloorPlan305", "FloorPlan430"]
     params["sight"]["scenes"] = names
     run(StageContext(root=tmp_path, params=params))
