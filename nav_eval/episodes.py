@@ -17,7 +17,7 @@ from __future__ import annotations
 import zlib
 from dataclasses import dataclass
 from importlib import resources
-from typing import Iterable, Iterator
+from typing import Iterable, Iterator, NamedTuple
 
 import numpy as np
 
@@ -93,9 +93,9 @@ def make_episodes(envs: Iterable[SceneEnv], queries: list[str], starts_per_pair:
     return out
 
 
-@dataclass(frozen=True)
-class EpisodeRecord:
-    """One played episode: the row of ``episodes.parquet``."""
+class EpisodeRecord(NamedTuple):
+    """One played episode: the row of ``episodes.parquet`` (a typed, immutable
+    tuple: a table of them transposes cheaply)."""
 
     scene: str
     room_type: str

@@ -97,12 +97,13 @@ def bootstrap_ci(values: np.ndarray, samples: int, confidence: float, rng: np.ra
         means = rng.binomial(n, float(v.mean()), size=samples) / n
         lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
         return (float(lo), float(hi))
+    v = v.astype(np.float32)  # the gather is memory-bound; means are summed in float64
     means = np.empty(samples)
     chunk = max(1, 2_000_000 // n)
     for a in range(0, samples, chunk):
         b = min(samples, a + chunk)
         idx = rng.integers(0, n, size=(b - a, n), dtype=np.int32)
-        means[a:b] = v[idx].mean(axis=1)
+        means[a:b] = v[idx].mean(axis=1, dtype=np.float64)
     lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
     return (float(lo), float(hi))
 
@@ -265,7 +266,12 @@ COVERAGE_SCHEMA = pa.schema([
 
 def episodes_table(records) -> pa.Table:
     """The per-episode table; ``spl`` is the SPL metric emitted per episode."""
-    cols = {f.name: [getattr(r, f.name) for r in records] for f in EPISODE_SCHEMA if f.name != "spl"}
+    records = list(records)
+    names = [f.name for f in EPISODE_SCHEMA if f.name != "spl"]
+    if records and isinstance(records[0], tuple) and list(getattr(records[0], "_fields", ())) == names:
+        cols = dict(zip(names, (list(c) for c in zip(*records))))
+    else:
+        cols = {n: [getattr(r, n) for r in records] for n in names}
     cols["spl"] = spl_terms(np.asarray(cols["success"], dtype=bool), np.asarray(cols["p"], dtype=np.float64),
                             np.asarray(cols["l"], dtype=np.float64)).tolist()
     return pa.table(cols, schema=EPISODE_SCHEMA)

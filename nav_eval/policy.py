@@ -138,7 +138,6 @@ def run_episode(
     if config.move_mode not in MOVE_MODES:
         raise ValueError(f"move_mode must be one of {MOVE_MODES}")
     limit = config.max_path_factor * task.l
-    types = env.objects.types
     query = task.query
     comp = int(grid.component[task.start])
     goal_cells = env.nearest_cell_in_component(grid.accounting, comp)
@@ -159,23 +158,29 @@ def run_episode(
             cells.extend(int(c) for c in grid.path(cells[-1], fin.final_cell)[1:])
         return EpisodeResult(fin.success, p + fin.cost, task.l, steps, fin.reason, fin.final_cell, traj, cells)
 
+    # Plain-Python views of what every iteration looks up.
+    at_goal = task.success_mask.tolist() if task.success_mask is not None else None
+    targets = set(env.type_indices(query).tolist())
+    near_check = task.protocol == "seed"
+    if near_check:
+        target_d2 = env.obj_dist2[task.target].tolist()
+        sq = task.sq_distance
+    getg = group.__getitem__
+
     for _ in range(config.max_iterations):
-        fin = task.stop_here(env, cur)
-        if fin is not None:
-            return done(fin)
+        if at_goal is not None and at_goal[cur]:
+            return done(task.stop_here(env, cur))
         cand = [j for j in visible[cur] if j not in visited]
         if not cand:
             return EpisodeResult(False, p, task.l, steps, "nothing_visible", cur, traj, cells)
         if p >= limit:
             return EpisodeResult(False, p, task.l, steps, "path_limit", cur, traj, cells)
-        detected = [j for j in cand if types[j] == query]
-        fin = task.found_in_scan(env, cur, detected)
-        if fin is not None:
-            return done(fin)
+        if not targets.isdisjoint(cand):
+            return done(task.found_in_scan(env, cur, [j for j in cand if j in targets]))
         if rng is not None:
             sub = cand[rng.randrange(len(cand))]  # uniform among the candidates
         else:
-            best = min(group[j] for j in cand)
+            best = min(map(getg, cand))
             ties = [j for j in cand if group[j] == best]
             if len(ties) == 1:
                 sub = ties[0]
@@ -207,9 +212,8 @@ def run_episode(
         if record:
             traj.append((prev, sub))
             cells.extend(int(c) for c in grid.path(prev, g)[1 : k + 1])
-        fin = task.found_near(env, prev)
-        if fin is not None:
-            return done(fin)
+        if near_check and target_d2[prev] <= sq:
+            return done(task.found_near(env, prev))
     return EpisodeResult(False, p, task.l, steps, "iteration_limit", cur, traj, cells)
 
 
