@@ -18,6 +18,9 @@ def run(ctx: StageContext) -> None:
     from models.vectors import EntityVectors, write_vectors
     from models.walks import random_walks
 
+    import logging
+
+    logging.getLogger("gensim").setLevel(max(logging.WARNING, logging.getLogger("gensim").getEffectiveLevel()))
     cfg = DeepWalkConfig.from_params(dict(ctx.param("deepwalk")), seed=ctx.param("seed"))
     kg = load_kg(ctx.dep("data/kg"))
     g = kg_walk_graph(kg, cfg.triple_splits)
