@@ -216,16 +216,14 @@ def plot_sr_spl(summary: Mapping, protocol: str, path: Path) -> None:
 
 def plot_spl_by_length(episodes: pd.DataFrame, protocol: str, path: Path, unit: float = 1.0) -> None:
     """Mean SPL term (all playable episodes, failures count 0) by shortest-path length."""
-    from nav_eval.metrics import playable, spl_terms
-
     plt = _plt()
-    d = playable(episodes[episodes["protocol"] == protocol])
+    d = episodes[(episodes["protocol"] == protocol) & (episodes["reason"] != "unreachable")]
     fig, ax = plt.subplots(figsize=(6, 3.4))
     edges = np.arange(0, 45, 5) * unit
     centers = (edges[:-1] + edges[1:]) / 2
     for agent in list(dict.fromkeys(d["embedding"])):
         a = d[d["embedding"] == agent]
-        s = spl_terms(a["success"].to_numpy(bool), a["p"].to_numpy(), a["l"].to_numpy())
+        s = a["spl"].to_numpy()  # the SPL metric as emitted per episode by nav_eval
         l = a["l"].to_numpy()
         ys = [s[(l >= lo) & (l < hi)].mean() if ((l >= lo) & (l < hi)).any() else np.nan
               for lo, hi in zip(edges[:-1], edges[1:])]
