@@ -65,7 +65,10 @@ def cold_stage(scenes_dir: Path, overrides: dict, root: Path) -> dict:
     keep = ("scenes", "views", "rows", "seconds", "views_per_s", "render_size", "workers", "overflow_pixels",
             "never_seen_count", "never_seen_reasons")
     out = {k: metrics[k] for k in keep if k in metrics}
-    out.update(cold_wall_seconds=round(wall, 1), ms_per_view=round(1000 * metrics["seconds"] / metrics["views"], 3),
+    # Whole cold process (start-up, numba compile, casting, writing): the stage's metrics
+    # file holds no timings, so that it is byte-identical across runs.
+    out.update(cold_wall_seconds=round(wall, 1), views_per_s=round(metrics["views"] / wall, 1),
+               ms_per_view=round(1000 * wall / metrics["views"], 3),
                parquet_bytes=size,
                per_room_type={r: {k: v for k, v in d.items() if k != "types_never_above_threshold"}
                               for r, d in metrics["per_room_type"].items()},

@@ -51,8 +51,6 @@ def run(ctx: StageContext) -> None:
         "scenes": len(facts["scenes"]),
         "views": facts["views"],
         "rows": table.num_rows,
-        "seconds": round(seconds, 2),
-        "views_per_s": round(facts["views"] / seconds, 1) if seconds > 0 else None,
         "render_size": params.render_size,
         "image_size": cam.image_size,
         "boxes": boxes,
@@ -60,6 +58,8 @@ def run(ctx: StageContext) -> None:
         "overflow_pixels": facts["overflow_pixels"],
         **summary,
     }
+    # No timings in the file: same scenes -> the same bytes, so a forced rerun keeps
+    # nav_eval fresh (the timing is logged, and benchmarks/visibility.py measures it).
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     ctx.log.info("visibility: %d views in %.1f s (%.0f views/s), %d rows",
-                 facts["views"], seconds, metrics["views_per_s"] or 0, table.num_rows)
+                 facts["views"], seconds, facts["views"] / seconds if seconds > 0 else 0, table.num_rows)
