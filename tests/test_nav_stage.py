@@ -99,6 +99,8 @@ def test_stage_writes_the_contract(tmp_path, ithor_scenes, tables, store):
     (tmp_path / "data" / "visibility").mkdir(parents=True)
     vis.to_parquet(tmp_path / "data" / "visibility" / "visibility.parquet")
     shutil.copytree(store, tmp_path / "artifacts" / "embeddings")
+    # Imported tables only: none of them is in the export manifest, so each scores at its latest.
+    (tmp_path / "artifacts" / "export_manifest.json").write_text('{"versions": []}')
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["nav"]["bootstrap_samples"] = 200
     from stages.nav_eval import run
