@@ -104,41 +104,58 @@ class CSRGraph:
         return cls(indptr, (ukey % num_nodes).astype(np.int32), w)
 
 
+#: Uniform walks draw float32 uniforms while every degree is at most this: floor(r * d)
+#: with r on float32's 2^-24 grid gives each neighbour 1/d to within 2^-24 (relative
+#: bias <= d / 2^24 = 2.4e-4 here) and never reaches d. Larger degrees use exact
+#: 32-bit integers (bias <= d / 2^32), about 15% slower.
+FLOAT32_MAX_DEGREE = 4096
+
+
 def _chunk_walks(
     g: CSRGraph, starts: np.ndarray, walk_length: int, rng: np.random.Generator,
     deg: np.ndarray, cum: np.ndarray | None, has_dead_ends: bool, out: np.ndarray,
 ) -> None:
-    """Walk ``starts`` for ``walk_length`` nodes into ``out`` (len(starts), walk_length)."""
+    """Walk ``starts`` for ``walk_length`` nodes into ``out`` (len(starts), walk_length).
+
+    ``deg`` is float32 (float path), uint64 (integer path) or int64 (weighted path).
+    """
     m = len(starts)
     steps = np.empty((walk_length, m), dtype=np.int32)
     steps[0] = starts
     indptr, indices = g.indptr, g.indices
     lo = np.empty(m, dtype=np.int64)
-    d = np.empty(m, dtype=np.uint64)
-    x = np.empty(m, dtype=np.uint64)
-    pos = x.view(np.int64)
-    shift = np.uint64(32)
+    d = np.empty(m, dtype=deg.dtype)
+    pos = np.empty(m, dtype=np.int64)
+    if deg.dtype == np.float32:
+        f = np.empty(m, dtype=np.float32)
+    elif deg.dtype == np.uint64:
+        x = pos.view(np.uint64)
+        shift = np.uint64(32)
     for t in range(1, walk_length):
         cur = steps[t - 1]
         np.take(indptr, cur, out=lo)
         np.take(deg, cur, out=d)
-        if cum is None:
-            # Lemire's multiply-shift: floor(r * d / 2^32) for a uniform 32-bit r is
-            # uniform on [0, d) up to a bias below d / 2^32; exact integer arithmetic.
-            x[:] = rng.integers(0, 1 << 32, size=m, dtype=np.uint32)
-            np.multiply(x, d, out=x)
-            np.right_shift(x, shift, out=x)
-            pos += lo
-        else:
-            hi = lo + d.view(np.int64)
+        if cum is not None:
+            hi = lo + d
             base = np.where(lo > 0, cum[np.maximum(lo - 1, 0)], 0.0)
             tot = cum[np.maximum(hi - 1, 0)] - base
             pos[:] = np.searchsorted(cum, base + rng.random(m) * tot, side="right")
             np.clip(pos, lo, np.maximum(hi - 1, lo), out=pos)
+        elif deg.dtype == np.float32:
+            rng.random(out=f, dtype=np.float32)
+            f *= d
+            pos[:] = f  # truncation = floor (f >= 0)
+            pos += lo
+        else:
+            # Lemire's multiply-shift: floor(r * d / 2^32) for a uniform 32-bit r.
+            x[:] = rng.integers(0, 1 << 32, size=m, dtype=np.uint32)
+            np.multiply(x, d, out=x)
+            np.right_shift(x, shift, out=x)
+            pos += lo
         if has_dead_ends:
             dead = d == 0
             pos[dead] = 0
-            nxt = indices[pos] if len(indices) else np.zeros(m, dtype=np.int32)
+            nxt = indices[pos]
             steps[t] = np.where(dead, cur, nxt)
         else:
             np.take(indices, pos, out=steps[t])
@@ -172,9 +189,15 @@ def random_walks(
     if g.num_edges == 0:  # nowhere to go: every walker stays at its start
         return np.repeat(starts[:, None], walk_length, axis=1)
     out = np.empty((total, walk_length), dtype=np.int32)
-    deg = g.degree().astype(np.uint64)
-    has_dead_ends = bool(n) and bool((deg == 0).any())
+    degree = g.degree()
+    has_dead_ends = bool((degree == 0).any())
     cum = np.cumsum(g.weights) if weighted else None
+    if weighted:
+        deg = degree.astype(np.int64)
+    elif degree.max() <= FLOAT32_MAX_DEGREE:
+        deg = degree.astype(np.float32)
+    else:
+        deg = degree.astype(np.uint64)
     bounds = list(range(0, total, CHUNK))
     rngs = [np.random.default_rng(s) for s in walk_ss.spawn(len(bounds))]
 

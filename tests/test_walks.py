@@ -94,3 +94,18 @@ def test_read_edgelist_names_and_ints(tmp_path):
     assert names.tolist() == [5, 7, 1000000000] and g.neighbours(0).tolist() == [1, 2]
     with pytest.raises(ValueError, match="columns"):
         read_edgelist(p, weighted=True)
+
+
+def test_high_degree_hub_uses_the_exact_integer_path():
+    from models.walks import FLOAT32_MAX_DEGREE
+
+    leaves = FLOAT32_MAX_DEGREE + 904  # 5000 leaves: above the float32 threshold
+    g = CSRGraph.from_edges(np.zeros(leaves, dtype=int), np.arange(1, leaves + 1), leaves + 1)
+    w = random_walks(g, 4, 3, seed=2)
+    from_leaf = w[w[:, 0] != 0]
+    assert (from_leaf[:, 1] == 0).all() and (from_leaf[:, 2] >= 1).all()
+    picks = from_leaf[:, 2]
+    n = len(picks)
+    assert abs((picks <= leaves // 2).mean() - 0.5) < 5 * np.sqrt(0.25 / n)
+    expected_distinct = leaves * (1 - np.exp(-n / leaves))
+    assert len(np.unique(picks)) > 0.97 * expected_distinct
