@@ -135,6 +135,11 @@ nav:
   accounting: seed              # seed (diag weight 2, nodes) | metric (sqrt 2, metres)
   protocols: [seed, objectnav]
   success_distance: 1.0         # objectnav: metres from a seen target instance
+  # objectnav: stop as soon as the agent stands within success_distance of an instance
+  # it sees (>= 1 pixel) -- the analogue of the seed protocol's distance check. false:
+  # only a scan that detects the query above the threshold stops the search (small
+  # types, which never pass 1%, are then found only by luck).
+  objectnav_auto_stop: true
   seed_success_sq_distance: 5.0 # seed protocol: squared distance check of the reference code
   max_path_factor: 10           # failure when p >= factor * l
   episode_mode: independent     # independent | chained

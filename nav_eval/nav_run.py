@@ -29,6 +29,7 @@ class NavConfig:
     accounting: str = "seed"
     protocols: tuple[str, ...] = ("seed", "objectnav")
     success_distance: float = 1.0
+    objectnav_auto_stop: bool = True
     seed_success_sq_distance: float = 5.0
     max_path_factor: float = 10.0
     episode_mode: str = "independent"
@@ -52,7 +53,8 @@ class NavConfig:
         return PolicyConfig(int(self.step_multiple), self.move_mode, float(self.max_path_factor))
 
     def task(self, protocol: str) -> TaskConfig:
-        return TaskConfig(protocol, self.accounting, float(self.success_distance), float(self.seed_success_sq_distance))
+        return TaskConfig(protocol, self.accounting, float(self.success_distance), float(self.seed_success_sq_distance),
+                          bool(self.objectnav_auto_stop))
 
     def unit(self, protocol: str, cell_size: float = 0.25) -> float:
         """Length of one node-step in the protocol's unit (for the l buckets)."""

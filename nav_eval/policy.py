@@ -159,7 +159,7 @@ def run_episode(
         return EpisodeResult(fin.success, p + fin.cost, task.l, steps, fin.reason, fin.final_cell, traj, cells)
 
     # Plain-Python views of what every iteration looks up.
-    at_goal = task.success_mask.tolist() if task.success_mask is not None else None
+    at_goal = task.success_mask.tolist() if task.success_mask is not None and task.auto_stop else None
     targets = set(env.type_indices(query).tolist())
     near_check = task.protocol == "seed"
     if near_check:

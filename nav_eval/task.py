@@ -13,7 +13,7 @@ Two protocols (DESIGN.md, "Navigation evaluation"):
   cell within ``success_distance`` (x, z) of an instance of the query type with at
   least one visible pixel from that cell. ``l`` = geodesic from the start to the
   nearest success cell. The agent stops when it stands on a success cell (it sees
-  the object close by) or when a scan detects the query type (above the threshold),
+  the object close by; ``objectnav_auto_stop``, a param) or when a scan detects the query type (above the threshold),
   then walks to the nearest success cell of the detected instances. Success iff the
   final cell is a success cell. Episodes with no reachable success cell fail
   (``no_success_cell``); the oracle's SR shows that ceiling.
@@ -36,6 +36,10 @@ class TaskConfig:
     accounting: str = "seed"  # for the seed protocol; objectnav is always metric
     success_distance: float = 1.0
     seed_success_sq_distance: float = 5.0
+    #: objectnav: stop as soon as the agent stands on a success cell (it sees an
+    #: instance close by; the analogue of the seed protocol's distance check). False:
+    #: only a scan detection above the threshold ends the search.
+    objectnav_auto_stop: bool = True
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,7 @@ class Task:
     success_mask: np.ndarray | None = None  # objectnav: (N,) bool
     sq_distance: float = 5.0  # seed: squared distance of the reference code's check
     success_distance: float = 1.0  # objectnav: metres
+    auto_stop: bool = True  # objectnav: see TaskConfig.objectnav_auto_stop
 
     @property
     def accounting(self) -> str:
@@ -77,7 +82,7 @@ class Task:
     # -- success rules -----------------------------------------------------------
     def stop_here(self, env: SceneEnv, cell: int) -> Finish | None:
         """Checked at every scan before anything else (objectnav only)."""
-        if self.success_mask is not None and self.success_mask[cell]:
+        if self.auto_stop and self.success_mask is not None and self.success_mask[cell]:
             return Finish(0.0, cell, True, "success")
         return None
 
@@ -141,7 +146,7 @@ def make_task(env: SceneEnv, query: str, start: int, config: TaskConfig) -> Task
         task = Task(
             "objectnav", query, start, grid, l if np.isfinite(l) else float("nan"),
             "" if np.isfinite(l) else "no_success_cell", success_mask=mask,
-            success_distance=config.success_distance,
+            success_distance=config.success_distance, auto_stop=config.objectnav_auto_stop,
         )
         return task
     raise ValueError(f"unknown protocol {config.protocol!r}; expected one of {PROTOCOLS}")

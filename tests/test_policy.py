@@ -146,3 +146,19 @@ def test_start_draws():
     eps = make_episodes([env], ["Apple", "Sofa", "Bed"], 5, 33)
     assert [e.query for e in eps] == ["Apple"] * 5 + ["Sofa"] * 5  # Bed absent from the scene
     assert [e.start for e in eps[:5]] == a
+
+
+def test_objectnav_auto_stop_is_what_finds_small_objects():
+    # The apple never passes 1% but shows pixels everywhere: only standing on a
+    # success cell (auto stop) can end the search; without it the scan never detects it.
+    rows = []
+    for c in range(20):
+        rows += [(c, "DiningTable|4|0|0.5", 0.05, 900), (c, "Sofa|-1|0|0", 0.05, 900), (c, "Apple|4|1|0.6", 0.002, 20)]
+    env = corridor_env(vis_rows=rows)
+    sc = scorer().object_scores(env, "Apple")
+    results = {}
+    for auto in (True, False):
+        task = make_task(env, "Apple", 0, TaskConfig("objectnav", "seed", 1.0, 5.0, objectnav_auto_stop=auto))
+        results[auto] = run_episode(env, task, sc, PolicyConfig(5, "fraction", 10.0))
+    assert results[True].success and results[True].final_cell in range(13, 20)
+    assert not results[False].success
