@@ -45,6 +45,7 @@ stages:
     - models/deepwalk.py
     - models/walks.py
     - models/vectors.py
+    - kg/graph.py
     - data/kg
     - data/relations
     - data/scenes
@@ -119,8 +120,11 @@ stages:
     - nav_eval/nav_env.py
     - nav_eval/nav_run.py
     - nav_eval/data/query_types.txt
+    - models/store.py
+    - models/names.py
+    - models/data/thor_types.txt
     - data/scenes
-    - data/visibility
+    - data/visibility/visibility.parquet
     - artifacts/export_manifest.json
     - artifacts/embeddings/index.json
     params:

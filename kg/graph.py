@@ -40,6 +40,9 @@ class KGInputError(ValueError):
     """Bad input table or params; the message names the file and field."""
 
 
+KNOWN_RELATIONS = ("on", "in", "near", "in_room")
+
+
 @dataclass(frozen=True)
 class KGConfig:
     scene_splits: tuple[str, ...] = ("train",)
@@ -60,6 +63,10 @@ class KGConfig:
             raise KGInputError(
                 f"kg.relations: {bad} are not strings (YAML reads a bare on/off/yes/no as a boolean: quote it)"
             )
+        unknown = [r for r in self.relations if r not in KNOWN_RELATIONS]
+        if unknown:
+            # A typo would otherwise drop that relation from the KG without a word.
+            raise KGInputError(f"kg.relations: unknown relation(s) {unknown}; known: {list(KNOWN_RELATIONS)}")
         if int(self.min_support) < 1:
             raise KGInputError(f"kg.min_support: {self.min_support} must be >= 1")
         for name in ("valid_fraction", "test_fraction"):

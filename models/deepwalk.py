@@ -54,6 +54,12 @@ class DeepWalkConfig:
     @classmethod
     def from_params(cls, dw: Mapping[str, Any], seed: int) -> "DeepWalkConfig":
         known = {f for f in cls.__dataclass_fields__}  # noqa: C416
+        # Keys the stage itself reads (the intrinsic check); anything else is a typo
+        # that would otherwise leave a setting silently at its default.
+        stage_keys = {"small_volume", "intrinsic_exclude", "intrinsic_k", "intrinsic_random_trials"}
+        unknown = sorted(set(dw) - known - stage_keys - {"seed"})
+        if unknown:
+            raise ValueError(f"params deepwalk: unknown key(s) {unknown}; known: {sorted(known - {'seed'} | stage_keys)}")
         kw = {k: v for k, v in dw.items() if k in known}
         if "triple_splits" in kw:
             kw["triple_splits"] = tuple(kw["triple_splits"])

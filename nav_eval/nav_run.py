@@ -43,6 +43,11 @@ class NavConfig:
     @classmethod
     def from_params(cls, nav: Mapping[str, Any], seed: int) -> "NavConfig":
         known = {f for f in cls.__dataclass_fields__}
+        # `models` is read by the stage; any other unknown key is a typo that would
+        # silently leave a setting at its default.
+        unknown = sorted(set(nav) - known - {"models", "seed"})
+        if unknown:
+            raise ValueError(f"params nav: unknown key(s) {unknown}; known: {sorted(known - {'seed'} | {'models'})}")
         kw = {k: v for k, v in nav.items() if k in known}
         for k in ("protocols", "baselines"):
             if k in kw:

@@ -66,6 +66,9 @@ def ignored_by_camera(boxes: SceneBoxes, eyes: np.ndarray) -> np.ndarray:
     return footprint_contains(boxes, eyes[:, [0, 2]]) | contains_points(boxes, eyes)
 
 
+OPENABLE_NOT_ENCLOSING = frozenset({"Toilet", "Laptop", "Book", "Blinds", "ShowerDoor", "ShowerCurtain"})
+
+
 def hide_matrix(boxes: SceneBoxes) -> np.ndarray:
     """(N, N) bool ``H[t, o]``: box o may hide box t (before the camera rule)."""
     n = len(boxes)
@@ -75,7 +78,11 @@ def hide_matrix(boxes: SceneBoxes) -> np.ndarray:
         if a:
             is_anc[t, list(a)] = True
     holds_centre = contains_points(boxes, boxes.center)  # [t, o]: centre of t inside o
-    closed = boxes.openable & ~boxes.is_open
+    # A closed container hides what is in it. Openable things whose "closed" state
+    # encloses nothing (a Toilet's lid, a Laptop, a Book, blinds and shower doors)
+    # do not hide what rests on them: 43 objects sit on a closed Toilet.
+    lid = np.array([t in OPENABLE_NOT_ENCLOSING for t in boxes.object_type], dtype=bool)
+    closed = boxes.openable & ~boxes.is_open & ~lid
     h = ~(holds_centre | is_anc)
     h |= is_anc & closed[None, :]
     np.fill_diagonal(h, False)

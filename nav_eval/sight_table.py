@@ -6,6 +6,8 @@ one visible pixel, sorted by (scene, cell, view, object_id), plus summaries.
 """
 from __future__ import annotations
 
+import json
+
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Callable, Iterable
@@ -106,6 +108,9 @@ def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: Sig
     GIL); results are gathered in scene order, so the output does not change."""
     query = list(query_types) if query_types is not None else load_query_types()
     names = sorted(set(scenes) if scenes is not None else set(reachable["scene"]))
+    unknown = sorted(set(names) - set(reachable["scene"]) | set(names) - set(objects["scene"]))
+    if unknown:
+        raise ValueError(f"sight.scenes: scene(s) {unknown} are not in the acquired scenes (data/scenes/)")
     by_obj = dict(tuple(objects.groupby("scene", sort=False)))
     by_cell = dict(tuple(reachable.groupby("scene", sort=False)))
     cells = {n: by_cell[n][["x", "z"]].to_numpy(np.float64) for n in names}  # row order = cell index
@@ -129,6 +134,8 @@ def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: Sig
         "scenes": names,
     }
     table = pa.Table.from_pandas(pd.concat(frames, ignore_index=True), schema=SCHEMA, preserve_index=False)
+    # Which scenes were cast, so a reader can tell "nothing visible" from "not rendered".
+    table = table.replace_schema_metadata({b"rendered_scenes": json.dumps(names).encode()})
     return table, facts
 
 

@@ -30,6 +30,10 @@ class StageSpec:
     outs: tuple[str, ...] = ()
     #: Dotted keys of params.yaml whose values the stage depends on ("kg.near_gap").
     params: tuple[str, ...] = ()
+    #: Dotted params keys whose value names an input file or folder (relative to the
+    #: project root, or absolute; null = none): hashed like deps, so editing the
+    #: files a param points at makes the stage stale, not only changing the path.
+    path_params: tuple[str, ...] = ()
     #: Source files or folders whose content is the stage's code.
     code: tuple[str, ...] = ()
     #: Outputs (among outs, or inside an out folder) that are metrics JSON files.

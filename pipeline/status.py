@@ -1,6 +1,7 @@
 """Which stages are stale, and why: the current state against pipeline.lock."""
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -27,10 +28,16 @@ def current_inputs(project: Project, spec: StageSpec, cache: HashCache) -> Stage
     code: dict[str, str | None] = {}
     for path in spec.code:
         code.update(cache.hash_tree(path))
+    deps = {dep: cache.hash_path(dep) for dep in spec.deps}
+    for key, value in stage_param_values(project.params, spec.path_params, spec.name).items():
+        if value not in (None, ""):
+            # Keyed by the resolved path, so `status` says which file changed.
+            path = os.path.normpath(os.path.join(project.root, os.path.expanduser(str(value))))
+            deps[path] = cache.hash_path(path)
     return StageLock(
         code=code,
         params=stage_param_values(project.params, spec.params, spec.name),
-        deps={dep: cache.hash_path(dep) for dep in spec.deps},
+        deps=deps,
         outs={},
     )
 

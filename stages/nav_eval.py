@@ -35,6 +35,19 @@ def run(ctx: StageContext) -> None:
         columns=["scene", "cell", "object_id", "area_fraction", "visible_pixels"],
     )
     names = split_scene_names(scenes, config.split)
+    # Scenes the visibility stage did not cast (sight.scenes) would play as "nothing
+    # visible" and drag SR down silently: leave them out, and say so.
+    meta = pq.read_schema(ctx.dep("data/visibility/visibility.parquet")).metadata or {}
+    if b"rendered_scenes" in meta:
+        rendered = set(json.loads(meta[b"rendered_scenes"]))
+        dropped = [n for n in names if n not in rendered]
+        if dropped:
+            ctx.log.warning("nav_eval: %d scene(s) of split %r have no cached sight (sight.scenes) and are left out: %s",
+                            len(dropped), config.split, ", ".join(dropped))
+        names = [n for n in names if n in rendered]
+        if not names:
+            raise ValueError(f"nav_eval: no scene of split {config.split!r} was rendered by the visibility stage "
+                             f"(sight.scenes); nothing to evaluate")
     envs = build_scene_envs(scenes, objects, reachable, visibility, query_types(), config.visible_area_threshold,
                             scene_names=names)
 

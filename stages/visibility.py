@@ -54,7 +54,6 @@ def run(ctx: StageContext) -> None:
         "render_size": params.render_size,
         "image_size": cam.image_size,
         "boxes": boxes,
-        "workers": int(ctx.param("sight.workers", 1)),
         "overflow_pixels": facts["overflow_pixels"],
         **summary,
     }

@@ -257,3 +257,17 @@ def test_nearest_box_buffer_shows_the_wall_in_front():
     assert buf[30, 30] == index(b, "Wall|x")
     assert (buf == index(b, "Floor|0")).sum() == 0  # the Floor is ignored (camera above it)
     assert buf[0, 0] == -1  # top-left looks over the wall
+
+
+def test_a_closed_lid_does_not_hide_what_rests_on_it():
+    # Toilet is openable and closed in the dump, but ToiletPaper sits *on* it; a
+    # closed Fridge really encloses its Egg.
+    b = scene(
+        obj("Toilet|x", "Toilet", (0.0, 0.4, 2.0), (0.5, 0.8, 0.7), openable=True, is_open=False),
+        obj("ToiletPaper|x", "ToiletPaper", (0.0, 0.75, 2.4), (0.1, 0.1, 0.1), parents=("Toilet|x",)),
+        obj("Fridge|x", "Fridge", (2.0, 0.9, 2.0), (0.8, 1.8, 0.8), openable=True, is_open=False),
+        obj("Egg|x", "Egg", (2.0, 1.0, 2.5), (0.06, 0.08, 0.06), parents=("Fridge|x",)),
+    )
+    h = hide_matrix(b)
+    assert not h[index(b, "ToiletPaper|x"), index(b, "Toilet|x")]
+    assert h[index(b, "Egg|x"), index(b, "Fridge|x")]

@@ -61,6 +61,11 @@ def kge_eval(folder: Path, model: str, preset: str | None, params_file: Path | N
     from models.kge_run import make_config, run_experiment
 
     section, extra = _settings(params_file, overrides)
+    if "filter_splits" not in extra and (folder / "gt2id.txt").is_file():
+        # RoboCSE's protocol: a KB that ships its full ground truth is filtered with it
+        # (the JSON line's settings say which filter was used; -P filter_splits=... overrides).
+        extra["filter_splits"] = ["gt"]
+        click.echo(f"kge-eval: filtering with {folder / 'gt2id.txt'} (all ground truth)", err=True)
     if preset:
         section = {}  # a preset replaces the params.yaml section (the seed and -P still apply)
     try:
