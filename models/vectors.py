@@ -68,3 +68,19 @@ def read_vectors(path: Path) -> EntityVectors:
     return EntityVectors(
         table.column("entity").to_pylist(), table.column("kind").to_pylist(), vectors, meta
     )
+
+
+def content_hash(*paths: Path) -> str:
+    """SHA-256 over the content of files and folders (a folder's files in sorted
+    relative order, each with its relative name), independent of where they lie:
+    the provenance ("input_hash", "code_hash") a training stage records in its
+    vectors' metadata."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in map(Path, paths):
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        for f in files:
+            rel = f.relative_to(path) if path.is_dir() else Path(f.name)
+            digest.update(str(rel).encode() + b"\0" + f.read_bytes() + b"\0")
+    return digest.hexdigest()

@@ -8,6 +8,7 @@ part, then complex part) and ``metrics.json`` (filtered valid/test MRR, Hits@k).
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from pipeline.stage import StageContext
 
@@ -38,12 +39,27 @@ def _figures(m: dict) -> dict:
     return out
 
 
+def _code_hash() -> str:
+    """The training code's content, recorded with the vectors (export's version provenance)."""
+    import kg.openke
+    import models.analogy
+    import models.kge_data
+    import models.kge_eval
+    import models.kge_loss
+    import models.kge_run
+    import models.kge_train
+    from models.vectors import content_hash
+
+    mods = (kg.openke, models.analogy, models.kge_data, models.kge_eval, models.kge_loss, models.kge_run, models.kge_train)
+    return content_hash(*(Path(m.__file__) for m in mods), Path(__file__))
+
+
 def run(ctx: StageContext) -> None:
     from kg.openke import read_openke
     from models.kge_data import TripleSplits
     from models.kge_run import make_config, run_experiment
     from models.kge_train import entity_matrix
-    from models.vectors import EntityVectors, write_vectors
+    from models.vectors import EntityVectors, content_hash, write_vectors
 
     config = make_config(ctx.param("analogy"), seed=int(ctx.param("seed")))
     ds = read_openke(ctx.dep("data/kg/openke"))
@@ -72,6 +88,8 @@ def run(ctx: StageContext) -> None:
         entity_matrix(exp.result),
         metadata={
             "model": "analogy",
+            "input_hash": content_hash(ctx.dep("data/kg")),
+            "code_hash": _code_hash(),
             "layout": f"[0:{config.dim // 2}] real part, [{config.dim // 2}:{config.dim}] complex part as (re, im) pairs",
             "params": config.to_dict(),
             "metrics": {s: {k: metrics[s].get(k) for k in ("mrr", "hits@1", "hits@3", "hits@10")} for s in ("valid", "test")},

@@ -3,10 +3,21 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 from pipeline.stage import StageContext
 
 OUT = "artifacts/models/deepwalk/"
+
+
+def _code_hash() -> str:
+    """The training code's content, recorded with the vectors (export's version provenance)."""
+    import kg.graph
+    import models.deepwalk
+    import models.walks
+    from models.vectors import content_hash
+
+    return content_hash(*(Path(m.__file__) for m in (kg.graph, models.deepwalk, models.walks)), Path(__file__))
 
 
 def run(ctx: StageContext) -> None:
@@ -15,7 +26,7 @@ def run(ctx: StageContext) -> None:
 
     from kg.graph import load_kg, read_relations
     from models.deepwalk import DeepWalkConfig, kg_walk_graph, receptacle_check, small_pickupable_types, train_skipgram
-    from models.vectors import EntityVectors, write_vectors
+    from models.vectors import EntityVectors, content_hash, write_vectors
     from models.walks import random_walks
 
     import logging
@@ -57,7 +68,8 @@ def run(ctx: StageContext) -> None:
     out = ctx.out(OUT)
     write_vectors(out / "vectors.parquet", EntityVectors(
         list(kg.entities), list(kg.kinds), vectors,
-        metadata={"model": "deepwalk", "params": cfg.to_dict(), "metrics": metrics},
+        metadata={"model": "deepwalk", "params": cfg.to_dict(), "metrics": metrics,
+                  "input_hash": content_hash(ctx.dep("data/kg")), "code_hash": _code_hash()},
     ))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     ctx.log.info("train_deepwalk: receptacle top-%d hit rate %s (random vectors %s)",
