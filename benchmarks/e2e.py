@@ -184,7 +184,9 @@ def cmd_scale(args) -> None:
             t0 = time.perf_counter()
             out = pipeline(
                 project, "run", "all", "-P", "data.source=procthor", "-P", f"data.path={source}",
-                "-P", f"data.max_houses={houses}", env=env_for(work / f"env-{houses}"),
+                "-P", f"data.max_houses={houses}",
+                # The first houses are all from train.jsonl.gz: score on every house.
+                "-P", "nav.split=all", env=env_for(work / f"env-{houses}"),
             )
             total = time.perf_counter() - t0
             rows.append((houses, total, stage_seconds(out.stdout + out.stderr)))

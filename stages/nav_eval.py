@@ -35,6 +35,9 @@ def run(ctx: StageContext) -> None:
         columns=["scene", "cell", "object_id", "area_fraction", "visible_pixels"],
     )
     names = split_scene_names(scenes, config.split)
+    if not names:
+        raise ValueError(f"nav_eval: the acquired scenes have no scene of nav.split {config.split!r} "
+                         f"(their splits: {sorted(set(scenes['split']))}); try -P nav.split=all")
     # Scenes the visibility stage did not cast (sight.scenes) would play as "nothing
     # visible" and drag SR down silently: leave them out, and say so.
     meta = pq.read_schema(ctx.dep("data/visibility/visibility.parquet")).metadata or {}
