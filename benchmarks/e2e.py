@@ -99,9 +99,12 @@ def cmd_fresh(args) -> None:
             t_noop = time.perf_counter() - t0
             status = subprocess.run([str(project / ".venv/bin/pipeline"), "status"], cwd=project, env=env, capture_output=True)
             t0 = time.perf_counter()
-            tests = subprocess.run(["bash", "scripts/test.sh", "-q"], cwd=project, env=env, capture_output=True, text=True)
+            tests = subprocess.run(["bash", "scripts/test.sh", "-q", "-rfE"], cwd=project, env=env, capture_output=True, text=True)
             t_test = time.perf_counter() - t0
             ran_again = stage_seconds(again.stdout + again.stderr)
+            for line in tests.stdout.splitlines():
+                if line.startswith(("FAILED", "ERROR")):
+                    print(f"  {line}")
             runs.append((t_run, t_noop, t_test))
             print(f"run {i + 1}: run.sh {t_run:.0f} s | second run.sh {t_noop:.1f} s (stages rerun: {sorted(ran_again) or 'none'})"
                   f" | status exit {status.returncode} | test.sh {t_test:.0f} s exit {tests.returncode}: "
