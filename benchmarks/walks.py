@@ -1,4 +1,4 @@
-"""Walk generation: ours (models.walks, numpy) vs PecanPy (numba), same graph, same work.
+"""Walk generation: ours (models.walks, a numba kernel) vs PecanPy (numba), same graph, same work.
 
     .venv/bin/python benchmarks/walks.py \
         --pecanpy-python .bench-venvs/pecanpy/bin/python [--repeats 5] [--workers 1 2]
@@ -14,11 +14,13 @@ walk matrix has walk_length + 1 node columns); ours counts nodes, so ours runs
 with 9. ``num_walks`` 20 walks from every node: 2,000,000 walks, 18,000,000 nodes.
 
 Measured, each a median over ``--repeats`` fresh processes:
-* kernel: walk generation alone on a loaded graph (PecanPy's ``_random_walks`` after
-  a warm-up call, so numba's compilation is excluded; ours ``random_walks``).
+* kernel: walk generation alone on a loaded graph, after a warm-up call on each side
+  so numba's compilation (or cache load) is excluded: PecanPy's ``_random_walks``,
+  ours ``random_walks`` (shuffled starts included). The median of 3 timed calls.
 * end to end, from the edge file to the corpus in the form gensim takes: load the
-  edge file, compile (CSR / PecanPy's preprocessing), the walks (PecanPy's first
-  call, numba compilation included, as in its CLI), and the corpus. PecanPy: node-id
+  edge file, compile (CSR / PecanPy's preprocessing), the walks (each side's first
+  call: PecanPy compiles, as in its CLI; ours loads numba's on-disk cache, compiled
+  on the very first run), and the corpus. PecanPy: node-id
   string lists (``simulate_walks``' mapping). Ours: the
   int32 walk array as lists of int node ids (``walks_to_corpus``: gensim accepts any
   hashable key; made with the cyclic GC paused).

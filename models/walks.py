@@ -1,24 +1,28 @@
-"""Vectorised random walks over a CSR adjacency (DeepWalk's first-order walks).
+"""Random walks over a CSR adjacency (DeepWalk's first-order walks), in a numba kernel.
 
-All walkers of a chunk step together: one step is a few numpy gathers over the
-whole chunk, no Python loop over walkers. Walks are cut into fixed chunks of
-walkers, each with its own random stream spawned from the seed, so the walks
-depend only on (graph, num_walks, walk_length, seed, weighted) — not on the
-number of worker threads, which only decides how many chunks run at once
-(numpy releases the GIL in the gathers, so threads do run in parallel).
+Every walker is independent: ``prange`` hands blocks of walkers to numba's threads,
+and each random draw is a pure function of (seed, walker index, step) — a
+counter-based generator (splitmix64's output function of
+``key ^ walker * 0x9E3779B97F4A7C15 ^ step * 0xBF58476D1CE4E5B9``), no shared stream.
+The shuffled start order of each round is drawn the same way, keyed by (round,
+position). So the walks depend only on (graph, num_walks, walk_length, seed,
+weighted), never on the number of worker threads or on how numba schedules them.
+The kernels compile on first use and are cached on disk (``cache=True``).
 
 A walker on a node without neighbours stays there (as if on a self-loop).
 """
 from __future__ import annotations
 
 import gc
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
+from numba import njit, prange
 
-#: Walkers per chunk: small enough that a chunk's working arrays stay in cache.
+#: Walkers per chunk in older versions of this module; kept for callers and tests that
+#: size their graphs by it (the kernel itself no longer chunks).
 CHUNK = 1 << 14
 
 
@@ -104,62 +108,147 @@ class CSRGraph:
         return cls(indptr, (ukey % num_nodes).astype(np.int32), w)
 
 
-#: Uniform walks draw float32 uniforms while every degree is at most this: floor(r * d)
-#: with r on float32's 2^-24 grid gives each neighbour 1/d to within 2^-24 (relative
-#: bias <= d / 2^24 = 2.4e-4 here) and never reaches d. Larger degrees use exact
-#: 32-bit integers (bias <= d / 2^32), about 15% slower.
+#: Kept for compatibility: the kernel now always picks a uniform neighbour with exact
+#: 32-bit integer arithmetic, whatever the degree.
 FLOAT32_MAX_DEGREE = 4096
 
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_STEP = np.uint64(0xBF58476D1CE4E5B9)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S32 = np.uint64(32)
+_S11 = np.uint64(11)
+_INV53 = 1.0 / 9007199254740992.0  # 2^-53
 
-def _chunk_walks(
-    g: CSRGraph, starts: np.ndarray, walk_length: int, rng: np.random.Generator,
-    deg: np.ndarray, cum: np.ndarray | None, has_dead_ends: bool, out: np.ndarray,
-) -> None:
-    """Walk ``starts`` for ``walk_length`` nodes into ``out`` (len(starts), walk_length).
 
-    ``deg`` is float32 (float path), uint64 (integer path) or int64 (weighted path).
+@njit(cache=True, nogil=True, inline="always")
+def _mix(z):
+    """splitmix64's output function: a bijection of uint64 with full avalanche."""
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _draw(key, walker, step):
+    """The random 64 bits of (seed key, walker, step): a counter-based generator."""
+    return _mix(key ^ (np.uint64(walker) * _GOLDEN) ^ (np.uint64(step) * _STEP))
+
+
+#: Walkers stepped together inside one parallel task. A single walk is a chain of
+#: dependent cache misses (row start, then neighbour); stepping a block of independent
+#: walkers one step at a time, in two passes (row lookups and draws, then the
+#: neighbour gathers), lets the CPU overlap many misses. Only speed depends on it.
+BLOCK = 256
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _walk_uniform(indptr, indices, starts, key, out):
+    """Uniform walks: the next node is ``indices[lo + floor(r32 * d / 2^32)]``.
+
+    ``r32`` is the top 32 bits of the draw (Lemire's multiply-shift, exact in uint64
+    because d < 2^32): every neighbour gets probability floor or ceil of 2^32/d over
+    2^32, i.e. 1/d within 2^-32 absolute (relative bias <= d / 2^32).
     """
-    m = len(starts)
-    steps = np.empty((walk_length, m), dtype=np.int32)
-    steps[0] = starts
-    indptr, indices = g.indptr, g.indices
-    lo = np.empty(m, dtype=np.int64)
-    d = np.empty(m, dtype=deg.dtype)
-    pos = np.empty(m, dtype=np.int64)
-    if deg.dtype == np.float32:
-        f = np.empty(m, dtype=np.float32)
-    elif deg.dtype == np.uint64:
-        x = pos.view(np.uint64)
-        shift = np.uint64(32)
-    for t in range(1, walk_length):
-        cur = steps[t - 1]
-        np.take(indptr, cur, out=lo)
-        np.take(deg, cur, out=d)
-        if cum is not None:
-            hi = lo + d
-            base = np.where(lo > 0, cum[np.maximum(lo - 1, 0)], 0.0)
-            tot = cum[np.maximum(hi - 1, 0)] - base
-            pos[:] = np.searchsorted(cum, base + rng.random(m) * tot, side="right")
-            np.clip(pos, lo, np.maximum(hi - 1, lo), out=pos)
-        elif deg.dtype == np.float32:
-            rng.random(out=f, dtype=np.float32)
-            f *= d
-            pos[:] = f  # truncation = floor (f >= 0)
-            pos += lo
-        else:
-            # Lemire's multiply-shift: floor(r * d / 2^32) for a uniform 32-bit r.
-            x[:] = rng.integers(0, 1 << 32, size=m, dtype=np.uint32)
-            np.multiply(x, d, out=x)
-            np.right_shift(x, shift, out=x)
-            pos += lo
-        if has_dead_ends:
-            dead = d == 0
-            pos[dead] = 0
-            nxt = indices[pos]
-            steps[t] = np.where(dead, cur, nxt)
-        else:
-            np.take(indices, pos, out=steps[t])
-    out[:] = steps.T
+    total, length = out.shape
+    nblocks = (total + BLOCK - 1) // BLOCK
+    for blk in prange(nblocks):
+        a = blk * BLOCK
+        m = min(a + BLOCK, total) - a
+        pos = np.empty(m, dtype=np.int64)  # the chosen edge, or -1 to stay put
+        for j in range(m):
+            out[a + j, 0] = starts[a + j]
+        for t in range(1, length):
+            for j in range(m):
+                cur = out[a + j, t - 1]
+                lo = indptr[cur]
+                d = indptr[cur + 1] - lo
+                if d > 0:
+                    r = _draw(key, a + j, t) >> _S32
+                    pos[j] = lo + np.int64((r * np.uint64(d)) >> _S32)
+                else:
+                    pos[j] = -1
+            for j in range(m):
+                p = pos[j]
+                out[a + j, t] = indices[p] if p >= 0 else out[a + j, t - 1]
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _start_nodes(n, rounds, key):
+    """Round k's block ``out[k*n:(k+1)*n]`` is a permutation of 0..n-1 (Fisher-Yates,
+    draws keyed by (round, position), so rounds shuffle in parallel)."""
+    out = np.empty(rounds * n, dtype=np.int32)
+    for k in prange(rounds):
+        base = k * n
+        for i in range(n):
+            out[base + i] = i
+        for i in range(n - 1, 0, -1):
+            r = _draw(key, k, i) >> _S32
+            j = np.int64((r * np.uint64(i + 1)) >> _S32)
+            tmp = out[base + i]
+            out[base + i] = out[base + j]
+            out[base + j] = tmp
+    return out
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _row_cumsum(indptr, weights):
+    """Cumulative weights within each row (each row starts again from 0)."""
+    n = len(indptr) - 1
+    cum = np.empty(len(weights), dtype=np.float64)
+    for u in prange(n):
+        acc = 0.0
+        for j in range(indptr[u], indptr[u + 1]):
+            acc += weights[j]
+            cum[j] = acc
+    return cum
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _walk_weighted(indptr, indices, cum, starts, key, out):
+    """Weighted walks: a uniform x in [0, row total) from the top 53 bits of the draw,
+    then the first edge of the row whose cumulative weight exceeds x (binary search).
+
+    ``cum`` holds the cumulative weights within each row (``_row_cumsum``).
+    """
+    total, length = out.shape
+    nblocks = (total + BLOCK - 1) // BLOCK
+    for blk in prange(nblocks):
+        a0 = blk * BLOCK
+        m = min(a0 + BLOCK, total) - a0
+        los = np.empty(m, dtype=np.int64)
+        his = np.empty(m, dtype=np.int64)
+        xs = np.empty(m, dtype=np.float64)
+        for j in range(m):
+            out[a0 + j, 0] = starts[a0 + j]
+        for t in range(1, length):
+            for j in range(m):
+                cur = out[a0 + j, t - 1]
+                lo = indptr[cur]
+                hi = indptr[cur + 1]
+                los[j] = lo
+                his[j] = hi
+                if hi > lo:
+                    xs[j] = np.float64(_draw(key, a0 + j, t) >> _S11) * _INV53 * cum[hi - 1]
+            for j in range(m):
+                lo = los[j]
+                hi = his[j]
+                if hi > lo:
+                    x = xs[j]
+                    a = lo
+                    b = hi - 1  # the answer is in [a, b]; the last edge catches rounding
+                    while a < b:
+                        mid = (a + b) >> 1
+                        if cum[mid] > x:
+                            b = mid
+                        else:
+                            a = mid + 1
+                    out[a0 + j, t] = indices[a]
+                else:
+                    out[a0 + j, t] = out[a0 + j, t - 1]
 
 
 def random_walks(
@@ -173,45 +262,33 @@ def random_walks(
     """``num_walks`` walks of ``walk_length`` nodes from every node: int32 (num_walks * n, walk_length).
 
     Round k starts one walk at every node, in an order drawn from the seed
-    (DeepWalk shuffles the nodes each round). ``weighted`` picks the next node with
-    probability proportional to the edge weight, otherwise uniformly.
+    (DeepWalk shuffles the nodes each round); row ``i`` is walker ``i``. ``weighted``
+    picks the next node with probability proportional to the edge weight, otherwise
+    uniformly. ``workers`` numba threads run the call (capped at numba's maximum);
+    the result does not depend on it.
     """
     if num_walks < 1 or walk_length < 1:
         raise ValueError(f"num_walks ({num_walks}) and walk_length ({walk_length}) must be >= 1")
     if weighted and g.weights is None:
         raise ValueError("weighted walks need a graph with weights")
     n = g.num_nodes
-    ss = np.random.SeedSequence(int(seed))
-    order_ss, walk_ss = ss.spawn(2)
-    order_rng = np.random.default_rng(order_ss)
-    starts = np.concatenate([order_rng.permutation(n).astype(np.int32) for _ in range(num_walks)]) if n else np.zeros(0, np.int32)
-    total = len(starts)
-    if g.num_edges == 0:  # nowhere to go: every walker stays at its start
-        return np.repeat(starts[:, None], walk_length, axis=1)
-    out = np.empty((total, walk_length), dtype=np.int32)
-    degree = g.degree()
-    has_dead_ends = bool((degree == 0).any())
-    cum = np.cumsum(g.weights) if weighted else None
-    if weighted:
-        deg = degree.astype(np.int64)
-    elif degree.max() <= FLOAT32_MAX_DEGREE:
-        deg = degree.astype(np.float32)
-    else:
-        deg = degree.astype(np.uint64)
-    bounds = list(range(0, total, CHUNK))
-    rngs = [np.random.default_rng(s) for s in walk_ss.spawn(len(bounds))]
-
-    def job(i: int) -> None:
-        a = bounds[i]
-        b = min(a + CHUNK, total)
-        _chunk_walks(g, starts[a:b], walk_length, rngs[i], deg, cum, has_dead_ends, out[a:b])
-
-    if workers <= 1 or len(bounds) <= 1:
-        for i in range(len(bounds)):
-            job(i)
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            list(pool.map(job, range(len(bounds))))
+    order_key, key = (np.uint64(k) for k in np.random.SeedSequence(int(seed)).generate_state(2, np.uint64))
+    indptr = np.ascontiguousarray(g.indptr, dtype=np.int64)
+    indices = np.ascontiguousarray(g.indices, dtype=np.int32)
+    before = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        starts = _start_nodes(n, num_walks, order_key)
+        if g.num_edges == 0 or n == 0:  # nowhere to go: every walker stays at its start
+            return np.repeat(starts[:, None], walk_length, axis=1)
+        out = np.empty((n * num_walks, walk_length), dtype=np.int32)
+        if weighted:
+            cum = _row_cumsum(indptr, np.ascontiguousarray(g.weights, dtype=np.float64))
+            _walk_weighted(indptr, indices, cum, starts, key, out)
+        else:
+            _walk_uniform(indptr, indices, starts, key, out)
+    finally:
+        numba.set_num_threads(before)
     return out
 
 

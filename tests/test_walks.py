@@ -109,3 +109,73 @@ def test_high_degree_hub_uses_the_exact_integer_path():
     assert abs((picks <= leaves // 2).mean() - 0.5) < 5 * np.sqrt(0.25 / n)
     expected_distinct = leaves * (1 - np.exp(-n / leaves))
     assert len(np.unique(picks)) > 0.97 * expected_distinct
+
+
+def test_walks_identical_for_any_number_of_workers_and_seeded():
+    import numba
+
+    g = random_graph(seed=3)
+    rng = np.random.default_rng(0)
+    wg = CSRGraph(g.indptr, g.indices, rng.uniform(0.1, 5.0, g.num_edges))
+    before = numba.get_num_threads()
+    for weighted in (False, True):
+        one = random_walks(wg, 7, 9, seed=11, weighted=weighted, workers=1)
+        assert np.array_equal(one, random_walks(wg, 7, 9, seed=11, weighted=weighted, workers=2))
+        assert np.array_equal(one, random_walks(wg, 7, 9, seed=11, weighted=weighted, workers=64))  # capped
+        assert np.array_equal(one, random_walks(wg, 7, 9, seed=11, weighted=weighted))
+        other = random_walks(wg, 7, 9, seed=12, weighted=weighted, workers=2)
+        assert not np.array_equal(one, other)
+        assert (one[:, 1:] != other[:, 1:]).mean() > 0.5  # not just a shifted copy
+        # every step follows an edge
+        edges = edge_set(wg)
+        steps = set(zip(one[:, :-1].ravel().tolist(), one[:, 1:].ravel().tolist()))
+        dead = set(np.flatnonzero(wg.degree() == 0).tolist())
+        assert all(s in edges or (s[0] == s[1] and s[0] in dead) for s in steps)
+    assert numba.get_num_threads() == before  # restored after the call
+    # a shorter walk is a prefix of a longer one with the same seed (draws keyed by walker and step)
+    assert np.array_equal(random_walks(g, 3, 4, seed=2), random_walks(g, 3, 9, seed=2)[:, :4])
+
+
+def test_steps_are_independent_draws():
+    # star 0 - {1..4}: a walk from the hub alternates hub / leaf; the two leaf choices
+    # (steps 1 and 3) of one walker must be independent and uniform over the 16 pairs
+    g = CSRGraph.from_edges([0, 0, 0, 0], [1, 2, 3, 4], 5)
+    w = random_walks(g, 40000, 4, seed=4, workers=2)
+    hub = w[w[:, 0] == 0]
+    assert (hub[:, 2] == 0).all()
+    pairs = np.bincount((hub[:, 1] - 1) * 4 + (hub[:, 3] - 1), minlength=16)
+    expected = len(hub) / 16
+    chi2 = ((pairs - expected) ** 2 / expected).sum()
+    assert chi2 < 45.0, pairs  # 15 degrees of freedom: p ~ 1e-4
+
+
+def test_weighted_transitions_match_weights_on_many_rows():
+    rng = np.random.default_rng(7)
+    n = 200
+    src = rng.integers(0, n, 3000)
+    dst = rng.integers(0, n, 3000)
+    g = CSRGraph.from_edges(src, dst, n, weights=rng.uniform(0.01, 10.0, 3000))
+    w = random_walks(g, 400, 2, seed=9, weighted=True, workers=2)
+    # pooled over all rows: observed counts per edge vs. their probabilities
+    row = np.repeat(np.arange(n), g.degree())
+    rowsum = np.bincount(row, weights=g.weights, minlength=n)
+    p = g.weights / rowsum[row]
+    key = w[:, 0].astype(np.int64) * n + w[:, 1]
+    edge_key = row.astype(np.int64) * n + g.indices
+    pos = np.searchsorted(edge_key, key)
+    assert (edge_key[pos] == key).all()  # every move is an edge
+    observed = np.bincount(pos, minlength=g.num_edges)
+    expected = p * 400
+    z = (observed - expected) / np.sqrt(expected * (1 - p))
+    assert abs(z.mean()) < 0.1 and 0.8 < z.std() < 1.2, (z.mean(), z.std())
+    assert np.abs(z).max() < 6
+
+
+def test_each_round_is_its_own_shuffle():
+    g = random_graph(n=500, m=2000)
+    w = random_walks(g, 4, 2, seed=1, workers=2)
+    rounds = w[:, 0].reshape(4, g.num_nodes)
+    assert all(sorted(r.tolist()) == list(range(g.num_nodes)) for r in rounds)
+    assert not (rounds[0] == np.arange(g.num_nodes)).all()
+    assert all((rounds[0] != rounds[k]).mean() > 0.9 for k in (1, 2, 3))
+    assert random_walks(CSRGraph.from_edges([], [], 0), 3, 4, seed=0).shape == (0, 4)
