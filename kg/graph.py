@@ -19,10 +19,11 @@ Nothing here imports the engine.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class KGConfig:
             raise KGInputError("kg.valid_fraction + kg.test_fraction must be < 1")
 
     @classmethod
-    def from_params(cls, kg: dict[str, Any], seed: int) -> "KGConfig":
+    def from_params(cls, kg: dict[str, Any], seed: int) -> KGConfig:
         return cls(
             scene_splits=tuple(kg.get("scene_splits", ("train",))),
             relations=tuple(kg.get("relations", ("on", "in", "near", "in_room"))),
@@ -182,7 +183,6 @@ class KnowledgeGraph:
 
 def read_relations(path: Path):
     """Read ``relations.parquet`` and check its columns (errors name the file and field)."""
-    import pandas as pd
     import pyarrow.parquet as pq
 
     path = Path(path)
@@ -221,7 +221,6 @@ def aggregate_relations(df, cfg: KGConfig):
     ``min_support`` scenes are dropped before ``p_tail`` is computed, so ``p_tail``
     sums to 1 over the kept tails of each (head, relation).
     """
-    import pandas as pd
 
     sel = df[df["split"].isin(cfg.scene_splits) & df["relation"].isin(cfg.relations)]
     if sel.empty:

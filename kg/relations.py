@@ -36,9 +36,9 @@ With ``keep_floor`` false, ``Floor`` objects are dropped before anything else.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import pyarrow as pa

@@ -14,8 +14,9 @@ different hash seeds and compares the bytes).
 from __future__ import annotations
 
 import zlib
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,7 @@ class DeepWalkConfig:
             raise ValueError(f"deepwalk.triple_splits: {list(self.triple_splits)} must be a non-empty subset of train/valid/test")
 
     @classmethod
-    def from_params(cls, dw: Mapping[str, Any], seed: int) -> "DeepWalkConfig":
+    def from_params(cls, dw: Mapping[str, Any], seed: int) -> DeepWalkConfig:
         known = {f for f in cls.__dataclass_fields__}  # noqa: C416
         # Keys the stage itself reads (the intrinsic check); anything else is a typo
         # that would otherwise leave a setting silently at its default.

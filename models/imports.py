@@ -24,9 +24,10 @@ import hashlib
 import json
 import re
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -238,8 +239,8 @@ def import_vectors(fmt: str, path: str | Path, name: str, root=None, names: Sequ
 # --------------------------------------------------------------------------- export stage body
 
 #: The library files whose content is the export code (the `code_hash` of exported tables).
-_EXPORT_CODE = ("store.py", "imports.py", "vectors.py", "names.py", "data/thor_types.txt")
-_LANGUAGE_CODE = ("language.py", "names.py", "store.py", "imports.py", "data/thor_types.txt")
+_EXPORT_CODE = ("store.py", "imports.py", "vectors.py", "names.py", "../kg/data/thor_types.txt")
+_LANGUAGE_CODE = ("language.py", "names.py", "store.py", "imports.py", "../kg/data/thor_types.txt")
 
 
 def code_hash(files: Sequence[str]) -> str:

@@ -6,8 +6,8 @@ dataclasses; no training logic here.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 import torch
@@ -36,7 +36,7 @@ class TripleSplits:
             raise ValueError("no training triples (split 'train' missing or empty)")
 
     @classmethod
-    def from_openke(cls, ds) -> "TripleSplits":
+    def from_openke(cls, ds) -> TripleSplits:
         """From a :class:`kg.openke.OpenKEDataset`."""
         return cls(ds.num_entities, ds.num_relations, dict(ds.triples), tuple(ds.entities), tuple(ds.relations))
 
@@ -75,7 +75,7 @@ class FilterIndex:
     _head_vals: np.ndarray = field(repr=False)
 
     @classmethod
-    def build(cls, triples: np.ndarray, num_entities: int, num_relations: int) -> "FilterIndex":
+    def build(cls, triples: np.ndarray, num_entities: int, num_relations: int) -> FilterIndex:
         t = np.unique(np.asarray(triples, dtype=np.int64).reshape(-1, 3), axis=0)
         R = num_relations
         tk = t[:, 0] * R + t[:, 1]

@@ -14,8 +14,9 @@ average of the head-side and tail-side metrics (RoboCSE's protocol).
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 import torch

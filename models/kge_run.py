@@ -5,9 +5,10 @@ Shared by the ``train_analogy`` stage, ``pipeline kge-eval`` and the benchmarks.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from models.kge_data import TripleSplits
 from models.kge_eval import evaluate

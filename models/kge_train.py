@@ -18,9 +18,10 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -80,7 +81,7 @@ class TrainConfig:
         EvalConfig(self.filter_splits, self.ties)  # validates ties
 
     @classmethod
-    def from_mapping(cls, params: Mapping[str, Any], **overrides: Any) -> "TrainConfig":
+    def from_mapping(cls, params: Mapping[str, Any], **overrides: Any) -> TrainConfig:
         """From a params section (e.g. params.yaml ``analogy:``); unknown keys are an error."""
         merged = {**dict(params), **overrides}
         known = {f.name: f for f in fields(cls)}

@@ -12,27 +12,17 @@ types (``LivingRoom``). Users type them many ways (``credit card``,
 - :func:`split_suffix`: ``"bed.l"`` -> ``("bed", "l")``.
 - :func:`thor_name`: key -> the canonical AI2-THOR name (``"apple"`` -> ``"Apple"``,
   ``"living_room"`` -> ``"LivingRoom"``) through the type list in
-  ``models/data/thor_types.txt`` (the 118 iTHOR object types) plus the room types.
+  ``kg/data/thor_types.txt`` (:mod:`kg.vocabulary`) (the 118 iTHOR object types) plus the room types.
 """
 from __future__ import annotations
 
 import re
 from functools import lru_cache
-from pathlib import Path
 
-ROOM_TYPES: tuple[str, ...] = ("Kitchen", "LivingRoom", "Bedroom", "Bathroom")
+from kg.vocabulary import ROOM_TYPES, SUFFIX_KINDS, thor_types
 
-#: RoboCSE entity suffixes -> the `kind` column of the store.
-SUFFIX_KINDS: dict[str, str] = {
-    "o": "object",
-    "l": "location",
-    "r": "room",
-    "a": "action",
-    "s": "state",
-    "m": "material",
-}
-
-_TYPES_FILE = Path(__file__).resolve().parent / "data" / "thor_types.txt"
+__all__ = ["ROOM_TYPES", "SUFFIX_KINDS", "thor_types", "split_words", "name_key", "split_suffix", "thor_name",
+           "is_room", "kind_of"]
 # An upper-case run followed by a capitalised word (TV|Stand), a capitalised or
 # lower-case word, a lone upper-case run (CD), or digits.
 _WORD = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|[0-9]+")
@@ -61,16 +51,6 @@ def split_suffix(name: str) -> tuple[str, str | None]:
     if dot and base and suffix in SUFFIX_KINDS and "." not in base:
         return base, suffix
     return name, None
-
-
-@lru_cache(maxsize=1)
-def thor_types() -> tuple[str, ...]:
-    """The 118 iTHOR object types (project copy of the type list)."""
-    text = _TYPES_FILE.read_text(encoding="utf-8")
-    names = tuple(line.strip() for line in text.splitlines() if line.strip() and not line.startswith("#"))
-    if len(set(names)) != len(names):
-        raise ValueError(f"{_TYPES_FILE} lists a type twice")
-    return names
 
 
 @lru_cache(maxsize=1)

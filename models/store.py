@@ -40,10 +40,11 @@ import os
 import re
 import shutil
 import tempfile
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -381,7 +382,7 @@ def write_version(
                 shutil.rmtree(tmp_dir, ignore_errors=True)
                 raise
             sha = _sha256_file(final_dir / TABLE_NAME)
-        when = (created or datetime.now(timezone.utc)).astimezone(timezone.utc)
+        when = (created or datetime.now(UTC)).astimezone(UTC)
         entry = IndexEntry(
             model=model, version=version, created=when.isoformat(timespec="microseconds").replace("+00:00", "Z"),
             dim=meta.dim, rows=len(entities), sha256=sha, path=rel, source=source,
@@ -393,7 +394,7 @@ def write_version(
 
 # --------------------------------------------------------------------------- read
 
-def read_table_file(path: str | os.PathLike) -> "EmbeddingTable":
+def read_table_file(path: str | os.PathLike) -> EmbeddingTable:
     """Read and validate one ``embeddings.parquet`` (no index needed)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -433,7 +434,7 @@ def read_table_file(path: str | os.PathLike) -> "EmbeddingTable":
 
 
 def load_embeddings(model: str, version: str = "latest", root: str | os.PathLike | None = None,
-                    verify: bool = True) -> "EmbeddingTable":
+                    verify: bool = True) -> EmbeddingTable:
     """Load one version of a model from the store (``latest`` = newest).
 
     ``verify`` checks the file's SHA-256 against the index, so a file changed or

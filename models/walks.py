@@ -63,7 +63,7 @@ class CSRGraph:
         num_nodes: int | None = None,
         weights: np.ndarray | None = None,
         undirected: bool = True,
-    ) -> "CSRGraph":
+    ) -> CSRGraph:
         """CSR of an edge list; parallel edges are merged (weights summed), rows sorted.
 
         ``undirected`` stores every edge in both directions (a self-loop once).

@@ -7,8 +7,9 @@ what the occlusion rules need: ids, types, parent ids, openable / is_open.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -15,12 +15,13 @@
 from __future__ import annotations
 
 import zlib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from importlib import resources
-from typing import Iterable, Iterator, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
+from kg import vocabulary
 from nav_eval.nav_env import SceneEnv
 from nav_eval.policy import EpisodeResult, PolicyConfig, RandomScorer, run_episode, run_oracle, score_ranks
 from nav_eval.task import TaskConfig, make_task
@@ -35,9 +36,8 @@ def stable_seed(*parts: str) -> list[int]:
 
 
 def query_types() -> list[str]:
-    """The paper's 111 query types (the project's copy), in list order."""
-    text = resources.files("nav_eval").joinpath("data/query_types.txt").read_text()
-    return [line.strip() for line in text.splitlines() if line.strip()]
+    """The paper's 111 query types (:func:`kg.vocabulary.query_types`), in list order."""
+    return list(vocabulary.query_types())
 
 
 @dataclass(frozen=True)

@@ -5,15 +5,21 @@ trajectories. Pure library code: the stage only reads tables and writes results.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 
 from nav_eval.episodes import (
-    EpisodeRecord, EpisodeSpec, baseline_scorer, make_episodes, play, query_types, select_scenes,
+    EpisodeRecord,
+    EpisodeSpec,
+    baseline_scorer,
+    make_episodes,
+    play,
+    query_types,
+    select_scenes,
 )
 from nav_eval.metrics import COVERAGE_SCHEMA, episodes_table, summarize
 from nav_eval.nav_env import SceneEnv
@@ -41,7 +47,7 @@ class NavConfig:
     seed: int = 33
 
     @classmethod
-    def from_params(cls, nav: Mapping[str, Any], seed: int) -> "NavConfig":
+    def from_params(cls, nav: Mapping[str, Any], seed: int) -> NavConfig:
         known = {f for f in cls.__dataclass_fields__}
         # `models` is read by the stage; any other unknown key is a typo that would
         # silently leave a setting at its default.

@@ -1,15 +1,15 @@
 """Agreement of the fast caster with the exact 300x300 reference on sampled real views."""
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 import numpy as np
 import pandas as pd
 
 from nav_eval.boxes import boxes_from_frame
-from nav_eval.sight import candidate_mask, cast_scene, cast_view_exact, scene_eyes
 from nav_eval.occlusion import hide_matrix
+from nav_eval.sight import candidate_mask, cast_scene, cast_view_exact, scene_eyes
 from nav_eval.sight_table import SightParams, load_query_types
 
 

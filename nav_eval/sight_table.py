@@ -7,15 +7,14 @@ one visible pixel, sorted by (scene, cell, view, object_id), plus summaries.
 from __future__ import annotations
 
 import json
-
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from importlib import resources
-from typing import Callable, Iterable
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 
+from kg import vocabulary
 from nav_eval.boxes import boxes_from_frame
 from nav_eval.camera import CameraSpec
 from nav_eval.sight import candidate_mask, cast_scene
@@ -34,9 +33,8 @@ ROOM_TYPES = ("Kitchen", "LivingRoom", "Bedroom", "Bathroom")
 
 
 def load_query_types() -> list[str]:
-    """The paper's 111 query types (``nav_eval/data/query_types.txt``)."""
-    text = resources.files("nav_eval").joinpath("data/query_types.txt").read_text()
-    return [t.strip() for t in text.splitlines() if t.strip()]
+    """The paper's 111 query types (:func:`kg.vocabulary.query_types`), in list order."""
+    return list(vocabulary.query_types())
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import logging
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 EXIT_OK = 0
 EXIT_STALE_OR_FAILED = 1
@@ -97,7 +98,8 @@ def do_run(project_dir: Path | None, stages: Sequence[str] = (), overrides: Sequ
     """Run the selected stale stages; print the timing table (unless quiet) or the dry-run plan."""
     import signal
 
-    from pipeline.engine import RunOptions, run as run_engine, timing_table
+    from pipeline.engine import RunOptions, timing_table
+    from pipeline.engine import run as run_engine
     from pipeline.errors import PipelineError
     from pipeline.project import load_project
 

@@ -9,8 +9,9 @@ in pipeline/cli_app.py, which also lists the lazily loaded extra commands.
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 _CLICK_NAMES = ("cli", "LazyGroup", "LAZY_COMMANDS", "run_click")
 

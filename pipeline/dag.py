@@ -8,8 +8,8 @@ output, duplicate stage names, malformed paths.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 from pipeline.errors import DagError
 from pipeline.stage import StageSpec

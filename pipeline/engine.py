@@ -17,10 +17,11 @@ import fcntl
 import logging
 import os
 import time
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
 from pipeline.errors import PipelineError, RunLockedError
 from pipeline.hashing import HashCache

@@ -16,9 +16,9 @@ import hashlib
 import json
 import os
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 #: A cache entry is trusted only if the file was this much older than its hashing.
 RACY_NS = 2_000_000_000

@@ -16,9 +16,10 @@ is deterministic and a crash leaves either the old or the new lock, never half.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from pipeline.errors import LockFileError
 from pipeline.parsecache import NO_CACHE, ParseCache

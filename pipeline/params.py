@@ -5,8 +5,9 @@ Pure functions over nested dicts; only :func:`load_params` touches the disk.
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 from pipeline.errors import ParamsError
 from pipeline.parsecache import NO_CACHE, ParseCache

@@ -21,6 +21,8 @@ def _code_hash() -> str:
 
 
 def run(ctx: StageContext) -> None:
+    import logging
+
     import numpy as np
     import pandas as pd
 
@@ -28,8 +30,6 @@ def run(ctx: StageContext) -> None:
     from models.deepwalk import DeepWalkConfig, kg_walk_graph, receptacle_check, small_pickupable_types, train_skipgram
     from models.vectors import EntityVectors, content_hash, write_vectors
     from models.walks import random_walks
-
-    import logging
 
     logging.getLogger("gensim").setLevel(max(logging.WARNING, logging.getLogger("gensim").getEffectiveLevel()))
     cfg = DeepWalkConfig.from_params(dict(ctx.param("deepwalk")), seed=ctx.param("seed"))

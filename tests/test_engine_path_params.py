@@ -5,8 +5,6 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
-import pytest
-
 from pipeline.engine import RunOptions, run
 from pipeline.hashing import HashCache
 from pipeline.lock import read_lock

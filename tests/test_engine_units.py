@@ -12,8 +12,8 @@ from pipeline.dag import build_dag
 from pipeline.errors import DagError, LockFileError, ParamsError
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, render_lock, write_lock
-from pipeline.parsecache import ParseCache
 from pipeline.params import apply_overrides, diff_values, parse_override, stage_param_values
+from pipeline.parsecache import ParseCache
 from pipeline.stage import StageContext, StageSpec
 
 

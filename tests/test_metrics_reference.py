@@ -1,9 +1,8 @@
 """The paper's released per-episode results reproduce its living-room SPL."""
 import numpy as np
-import pandas as pd
 import pytest
 
-from nav_eval.metrics import aggregate, read_reference_results, spl_terms, bucket_of, summarize
+from nav_eval.metrics import aggregate, bucket_of, read_reference_results, spl_terms, summarize
 
 PAPER_LIVING_ROOM = {  # Table 1: SR / SPL, SPL by l bucket (successful episodes only)
     "graph": (0.692, (0.777, 0.698, 0.693)),

@@ -7,7 +7,14 @@ import zipfile
 import pytest
 
 from models.names import (
-    ROOM_TYPES, SUFFIX_KINDS, kind_of, name_key, split_suffix, split_words, thor_name, thor_types,
+    ROOM_TYPES,
+    SUFFIX_KINDS,
+    kind_of,
+    name_key,
+    split_suffix,
+    split_words,
+    thor_name,
+    thor_types,
 )
 
 
@@ -73,10 +80,10 @@ def test_type_list_is_the_118_ithor_types(shared_data):
 
 
 def test_query_types_resolve():
-    """The paper's 111 query types (nav_eval's copy) map to THOR names, but for 3 types of an older AI2-THOR."""
+    """The paper's 111 query types (the project copy) map to THOR names, but for 3 types of an older AI2-THOR."""
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "nav_eval" / "data" / "query_types.txt"
+    path = Path(__file__).resolve().parents[1] / "kg" / "data" / "query_types.txt"
     queries = [q.strip() for q in path.read_text().splitlines() if q.strip()]
     assert len(queries) == 111
     unmapped = sorted(q for q in queries if thor_name(q) != q)

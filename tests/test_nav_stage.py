@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from nav_eval.episodes import make_episodes, query_types, split_scene_names
+from nav_eval.episodes import query_types, split_scene_names
 from nav_eval.nav_env import build_scene_envs
 from nav_eval.nav_run import NavConfig, evaluate
 from nav_eval.nav_standin import standin_visibility

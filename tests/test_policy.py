@@ -1,5 +1,4 @@
 """Algorithm 1 on a hand-made corridor scene whose accounting is worked out by hand."""
-import math
 
 import numpy as np
 import pytest

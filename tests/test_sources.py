@@ -6,7 +6,6 @@ import gzip
 import io
 import json
 import os
-import shutil
 import time
 import zipfile
 from pathlib import Path

@@ -16,8 +16,17 @@ from models import store
 from models.imports import read_spatialembeddings_graph, read_spatialembeddings_robocse
 from models.names import thor_name
 from models.store import (
-    CorruptTableError, ImmutableVersionError, StoreError, UnknownModelError, UnknownVersionError,
-    list_models, list_versions, load_embeddings, read_index, read_table_file, write_version,
+    CorruptTableError,
+    ImmutableVersionError,
+    StoreError,
+    UnknownModelError,
+    UnknownVersionError,
+    list_models,
+    list_versions,
+    load_embeddings,
+    read_index,
+    read_table_file,
+    write_version,
 )
 
 
