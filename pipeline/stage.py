@@ -35,8 +35,14 @@ class StageSpec:
     #: project root, or absolute; null = none): hashed like deps, so editing the
     #: files a param points at makes the stage stale, not only changing the path.
     path_params: tuple[str, ...] = ()
-    #: Source files or folders whose content is the stage's code.
+    #: Extra source files or folders whose content is the stage's code. The engine
+    #: derives the Python closure of ``entry`` from its imports by itself; list here
+    #: only what no import reaches.
     code: tuple[str, ...] = ()
+    #: Non-Python project files the stage's code reads (type lists, templates):
+    #: hashed like code, and the only project files besides code, deps and outs that
+    #: a stage may open.
+    data: tuple[str, ...] = ()
     #: Outputs (among outs, or inside an out folder) that are metrics JSON files.
     metrics: tuple[str, ...] = ()
     #: Outputs that are plots (for dvc.yaml).
@@ -55,6 +61,10 @@ class StageContext:
     #: declared out (relative path) -> temporary absolute path to write it to.
     out_paths: dict[str, Path] = field(default_factory=dict)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("pipeline.stage"))
+    #: The hash of the stage's code (closure of its entry module, declared data, the
+    #: versions of the third-party packages it imports): the one the lock holds, for
+    #: provenance records. None on a hand-built context.
+    code_hash: str | None = None
 
     def dep(self, rel: str) -> Path:
         """Absolute path of an input (deps are read in place)."""
