@@ -91,7 +91,3 @@ def thor_types() -> tuple[str, ...]:
 def query_types() -> tuple[str, ...]:
     """The paper's 111 query object types (``kg/data/query_types.txt``), in the paper's order."""
     return _read_list("query_types.txt")
-
-
-#: The project's own data files that code in this module reads (declared as stage data).
-DATA_FILES: tuple[str, ...] = ("kg/data/thor_types.txt", "kg/data/query_types.txt")

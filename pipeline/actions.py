@@ -74,7 +74,7 @@ def do_status(project_dir: Path | None, stages: Sequence[str] = (), overrides: S
         cache = HashCache(project.root, project.state_dir / "state.json")
         result = compute_status(project, cache, read_lock(project.lock_path, project.parse_cache))
         cache.save()
-        project.parse_cache.save()
+        project.save_caches()
     except PipelineError as exc:
         return fail(exc)
     shown = [result[n] for n in project.dag.order if not stages or n in stages]
@@ -103,7 +103,7 @@ def do_run(project_dir: Path | None, stages: Sequence[str] = (), overrides: Sequ
     from pipeline.errors import PipelineError
     from pipeline.project import load_project
 
-    def _terminate(signum: int, frame: Any) -> None:
+    def _terminate(_signum: int, _frame: Any) -> None:
         # SIGTERM as Ctrl-C: the running stage's temp outputs are cleaned, the report printed.
         raise KeyboardInterrupt
 

@@ -4,7 +4,7 @@ The two no-op-critical invocations, ``pipeline [-q|-v|--project DIR] status [STA
 and ``pipeline [...] run [all|STAGE...]`` without options, are parsed here without
 importing click (a third of a no-op's start-up); they call the same functions
 (pipeline/actions.py) as the click commands. Everything else goes to the click app
-in pipeline/cli_app.py, which also lists the lazily loaded extra commands.
+in pipeline/cli_app.py, which also loads the commands the project registers.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-_CLICK_NAMES = ("cli", "LazyGroup", "LAZY_COMMANDS", "run_click")
+_CLICK_NAMES = ("cli", "PluginGroup", "run_click")
 
 
 def __getattr__(name: str) -> Any:

@@ -1,69 +1,76 @@
 """The click application behind `pipeline` (entry point: pipeline/cli.py:main).
 
-The engine modules are imported inside the commands, and the extra command
-modules (`kge-eval`, `embeddings`) only when they are invoked, so that no command
-loads numpy, torch, pandas or pyarrow unless it needs them.
+The engine modules are imported inside the commands. A project adds its own
+commands by listing them in ``[tool.pipeline] commands = ["module:attribute"]``
+(as Kedro registers CLI plugins); they are imported only when invoked, so that no
+command loads numpy, torch, pandas or pyarrow unless it needs them. A registered
+command finds the project root with ``ctx.obj["find_root"]()``.
 """
 from __future__ import annotations
 
-import importlib
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import click
 
+if TYPE_CHECKING:
+    from pipeline.project import Project
+
 from pipeline.actions import EXIT_STALE_OR_FAILED, EXIT_USAGE, do_run, do_status, fail, setup_logging
 
-#: name -> ("module:attribute", one-line help shown without importing the module)
-LAZY_COMMANDS: dict[str, tuple[str, str]] = {
-    "kge-eval": ("pipeline.commands.kge:kge_eval", "Train and score a KGE model on an OpenKE folder (filtered link prediction)."),
-    "embeddings": ("pipeline.commands.embeddings:embeddings", "The versioned embedding store (list, show, similar, export, import)."),
-}
 
-class LazyGroup(click.Group):
-    """A group whose listed subcommands are imported only when invoked."""
+def command_name(ref: str) -> str:
+    """The CLI name of a registered command: its attribute with ``_`` as ``-`` (click's own rule)."""
+    return ref.partition(":")[2].replace("_", "-")
 
-    def __init__(self, *args: Any, lazy_subcommands: dict[str, tuple[str, str]] | None = None, **kwargs: Any):
-        super().__init__(*args, **kwargs)
-        self.lazy_subcommands = dict(lazy_subcommands or {})
+
+def registered_commands(project: Path | None) -> dict[str, str]:
+    """name -> "module:attribute" of the commands the project registers in
+    ``[tool.pipeline] commands``; empty outside a project or when its table is bad
+    (the engine's own commands still work and report the problem)."""
+    from pipeline.errors import PipelineError
+    from pipeline.project import engine_config, find_root
+
+    try:
+        root = find_root() if project is None else project.resolve()
+        config = engine_config(root)
+    except (PipelineError, OSError):
+        return {}
+    return {command_name(ref): ref for ref in config.get("commands", [])}
+
+
+class PluginGroup(click.Group):
+    """The engine's commands plus the project's registered ones, imported only when
+    invoked (or when ``--help`` lists them), with the project root first on sys.path."""
+
+    def _plugins(self, ctx: click.Context) -> dict[str, str]:
+        project = ctx.params.get("project")
+        return registered_commands(Path(project) if project is not None else None)
 
     def list_commands(self, ctx: click.Context) -> list[str]:
-        return sorted(set(super().list_commands(ctx)) | set(self.lazy_subcommands))
+        return sorted(set(super().list_commands(ctx)) | set(self._plugins(ctx)))
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
-        if cmd_name in self.lazy_subcommands:
-            return self._load(cmd_name)
-        return super().get_command(ctx, cmd_name)
+        if cmd_name in self.commands:
+            return self.commands[cmd_name]
+        ref = self._plugins(ctx).get(cmd_name)
+        return None if ref is None else load_command(cmd_name, ref, ctx.params.get("project"))
 
-    def _load(self, name: str) -> click.Command:
-        ref, help_text = self.lazy_subcommands[name]
-        module_name, _, attr = ref.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            # Only "the command module itself is absent" means not available; a missing
-            # dependency inside it is a real error and propagates.
-            if exc.name is None or not module_name.startswith(exc.name):
-                raise
-            return _unavailable(name, f"{module_name} is not installed in this checkout yet", help_text)
-        command = getattr(module, attr, None)
-        if not isinstance(command, click.Command):
-            return _unavailable(name, f"{ref} is not a click command", help_text)
-        return command
 
-    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
-        rows = []
-        for name in self.list_commands(ctx):
-            if name in self.lazy_subcommands:
-                rows.append((name, self.lazy_subcommands[name][1]))
-            else:
-                cmd = super().get_command(ctx, name)
-                if cmd is not None and not cmd.hidden:
-                    rows.append((name, cmd.get_short_help_str(limit=formatter.width - 6 - 14)))
-        if rows:
-            with formatter.section("Commands"):
-                formatter.write_dl(rows)
+def load_command(name: str, ref: str, project: Path | None) -> click.Command:
+    """Import a registered command; a command whose module cannot be imported says why when used."""
+    from pipeline.errors import PipelineError
+    from pipeline.project import find_root, import_ref
+
+    try:
+        root = find_root() if project is None else Path(project).resolve()
+        command = import_ref(ref, root, f"command {name!r} ([tool.pipeline] commands)")
+    except PipelineError as exc:
+        return _unavailable(name, str(exc), "A command registered by the project.")
+    if not isinstance(command, click.Command):
+        return _unavailable(name, f"{ref} is not a click command", "A command registered by the project.")
+    return command
 
 
 def _unavailable(name: str, why: str, help_text: str) -> click.Command:
@@ -75,7 +82,7 @@ def _unavailable(name: str, why: str, help_text: str) -> click.Command:
     return command
 
 
-def _load(ctx: click.Context, overrides: tuple[str, ...] = (), use_parse_cache: bool = False):
+def _load(ctx: click.Context, overrides: tuple[str, ...] = (), use_parse_cache: bool = False) -> Project:
     from pipeline.project import load_project
 
     return load_project(ctx.obj["project"], overrides, use_parse_cache=use_parse_cache)
@@ -91,17 +98,20 @@ _override_option = click.option(
 )
 
 
-@click.group(cls=LazyGroup, lazy_subcommands=LAZY_COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("--project", "project", type=click.Path(file_okay=False, path_type=Path), default=None,
+@click.group(cls=PluginGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--project", "project", type=click.Path(file_okay=False, path_type=Path), default=None, is_eager=True,
               help="Project root (default: the nearest folder upwards with params.yaml and pyproject.toml).")
 @click.option("-v", "--verbose", count=True, help="More logging (repeatable).")
 @click.option("-q", "--quiet", count=True, help="Less logging (repeatable); -q also hides the timing table.")
 @click.pass_context
 def cli(ctx: click.Context, project: Path | None, verbose: int, quiet: int) -> None:
-    """Staged, cached, reproducible pipeline: AI2-THOR scenes -> knowledge graph ->
-    embeddings -> object-goal navigation."""
+    """Staged, cached, reproducible pipelines: run the stale stages of the project,
+    say why a stage is stale, and keep every output whole."""
+    from pipeline.project import find_root
+
     ctx.ensure_object(dict)
-    ctx.obj.update(project=project, verbose=verbose, quiet=quiet)
+    ctx.obj.update(project=project, verbose=verbose, quiet=quiet,
+                   find_root=lambda: find_root() if project is None else project.resolve())
     setup_logging(verbose, quiet)
 
 
@@ -200,7 +210,7 @@ def params(ctx: click.Context, keys: tuple[str, ...], overrides: tuple[str, ...]
 @click.option("--check", is_flag=True, help="Do not write; exit 1 if dvc.yaml differs from the registry.")
 @click.pass_context
 def dvc(ctx: click.Context, check: bool) -> None:
-    """Write dvc.yaml from the stage registry (the same DAG for `dvc repro`)."""
+    """Write dvc.yaml from the stage list (the same DAG for `dvc repro`)."""
     from pipeline.dvcgen import render_dvc_yaml
     from pipeline.errors import PipelineError
     from pipeline.lock import write_text_atomic
@@ -229,12 +239,18 @@ def dvc(ctx: click.Context, check: bool) -> None:
 def run_click(args: list[str]) -> int:
     """Run the click app on ``args``; the exit status."""
     from pipeline.actions import EXIT_INTERRUPTED
+    from pipeline.errors import is_user_error
 
     try:
         code = cli.main(args=args, prog_name="pipeline", standalone_mode=False)
     except click.ClickException as exc:
         exc.show()
         return exc.exit_code
+    except Exception as exc:
+        if not is_user_error(exc):
+            raise
+        click.echo(f"error: {exc}", err=True)
+        return EXIT_USAGE
     except (click.Abort, KeyboardInterrupt):  # outside a stage (the engine handles it inside one)
         click.echo("interrupted", err=True)
         return EXIT_INTERRUPTED

@@ -17,13 +17,13 @@ import fcntl
 import logging
 import os
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import PipelineError, RunLockedError
+from pipeline.errors import PipelineError, RunLockedError, is_user_error
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, write_lock
 from pipeline.project import Project, import_ref
@@ -224,11 +224,11 @@ def run_lock(project: Project, wait: bool = False) -> Iterator[None]:
 
 # --------------------------------------------------------------------------- running
 
-def _entry_function(project: Project, spec: StageSpec):
+def _entry_function(project: Project, spec: StageSpec) -> Callable[[StageContext], object]:
     fn = import_ref(spec.entry, project.root, f"stage {spec.name!r} entry")
     if not callable(fn):
         raise StageFailed(f"stage {spec.name!r}: entry {spec.entry!r} is not callable")
-    return fn
+    return fn  # type: ignore[no-any-return]
 
 
 def execute_stage(
@@ -252,6 +252,7 @@ def execute_stage(
         params=project.params,
         out_paths=out_paths,
         log=logging.getLogger(f"pipeline.stage.{spec.name}"),
+        code_hash=inputs.code_hash(),
         stage=spec,
     )
     try:
@@ -272,7 +273,8 @@ def execute_stage(
     _remove(stage_tmp)
     for out in spec.outs:
         cache.forget(out)
-    entry = StageLock(code=inputs.code, params=inputs.params, deps=inputs.deps, outs=current_outs(spec, cache))
+    entry = StageLock(code=inputs.code, packages=inputs.packages, params=inputs.params, deps=inputs.deps,
+                      outs=current_outs(spec, cache))
     lock[spec.name] = entry
     known = set(project.dag.order)
     write_lock(project.lock_path, {k: v for k, v in lock.items() if k in known}, project.dag.order)
@@ -330,7 +332,9 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
             for name in selected:
                 blocked = [u for u in project.dag.ancestors([name]) if u in failed]
                 if stopped or blocked:
-                    why = ("interrupted",) if stopped else tuple(f"upstream {u} failed" for u in project.dag.sort(blocked))
+                    why = ("interrupted",) if stopped else tuple(
+                        f"upstream {u} failed" for u in project.dag.sort(blocked)
+                    )
                     report.results.append(StageResult(name, "not run", reasons=why))
                     continue
                 spec = project.stage(name)
@@ -357,11 +361,15 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                 except PipelineError as exc:
                     error = str(exc)
                     log.error("%s: %s", name, error)
-                except Exception as exc:  # the stage's own bug: show where
-                    import traceback
+                except Exception as exc:
+                    if is_user_error(exc):  # bad input, named by the message: no traceback
+                        error = str(exc)
+                        log.error("%s: %s", name, error)
+                    else:  # the stage's own bug: show where
+                        import traceback
 
-                    error = f"{type(exc).__name__}: {exc}"
-                    log.error("%s failed:\n%s", name, traceback.format_exc().rstrip())
+                        error = f"{type(exc).__name__}: {exc}"
+                        log.error("%s failed:\n%s", name, traceback.format_exc().rstrip())
                 else:
                     seconds = time.perf_counter() - t0
                     log.info("%s: done in %.2f s", name, seconds)
@@ -372,13 +380,14 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                 failed.add(name)
         finally:
             cache.save()
-            project.parse_cache.save()
+            project.save_caches()
     report.seconds = time.perf_counter() - started
     return report
 
 
 def timing_table(report: RunReport) -> str:
-    rows = [(r.name, r.action, f"{r.seconds:.2f}" if r.action in ("ran", "failed", "interrupted") else "-") for r in report.results]
+    timed = ("ran", "failed", "interrupted")
+    rows = [(r.name, r.action, f"{r.seconds:.2f}" if r.action in timed else "-") for r in report.results]
     rows.append(("total", "", f"{report.seconds:.2f}"))
     widths = [max(len(row[i]) for row in rows + [("stage", "result", "seconds")]) for i in range(3)]
     lines = [f"{'stage':<{widths[0]}}  {'result':<{widths[1]}}  {'seconds':>{widths[2]}}"]

@@ -16,9 +16,10 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 #: A cache entry is trusted only if the file was this much older than its hashing.
 RACY_NS = 2_000_000_000
@@ -61,11 +62,13 @@ def iter_files(folder: Path) -> Iterator[tuple[str, os.stat_result, Path]]:
 
 
 @contextmanager
-def _progress(label: str, files: list[tuple[str, os.stat_result]], is_cached) -> Iterator:
+def _progress(
+    label: str, files: list[tuple[str, os.stat_result]], is_cached: Callable[[str, os.stat_result], bool]
+) -> Iterator[Callable[[int], object]]:
     """A tqdm bar (bytes) when a folder needs more than PROGRESS_BYTES re-read, else nothing."""
     todo = sum(st.st_size for rel, st in files if not is_cached(rel, st))
     if todo < PROGRESS_BYTES:
-        yield lambda n: None
+        yield lambda _n: None
         return
     from tqdm import tqdm  # only for big re-hashes: the no-op path never gets here
 
@@ -80,7 +83,7 @@ class HashCache:
     def __init__(self, root: Path, state_file: Path | None = None):
         self.root = root
         self.state_file = state_file
-        self._entries: dict[str, list] = {}
+        self._entries: dict[str, list[Any]] = {}
         self._dirty = False
         if state_file is not None and state_file.exists():
             try:
@@ -98,7 +101,7 @@ class HashCache:
         key = (st.st_size, st.st_mtime_ns, st.st_ino)
         cached = self._entries.get(rel)
         if cached is not None and tuple(cached[:3]) == key:
-            return cached[3]
+            return str(cached[3])
         now = time.time_ns()
         digest = md5_file(path)
         if now - st.st_mtime_ns >= RACY_NS:

@@ -4,7 +4,8 @@
 schema: 1
 stages:
   extract:
-    code: {stages/extract.py: <md5>, kg/relations.py: <md5>}
+    code: {stages/extract.py: <md5>, kg/relations.py: <md5>}   # derived from the imports
+    packages: {pyarrow: 26.0.1}                                # third-party code it imports
     params: {extract: {near_gap: 0.25, ...}}
     deps: {data/scenes/: <md5>.dir}
     outs: {data/relations/: <md5>.dir}
@@ -25,13 +26,15 @@ from pipeline.errors import LockFileError
 from pipeline.parsecache import NO_CACHE, ParseCache
 
 SCHEMA = 1
-_FIELDS = ("code", "params", "deps", "outs")
+_FIELDS = ("code", "packages", "params", "deps", "outs")
 
 
 @dataclass(frozen=True)
 class StageLock:
-    #: code file (relative path) -> md5, or None for a declared file that was missing.
+    #: code or data file (package-relative path) -> md5, or None for a declared file that was missing.
     code: dict[str, str | None] = field(default_factory=dict)
+    #: third-party distribution the code imports -> installed version.
+    packages: dict[str, str] = field(default_factory=dict)
     #: declared params key -> value.
     params: dict[str, Any] = field(default_factory=dict)
     #: dep -> hash (None when missing).
@@ -40,7 +43,20 @@ class StageLock:
     outs: dict[str, str | None] = field(default_factory=dict)
 
     def to_yaml_obj(self) -> dict[str, Any]:
-        return {"code": dict(self.code), "params": dict(self.params), "deps": dict(self.deps), "outs": dict(self.outs)}
+        return {"code": dict(self.code), "packages": dict(self.packages), "params": dict(self.params),
+                "deps": dict(self.deps), "outs": dict(self.outs)}
+
+    def code_hash(self) -> str:
+        """One hash of the stage's code: its files' hashes and its packages' versions."""
+        return code_hash(self.code, self.packages)
+
+
+def code_hash(code: Mapping[str, str | None], packages: Mapping[str, str]) -> str:
+    import hashlib
+
+    lines = [f"code\t{k}\t{code[k]}\n" for k in sorted(code)]
+    lines += [f"package\t{k}\t{packages[k]}\n" for k in sorted(packages)]
+    return hashlib.md5("".join(lines).encode(), usedforsecurity=False).hexdigest()
 
 
 def _parse(path: Path, text: str) -> Any:
@@ -66,7 +82,7 @@ def read_lock(path: Path, cache: ParseCache = NO_CACHE) -> dict[str, StageLock]:
     for name, entry in (data.get("stages") or {}).items():
         if not isinstance(entry, dict):
             raise LockFileError(f"{path}: stages.{name} must be a mapping")
-        parts: dict[str, dict] = {}
+        parts: dict[str, dict[str, Any]] = {}
         for key in _FIELDS:
             value = entry.get(key) or {}
             if not isinstance(value, dict):

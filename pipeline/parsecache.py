@@ -35,7 +35,7 @@ def _strict_equal(a: Any, b: Any) -> bool:
         return list(a) == list(b) and all(_strict_equal(a[k], b[k]) for k in a)
     if isinstance(a, list):
         return len(a) == len(b) and all(_strict_equal(x, y) for x, y in zip(a, b))
-    return a == b or (a != a and b != b)  # NaN
+    return bool(a == b or (a != a and b != b))  # NaN
 
 
 class ParseCache:
@@ -43,7 +43,7 @@ class ParseCache:
 
     def __init__(self, file: Path | None):
         self.file = file
-        self._entries: dict[str, dict] = {}
+        self._entries: dict[str, dict[str, Any]] = {}
         self._dirty = False
         if file is not None and file.exists():
             try:

@@ -1,9 +1,15 @@
 """Finding and loading a project: root folder, stage list, DAG and effective params.
 
 The root is the nearest folder (from the working directory up) holding both
-``params.yaml`` and ``pyproject.toml``. The stage list is named by
-``[tool.pipeline] stages = "module:attribute"`` in that pyproject.toml and imported
-with the root first on ``sys.path``.
+``params.yaml`` and ``pyproject.toml``. The engine's table in that pyproject.toml::
+
+    [tool.pipeline]
+    stages = "stages.registry:STAGES"          # the stage list (module:attribute), required
+    packages = ["stages", "kg"]                # the project's own code (default: packages in the root)
+    commands = ["kg.cli:inspect"]              # click commands added to `pipeline` (module:attribute)
+    untracked-packages = ["tqdm"]              # third-party imports whose version never changes a result
+
+The stage list is imported with the root first on ``sys.path``.
 """
 from __future__ import annotations
 
@@ -14,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipeline.codedeps import CodeIndex, PackageVersions
 from pipeline.dag import Dag, build_dag
 from pipeline.errors import ProjectError
 from pipeline.params import apply_overrides, load_params, stage_param_values
@@ -36,6 +43,12 @@ class Project:
     overrides: tuple[str, ...] = ()
     #: Parsed params.yaml / pipeline.lock / pyproject.toml by stat (NO_CACHE: parse every time).
     parse_cache: ParseCache = field(default=NO_CACHE, compare=False, repr=False)
+    #: The engine's [tool.pipeline] table.
+    config: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    #: Derives each stage's code from its imports (None: built on first use, uncached).
+    code_index: CodeIndex | None = field(default=None, compare=False, repr=False)
+    #: Installed versions of the third-party packages stage code imports.
+    package_versions: PackageVersions | None = field(default=None, compare=False, repr=False)
 
     @property
     def lock_path(self) -> Path:
@@ -54,6 +67,30 @@ class Project:
             if spec.name == name:
                 return spec
         raise ProjectError(f"no stage named {name!r}; the stages are: {', '.join(self.dag.order)}")
+
+    @property
+    def code(self) -> CodeIndex:
+        if self.code_index is None:
+            object.__setattr__(self, "code_index", CodeIndex(self.root, None, own_packages(self.config)))
+        assert self.code_index is not None
+        return self.code_index
+
+    @property
+    def packages(self) -> PackageVersions:
+        if self.package_versions is None:
+            object.__setattr__(self, "package_versions", PackageVersions(None))
+        assert self.package_versions is not None
+        return self.package_versions
+
+    @property
+    def untracked_packages(self) -> frozenset[str]:
+        return frozenset(str(p).lower() for p in self.config.get("untracked-packages", ()))
+
+    def save_caches(self) -> None:
+        """Persist the stat-keyed caches (an optimisation: a read-only disk skips it)."""
+        self.parse_cache.save()
+        self.code.save()
+        self.packages.save()
 
     @property
     def ordered(self) -> list[StageSpec]:
@@ -83,13 +120,31 @@ def _parse_toml(path: Path, text: str) -> dict[str, Any]:
     return {"tool": {"pipeline": data.get("tool", {}).get("pipeline", {})}}
 
 
-def stage_list_ref(root: Path, cache: ParseCache = NO_CACHE) -> str:
+def engine_config(root: Path, cache: ParseCache = NO_CACHE) -> dict[str, Any]:
+    """The [tool.pipeline] table of the project's pyproject.toml, checked."""
     path = root / "pyproject.toml"
     data = cache.load(path, lambda text: _parse_toml(path, text))
-    ref = data.get("tool", {}).get("pipeline", {}).get("stages")
+    config = data.get("tool", {}).get("pipeline", {})
+    ref = config.get("stages")
     if not isinstance(ref, str) or ":" not in ref:
         raise ProjectError(f'{path}: [tool.pipeline] stages = "module:attribute" is missing or malformed (got {ref!r})')
-    return ref
+    for key in ("packages", "commands", "untracked-packages"):
+        value = config.get(key, [])
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise ProjectError(f"{path}: [tool.pipeline] {key} must be a list of strings (got {value!r})")
+    for ref in config.get("commands", []):
+        if ":" not in ref:
+            raise ProjectError(f'{path}: [tool.pipeline] commands entry {ref!r} must be "module:attribute"')
+    return dict(config)
+
+
+def own_packages(config: dict[str, Any]) -> tuple[str, ...] | None:
+    packages = config.get("packages")
+    return tuple(packages) if packages else None
+
+
+def stage_list_ref(root: Path, cache: ParseCache = NO_CACHE) -> str:
+    return str(engine_config(root, cache)["stages"])
 
 
 def _purge_foreign_modules(top: str, root: Path) -> None:
@@ -136,7 +191,8 @@ def load_project(
     if not (root / PARAMS_FILE).is_file() or not (root / "pyproject.toml").is_file():
         raise ProjectError(f"{root} is not a project: it needs {PARAMS_FILE} and pyproject.toml")
     cache = ParseCache(root / STATE_DIR / "parsed.json") if use_parse_cache else NO_CACHE
-    ref = stage_list_ref(root, cache)
+    config = engine_config(root, cache)
+    ref = str(config["stages"])
     stages = import_ref(ref, root, f"{root / 'pyproject.toml'} [tool.pipeline] stages")
     try:
         stages = tuple(stages)
@@ -146,4 +202,11 @@ def load_project(
     params = apply_overrides(load_params(root / PARAMS_FILE, cache), overrides, source=str(root / PARAMS_FILE))
     for spec in stages:  # a declared param missing from params.yaml is a load-time error
         stage_param_values(params, spec.params, spec.name, source=str(root / PARAMS_FILE))
-    return Project(root=root, stages=stages, dag=dag, params=params, overrides=tuple(overrides), parse_cache=cache)
+    # The code caches are read even on a dry run; only the commands that may write call save_caches().
+    state = root / STATE_DIR
+    return Project(
+        root=root, stages=stages, dag=dag, params=params, overrides=tuple(overrides), parse_cache=cache,
+        config=config,
+        code_index=CodeIndex(root, state / "codedeps.json", own_packages(config)),
+        package_versions=PackageVersions(state / "packages.json"),
+    )

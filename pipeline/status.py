@@ -23,19 +23,38 @@ class StageStatus:
         return not self.reasons
 
 
-def current_inputs(project: Project, spec: StageSpec, cache: HashCache) -> StageLock:
-    """Code, params and dep hashes as they are now (outs left empty)."""
-    code: dict[str, str | None] = {}
+def _cache_key(project: Project, path: str) -> str:
+    """A file's HashCache key: relative inside the root, absolute for installed code."""
+    rel = os.path.relpath(path, project.root)
+    return path if rel.startswith("..") else rel
+
+
+def current_code(project: Project, spec: StageSpec, cache: HashCache) -> tuple[dict[str, str | None], dict[str, str]]:
+    """The stage's code as it is now: file -> hash (its entry's import closure, the
+    declared extra code and data files) and third-party distribution -> version."""
+    closure = project.code.closure(spec.entry.partition(":")[0])
+    code: dict[str, str | None] = {key: cache.hash_path(_cache_key(project, path)) for key, path in closure.files}
     for path in spec.code:
         code.update(cache.hash_tree(path))
+    for rel in spec.data:
+        code[rel] = cache.hash_path(_cache_key(project, str(project.code.data_file(rel))))
+    untracked = project.untracked_packages
+    packages = {d: v for d, v in project.packages.versions(closure.external).items() if d.lower() not in untracked}
+    return dict(sorted(code.items())), packages
+
+
+def current_inputs(project: Project, spec: StageSpec, cache: HashCache) -> StageLock:
+    """Code, packages, params and dep hashes as they are now (outs left empty)."""
+    code, packages = current_code(project, spec, cache)
     deps = {dep: cache.hash_path(dep) for dep in spec.deps}
-    for key, value in stage_param_values(project.params, spec.path_params, spec.name).items():
+    for value in stage_param_values(project.params, spec.path_params, spec.name).values():
         if value not in (None, ""):
             # Keyed by the resolved path, so `status` says which file changed.
             path = os.path.normpath(os.path.join(project.root, os.path.expanduser(str(value))))
             deps[path] = cache.hash_path(path)
     return StageLock(
         code=code,
+        packages=packages,
         params=stage_param_values(project.params, spec.params, spec.name),
         deps=deps,
         outs={},
@@ -59,13 +78,15 @@ def _map_changes(kind: str, old: Mapping[str, str | None], new: Mapping[str, str
     return reasons
 
 
-def stale_reasons(
-    spec: StageSpec, inputs: StageLock, outs: Mapping[str, str | None], old: StageLock | None
-) -> list[str]:
+def stale_reasons(inputs: StageLock, outs: Mapping[str, str | None], old: StageLock | None) -> list[str]:
     """Why the stage must run, judged on its own (without its upstream)."""
     if old is None:
         return ["never run"]
     reasons = _map_changes("code", old.code, inputs.code)
+    for dist in sorted(set(old.packages) | set(inputs.packages)):
+        before, after = old.packages.get(dist), inputs.packages.get(dist)
+        if before != after:
+            reasons.append(f"package {dist} {before or '<absent>'} -> {after or '<absent>'}")
     for key in list(inputs.params) + [k for k in old.params if k not in inputs.params]:
         for dotted, before, after in diff_values(old.params.get(key, MISSING), inputs.params.get(key, MISSING), key):
             reasons.append(f"param {dotted} changed ({format_value(before)} -> {format_value(after)})")
@@ -83,7 +104,7 @@ def stale_reasons(
 
 def stage_status(project: Project, spec: StageSpec, cache: HashCache, old: StageLock | None) -> StageStatus:
     inputs = current_inputs(project, spec, cache)
-    return StageStatus(spec.name, tuple(stale_reasons(spec, inputs, current_outs(spec, cache), old)))
+    return StageStatus(spec.name, tuple(stale_reasons(inputs, current_outs(spec, cache), old)))
 
 
 def compute_status(

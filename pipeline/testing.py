@@ -5,13 +5,16 @@
 only the standard library, so running them costs milliseconds::
 
     raw/input.txt --prepare--> data/prepared.txt --split--> data/split/ --count--> data/count.json --+
-                 \\--other--> data/other.txt -----------------------------------------------------+--report--> reports/ --summary--> summary.txt
+                 \\--other--> data/other.txt ----------------------------------------------------+
+                                                                                                  |
+                                                   summary.txt <--summary-- reports/ <--report----+
 
 Stages misbehave on request through environment variables naming a stage:
 ``TOY_FAIL`` (raise after writing part of the output), ``TOY_INTERRUPT`` (raise
 KeyboardInterrupt), ``TOY_SLEEP`` (touch ``$TOY_MARKER`` then sleep
 ``$TOY_SLEEP_SECONDS``, default 60), ``TOY_SKIP_OUT`` (return without writing),
-``TOY_NOT_IMPLEMENTED`` (raise StageNotImplemented).
+``TOY_NOT_IMPLEMENTED`` (raise StageNotImplemented). The project registers one CLI
+command (``pipeline toy-hello``) and one whose module does not exist (``ghost``).
 """
 from __future__ import annotations
 
@@ -104,17 +107,15 @@ from pipeline.stage import StageSpec
 P = "{pkg}"
 STAGES = [
     StageSpec("prepare", f"{{P}}.prepare:run", deps=("raw/input.txt",), outs=("data/prepared.txt",),
-              params=("a.scale",), code=(f"{{P}}/prepare.py", f"{{P}}/common.py"), description="scale the input"),
+              params=("a.scale",), description="scale the input"),
     StageSpec("split", f"{{P}}.split:run", deps=("data/prepared.txt",), outs=("data/split/",),
-              params=("b",), code=(f"{{P}}/split.py", f"{{P}}/common.py"), metrics=("data/split/metrics.json",)),
+              params=("b",), metrics=("data/split/metrics.json",)),
     StageSpec("count", f"{{P}}.count:run", deps=("data/split/",), outs=("data/count.json",),
-              code=(f"{{P}}/count.py", f"{{P}}/common.py"), metrics=("data/count.json",)),
-    StageSpec("other", f"{{P}}.other:run", deps=("raw/input.txt",), outs=("data/other.txt",),
-              code=(f"{{P}}/other.py", f"{{P}}/common.py")),
+              metrics=("data/count.json",)),
+    StageSpec("other", f"{{P}}.other:run", deps=("raw/input.txt",), outs=("data/other.txt",)),
     StageSpec("report", f"{{P}}.report:run", deps=("data/count.json", "data/other.txt"), outs=("reports/",),
-              params=("seed",), code=(f"{{P}}/report.py", f"{{P}}/common.py"), plots=("reports/report.md",)),
-    StageSpec("summary", f"{{P}}.summary:run", deps=("reports/",), outs=("summary.txt",),
-              code=(f"{{P}}/summary.py", f"{{P}}/common.py")),
+              params=("seed",), plots=("reports/report.md",)),
+    StageSpec("summary", f"{{P}}.summary:run", deps=("reports/",), outs=("summary.txt",)),
 ]
 '''
 
@@ -128,6 +129,18 @@ b:
   offset: 1
 """
 
+_CLI = '''
+import click
+
+
+@click.command()
+@click.argument("name", default="world")
+@click.pass_context
+def toy_hello(ctx: click.Context, name: str) -> None:
+    """Greet NAME from the project root (a command the project registers)."""
+    click.echo(f"hello {name} from {ctx.obj['find_root']().name}")
+'''
+
 _PYPROJECT = """\
 [project]
 name = "toy-project"
@@ -135,6 +148,7 @@ version = "0"
 
 [tool.pipeline]
 stages = "{pkg}.registry:STAGES"
+commands = ["{pkg}.cli:toy_hello", "{pkg}.no_such_module:ghost"]
 """
 
 
@@ -149,8 +163,9 @@ def write_toy_project(root: Path, package: str = PACKAGE) -> Path:
     (pkg / "__init__.py").write_text("")
     (pkg / "common.py").write_text(textwrap.dedent(_COMMON).lstrip())
     (pkg / "registry.py").write_text(textwrap.dedent(_REGISTRY.format(pkg=package)).lstrip())
+    (pkg / "cli.py").write_text(textwrap.dedent(_CLI).lstrip())
     for name, body in _STAGES.items():
-        (pkg / f"{name}.py").write_text(
-            f"from {package}.common import *  # noqa: F403\nfrom {package}.common import misbehave\n" + textwrap.dedent(body)
+        header = f"from {package}.common import *  # noqa: F403\nfrom {package}.common import misbehave\n"
+        (pkg / f"{name}.py").write_text(header + textwrap.dedent(body)
         )
     return root

@@ -1,7 +1,9 @@
 """The project's stage list: pure declarations, no imports of stage code.
 
 `pipeline dvc` generates dvc.yaml from this list; the engine derives the DAG
-from outs -> deps. Keep paths here in sync with docs/CONTRACTS.md.
+from outs -> deps, and each stage's code from the imports of its entry module
+(so no code list is kept here); `data` names the non-Python project files the
+code reads. Keep paths here in sync with docs/CONTRACTS.md.
 """
 from pipeline.stage import StageSpec
 
@@ -13,7 +15,6 @@ STAGES = [
         outs=("data/scenes/",),
         params=("data",),
         path_params=("data.path",),
-        code=("stages/acquire.py", "kg/sources/", "kg/scenes.py"),
         metrics=("data/scenes/metrics.json",),
         description="Real AI2-THOR scene metadata and reachable cells -> scenes/objects/reachable tables",
     ),
@@ -23,7 +24,6 @@ STAGES = [
         deps=("data/scenes/",),
         outs=("data/relations/",),
         params=("extract",),
-        code=("stages/extract.py", "kg/relations.py", "kg/scenes.py"),
         metrics=("data/relations/metrics.json",),
         description="Typed spatial relations (on/in/near/in_room) per scene",
     ),
@@ -34,7 +34,6 @@ STAGES = [
         outs=("data/kg/",),
         params=("kg", "seed"),
         path_params=("kg.openke_path",),
-        code=("stages/build_kg.py", "kg/graph.py", "kg/openke.py"),
         metrics=("data/kg/metrics.json",),
         description="Multi-relational knowledge graph, triples and link-prediction splits",
     ),
@@ -44,7 +43,6 @@ STAGES = [
         deps=("data/kg/", "data/relations/", "data/scenes/"),
         outs=("artifacts/models/deepwalk/",),
         params=("deepwalk", "seed"),
-        code=("stages/train_deepwalk.py", "models/deepwalk.py", "models/walks.py", "models/vectors.py", "kg/graph.py"),
         metrics=("artifacts/models/deepwalk/metrics.json",),
         description="DeepWalk (CSR random walks + gensim skip-gram)",
     ),
@@ -54,11 +52,6 @@ STAGES = [
         deps=("data/kg/",),
         outs=("artifacts/models/analogy/",),
         params=("analogy", "seed"),
-        code=(
-            "stages/train_analogy.py", "models/analogy.py", "models/kge_data.py", "models/kge_loss.py",
-            "models/kge_train.py", "models/kge_eval.py", "models/kge_run.py", "models/kge_presets.py",
-            "models/vectors.py", "kg/openke.py",
-        ),
         metrics=("artifacts/models/analogy/metrics.json",),
         description="ANALOGY multi-relational embeddings with filtered link-prediction evaluation",
     ),
@@ -69,8 +62,7 @@ STAGES = [
         outs=("artifacts/export_manifest.json",),
         params=("export",),
         path_params=("export.reference_path",),
-        code=("stages/export.py", "models/store.py", "models/language.py", "models/vectors.py",
-              "models/names.py", "models/imports.py", "kg/data/thor_types.txt"),
+        data=("kg/data/thor_types.txt",),
         description="Versioned, append-only embedding tables + language baselines",
     ),
     StageSpec(
@@ -79,8 +71,7 @@ STAGES = [
         deps=("data/scenes/",),
         outs=("data/visibility/",),
         params=("sight",),
-        code=("stages/visibility.py", "nav_eval/sight.py", "nav_eval/sight_table.py", "nav_eval/camera.py",
-              "nav_eval/occlusion.py", "nav_eval/boxes.py", "kg/data/query_types.txt"),
+        data=("kg/data/query_types.txt",),
         metrics=("data/visibility/metrics.json",),
         description="Per (scene, cell, view) visible-bbox area fraction of every object (box ray casting)",
     ),
@@ -92,8 +83,7 @@ STAGES = [
               "artifacts/embeddings/index.json"),
         outs=("artifacts/nav_eval/",),
         params=("nav", "seed"),
-        code=("stages/nav_eval.py", "nav_eval/grid.py", "nav_eval/policy.py", "nav_eval/episodes.py", "nav_eval/metrics.py", "nav_eval/task.py", "nav_eval/nav_env.py", "nav_eval/nav_run.py", "kg/data/query_types.txt",
-              "models/store.py", "models/names.py", "kg/data/thor_types.txt"),
+        data=("kg/data/query_types.txt", "kg/data/thor_types.txt"),
         metrics=("artifacts/nav_eval/summary.json",),
         description="Algorithm 1 object-goal navigation: SR / SPL per embedding",
     ),
@@ -103,7 +93,6 @@ STAGES = [
         deps=("artifacts/nav_eval/", "data/kg/", "artifacts/models/deepwalk/", "artifacts/models/analogy/"),
         outs=("reports/",),
         params=("report",),
-        code=("stages/report.py", "nav_eval/report.py"),
         plots=("reports/sr_spl.png", "reports/spl_by_length.png", "reports/trajectory.png"),
         description="Markdown + HTML report, the paper's Table 1 beside ours",
     ),

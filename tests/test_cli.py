@@ -9,11 +9,10 @@ import sys
 import time
 from pathlib import Path
 
-import click
 import pytest
 from click.testing import CliRunner
 
-from pipeline.cli import LazyGroup, cli
+from pipeline.cli import cli
 from pipeline.testing import write_toy_project
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -136,21 +135,17 @@ def test_dvc_command_writes_and_checks(toy: Path):
     assert "cmd: pipeline run summary --force --no-upstream" in (toy / "dvc.yaml").read_text()
 
 
-def test_lazy_commands_load_on_use_and_absent_ones_say_so():
-    @click.group(cls=LazyGroup, lazy_subcommands={
-        "ghost": ("pipeline.commands.no_such_module_xyz:cmd", "A command that has not landed."),
-        "real": ("pipeline.cli_app:dag", "An existing command, loaded lazily."),
-    })
-    def group():
-        pass
-
-    runner = CliRunner()
-    help_text = runner.invoke(group, ["--help"]).output
-    assert "ghost" in help_text and "A command that has not landed." in help_text
-    ghost = runner.invoke(group, ["ghost", "--anything"])
+def test_registered_commands_load_on_use_and_absent_ones_say_so(toy: Path):
+    help_text = invoke(toy, "--help").output
+    assert "toy-hello" in help_text and "ghost" in help_text
+    hello = invoke(toy, "toy-hello", "you")
+    assert hello.exit_code == 0 and hello.output == f"hello you from {toy.name}\n"
+    ghost = invoke(toy, "ghost", "--anything")
     assert ghost.exit_code == 1 and "command 'ghost' is not available" in ghost.output
-    assert "pipeline.commands.no_such_module_xyz" in ghost.output
-    assert group.get_command(click.Context(group), "real") is cli.commands["dag"]
+    assert "toystages.no_such_module" in ghost.output
+    # Outside a project only the engine's own commands exist.
+    alone = CliRunner().invoke(cli, ["--project", str(toy.parent), "--help"])
+    assert "toy-hello" not in alone.output and "status" in alone.output
 
 
 def _modules_after(argv: list[str], cwd: Path) -> dict:

@@ -69,7 +69,8 @@ def test_first_run_runs_everything_then_skips_fresh_stages(toy: Path):
     assert lock["prepare"].params == {"a.scale": 2}
     assert lock["split"].params == {"b": {"offset": 1}}
     assert lock["split"].outs["data/split/"].endswith(".dir")
-    assert set(lock["count"].code) == {"toystages/count.py", "toystages/common.py"}
+    # derived from the imports: the module, what it imports, and the package's __init__
+    assert set(lock["count"].code) == {"toystages/__init__.py", "toystages/count.py", "toystages/common.py"}
     assert not list((toy / ".pipeline" / "tmp").iterdir())
 
     again = run(load_project(toy))
