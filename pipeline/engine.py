@@ -23,9 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipeline import audit
 from pipeline.errors import PipelineError, RunLockedError, is_user_error
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, write_lock
+from pipeline.params import stage_param_values
 from pipeline.project import Project, import_ref
 from pipeline.stage import StageContext, StageNotImplemented, StageSpec
 from pipeline.status import current_inputs, current_outs, stage_status
@@ -81,12 +83,25 @@ class StageFailed(PipelineError):
 class EngineContext(StageContext):
     """The context the engine hands a stage: stricter than a hand-built one.
 
-    ``out()`` only accepts declared outs (or paths inside a declared folder out),
-    and ``param()`` only keys inside the stage's declared params, so that every
-    input that can change a result is tracked by the lock file.
+    ``dep()`` only accepts declared deps (or paths inside a declared folder dep),
+    ``out()`` only declared outs (or paths inside a declared folder out), and
+    ``param()`` only keys inside the stage's declared params, so that every input
+    that can change a result is tracked by the lock file.
     """
 
     stage: StageSpec = field(default_factory=lambda: StageSpec(name="?", entry="?:?"))
+
+    def dep(self, rel: str) -> Path:
+        wanted = rel.rstrip("/")
+        declared = any(
+            wanted == d.rstrip("/") or (d.endswith("/") and wanted.startswith(d)) for d in self.stage.deps
+        )
+        if not declared:
+            raise KeyError(
+                f"stage {self.stage.name!r} reads {rel!r}, which is not among its declared deps "
+                f"{list(self.stage.deps)} (declare it in the stage list)"
+            )
+        return super().dep(rel)
 
     def out(self, rel: str) -> Path:
         if rel not in self.out_paths and rel + "/" in self.out_paths:
@@ -94,7 +109,7 @@ class EngineContext(StageContext):
         if rel not in self.out_paths and self._inside_folder_out(rel) is None:
             raise KeyError(
                 f"stage {self.stage.name!r} writes {rel!r}, which is not among its declared outs "
-                f"{list(self.stage.outs)} (stages/registry.py)"
+                f"{list(self.stage.outs)} (declare it in the stage list)"
             )
         return super().out(rel)
 
@@ -102,7 +117,7 @@ class EngineContext(StageContext):
         if not any(dotted == k or dotted.startswith(k + ".") for k in self.stage.params):
             raise KeyError(
                 f"stage {self.stage.name!r} reads param {dotted!r}, which it does not declare "
-                f"(its params: {list(self.stage.params)}; stages/registry.py)"
+                f"(its params: {list(self.stage.params)}; declare it in the stage list)"
             )
         return super().param(dotted, default)
 
@@ -231,6 +246,20 @@ def _entry_function(project: Project, spec: StageSpec) -> Callable[[StageContext
     return fn  # type: ignore[no-any-return]
 
 
+def open_policy(project: Project, spec: StageSpec, stage_tmp: Path) -> audit.OpenPolicy:
+    """The files a running stage may open in the project (see pipeline/audit.py)."""
+    root = project.root
+    declared = [root / d for d in spec.deps] + [root / c for c in spec.code]
+    declared += [project.code.data_file(d) for d in spec.data]
+    for value in stage_param_values(project.params, spec.path_params, spec.name).values():
+        if value not in (None, ""):
+            declared.append(Path(os.path.normpath(os.path.join(root, os.path.expanduser(str(value))))))
+    code = [path for _, path in project.code.closure(spec.entry.partition(":")[0]).files]
+    files = [str(p) for p in declared if not p.is_dir()] + code
+    folders = [str(p) for p in declared if p.is_dir()] + [str(stage_tmp)]
+    return audit.make_policy(spec.name, str(root), files, folders)
+
+
 def execute_stage(
     project: Project, spec: StageSpec, cache: HashCache, lock: dict[str, StageLock]
 ) -> StageLock:
@@ -256,7 +285,8 @@ def execute_stage(
         stage=spec,
     )
     try:
-        _entry_function(project, spec)(ctx)
+        with audit.watching(open_policy(project, spec, stage_tmp)):
+            _entry_function(project, spec)(ctx)
         for out, path in out_paths.items():
             ok = path.is_dir() if out.endswith("/") else path.is_file()
             if not ok:

@@ -55,9 +55,11 @@ def run(ctx: StageContext) -> None:
     misbehave("prepare", out)
     if os.environ.get("TOY_SKIP_OUT") == "prepare":
         return
-    scale = ctx.param("a.scale")
+    from .scaling import scale  # function-local and relative: the engine still sees it
+
+    factor = ctx.param("a.scale")
     lines = ctx.dep("raw/input.txt").read_text().split()
-    out.write_text("\\n".join(str(int(x) * scale) for x in lines) + "\\n")
+    out.write_text("\\n".join(str(scale(int(x), factor)) for x in lines) + "\\n")
 ''',
     "split": '''
 def run(ctx: StageContext) -> None:
@@ -100,6 +102,11 @@ def run(ctx: StageContext) -> None:
     out.write_text(ctx.dep("reports/report.md").read_text().splitlines()[0] + "\\n")
 ''',
 }
+
+_SCALING = '''
+def scale(value: int, factor: int) -> int:
+    return value * factor
+'''
 
 _REGISTRY = '''
 from pipeline.stage import StageSpec
@@ -164,6 +171,7 @@ def write_toy_project(root: Path, package: str = PACKAGE) -> Path:
     (pkg / "common.py").write_text(textwrap.dedent(_COMMON).lstrip())
     (pkg / "registry.py").write_text(textwrap.dedent(_REGISTRY.format(pkg=package)).lstrip())
     (pkg / "cli.py").write_text(textwrap.dedent(_CLI).lstrip())
+    (pkg / "scaling.py").write_text(textwrap.dedent(_SCALING).lstrip())
     for name, body in _STAGES.items():
         header = f"from {package}.common import *  # noqa: F403\nfrom {package}.common import misbehave\n"
         (pkg / f"{name}.py").write_text(header + textwrap.dedent(body)

@@ -348,3 +348,40 @@ def test_ctrl_c_or_sigterm_of_a_whole_process_run_cleans_up(toy: Path, sig):
     assert (toy / "data/split/part-0.txt").read_text() == "3\n"  # the old output
     assert not (toy / ".pipeline/tmp/split").exists()  # cleaned on the way out
     assert status_of(toy)["split"].reasons == ("dep data/prepared.txt changed",)
+
+
+def _forget_toy_modules() -> None:
+    """In-process, an edited stage module would otherwise still be the imported one."""
+    for mod in [m for m in sys.modules if m.startswith("toystages")]:
+        del sys.modules[mod]
+
+
+def test_undeclared_dep_and_undeclared_file_opens_are_refused(toy: Path):
+    run(load_project(toy))
+    before = outputs(toy)
+    other = toy / "toystages" / "other.py"
+    body = other.read_text()
+    other.write_text(body.replace('ctx.dep("raw/input.txt")', 'ctx.dep("data/prepared.txt")'))
+    _forget_toy_modules()
+    report = run(load_project(toy), RunOptions(targets=("other",), force=True))
+    assert "reads 'data/prepared.txt', which is not among its declared deps" in report.results[0].error
+    # Opening a project file around ctx.dep() is caught too, by the engine's open check.
+    other.write_text(body.replace('ctx.dep("raw/input.txt").read_text()', '(ctx.root / "params.yaml").read_text()'))
+    _forget_toy_modules()
+    report = run(load_project(toy), RunOptions(targets=("other",), force=True))
+    assert report.results[0].action == "failed"
+    assert "opened 'params.yaml', which it does not declare" in report.results[0].error
+    assert outputs(toy) == before  # nothing replaced
+    # Declared data files, the stage's own code and files outside the project are fine.
+    (toy / "toystages" / "words.txt").write_text("data\n")
+    registry = toy / "toystages" / "registry.py"
+    registry.write_text(registry.read_text().replace(
+        'outs=("data/other.txt",)', 'outs=("data/other.txt",), data=("toystages/words.txt",)'))
+    other.write_text(body.replace(
+        'out.write_text(ctx.dep("raw/input.txt").read_text().upper())',
+        'import tempfile\n    tempfile.TemporaryFile().close()\n'
+        '    out.write_text((ctx.root / "toystages/words.txt").read_text() + ctx.dep("raw/input.txt").read_text())'))
+    _forget_toy_modules()
+    report = run(load_project(toy), RunOptions(targets=("other",), force=True))
+    assert report.results[0].action == "ran", report.results[0].error
+    assert (toy / "data/other.txt").read_text() == "data\n1\n2\n3\n"
