@@ -1,0 +1,63 @@
+"""The layering of docs/ARCHITECTURE.md, checked on the imports (parsed, as the engine
+derives stage code: function-local imports count)."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from pipeline.codedeps import module_imports
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("pipeline", "stages", "kg", "models", "nav_eval")
+#: The base modules of kg/ that the other libraries may share.
+KG_BASE = ("kg.vocabulary", "kg.errors", "kg.files")
+
+
+def imports_of(package: str) -> dict[str, set[str]]:
+    """module -> the project modules it imports (top-level package among PACKAGES)."""
+    out: dict[str, set[str]] = {}
+    for path in sorted((ROOT / package).rglob("*.py")):
+        rel = path.relative_to(ROOT).with_suffix("")
+        is_package = rel.name == "__init__"
+        module = ".".join(rel.parent.parts if is_package else rel.parts)
+        found = module_imports(ast.parse(path.read_bytes()), module, is_package)
+        out[module] = {m for m in found if m.split(".")[0] in PACKAGES}
+    return out
+
+
+def offenders(package: str, allowed) -> list[str]:
+    return [f"{mod} imports {target}" for mod, targets in imports_of(package).items()
+            for target in sorted(targets) if not allowed(target)]
+
+
+def test_the_engine_imports_nothing_of_the_application():
+    assert offenders("pipeline", lambda t: t.startswith("pipeline")) == []
+
+
+def test_kg_is_the_base_layer():
+    assert offenders("kg", lambda t: t.startswith("kg")) == []
+
+
+@pytest.mark.parametrize("package", ["models", "nav_eval"])
+def test_models_and_nav_eval_share_only_kg_base_modules(package: str):
+    def allowed(target: str) -> bool:
+        in_base = any(target == b or target.startswith(b + ".") for b in KG_BASE)
+        return target.startswith(package) or target == "kg" or in_base
+
+    assert offenders(package, allowed) == []
+
+
+def test_stages_use_only_the_stage_contract_of_the_engine():
+    def allowed(target: str) -> bool:
+        contract = ("pipeline", "pipeline.stage", "pipeline.stage.StageContext", "pipeline.stage.StageSpec")
+        return not target.startswith("pipeline") or target in contract
+
+    assert offenders("stages", allowed) == []
+
+
+def test_package_init_files_are_empty_but_the_store_api():
+    non_empty = [str(p.relative_to(ROOT)) for pkg in PACKAGES for p in (ROOT / pkg).rglob("__init__.py")
+                 if p.read_text().strip() and p.relative_to(ROOT).as_posix() != "models/store/__init__.py"]
+    assert non_empty == []
