@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from importlib import util as importlib_util
 from pathlib import Path
 
-from pipeline.hashing import RACY_NS
+from pipeline.hashing import RACY_NS, save_cache_file
 
 #: Bump when what the parser extracts changes: older caches are then ignored.
 CACHE_VERSION = 2
@@ -211,23 +211,7 @@ class CodeIndex:
             return
         self._dirty = False
         live = {k: v for k, v in self._entries.items() if os.path.exists(k)}
-        write_json_quietly(self.cache_file, {"version": CACHE_VERSION, "files": live})
-
-
-def write_json_quietly(path: Path, data: object) -> bool:
-    """Write a cache file atomically; False (and nothing left behind) when the disk refuses."""
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps(data, separators=(",", ":")), encoding="utf-8")
-        os.replace(tmp, path)
-        return True
-    except OSError:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        return False
+        save_cache_file(self.cache_file, {"version": CACHE_VERSION, "files": live})
 
 
 class PackageVersions:
@@ -293,4 +277,4 @@ class PackageVersions:
         if not self._dirty or self.cache_file is None:
             return
         self._dirty = False
-        write_json_quietly(self.cache_file, {"version": CACHE_VERSION, "key": self._key, "modules": self._modules})
+        save_cache_file(self.cache_file, {"version": CACHE_VERSION, "key": self._key, "modules": self._modules})

@@ -157,8 +157,34 @@ class HashCache:
             return
         # Forget files that are gone (old outputs), so the state cannot grow forever.
         self._entries = {k: v for k, v in self._entries.items() if (self.root / k).exists()}
-        self.state_file.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.state_file.with_name(f"{self.state_file.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"version": STATE_VERSION, "files": self._entries}, separators=(",", ":")))
-        os.replace(tmp, self.state_file)
         self._dirty = False
+        save_cache_file(self.state_file, {"version": STATE_VERSION, "files": self._entries})
+
+
+_warned: set[str] = set()
+
+
+def save_cache_file(path: Path, data: object) -> bool:
+    """Write one of the engine's caches atomically. The caches only save time, so a
+    read-only or full file system skips the save (said once per process) and leaves
+    no temporary file behind; False then."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(json.dumps(data, separators=(",", ":")))
+        os.replace(tmp, path)
+        return True
+    except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        if "caches" not in _warned:
+            _warned.add("caches")
+            import logging
+
+            logging.getLogger("pipeline").warning(
+                "could not save the engine's cache %s (%s): the next run re-reads what it would have remembered",
+                path, exc.strerror or exc)
+        return False

@@ -71,7 +71,14 @@ def _parse(path: Path, text: str) -> Any:
 def read_lock(path: Path, cache: ParseCache = NO_CACHE) -> dict[str, StageLock]:
     if not path.exists():
         return {}
-    data = cache.load(path, lambda text: _parse(path, text))
+    try:
+        data = cache.load(path, lambda text: _parse(path, text))
+    except UnicodeDecodeError as exc:
+        raise LockFileError(
+            f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason}); delete it to rerun every stage"
+        ) from None
+    except OSError as exc:
+        raise LockFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if data is None:
         return {}
     if not isinstance(data, dict) or not isinstance(data.get("stages", {}), dict):

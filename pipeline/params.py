@@ -5,12 +5,14 @@ Pure functions over nested dicts; only :func:`load_params` touches the disk.
 from __future__ import annotations
 
 import copy
+import difflib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from pipeline.errors import ParamsError
 from pipeline.parsecache import NO_CACHE, ParseCache
+from pipeline.schema import Section, same_kind, validate
 
 _MISSING = object()
 
@@ -29,7 +31,12 @@ def load_params(path: Path, cache: ParseCache = NO_CACHE) -> dict[str, Any]:
     """The params file as nested dicts; a missing file is an empty mapping."""
     if not path.exists():
         return {}
-    data = cache.load(path, lambda text: load_yaml_text(text, str(path)))
+    try:
+        data = cache.load(path, lambda text: load_yaml_text(text, str(path)))
+    except UnicodeDecodeError as exc:
+        raise ParamsError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+    except OSError as exc:
+        raise ParamsError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -60,12 +67,16 @@ def lookup(params: Mapping[str, Any], dotted: str, default: Any = _MISSING) -> A
 
 
 def apply_overrides(
-    params: Mapping[str, Any], overrides: Iterable[str | tuple[str, Any]], source: str = "params.yaml"
+    params: Mapping[str, Any], overrides: Iterable[str | tuple[str, Any]], source: str = "params.yaml",
+    check_kinds: bool = True,
 ) -> dict[str, Any]:
     """A deep copy of ``params`` with each override set.
 
     An override must name an existing key: a typo (``deepwalk.dimm``) is an error
-    rather than a silently ignored setting.
+    rather than a silently ignored setting. With ``check_kinds`` (projects without a
+    schema) it must also keep the kind of the value it replaces (a section stays a
+    section, a list a list, a number a number); a project's schema checks more
+    precisely (:func:`check_params`).
     """
     result: dict[str, Any] = copy.deepcopy(dict(params))
     for item in overrides:
@@ -78,7 +89,14 @@ def apply_overrides(
                 raise ParamsError(f"-P {key}: {source} has no section {'.'.join(parts[: i + 1])!r}")
             node = child
         if parts[-1] not in node:
-            raise ParamsError(f"-P {key}: {source} has no key {key!r}")
+            close = difflib.get_close_matches(parts[-1], [str(k) for k in node], n=2, cutoff=0.6)
+            hint = f" (did you mean {' or '.join(repr('.'.join([*parts[:-1], c])) for c in close)}?)" if close else ""
+            raise ParamsError(f"-P {key}: {source} has no key {key!r}{hint}")
+        if check_kinds and not same_kind(node[parts[-1]], value):
+            raise ParamsError(
+                f"-P {key}={format_value(value)}: {source} has {format_value(node[parts[-1]])} there; "
+                f"the override must be of the same kind ({kind_name(node[parts[-1]])})"
+            )
         node[parts[-1]] = value
     return result
 
@@ -130,3 +148,32 @@ def format_value(value: Any) -> str:
     if text.endswith("\n...") or text.endswith("..."):
         text = text[: text.rfind("...")].strip()
     return text
+
+
+def kind_name(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true/false"
+    if isinstance(value, (int, float)):
+        return "a number"
+    if isinstance(value, Mapping):
+        return "a section"
+    if isinstance(value, list):
+        return "a list"
+    return type(value).__name__
+
+
+def check_params(
+    params: Mapping[str, Any], schema: Section, overrides: Sequence[str] = (), source: str = "params.yaml"
+) -> None:
+    """Raise one ParamsError listing every violation of ``schema``, each attributed to
+    the ``-P`` override that set it or to the params file."""
+    errors = validate(params, schema)
+    if not errors:
+        return
+    keys = [o.partition("=")[0].strip() for o in overrides]
+    lines = []
+    for message in errors:
+        dotted = message.split(":", 1)[0].split("[", 1)[0]
+        given = [o for o, k in zip(overrides, keys, strict=True) if dotted == k or dotted.startswith(k + ".")]
+        lines.append(f"-P {given[-1]}: {message}" if given else f"{source}: {message}")
+    raise ParamsError("invalid params:\n  " + "\n  ".join(lines) if len(lines) > 1 else lines[0])

@@ -10,13 +10,12 @@ written within the racy window of :mod:`pipeline.hashing`.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pipeline.hashing import RACY_NS
+from pipeline.hashing import RACY_NS, save_cache_file
 
 VERSION = 1
 
@@ -69,11 +68,8 @@ class ParseCache:
     def save(self) -> None:
         if not self._dirty or self.file is None:
             return
-        self.file.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.file.with_name(f"{self.file.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"version": VERSION, "files": self._entries}, separators=(",", ":")))
-        os.replace(tmp, self.file)
         self._dirty = False
+        save_cache_file(self.file, {"version": VERSION, "files": self._entries})
 
 
 #: A cache that never stores (the default: in-process use, dry runs).

@@ -8,6 +8,7 @@ The root is the nearest folder (from the working directory up) holding both
     packages = ["stages", "kg"]                # the project's own code (default: packages in the root)
     commands = ["kg.cli:inspect"]              # click commands added to `pipeline` (module:attribute)
     untracked-packages = ["tqdm"]              # third-party imports whose version never changes a result
+    params-schema = "stages.params_schema:SCHEMA"   # a pipeline.schema.Section checked before any stage runs
 
 The stage list is imported with the root first on ``sys.path``.
 """
@@ -23,8 +24,9 @@ from typing import Any
 from pipeline.codedeps import CodeIndex, PackageVersions
 from pipeline.dag import Dag, build_dag
 from pipeline.errors import ProjectError
-from pipeline.params import apply_overrides, load_params, stage_param_values
+from pipeline.params import apply_overrides, check_params, load_params, stage_param_values
 from pipeline.parsecache import NO_CACHE, ParseCache
+from pipeline.schema import Section
 from pipeline.stage import StageSpec
 
 PARAMS_FILE = "params.yaml"
@@ -123,11 +125,17 @@ def _parse_toml(path: Path, text: str) -> dict[str, Any]:
 def engine_config(root: Path, cache: ParseCache = NO_CACHE) -> dict[str, Any]:
     """The [tool.pipeline] table of the project's pyproject.toml, checked."""
     path = root / "pyproject.toml"
-    data = cache.load(path, lambda text: _parse_toml(path, text))
+    try:
+        data = cache.load(path, lambda text: _parse_toml(path, text))
+    except UnicodeDecodeError as exc:
+        raise ProjectError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     config = data.get("tool", {}).get("pipeline", {})
     ref = config.get("stages")
     if not isinstance(ref, str) or ":" not in ref:
         raise ProjectError(f'{path}: [tool.pipeline] stages = "module:attribute" is missing or malformed (got {ref!r})')
+    schema_ref = config.get("params-schema")
+    if schema_ref is not None and (not isinstance(schema_ref, str) or ":" not in schema_ref):
+        raise ProjectError(f'{path}: [tool.pipeline] params-schema must be "module:attribute" (got {schema_ref!r})')
     for key in ("packages", "commands", "untracked-packages"):
         value = config.get(key, [])
         if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
@@ -199,7 +207,14 @@ def load_project(
     except TypeError:
         raise ProjectError(f"{ref} must be a list of StageSpec, got {type(stages).__name__}") from None
     dag = build_dag(stages)
-    params = apply_overrides(load_params(root / PARAMS_FILE, cache), overrides, source=str(root / PARAMS_FILE))
+    params = apply_overrides(load_params(root / PARAMS_FILE, cache), overrides, source=str(root / PARAMS_FILE),
+                             check_kinds=not config.get("params-schema"))
+    if config.get("params-schema"):
+        ref = str(config["params-schema"])
+        schema = import_ref(ref, root, f"{root / 'pyproject.toml'} [tool.pipeline] params-schema")
+        if not isinstance(schema, Section):
+            raise ProjectError(f"{ref} must be a pipeline.schema.Section, got {type(schema).__name__}")
+        check_params(params, schema, overrides, source=str(root / PARAMS_FILE))
     for spec in stages:  # a declared param missing from params.yaml is a load-time error
         stage_param_values(params, spec.params, spec.name, source=str(root / PARAMS_FILE))
     # The code caches are read even on a dry run; only the commands that may write call save_caches().

@@ -120,8 +120,10 @@ def test_dag_text_and_dot(toy: Path):
 
 
 def test_params_prints_effective_values(toy: Path):
-    whole = invoke(toy, "params", "-P", "a.scale=[1, 2]")
-    assert "scale:\n  - 1\n  - 2" in whole.output or "scale:\n  - 1" in whole.output
+    whole = invoke(toy, "params", "-P", "a.scale=5")
+    assert "a:\n  scale: 5\n" in whole.output
+    refused = invoke(toy, "params", "-P", "a.scale=[1, 2]")
+    assert refused.exit_code == 2 and "-P a.scale=[1, 2]" in refused.output and "same kind (a number)" in refused.output
     key = invoke(toy, "params", "b.offset", "seed", "-P", "seed=3")
     assert key.stdout == "b.offset: 1\nseed: 3\n"
     missing = invoke(toy, "params", "b.nope")

@@ -84,11 +84,17 @@ def test_overrides_parse_yaml_values_and_reject_unknown_keys():
     assert parse_override("a.b=2.5") == ("a.b", 2.5)
     assert parse_override("a.c=[3, 4]") == ("a.c", [3, 4])
     assert parse_override("x=") == ("x", None)
-    out = apply_overrides(params, ["a.b=true", "seed=null", "a.c=[x]"])
-    assert out == {"a": {"b": True, "c": ["x"]}, "seed": None}
+    out = apply_overrides(params, ["a.b=7", "seed=null", "a.c=[x]"])
+    assert out == {"a": {"b": 7, "c": ["x"]}, "seed": None}
     assert params == {"a": {"b": 1, "c": [1, 2]}, "seed": 3}  # not mutated
     with pytest.raises(ParamsError, match="has no key 'a.z'"):
         apply_overrides(params, ["a.z=1"])
+    with pytest.raises(ParamsError, match=r"has no key 'a\.cc' \(did you mean 'a\.c'\?\)"):
+        apply_overrides(params, ["a.cc=1"])
+    # An override keeps the kind of what it replaces: no scalar for a section or list, no text for a number.
+    for bad, kind in (("a=5", "a section"), ("a.c=x", "a list"), ("a.b=abc", "a number"), ("a.b=true", "a number")):
+        with pytest.raises(ParamsError, match=f"same kind \\({kind}\\)"):
+            apply_overrides(params, [bad])
     with pytest.raises(ParamsError, match="has no section 'seed'"):
         apply_overrides(params, ["seed.x=1"])
     with pytest.raises(ParamsError, match="invalid YAML"):

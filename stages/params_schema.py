@@ -1,0 +1,113 @@
+"""The schema of params.yaml: every key's type and range, checked by the engine
+before any stage runs (``[tool.pipeline] params-schema``), so that a bad value
+fails at once with its key named instead of deep inside a stage.
+
+A new key in params.yaml needs its line here (an unknown key is an error).
+"""
+from pipeline.schema import Bool, Choice, Float, Int, List, OneOf, Section, Str
+
+_SCENE_SPLIT = Choice("train", "val", "test")
+_LP_SPLIT = Choice("train", "valid", "test")
+_FRACTION = Float(min=0.0, max=1.0)
+_PATH = Str(nullable=True)
+
+SCHEMA = Section({
+    "seed": Int(min=0),
+    "data": Section({
+        "source": Choice("ithor", "metadata_dir", "procthor"),
+        "path": _PATH,
+        "wheelhouse": _PATH,
+        "max_houses": Int(min=1, nullable=True),
+        "scenes": List(Str(), min_len=1, unique=True, nullable=True),
+        "grid_size": Float(min=0.0, min_open=True, max=5.0),
+        "cache_dir": _PATH,
+    }),
+    "extract": Section({
+        "near_gap": Float(min=0.0, max=10.0),
+        "keep_floor": Bool(),
+        "skip_invalid": Bool(),
+    }),
+    "kg": Section({
+        "source": Choice("relations", "openke"),
+        "openke_path": _PATH,
+        "scene_splits": List(_SCENE_SPLIT, min_len=1, unique=True),
+        "relations": List(Choice("on", "in", "near", "in_room"), min_len=1, unique=True),
+        "min_support": Int(min=1),
+        "valid_fraction": Float(min=0.0, max=0.5),
+        "test_fraction": Float(min=0.0, max=0.5),
+        "openke_relations": List(Str(), min_len=1, unique=True, nullable=True),
+    }),
+    "deepwalk": Section({
+        "num_walks": Int(min=1),
+        "walk_length": Int(min=2),
+        "window": Int(min=1),
+        "dim": Int(min=1, max=4096),
+        "weighted": Bool(),
+        "triple_splits": List(_LP_SPLIT, min_len=1, unique=True),
+        "small_volume": Float(min=0.0),
+        "intrinsic_exclude": List(Str()),
+        "intrinsic_k": Int(min=1),
+        "intrinsic_random_trials": Int(min=1),
+        "epochs": Int(min=1),
+        "negative": Int(min=0),
+        "min_count": Int(min=0),
+    }),
+    "analogy": Section({
+        "dim": Int(min=4, max=4096),
+        "epochs": Int(min=1),
+        "batch_size": Int(min=1),
+        "lr": Float(min=0.0, min_open=True),
+        "optimizer": Choice("adagrad", "adam"),
+        "loss": Choice("softplus", "cross_entropy"),
+        "negatives": Int(min=1),
+        "regularizer": Choice("l2", "n3", "none"),
+        "reg_weight": Float(min=0.0),
+        "reciprocal": Bool(),
+        "label_smoothing": Float(min=0.0, max=1.0),
+        "init": Choice("xavier", "normal"),
+        "init_scale": Float(min=0.0, min_open=True),
+        "eval_every": Int(min=1),
+        "patience": Int(min=1),
+        "threads": Int(min=1),
+        "filter_splits": List(_LP_SPLIT, unique=True),
+        "ties": Choice("mean", "optimistic", "pessimistic"),
+    }),
+    "export": Section({
+        "language_baselines": List(Choice("glove50", "minilm"), unique=True),
+        "reference_path": _PATH,
+    }),
+    "sight": Section({
+        "image_size": Int(min=1, max=4096),
+        "fov_deg": Float(min=1.0, max=179.0),
+        "horizon_deg": Float(min=-89.0, max=89.0),
+        "eye_above_floor_top": Float(min=0.0, min_open=True, max=5.0),
+        "views": Int(min=1, max=360),
+        "boxes": Choice("aabb", "obb"),
+        "render_size": Int(min=1, max=4096),
+        "summary_threshold": _FRACTION,
+        "scenes": List(Str(), min_len=1, unique=True, nullable=True),
+        "workers": Int(min=1, max=256),
+    }),
+    "nav": Section({
+        "visible_area_threshold": _FRACTION,
+        "step_multiple": Int(min=1),
+        "move_mode": Choice("fraction", "cells"),
+        "accounting": Choice("seed", "metric"),
+        "protocols": List(Choice("seed", "objectnav"), min_len=1, unique=True),
+        "success_distance": Float(min=0.0, min_open=True),
+        "objectnav_auto_stop": Bool(),
+        "seed_success_sq_distance": Float(min=0.0),
+        "max_path_factor": Float(min=1.0),
+        "episode_mode": Choice("independent", "chained"),
+        "starts_per_pair": Int(min=1),
+        "split": Choice("unseen", "all"),
+        "baselines": List(Choice("random", "oracle"), unique=True),
+        "models": OneOf(Choice("all"), List(Str(), min_len=1, unique=True)),
+        "bootstrap_samples": Int(min=1),
+        "confidence": Float(min=0.0, min_open=True, max=0.999),
+    }),
+    "report": Section({
+        "example_agent": Str(nullable=True),
+        "main_protocol": Choice("seed", "objectnav"),
+    }),
+})

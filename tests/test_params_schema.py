@@ -1,0 +1,79 @@
+"""params.yaml is checked against stages/params_schema.py before any stage runs."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.errors import ParamsError
+from pipeline.params import apply_overrides, check_params
+from pipeline.schema import Bool, Choice, Float, Int, List, OneOf, Section, Str, validate
+from stages.params_schema import SCHEMA
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = yaml.safe_load((ROOT / "params.yaml").read_text())
+
+
+def test_the_projects_params_yaml_satisfies_its_schema():
+    assert validate(PARAMS, SCHEMA) == []
+
+
+@pytest.mark.parametrize("override, message", [
+    ("sight.image_size=0", "sight.image_size: expected an integer in [1, 4096], got 0"),
+    ("nav.step_multiple=0", "nav.step_multiple: expected an integer >= 1, got 0"),
+    ("nav.visible_area_threshold=-1", "nav.visible_area_threshold: expected a number in [0.0, 1.0], got -1"),
+    ("kg.relations=[near, up]", "kg.relations[1]: expected one of 'on', 'in', 'near', 'in_room', got 'up'"),
+    ("kg.relations=[true, in]", "quote it"),
+    ("nav.models=[]", "nav.models: expected one of 'all' or a list (at least 1 item) of a string, got []"),
+    ("kg.relations=near", "kg.relations: expected a list (at least 1 item) of one of 'on', 'in', 'near', 'in_room', "
+                          "got 'near' (str) (write a list: [a, b])"),
+    ("deepwalk=5", "deepwalk: expected a section (mapping) with keys num_walks, walk_length"),
+    ("deepwalk.dim=abc", "deepwalk.dim: expected an integer in [1, 4096], got 'abc' (str)"),
+    ("analogy.optimizer=sgd", "analogy.optimizer: expected one of 'adagrad', 'adam', got 'sgd'"),
+    ("data.scenes=[FloorPlan1, FloorPlan1]", "data.scenes: items must be distinct"),
+])
+def test_bad_values_are_refused_naming_the_key_and_the_override(override: str, message: str):
+    with pytest.raises(ParamsError) as err:
+        check_params(apply_overrides(PARAMS, [override], check_kinds=False), SCHEMA, [override])
+    assert str(err.value).startswith(f"-P {override}: ") and message in str(err.value)
+
+
+def test_overrides_of_unknown_keys_are_refused_with_a_suggestion():
+    with pytest.raises(ParamsError, match=r"has no key 'deepwalk\.dimm' \(did you mean 'deepwalk\.dim'\?\)"):
+        apply_overrides(PARAMS, ["deepwalk.dimm=3"], check_kinds=False)
+    assert apply_overrides(PARAMS, ["nav.models=[deepwalk]"], check_kinds=False)["nav"]["models"] == ["deepwalk"]
+
+
+def test_errors_in_the_file_are_attributed_to_it_and_listed_together():
+    bad = {**PARAMS, "seed": -1, "extract": {**PARAMS["extract"], "near_gap": "far", "typo_key": 1}}
+    with pytest.raises(ParamsError) as err:
+        check_params(bad, SCHEMA, [], source="params.yaml")
+    text = str(err.value)
+    assert "params.yaml: seed: expected an integer >= 0, got -1" in text
+    assert "params.yaml: extract.near_gap: expected a number in [0.0, 10.0], got 'far' (str)" in text
+    assert "params.yaml: extract.typo_key: unknown key" in text
+
+
+def test_schema_language():
+    s = Section({"n": Int(min=1, nullable=True), "f": Float(min=0.0, min_open=True), "b": Bool(), "s": Str(),
+                 "c": Choice("x", "y"), "l": List(Int(), min_len=1), "o": OneOf(Choice("all"), List(Str()))},
+                optional=frozenset({"o"}))
+    assert validate({"n": None, "f": 0.5, "b": False, "s": "a", "c": "y", "l": [3]}, s) == []
+    errors = validate({"n": 0, "f": 0.0, "b": 1, "s": "", "c": "z", "l": [], "o": 5, "extra": 1}, s)
+    assert [e.split(":")[0] for e in errors] == ["n", "f", "b", "s", "c", "l", "o", "extra"]
+    assert validate({"n": True, "f": float("nan"), "b": True, "s": "a", "c": "x", "l": ["1"]}, s) == [
+        "n: expected an integer >= 1 or null, got True (bool)",
+        "f: expected a number > 0.0, got nan (float)",
+        "l[0]: expected an integer, got '1' (str)",
+    ]
+
+
+def test_a_bad_override_fails_before_any_stage_runs(tmp_path: Path):
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "--project", str(ROOT), "run", "all", "-P",
+                           "nav.step_multiple=0"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "error: -P nav.step_multiple=0: nav.step_multiple: expected an integer >= 1, got 0"
+    assert "Traceback" not in proc.stderr and "running" not in proc.stderr
