@@ -44,7 +44,7 @@ kg:
   # Which scene splits the KG is built from (navigation is scored on the others).
   scene_splits: [train]
   # Relations to keep.
-  relations: ["on", in, near, in_room]   # quote "on": YAML reads a bare on as true
+  relations: ["on", in, near, in_room]   # read as YAML 1.2 (a bare on is a string too)
   # Drop triples seen in fewer scenes than this.
   min_support: 1
   # Link-prediction split of the unique triples (fractions of valid and test), seeded

@@ -104,6 +104,11 @@ def validate_specs(stages: Sequence[StageSpec]) -> None:
             for b in spec.outs[i + 1 :]:
                 if overlaps(a, b):
                     raise DagError(f"stage {spec.name!r} declares overlapping outputs {a!r} and {b!r}")
+        if isinstance(spec.persist, str):
+            raise DagError(f"stage {spec.name!r}: persist must be a tuple of outs, got the string {spec.persist!r}")
+        for path in spec.persist:
+            if path not in spec.outs:
+                raise DagError(f"stage {spec.name!r}: persist entry {path!r} is not one of its outs")
         for path in spec.metrics + spec.plots:
             if not any(contains(out, path) for out in spec.outs):
                 raise DagError(

@@ -43,7 +43,9 @@ def dvc_document(project: Project) -> dict[str, Any]:
         if spec.params:
             entry["params"] = list(spec.params)
         special = set(spec.metrics) | set(spec.plots)
-        outs = [_strip(o) for o in spec.outs if o not in special]
+        outs: list[Any] = [
+            {_strip(o): {"persist": True}} if o in spec.persist else _strip(o) for o in spec.outs if o not in special
+        ]
         if outs:
             entry["outs"] = outs
         metric_outs = [{_strip(m): {"cache": False}} for m in spec.metrics if m in spec.outs]

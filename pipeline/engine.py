@@ -191,6 +191,34 @@ def _restore_parked(project: Project, spec: StageSpec, old_dir: Path) -> None:
             log.warning("restored %s from an interrupted run", out)
 
 
+def seed_persisted(current: Path, temp: Path) -> None:
+    """Fill a persisted out's temporary copy with its current content: read-only files
+    as hard links (no bytes copied; they are never written in place), others copied."""
+    import shutil
+
+    if not (current.exists() or current.is_symlink()):
+        return
+    if current.is_file():
+        shutil.copy2(current, temp)
+        return
+    for folder, dirs, files in os.walk(current):
+        rel = Path(folder).relative_to(current)
+        (temp / rel).mkdir(parents=True, exist_ok=True)
+        dirs[:] = [d for d in dirs if d != "__pycache__"]
+        for name in files:
+            src, dst = Path(folder) / name, temp / rel / name
+            if src.is_symlink():
+                os.symlink(os.readlink(src), dst)
+                continue
+            if not src.stat().st_mode & 0o222:
+                try:
+                    os.link(src, dst)
+                    continue
+                except OSError:
+                    pass  # another file system or no hard links: copy
+            shutil.copy2(src, dst)
+
+
 def _install_outs(project: Project, spec: StageSpec, new_dir: Path, old_dir: Path) -> None:
     for out in spec.outs:
         rel = out.rstrip("/")
@@ -276,6 +304,8 @@ def execute_stage(
         path = new_dir / out.rstrip("/")
         (path if out.endswith("/") else path.parent).mkdir(parents=True, exist_ok=True)
         out_paths[out] = path
+    for out in spec.persist:
+        seed_persisted(project.root / out.rstrip("/"), out_paths[out])
     ctx = EngineContext(
         root=project.root,
         params=project.params,

@@ -17,12 +17,40 @@ from pipeline.schema import Section, same_kind, validate
 _MISSING = object()
 
 
-def load_yaml_text(text: str, source: str) -> Any:
-    import yaml  # imported only when a file must really be parsed (see parsecache)
+_LOADER: Any = None
 
-    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # the C loader is ~10x faster
+
+def yaml12_loader() -> Any:
+    """PyYAML's safe loader (the C one when built) with YAML 1.2 booleans: only
+    true/false are booleans, so ``on``, ``off``, ``yes``, ``no`` stay strings. Tools
+    that rewrite params.yaml as YAML 1.2 (``dvc exp run -S`` writes a bare ``- on``)
+    then round-trip; YAML 1.1 would read that ``on`` as true."""
+    global _LOADER
+    if _LOADER is None:
+        import re
+
+        import yaml  # imported only when a file must really be parsed (see parsecache)
+
+        base = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # the C loader is ~10x faster
+        bool_tag = "tag:yaml.org,2002:bool"
+
+        class Yaml12Loader(base):  # type: ignore[valid-type, misc]
+            yaml_implicit_resolvers = {
+                first: [(tag, rx) for tag, rx in resolvers if tag != bool_tag]
+                for first, resolvers in base.yaml_implicit_resolvers.items()
+            }
+
+        bools = re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$")
+        Yaml12Loader.add_implicit_resolver(bool_tag, bools, list("tTfF"))
+        _LOADER = Yaml12Loader
+    return _LOADER
+
+
+def load_yaml_text(text: str, source: str) -> Any:
+    import yaml
+
     try:
-        return yaml.load(text, Loader=loader)
+        return yaml.load(text, Loader=yaml12_loader())
     except yaml.YAMLError as exc:
         raise ParamsError(f"{source}: invalid YAML: {exc}") from exc
 

@@ -43,6 +43,13 @@ class StageSpec:
     #: hashed like code, and the only project files besides code, deps and outs that
     #: a stage may open.
     data: tuple[str, ...] = ()
+    #: Outs that carry their content over from run to run (an append-only store, like
+    #: DVC's ``persist``): before the stage runs, the engine fills the temporary copy
+    #: with the current content (read-only files as hard links, others as copies), so
+    #: the stage adds to it; the swap and the lock stay atomic. A stage must replace a
+    #: read-only file of such an out, never write into it (it is shared with the
+    #: current output until the swap).
+    persist: tuple[str, ...] = ()
     #: Outputs (among outs, or inside an out folder) that are metrics JSON files.
     metrics: tuple[str, ...] = ()
     #: Outputs that are plots (for dvc.yaml).
