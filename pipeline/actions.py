@@ -19,36 +19,13 @@ EXIT_LOCKED = 3
 EXIT_INTERRUPTED = 130
 
 
+
 def out(text: str) -> None:
     sys.stdout.write(text + "\n")
 
 
 def err(text: str) -> None:
     sys.stderr.write(text + "\n")
-
-
-class _Formatter(logging.Formatter):
-    def format(self, record: logging.LogRecord) -> str:
-        name = record.name
-        prefix = f"[{name.removeprefix('pipeline.stage.')}] " if name.startswith("pipeline.stage.") else ""
-        if record.levelno >= logging.ERROR:
-            prefix = "error: " + prefix
-        elif record.levelno >= logging.WARNING:
-            prefix = "warning: " + prefix
-        text = prefix + record.getMessage()
-        if record.exc_info:
-            text += "\n" + self.formatException(record.exc_info)
-        return text
-
-
-def setup_logging(verbose: int, quiet: int) -> None:
-    """Root logging to stderr: INFO by default, each -v one level more, each -q one less."""
-    level = logging.INFO - 10 * verbose + 10 * quiet
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_Formatter())
-    root = logging.getLogger()
-    root.handlers[:] = [handler]
-    root.setLevel(max(logging.DEBUG, min(level, logging.CRITICAL)))
 
 
 def fail(exc: Exception) -> int:

@@ -50,8 +50,9 @@ def _fast_path(args: Sequence[str]) -> int | None:
     if any(a.startswith("-") or not a for a in rest) or (project is not None and not project.is_dir()):
         return None  # options, or a bad --project: click parses and reports them
     from pipeline import actions
+    from pipeline.logs import setup_logging
 
-    actions.setup_logging(verbose, quiet)
+    setup_logging(verbose, quiet)
     try:
         if command == "status":
             return actions.do_status(project, rest)

@@ -17,7 +17,8 @@ import click
 if TYPE_CHECKING:
     from pipeline.project import Project
 
-from pipeline.actions import EXIT_STALE_OR_FAILED, EXIT_USAGE, do_run, do_status, fail, setup_logging
+from pipeline.actions import EXIT_STALE_OR_FAILED, EXIT_USAGE, do_run, do_status, fail
+from pipeline.logs import setup_logging
 
 
 def command_name(ref: str) -> str:
@@ -98,7 +99,27 @@ _override_option = click.option(
 )
 
 
+def _engine_version() -> str:
+    from importlib import metadata
+
+    dists = metadata.packages_distributions().get("pipeline") or []
+    for dist in dists:
+        try:
+            return f"{dist} {metadata.version(dist)}"
+        except metadata.PackageNotFoundError:
+            continue
+    return "unknown (not installed as a distribution)"
+
+
+def _print_version(ctx: click.Context, _param: click.Parameter, value: bool) -> None:
+    if value and not ctx.resilient_parsing:
+        click.echo(f"pipeline, from {_engine_version()}")
+        ctx.exit()
+
+
 @click.group(cls=PluginGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--version", is_flag=True, expose_value=False, is_eager=True, callback=_print_version,
+              help="Print the version and exit.")
 @click.option("--project", "project", type=click.Path(file_okay=False, path_type=Path), default=None, is_eager=True,
               help="Project root (default: the nearest folder upwards with params.yaml and pyproject.toml).")
 @click.option("-v", "--verbose", count=True, help="More logging (repeatable).")

@@ -73,7 +73,7 @@ def _progress(
     from tqdm import tqdm  # only for big re-hashes: the no-op path never gets here
 
     with tqdm(total=sum(st.st_size for _, st in files), unit="B", unit_scale=True, desc=f"hashing {label}",
-              leave=False, disable=None) as bar:
+              leave=False) as bar:
         yield bar.update
 
 

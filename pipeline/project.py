@@ -68,7 +68,11 @@ class Project:
         for spec in self.stages:
             if spec.name == name:
                 return spec
-        raise ProjectError(f"no stage named {name!r}; the stages are: {', '.join(self.dag.order)}")
+        import difflib
+
+        close = difflib.get_close_matches(name, self.dag.order, n=2, cutoff=0.6)
+        hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+        raise ProjectError(f"no stage named {name!r}{hint}; the stages are: {', '.join(self.dag.order)}")
 
     @property
     def code(self) -> CodeIndex:
@@ -217,6 +221,9 @@ def load_project(
         check_params(params, schema, overrides, source=str(root / PARAMS_FILE))
     for spec in stages:  # a declared param missing from params.yaml is a load-time error
         stage_param_values(params, spec.params, spec.name, source=str(root / PARAMS_FILE))
+    from pipeline.logs import SHOWN_LOGGERS
+
+    SHOWN_LOGGERS.update(own_packages(config) or ())
     # The code caches are read even on a dry run; only the commands that may write call save_caches().
     state = root / STATE_DIR
     return Project(

@@ -219,3 +219,10 @@ def test_fast_path_run_matches_click_run(tmp_path: Path):
     assert (a / "pipeline.lock").read_text() == (b / "pipeline.lock").read_text()
     failing = _process(["run"], a, TOY_NOT_IMPLEMENTED="report")
     assert failing.returncode == 1 and "stage report failed: not implemented" in failing.stderr
+
+
+def test_version_and_did_you_mean_for_stages(toy: Path):
+    version = invoke(toy, "--version")
+    assert version.exit_code == 0 and version.output.startswith("pipeline, from ")
+    typo = invoke(toy, "run", "sumary")
+    assert typo.exit_code == 2 and "no stage named 'sumary' (did you mean 'summary'?)" in typo.output
