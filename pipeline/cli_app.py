@@ -257,6 +257,43 @@ def dvc(ctx: click.Context, check: bool) -> None:
         click.echo(f"wrote {path}")
 
 
+TEMPLATE_GROUP = "pipeline.templates"
+
+
+@cli.command()
+@click.argument("folder", type=click.Path(file_okay=False, path_type=Path), default=".")
+@click.option("--template", "name", default=None, help="Which installed project template (default: the only one).")
+@click.option("--force", is_flag=True, help="Overwrite files that exist.")
+def init(folder: Path, name: str | None, force: bool) -> None:
+    """Start a project in FOLDER from an installed template: its commented params.yaml,
+    a pyproject.toml naming the stages, and whatever else it ships.
+
+    Templates are what installed distributions register under the entry-point group
+    ``pipeline.templates`` (a callable returning {relative path: text}).
+    """
+    from importlib import metadata
+
+    templates = {ep.name: ep for ep in metadata.entry_points(group=TEMPLATE_GROUP)}
+    if not templates:
+        raise click.ClickException(f"no project template is installed (entry-point group {TEMPLATE_GROUP!r})")
+    if name is None:
+        if len(templates) > 1:
+            raise click.UsageError(f"several templates are installed ({', '.join(sorted(templates))}): pass --template")
+        name = next(iter(templates))
+    if name not in templates:
+        raise click.UsageError(f"no template {name!r}; installed: {', '.join(sorted(templates))}")
+    files = templates[name].load()()
+    existing = [rel for rel in files if (folder / rel).exists()]
+    if existing and not force:
+        raise click.ClickException(f"{folder} already has {', '.join(existing)} (pass --force to overwrite)")
+    for rel, text in files.items():
+        path = folder / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+        click.echo(f"wrote {path}")
+    click.echo(f"project ready: `pipeline --project {folder} run all` (or run it from inside {folder})")
+
+
 def run_click(args: list[str]) -> int:
     """Run the click app on ``args``; the exit status."""
     from pipeline.actions import EXIT_INTERRUPTED
