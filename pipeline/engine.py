@@ -25,6 +25,7 @@ from typing import Any
 
 from pipeline import audit
 from pipeline.errors import PipelineError, RunLockedError, is_user_error
+from pipeline.faults import fault_point
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, write_lock
 from pipeline.params import stage_param_values
@@ -169,7 +170,10 @@ def _remove(path: Path) -> None:
 
 
 def clean_tmp(project: Project) -> None:
-    """Remove leftovers of interrupted runs; restore an out whose swap was cut short."""
+    """Remove leftovers of interrupted runs (temporary outputs, half-written lock or
+    cache files); restore an out whose swap was cut short."""
+    for leftover in [*project.root.glob(f".{project.lock_path.name}.*.tmp"), *project.state_dir.glob("*.tmp")]:
+        _remove(leftover)
     base = tmp_root(project)
     if not base.is_dir():
         return
@@ -229,13 +233,16 @@ def _install_outs(project: Project, spec: StageSpec, new_dir: Path, old_dir: Pat
                 parked = old_dir / rel
                 parked.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(dst, parked)
+                fault_point("out-parked")
             os.replace(src, dst)
         else:
             if dst.is_dir() and not dst.is_symlink():
                 parked = old_dir / rel
                 parked.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(dst, parked)
+                fault_point("out-parked")
             os.replace(src, dst)  # atomic for a file
+        fault_point("out-installed")
     _remove(old_dir)
 
 
@@ -306,6 +313,7 @@ def execute_stage(
         out_paths[out] = path
     for out in spec.persist:
         seed_persisted(project.root / out.rstrip("/"), out_paths[out])
+        fault_point("persist-seeded")
     ctx = EngineContext(
         root=project.root,
         params=project.params,
@@ -317,6 +325,7 @@ def execute_stage(
     try:
         with audit.watching(open_policy(project, spec, stage_tmp)):
             _entry_function(project, spec)(ctx)
+        fault_point("stage-done")
         for out, path in out_paths.items():
             ok = path.is_dir() if out.endswith("/") else path.is_file()
             if not ok:

@@ -21,6 +21,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from pipeline.faults import fault_point
+
 #: A cache entry is trusted only if the file was this much older than its hashing.
 RACY_NS = 2_000_000_000
 _CHUNK = 1 << 20
@@ -173,6 +175,7 @@ def save_cache_file(path: Path, data: object) -> bool:
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, "w", encoding="utf-8") as fh:
             fh.write(json.dumps(data, separators=(",", ":")))
+        fault_point("cache-temp-written")
         os.replace(tmp, path)
         return True
     except OSError as exc:

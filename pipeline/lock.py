@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import LockFileError
+from pipeline.faults import fault_point
 from pipeline.parsecache import NO_CACHE, ParseCache
 
 SCHEMA = 1
@@ -114,7 +115,9 @@ def write_text_atomic(path: Path, text: str) -> None:
         fh.write(text)
         fh.flush()
         os.fsync(fh.fileno())
+    fault_point("lock-temp-written")
     os.replace(tmp, path)
+    fault_point("lock-written")
 
 
 def write_lock(path: Path, entries: Mapping[str, StageLock], order: Sequence[str]) -> None:

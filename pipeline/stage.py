@@ -46,8 +46,10 @@ class StageSpec:
     #: Outs that carry their content over from run to run (an append-only store, like
     #: DVC's ``persist``): before the stage runs, the engine fills the temporary copy
     #: with the current content (read-only files as hard links, others as copies), so
-    #: the stage adds to it; the swap and the lock stay atomic. A stage must replace a
-    #: read-only file of such an out, never write into it (it is shared with the
+    #: the stage adds to it; the swap and the lock stay atomic. Such a stage must be
+    #: idempotent (run again on its own output with the same inputs, it adds nothing:
+    #: a run killed after the swap but before the lock is simply redone), and must
+    #: replace a read-only file of the out, never write into it (it is shared with the
     #: current output until the swap).
     persist: tuple[str, ...] = ()
     #: Outputs (among outs, or inside an out folder) that are metrics JSON files.

@@ -22,11 +22,13 @@ def write_project(root: Path, package: str = "persiststages") -> Path:
         import os
 
         def run(ctx):
+            # Idempotent, as a persisted out's stage must be: the same input adds nothing twice.
             store = ctx.out("store/")
-            n = len(list(store.glob("item-*.txt")))
-            item = store / f"item-{n}.txt"
-            item.write_text(f"{ctx.param('tag')}-{n}\\n")
-            os.chmod(item, 0o444)  # immutable once written, as the embedding store's tables
+            tag = ctx.param("tag")
+            item = store / f"item-{tag}.txt"
+            if not item.exists():
+                item.write_text(f"{tag}\\n")
+                os.chmod(item, 0o444)  # immutable once written, as the embedding store's tables
             (store / "index.txt").write_text("".join(p.read_text() for p in sorted(store.glob("item-*.txt"))))
             if os.environ.get("PERSIST_FAIL"):
                 raise RuntimeError("failed after writing")
@@ -44,12 +46,15 @@ def write_project(root: Path, package: str = "persiststages") -> Path:
 def test_each_run_adds_to_the_current_content_and_shares_immutable_files(tmp_path: Path, monkeypatch):
     root = write_project(tmp_path / "p")
     run(load_project(root))
-    first = root / "store" / "item-0.txt"
+    first = root / "store" / "item-a.txt"
     inode = first.stat().st_ino
-    run(load_project(root), RunOptions(force=True))
-    assert sorted(p.name for p in (root / "store").iterdir()) == ["index.txt", "item-0.txt", "item-1.txt"]
-    assert (root / "store" / "index.txt").read_text() == "a-0\na-1\n"
+    (root / "params.yaml").write_text("tag: b\n")
+    run(load_project(root))
+    assert sorted(p.name for p in (root / "store").iterdir()) == ["index.txt", "item-a.txt", "item-b.txt"]
+    assert (root / "store" / "index.txt").read_text() == "a\nb\n"
     assert first.stat().st_ino == inode  # hard-linked into the new copy, not rewritten
+    run(load_project(root), RunOptions(force=True))
+    assert (root / "store" / "index.txt").read_text() == "a\nb\n"  # a rerun adds nothing
     # A failed run leaves the current content exactly as it was.
     before = {p.name: p.read_bytes() for p in (root / "store").iterdir()}
     monkeypatch.setenv("PERSIST_FAIL", "1")
