@@ -14,12 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
+from kg.errors import InputError
+
 _SEP = re.compile(r"[,\s]+")
 SPLIT_FILES = {"train": "train2id.txt", "valid": "valid2id.txt", "test": "test2id.txt", "gt": "gt2id.txt"}
 
 
-class OpenKEFormatError(ValueError):
-    pass
+class OpenKEFormatError(InputError):
+    """An OpenKE file that cannot be read; the message names the file and line."""
 
 
 @dataclass(frozen=True)

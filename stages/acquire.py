@@ -9,25 +9,14 @@ from pipeline.stage import StageContext
 OUT = "data/scenes/"
 
 
-def _opt_path(value) -> Path | None:
+def _opt_path(value: object) -> Path | None:
     return None if value in (None, "") else Path(str(value)).expanduser()
 
 
-def select_scenes(scenes, names):
-    """Keep only the scenes named by `data.scenes` (null = all), in source order."""
-    if names is None:
-        return scenes
-    wanted = [str(n) for n in names]
-    known = {s.name for s in scenes}
-    unknown = [n for n in wanted if n not in known]
-    if unknown:
-        raise ValueError(f"params data.scenes: unknown scene(s) {unknown} (the source has {len(known)} scenes)")
-    keep = set(wanted)
-    return [s for s in scenes if s.name in keep]
-
-
 def run(ctx: StageContext) -> None:
-    from kg.scenes import validate_scene, write_scenes
+    from kg.scenes.model import select_scenes
+    from kg.scenes.tables import write_scenes
+    from kg.scenes.validation import validate_scene
     from kg.sources.base import SourceOptions, load_source
 
     t0 = time.perf_counter()
@@ -46,15 +35,11 @@ def run(ctx: StageContext) -> None:
     scenes = select_scenes(result.scenes, ctx.param("data.scenes", None))
     for s in scenes:
         validate_scene(s)
-    extra = {"source": opts.source}
+    extra: dict[str, object] = {"source": opts.source}
     if len(scenes) != len(result.scenes):
         extra["selected_scenes"] = [s.name for s in scenes]
     if result.mapping is not None:
-        m = result.mapping
-        extra["mapping_check"] = {
-            "pickupable_objects": m.objects, "within_radius": m.near, "radius_m": m.radius,
-            "fraction": round(m.fraction, 6), "min_fraction": m.min_fraction,
-        }
+        extra["mapping_check"] = result.mapping.metrics()
     if result.wheels:
         extra["wheels"] = result.wheels
     metrics = write_scenes(scenes, ctx.out(OUT), extra)

@@ -7,7 +7,9 @@ from pipeline.stage import StageContext
 
 
 def run(ctx: StageContext) -> None:
-    from kg.graph import KGConfig, KGInputError, kg_from_openke, kg_from_relations, read_relations, write_kg
+    from kg.graph.build import kg_from_openke, kg_from_relations
+    from kg.graph.config import KGConfig, KGInputError
+    from kg.graph.io import read_relations, write_kg
 
     source = ctx.param("kg.source", "relations")
     if source == "relations":

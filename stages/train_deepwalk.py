@@ -12,12 +12,14 @@ OUT = "artifacts/models/deepwalk/"
 
 def _code_hash() -> str:
     """The training code's content, recorded with the vectors (export's version provenance)."""
-    import kg.graph
+    import kg.graph.io
+    import kg.graph.model
     import models.deepwalk
     import models.walks
     from models.vectors import content_hash
 
-    return content_hash(*(Path(m.__file__) for m in (kg.graph, models.deepwalk, models.walks)), Path(__file__))
+    modules = (kg.graph.io, kg.graph.model, models.deepwalk, models.walks)
+    return content_hash(*(Path(m.__file__) for m in modules), Path(__file__))
 
 
 def run(ctx: StageContext) -> None:
@@ -26,7 +28,7 @@ def run(ctx: StageContext) -> None:
     import numpy as np
     import pandas as pd
 
-    from kg.graph import load_kg, read_relations
+    from kg.graph.io import load_kg, read_relations
     from models.deepwalk import DeepWalkConfig, kg_walk_graph, receptacle_check, small_pickupable_types, train_skipgram
     from models.vectors import EntityVectors, content_hash, write_vectors
     from models.walks import random_walks

@@ -8,12 +8,13 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from kg.scenes import OBJECTS_SCHEMA, REACHABLE_SCHEMA, SCENES_SCHEMA, check_mapping, load_scenes
+from kg.scenes.mapping import check_mapping
+from kg.scenes.tables import OBJECTS_SCHEMA, REACHABLE_SCHEMA, SCENES_SCHEMA, load_scenes
 
 pytestmark = pytest.mark.slow
 
 
-def test_ithor_tables_counts_and_schema(ithor_scenes: Path):
+def test_ithor_tables_counts_and_schema(ithor_scenes: Path) -> None:
     st = pq.read_table(ithor_scenes / "scenes.parquet")
     ot = pq.read_table(ithor_scenes / "objects.parquet")
     rt = pq.read_table(ithor_scenes / "reachable.parquet")
@@ -43,11 +44,12 @@ def test_ithor_tables_counts_and_schema(ithor_scenes: Path):
     corners = ot.column("obb_corners").to_pylist()
     assert {len(c) for c in corners if c is not None} == {24}
     assert 0 < sum(c is not None for c in corners) < len(corners)
-    sink = [t for i, t in zip(ot.column("object_id").to_pylist(), ot.column("object_type").to_pylist()) if i.endswith("|SinkBasin")]
+    ids, types = ot.column("object_id").to_pylist(), ot.column("object_type").to_pylist()
+    sink = [t for i, t in zip(ids, types) if i.endswith("|SinkBasin")]
     assert sink and set(sink) == {"SinkBasin"}
 
 
-def test_ithor_mapping_check_passes_and_shuffled_fails(ithor_scenes: Path):
+def test_ithor_mapping_check_passes_and_shuffled_fails(ithor_scenes: Path) -> None:
     scenes = load_scenes(ithor_scenes)
     good = check_mapping(scenes)
     assert good.ok and good.fraction >= 0.99
@@ -64,8 +66,8 @@ def test_ithor_mapping_check_passes_and_shuffled_fails(ithor_scenes: Path):
     assert bad.fraction < good.fraction - 0.05
 
 
-def test_load_scenes_round_trip(ithor_scenes: Path, tmp_path: Path):
-    from kg.scenes import write_scenes
+def test_load_scenes_round_trip(ithor_scenes: Path, tmp_path: Path) -> None:
+    from kg.scenes.tables import write_scenes
 
     scenes = load_scenes(ithor_scenes)
     assert sum(len(s.objects) for s in scenes) == 5670
@@ -77,7 +79,7 @@ def test_load_scenes_round_trip(ithor_scenes: Path, tmp_path: Path):
         assert a == b, name
 
 
-def test_dump_order_pairing_checked(wheelhouse: Path):
+def test_dump_order_pairing_checked(wheelhouse: Path) -> None:
     """The pairing of dump entries with FloorPlan layouts is what the check tests:
     the dump's own order passes, a reversed order within each room type fails."""
     from kg.sources.ithor import DUMP_KEYS, check_ithor_mapping, load_ithor

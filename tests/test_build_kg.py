@@ -2,32 +2,36 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import pytest
 import yaml
 
-from kg.graph import KGInputError, load_kg
+from kg.graph.config import KGInputError
+from kg.graph.io import load_kg
 from pipeline.stage import StageContext
 from stages.build_kg import run
-from tests.conftest import ROOT
-from tests.test_kg_graph import _random_table
+from tests.support.relations import random_table
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def params(**kg):
-    p = yaml.safe_load((ROOT / "params.yaml").read_text())
+def params(**kg: Any) -> dict[str, Any]:
+    p: dict[str, Any] = yaml.safe_load((ROOT / "params.yaml").read_text())
     p["kg"].update(kg)
     return p
 
 
-def write_relations(root, df):
+def write_relations(root: Path, df: pd.DataFrame) -> None:
     (root / "data/relations").mkdir(parents=True)
     df.to_parquet(root / "data/relations/relations.parquet")
 
 
-def test_stage_from_relations(tmp_path):
-    table = _random_table(n_types=30, n_scenes=6)
+def test_stage_from_relations(tmp_path: Path) -> None:
+    table = random_table(n_types=30, n_scenes=6)
     table.loc[table.scene == "FloorPlan6", "split"] = "test"
     write_relations(tmp_path, table)
     run(StageContext(root=tmp_path, params=params()))
@@ -50,15 +54,15 @@ def test_stage_from_relations(tmp_path):
     assert first == {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
 
 
-def test_stage_writes_to_the_engine_temp_path(tmp_path):
-    write_relations(tmp_path, _random_table(n_types=10, n_scenes=2))
+def test_stage_writes_to_the_engine_temp_path(tmp_path: Path) -> None:
+    write_relations(tmp_path, random_table(n_types=10, n_scenes=2))
     tmp_out = tmp_path / "tmp-out" / "kg"
     run(StageContext(root=tmp_path, params=params(), out_paths={"data/kg/": tmp_out}))
     assert (tmp_out / "triples.parquet").exists() and not (tmp_path / "data/kg").exists()
 
 
-def test_stage_bad_params(tmp_path):
-    write_relations(tmp_path, _random_table(n_types=10, n_scenes=2))
+def test_stage_bad_params(tmp_path: Path) -> None:
+    write_relations(tmp_path, random_table(n_types=10, n_scenes=2))
     with pytest.raises(KGInputError, match="kg.source"):
         run(StageContext(root=tmp_path, params=params(source="neo4j")))
     with pytest.raises(KGInputError, match="kg.openke_path"):
@@ -67,7 +71,7 @@ def test_stage_bad_params(tmp_path):
         run(StageContext(root=tmp_path / "nowhere", params=params()))
 
 
-def test_stage_from_openke(tmp_path, shared_data):
+def test_stage_from_openke(tmp_path: Path, shared_data: Path) -> None:
     run(StageContext(root=tmp_path, params=params(source="openke", openke_path=str(shared_data / "robocse_thor_u"))))
     kg = load_kg(tmp_path / "data/kg")
     assert kg.source == "openke" and len(kg.entities) == 210 and len(kg.triples) == 1964
@@ -75,13 +79,13 @@ def test_stage_from_openke(tmp_path, shared_data):
     assert gt[0] == "1964"
 
 
-def test_params_yaml_relations_are_strings():
+def test_params_yaml_relations_are_strings() -> None:
     rels = yaml.safe_load((ROOT / "params.yaml").read_text())["kg"]["relations"]
     assert rels == ["on", "in", "near", "in_room"]
 
 
 @pytest.mark.slow
-def test_stage_on_real_ithor_relations(tmp_path, ithor_relations):
+def test_stage_on_real_ithor_relations(tmp_path: Path, ithor_relations: Path) -> None:
     (tmp_path / "data").mkdir()
     (tmp_path / "data/relations").symlink_to(ithor_relations)
     run(StageContext(root=tmp_path, params=params()))

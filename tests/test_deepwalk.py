@@ -12,7 +12,9 @@ import pandas as pd
 import pytest
 import yaml
 
-from kg.graph import KGConfig, kg_from_relations, write_kg
+from kg.graph.build import kg_from_relations
+from kg.graph.config import KGConfig
+from kg.graph.io import write_kg
 from models.deepwalk import (
     DeepWalkConfig,
     deepwalk,
@@ -233,7 +235,7 @@ def test_thor_u_deepwalk_rebuilds_the_papers_graph_embedding(shared_data):
     chance (random vectors: ~0)."""
     from scipy.stats import spearmanr
 
-    from kg.graph import kg_from_openke
+    from kg.graph.build import kg_from_openke
 
     kg = kg_from_openke(shared_data / "robocse_thor_u")
     params = yaml.safe_load((ROOT / "params.yaml").read_text())

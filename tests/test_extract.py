@@ -10,36 +10,35 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from kg.relations import RELATIONS_SCHEMA
-from kg.scenes import Scene, SceneDataError, SceneObject, load_scenes, write_scenes
+from kg.relations.tables import RELATIONS_SCHEMA
+from kg.scenes.model import Scene, SceneDataError
+from kg.scenes.tables import load_scenes, write_scenes
 from pipeline.stage import StageContext
 from stages.extract import run
+from tests.support.scenes import obj
 
 PARAMS = {"extract": {"near_gap": 0.25, "keep_floor": True, "skip_invalid": False}}
 
 
-def _obj(oid, otype, center, size, parents=()):
-    return SceneObject(oid, otype, center, center, size, None, tuple(parents))
-
-
 def _small_scenes(bad_parent: bool = False) -> list[Scene]:
-    floor = _obj("Floor|0", "Floor", (0, -0.05, 0), (6, 0.1, 6))
-    table = _obj("DiningTable|1", "DiningTable", (0, 0.4, 0), (1, 0.8, 1), ["Floor|0"])
-    mug = _obj("Mug|1", "Mug", (0, 0.85, 0), (0.1, 0.1, 0.1), ["Ghost|9" if bad_parent else "DiningTable|1"])
+    floor = obj("Floor|0", "Floor", (0, -0.05, 0), (6, 0.1, 6))
+    table = obj("DiningTable|1", "DiningTable", (0, 0.4, 0), (1, 0.8, 1), ["Floor|0"])
+    mug = obj("Mug|1", "Mug", (0, 0.85, 0), (0.1, 0.1, 0.1), ["Ghost|9" if bad_parent else "DiningTable|1"])
+    good_mug = obj("Mug|1", "Mug", (0, 0.85, 0), (0.1, 0.1, 0.1), ["DiningTable|1"])
     cells = np.array([[1.0, 1.0], [1.25, 1.0]])
     return [
         Scene("FloorPlan1", "Kitchen", "train", "test", (floor, table, mug), cells),
-        Scene("FloorPlan2", "Kitchen", "train", "test", (floor, table, _obj("Mug|1", "Mug", (0, 0.85, 0), (0.1, 0.1, 0.1), ["DiningTable|1"])), cells),
+        Scene("FloorPlan2", "Kitchen", "train", "test", (floor, table, good_mug), cells),
     ]
 
 
-def test_extract_small_scene_and_determinism(tmp_path: Path):
+def test_extract_small_scene_and_determinism(tmp_path: Path) -> None:
     write_scenes(_small_scenes(), tmp_path / "data" / "scenes")
     run(StageContext(root=tmp_path, params=PARAMS))
     out = tmp_path / "data" / "relations"
     t = pq.read_table(out / "relations.parquet")
     assert t.schema.equals(RELATIONS_SCHEMA)
-    rows = set(zip(t.column("head").to_pylist(), t.column("relation").to_pylist(), t.column("tail").to_pylist(), t.column("scene").to_pylist()))
+    rows = set(zip(*(t.column(c).to_pylist() for c in ("head", "relation", "tail", "scene"))))
     assert ("Mug", "on", "DiningTable", "FloorPlan1") in rows
     assert ("DiningTable", "on", "Floor", "FloorPlan2") in rows
     assert json.loads((out / "invalid_scenes.json").read_text()) == []
@@ -50,16 +49,16 @@ def test_extract_small_scene_and_determinism(tmp_path: Path):
     assert first == {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.iterdir()}
 
 
-def test_extract_bad_input_raises_and_writes_nothing(tmp_path: Path):
+def test_extract_bad_input_raises_and_writes_nothing(tmp_path: Path) -> None:
     write_scenes(_small_scenes(bad_parent=True), tmp_path / "data" / "scenes")
     with pytest.raises(SceneDataError) as e:
         run(StageContext(root=tmp_path, params=PARAMS))
     msg = str(e.value)
-    assert "objects.parquet" in msg and "FloorPlan1" in msg and "Mug|1" in msg and "parent_ids" in msg and "Ghost|9" in msg
+    assert all(part in msg for part in ("objects.parquet", "FloorPlan1", "Mug|1", "parent_ids", "Ghost|9"))
     assert not (tmp_path / "data" / "relations").exists()
 
 
-def test_extract_skip_invalid_lists_scene(tmp_path: Path):
+def test_extract_skip_invalid_lists_scene(tmp_path: Path) -> None:
     write_scenes(_small_scenes(bad_parent=True), tmp_path / "data" / "scenes")
     run(StageContext(root=tmp_path, params={"extract": {**PARAMS["extract"], "skip_invalid": True}}))
     out = tmp_path / "data" / "relations"
@@ -69,17 +68,17 @@ def test_extract_skip_invalid_lists_scene(tmp_path: Path):
     assert set(t.column("scene").to_pylist()) == {"FloorPlan2"}
 
 
-def test_nan_in_table_is_named(tmp_path: Path):
+def test_nan_in_table_is_named(tmp_path: Path) -> None:
     s = _small_scenes()
-    bad = Scene("FloorPlan1", "Kitchen", "train", "test",
-                s[0].objects[:2] + (_obj("Mug|1", "Mug", (0, 0.85, math.nan), (0.1, 0.1, 0.1), ["DiningTable|1"]),), s[0].reachable)
+    nan_mug = obj("Mug|1", "Mug", (0, 0.85, math.nan), (0.1, 0.1, 0.1), ["DiningTable|1"])
+    bad = Scene("FloorPlan1", "Kitchen", "train", "test", s[0].objects[:2] + (nan_mug,), s[0].reachable)
     write_scenes([bad, s[1]], tmp_path / "data" / "scenes")
     with pytest.raises(SceneDataError, match=r"scene FloorPlan1, object Mug\|1, field position\.z"):
         run(StageContext(root=tmp_path, params=PARAMS))
 
 
 @pytest.mark.slow
-def test_ithor_relations(ithor_scenes: Path, ithor_relations: Path):
+def test_ithor_relations(ithor_scenes: Path, ithor_relations: Path) -> None:
     t = pq.read_table(ithor_relations / "relations.parquet")
     assert t.schema.equals(RELATIONS_SCHEMA)
     df = t.to_pandas()
@@ -115,7 +114,7 @@ def test_ithor_relations(ithor_scenes: Path, ithor_relations: Path):
 
 
 @pytest.mark.slow
-def test_ithor_keep_floor_false(ithor_scenes: Path, tmp_path: Path):
+def test_ithor_keep_floor_false(ithor_scenes: Path, tmp_path: Path) -> None:
     import shutil
 
     shutil.copytree(ithor_scenes, tmp_path / "data" / "scenes")

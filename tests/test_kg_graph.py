@@ -1,23 +1,20 @@
 """kg.graph on small relation tables written here and on RoboCSE's real THOR_U KB."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
 
-from kg.graph import (
-    KGConfig,
-    KGInputError,
-    kg_from_openke,
-    kg_from_relations,
-    link_prediction_split,
-    load_kg,
-    read_relations,
-    write_kg,
-)
+from kg.graph.build import kg_from_openke, kg_from_relations
+from kg.graph.config import KGConfig, KGInputError
+from kg.graph.io import load_kg, read_relations, write_kg
+from kg.graph.split import link_prediction_split
+from tests.support.relations import random_table
 
 
-def rows(*specs):
+def rows(*specs: tuple[str, str, str, str, str, int]) -> pd.DataFrame:
     """(head, relation, tail, scene, split, count) -> relation-table rows."""
     room = {"FloorPlan1": "Kitchen", "FloorPlan2": "Kitchen", "FloorPlan21": "Kitchen", "FloorPlan201": "LivingRoom"}
     return pd.DataFrame(
@@ -45,7 +42,7 @@ def small_table() -> pd.DataFrame:
     )
 
 
-def test_aggregation_weights_support_and_p_tail(small_table):
+def test_aggregation_weights_support_and_p_tail(small_table: pd.DataFrame) -> None:
     kg = kg_from_relations(small_table, KGConfig(valid_fraction=0.0, test_fraction=0.0))
     df = kg.to_frame().set_index(["head", "relation", "tail"])
     assert df.loc[("Apple", "on", "CounterTop"), "weight"] == 3.0
@@ -64,7 +61,7 @@ def test_aggregation_weights_support_and_p_tail(small_table):
     assert g.nodes["LivingRoom"]["kind"] == "room"
 
 
-def test_scene_splits_and_min_support(small_table):
+def test_scene_splits_and_min_support(small_table: pd.DataFrame) -> None:
     all_kg = kg_from_relations(small_table, KGConfig(scene_splits=("train", "val"), valid_fraction=0, test_fraction=0))
     df = all_kg.to_frame().set_index(["head", "relation", "tail"])
     assert df.loc[("Apple", "in", "Fridge"), "weight"] == 6.0
@@ -76,7 +73,7 @@ def test_scene_splits_and_min_support(small_table):
     assert only_on.relations == ("on",)
 
 
-def test_bad_input_names_the_field(small_table, tmp_path):
+def test_bad_input_names_the_field(small_table: pd.DataFrame, tmp_path: Path) -> None:
     with pytest.raises(KGInputError, match="'count'"):
         kg_from_relations(small_table.assign(count=0), KGConfig())
     with pytest.raises(KGInputError, match="'split'"):
@@ -84,35 +81,15 @@ def test_bad_input_names_the_field(small_table, tmp_path):
     with pytest.raises(KGInputError, match="scene_splits"):
         KGConfig(scene_splits=("valid",))
     with pytest.raises(KGInputError, match="quote"):
-        KGConfig(relations=(True, "in"))  # what YAML makes of an unquoted `on`
+        KGConfig(relations=(True, "in"))  # type: ignore[arg-type]  # what YAML makes of an unquoted `on`
     path = tmp_path / "relations.parquet"
     small_table.drop(columns=["count"]).to_parquet(path)
     with pytest.raises(KGInputError, match=r"relations\.parquet.*count"):
         read_relations(path)
 
 
-def _random_table(n_types=60, n_scenes=20, seed=0) -> pd.DataFrame:
-    rng = np.random.default_rng(seed)
-    types = [f"T{i:02d}" for i in range(n_types)]
-    specs = []
-    for s in range(n_scenes):
-        scene = f"FloorPlan{s + 1}"
-        for _ in range(40):
-            a, b = rng.choice(n_types, 2, replace=False)
-            rel = ["on", "in", "near"][rng.integers(3)]
-            c = int(rng.integers(1, 4))
-            specs.append((types[a], rel, types[b], scene, c))
-            if rel == "near":
-                specs.append((types[b], rel, types[a], scene, c))
-        for t in range(n_types):
-            specs.append((types[t], "in_room", "Kitchen", scene, 1))
-    df = pd.DataFrame(specs, columns=["head", "relation", "tail", "scene", "count"])
-    df = df.groupby(["head", "relation", "tail", "scene"], as_index=False)["count"].sum()
-    return df.assign(room_type="Kitchen", split="train")
-
-
-def test_split_is_seeded_symmetric_and_covers_entities():
-    table = _random_table()
+def test_split_is_seeded_symmetric_and_covers_entities() -> None:
+    table = random_table()
     cfg = KGConfig(valid_fraction=0.15, test_fraction=0.15, seed=7)
     kg = kg_from_relations(table, cfg)
     again = kg_from_relations(table.sample(frac=1.0, random_state=3), cfg)  # row order must not matter
@@ -134,7 +111,7 @@ def test_split_is_seeded_symmetric_and_covers_entities():
     assert set(kg.relations) == set(train["relation"])
 
 
-def test_split_helper_moves_uncovered_triples_to_train():
+def test_split_helper_moves_uncovered_triples_to_train() -> None:
     # entity 3 appears in one triple only: it can never be held out
     h = np.array([0, 1, 2, 0, 1, 2, 0, 2])
     r = np.zeros(8, dtype=int)
@@ -144,11 +121,13 @@ def test_split_helper_moves_uncovered_triples_to_train():
         assert lab[6] == "train"
 
 
-def test_write_load_roundtrip_and_determinism(small_table, tmp_path):
+def test_write_load_roundtrip_and_determinism(small_table: pd.DataFrame, tmp_path: Path) -> None:
     kg = kg_from_relations(small_table, KGConfig(valid_fraction=0.2, test_fraction=0.2))
     metrics = write_kg(tmp_path / "a", kg)
     write_kg(tmp_path / "b", kg_from_relations(small_table, KGConfig(valid_fraction=0.2, test_fraction=0.2)))
-    for name in ("nodes.parquet", "triples.parquet", "kg.graphml", "metrics.json", "openke/train2id.txt", "openke/gt2id.txt"):
+    files = ("nodes.parquet", "triples.parquet", "kg.graphml", "metrics.json", "openke/train2id.txt",
+             "openke/gt2id.txt")
+    for name in files:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     back = load_kg(tmp_path / "a")
     assert back.entities == kg.entities and back.relations == kg.relations
@@ -170,7 +149,7 @@ def test_write_load_roundtrip_and_determinism(small_table, tmp_path):
     np.testing.assert_array_equal(ds.triples["train"], kg.split_triples("train"))
 
 
-def test_openke_source_real_thor_u(shared_data):
+def test_openke_source_real_thor_u(shared_data: Path) -> None:
     kg = kg_from_openke(shared_data / "robocse_thor_u")
     from kg.openke import read_openke
 

@@ -2,38 +2,26 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from kg.relations import (
-    ExtractOptions,
-    box_gaps,
-    direct_parents,
-    extract_relations,
-    in_or_on,
-    plausible_link,
-    scene_relations,
-)
-from kg.scenes import Scene, SceneDataError, SceneObject
-
-
-def obj(oid, otype, center, size, parents=(), **flags) -> SceneObject:
-    return SceneObject(oid, otype, tuple(center), tuple(center), tuple(size), None, tuple(parents), **flags)
-
-
-def scene(objects, name="FloorPlan1", room="Kitchen", split="train") -> Scene:
-    return Scene(name, room, split, "test", tuple(objects), np.zeros((1, 2)))
-
+from kg.relations.extract import extract_relations, scene_relations
+from kg.relations.model import ExtractOptions, SceneRelations
+from kg.relations.near import box_gaps
+from kg.relations.parents import direct_parents, in_or_on, plausible_link
+from kg.scenes.model import SceneDataError, SceneObject
+from tests.support.scenes import obj, scene
 
 FLOOR = obj("Floor|0", "Floor", (0, -0.05, 0), (10, 0.1, 10))
 
 
-def rels(sr):
+def rels(sr: SceneRelations) -> dict[tuple[str, str, str], int]:
     return {(r.head, r.relation, r.tail): r.count for r in sr.relations}
 
 
-def test_clear_in_on_cases():
+def test_clear_in_on_cases() -> None:
     fridge = obj("Fridge|1", "Fridge", (2, 0.9, 0), (0.8, 1.8, 0.8), ["Floor|0"], openable=True, receptacle=True)
     egg = obj("Egg|1", "Egg", (2, 1.0, 0), (0.05, 0.07, 0.05), ["Fridge|1"], pickupable=True)
     desk = obj("Desk|1", "Desk", (-2, 0.4, 0), (1.2, 0.8, 0.6), ["Floor|0"])
@@ -63,7 +51,7 @@ def test_clear_in_on_cases():
     assert "Floor|0" not in parents  # Floor is never on/in anything
 
 
-def test_direct_parent_is_innermost():
+def test_direct_parent_is_innermost() -> None:
     counter = obj("CounterTop|1", "CounterTop", (0, 0.9, 0), (3, 0.05, 0.6), ["Plate|1"])  # the dump's cycle
     plate = obj("Plate|1", "Plate", (0, 0.935, 0), (0.25, 0.02, 0.25), ["CounterTop|1"])
     tomato = obj("Tomato|1", "Tomato", (0, 0.98, 0), (0.1, 0.08, 0.1), ["CounterTop|1", "Plate|1"])
@@ -76,7 +64,7 @@ def test_direct_parent_is_innermost():
     assert parents["Pot|1"] == ("on", "StoveBurner|1")
 
 
-def test_broken_links_dropped():
+def test_broken_links_dropped() -> None:
     chair = obj("Chair|1", "Chair", (0.9, 0.45, 0), (0.5, 0.9, 0.5), ["Floor|0"])
     table = obj("DiningTable|1", "DiningTable", (0, 0.4, 0), (1.6, 0.8, 1.0), ["Chair|1", "Floor|0"])
     pan = obj("Pan|1", "Pan", (0.2, 0.99, 2.18), (0.3, 0.06, 0.5), ["StoveBurner|1"])  # handle overhangs
@@ -90,7 +78,7 @@ def test_broken_links_dropped():
     assert set(dropped) == {("DiningTable|1", "Chair|1"), ("Floor|0", "Chair|1")}
 
 
-def test_box_gaps_surface_to_surface():
+def test_box_gaps_surface_to_surface() -> None:
     a = obj("A|1", "A", (0, 0, 0), (1, 1, 1))
     b = obj("B|1", "B", (1.6, 0, 0), (1, 1, 1))  # 0.6 apart along x
     c = obj("C|1", "C", (1.3, 1.4, 0), (1, 1, 1))  # 0.3 along x, 0.4 along y -> 0.5
@@ -102,13 +90,14 @@ def test_box_gaps_surface_to_surface():
     assert np.allclose(g, g.T)
 
 
-def test_near_symmetric_counts_and_exclusions():
+def test_near_symmetric_counts_and_exclusions() -> None:
     table = obj("DiningTable|1", "DiningTable", (0, 0.4, 0), (1.0, 0.8, 1.0))
     mug = obj("Mug|1", "Mug", (0, 0.85, 0), (0.1, 0.1, 0.1), ["DiningTable|1"])
     chair1 = obj("Chair|1", "Chair", (0.8, 0.45, 0), (0.4, 0.9, 0.4))  # gap 0.1 to the table
     chair2 = obj("Chair|2", "Chair", (1.3, 0.45, 0), (0.4, 0.9, 0.4))  # gap 0.1 to chair1, 0.6 to table
     lamp = obj("FloorLamp|1", "FloorLamp", (3, 0.8, 3), (0.3, 1.6, 0.3))  # far from all
-    sr = scene_relations(scene([table, mug, chair1, chair2, lamp], room="LivingRoom", name="FloorPlan201"), ExtractOptions(near_gap=0.25))
+    living = scene([table, mug, chair1, chair2, lamp], room="LivingRoom", name="FloorPlan201")
+    sr = scene_relations(living, ExtractOptions(near_gap=0.25))
     r = rels(sr)
     assert r[("Mug", "on", "DiningTable")] == 1
     assert ("Mug", "near", "DiningTable") not in r and ("DiningTable", "near", "Mug") not in r
@@ -121,7 +110,7 @@ def test_near_symmetric_counts_and_exclusions():
     assert not any(k[1] == "near" for k in r2)
 
 
-def test_keep_floor_false_drops_floor_everywhere():
+def test_keep_floor_false_drops_floor_everywhere() -> None:
     chair = obj("Chair|1", "Chair", (0, 0.45, 0), (0.5, 0.9, 0.5), ["Floor|0"])
     sofa = obj("Sofa|1", "Sofa", (2, 0.4, 0), (2, 0.8, 1), ["Floor|0"])
     keep = rels(scene_relations(scene([FLOOR, chair, sofa]), ExtractOptions(keep_floor=True)))
@@ -141,7 +130,9 @@ def test_keep_floor_false_drops_floor_everywhere():
         (lambda o: [o[0], obj("Mug|1", "", (0, 1, 0), (0.1, 0.1, 0.1))], "object_type"),
     ],
 )
-def test_bad_scene_raises_naming_scene_object_field(bad, field):
+def test_bad_scene_raises_naming_scene_object_field(
+    bad: Callable[[list[SceneObject]], list[SceneObject]], field: str
+) -> None:
     good = [obj("Table|1", "DiningTable", (0, 0.4, 0), (1, 0.8, 1))]
     s = scene(bad(good), name="FloorPlan7")
     with pytest.raises(SceneDataError) as e:
@@ -152,7 +143,7 @@ def test_bad_scene_raises_naming_scene_object_field(bad, field):
         assert e.value.object_id == "Mug|1" and "Mug|1" in str(e.value)
 
 
-def test_unknown_room_type_and_skip_invalid():
+def test_unknown_room_type_and_skip_invalid() -> None:
     good = scene([obj("Table|1", "DiningTable", (0, 0.4, 0), (1, 0.8, 1))], name="FloorPlan2")
     bad = scene([obj("Table|1", "DiningTable", (0, 0.4, 0), (1, 0.8, 1))], name="FloorPlan3", room="Garage")
     with pytest.raises(SceneDataError, match="FloorPlan3.*room_type.*Garage"):
@@ -164,7 +155,7 @@ def test_unknown_room_type_and_skip_invalid():
     assert res.metrics["scenes"] == 1 and res.metrics["invalid_scenes"] == 1
 
 
-def test_broken_link_pair_can_be_near():
+def test_broken_link_pair_can_be_near() -> None:
     chair = obj("Chair|1", "Chair", (0.9, 0.45, 0), (0.5, 0.9, 0.5))
     table = obj("DiningTable|1", "DiningTable", (0, 0.4, 0), (1.6, 0.8, 1.0), ["Chair|1"])
     r = rels(scene_relations(scene([chair, table]), ExtractOptions()))
@@ -172,7 +163,7 @@ def test_broken_link_pair_can_be_near():
     assert r[("DiningTable", "near", "Chair")] == r[("Chair", "near", "DiningTable")] == 1
 
 
-def test_height_rule_and_hangers():
+def test_height_rule_and_hangers() -> None:
     table = obj("DiningTable|1", "DiningTable", (0, 0.4, 0), (1.6, 0.8, 1.0), ["Plate|1"])
     plate = obj("Plate|1", "Plate", (0, 0.81, 0), (0.25, 0.02, 0.25), ["DiningTable|1"])
     holder = obj("TowelHolder|1", "TowelHolder", (2, 1.5, 0), (0.6, 0.05, 0.1))

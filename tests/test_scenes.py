@@ -1,32 +1,26 @@
-"""Unit tests of the scene model (kg.scenes): naming, parsing, tables, validation."""
+"""Unit tests of the scene model (kg.scenes): naming, parsing, tables, validation, mapping check."""
 from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from kg.scenes import (
-    OBJECTS_SCHEMA,
-    Scene,
-    SceneDataError,
-    SceneObject,
-    check_mapping,
-    load_scenes,
-    normalise_room_type,
-    object_from_metadata,
-    reachable_array,
-    room_type_for_floorplan,
-    split_for_floorplan,
-    validate_scene,
-    write_scenes,
-)
+from kg.scenes.mapping import check_mapping
+from kg.scenes.model import Scene, SceneDataError, SceneObject
+from kg.scenes.parsing import object_from_metadata, reachable_array
+from kg.scenes.tables import OBJECTS_SCHEMA, load_scenes, write_scenes
+from kg.scenes.validation import validate_scene
+from kg.vocabulary import normalise_room_type, room_type_for_floorplan, split_for_floorplan
+from tests.support.scenes import obj, scene
 
 
-def test_floorplan_numbering():
+def test_floorplan_numbering() -> None:
     assert [room_type_for_floorplan(n) for n in (1, 30, 201, 230, 301, 330, 401, 430)] == [
         "Kitchen", "Kitchen", "LivingRoom", "LivingRoom", "Bedroom", "Bedroom", "Bathroom", "Bathroom"]
     for bad in (0, 31, 200, 231, 431, 501):
@@ -38,7 +32,7 @@ def test_floorplan_numbering():
     assert normalise_room_type("garage") is None
 
 
-RAW = {
+RAW: dict[str, Any] = {
     "objectId": "Sink|+01.00|+00.90|-01.00|SinkBasin", "objectType": "SinkBasin",
     "position": {"x": 1.0, "y": 0.9, "z": -1.0},
     "axisAlignedBoundingBox": {"center": {"x": 1.0, "y": 0.85, "z": -1.0}, "size": {"x": 0.5, "y": 0.2, "z": 0.4}},
@@ -48,11 +42,11 @@ RAW = {
 }
 
 
-def test_object_from_metadata_uses_object_type():
+def test_object_from_metadata_uses_object_type() -> None:
     o = object_from_metadata(RAW, scene="FloorPlan1")
     assert o.object_type == "SinkBasin" and o.object_id.endswith("|SinkBasin")
     assert o.aabb_center == (1.0, 0.85, -1.0) and o.aabb_size == (0.5, 0.2, 0.4)
-    assert len(o.obb_corners) == 8 and o.parent_ids == ("Sink|+01.00|+00.90|-01.00",)
+    assert o.obb_corners is not None and len(o.obb_corners) == 8 and o.parent_ids == ("Sink|+01.00|+00.90|-01.00",)
     assert object_from_metadata({**RAW, "parentReceptacles": None}, scene="s").parent_ids == ()
 
 
@@ -68,7 +62,7 @@ def test_object_from_metadata_uses_object_type():
         ({"isOpen": "yes"}, "isOpen"),
     ],
 )
-def test_object_from_metadata_errors_name_the_field(change, field):
+def test_object_from_metadata_errors_name_the_field(change: dict[str, Any], field: str) -> None:
     with pytest.raises(SceneDataError) as e:
         object_from_metadata({**RAW, **change}, scene="FloorPlan9", file="dump.json")
     assert (e.value.file, e.value.scene, e.value.field) == ("dump.json", "FloorPlan9", field)
@@ -76,23 +70,22 @@ def test_object_from_metadata_errors_name_the_field(change, field):
     assert str(e.value).startswith(f"file dump.json, scene FloorPlan9, object {RAW['objectId']}, field {field}:")
 
 
-def test_reachable_array_forms():
+def test_reachable_array_forms() -> None:
     assert reachable_array([{"x": 1, "y": 0.9, "z": 2}], scene="s").tolist() == [[1.0, 2.0]]
     assert reachable_array(np.array([[1.0, 2.0]]), scene="s").shape == (1, 2)
     with pytest.raises(SceneDataError, match="entry 0"):
         reachable_array([{"x": float("nan"), "z": 0}], scene="s")
 
 
-def _scene(name, room, objs, cells=((0.0, 0.0),)) -> Scene:
-    split = split_for_floorplan(int(name.replace("FloorPlan", "")))
-    return Scene(name, room, split, "test", tuple(objs), np.array(cells, dtype=float))
+def _scene(name: str, room: str, objs: list[SceneObject], cells: Sequence[Sequence[float]] = ((0.0, 0.0),)) -> Scene:
+    return scene(objs, name=name, room=room, cells=cells)
 
 
-def _o(oid, otype="Mug", pos=(0.0, 1.0, 0.0), pickup=True):
-    return SceneObject(oid, otype, pos, pos, (0.1, 0.1, 0.1), None, (), pickupable=pickup)
+def _o(oid: str, otype: str = "Mug", pos: Sequence[float] = (0.0, 1.0, 0.0), pickup: bool = True) -> SceneObject:
+    return obj(oid, otype, pos, (0.1, 0.1, 0.1), pickupable=pickup)
 
 
-def test_tables_sorted_and_round_trip_and_deterministic(tmp_path: Path):
+def test_tables_sorted_and_round_trip_and_deterministic(tmp_path: Path) -> None:
     scenes = [
         _scene("FloorPlan301", "Bedroom", [_o("b|2"), _o("b|1")], [(1, 1), (0, 0)]),
         _scene("FloorPlan2", "Kitchen", [_o("k|1")]),
@@ -101,7 +94,8 @@ def test_tables_sorted_and_round_trip_and_deterministic(tmp_path: Path):
     write_scenes(scenes, tmp_path / "a")
     write_scenes(list(reversed(scenes)), tmp_path / "b")
     for f in ("scenes.parquet", "objects.parquet", "reachable.parquet", "metrics.json"):
-        assert hashlib.sha256((tmp_path / "a" / f).read_bytes()).digest() == hashlib.sha256((tmp_path / "b" / f).read_bytes()).digest()
+        digests = [hashlib.sha256((tmp_path / d / f).read_bytes()).digest() for d in ("a", "b")]
+        assert digests[0] == digests[1]
     back = load_scenes(tmp_path / "a")
     assert [s.name for s in back] == ["FloorPlan2", "FloorPlan10", "FloorPlan301"]
     assert [o.object_id for o in back[2].objects] == ["b|1", "b|2"]
@@ -110,7 +104,7 @@ def test_tables_sorted_and_round_trip_and_deterministic(tmp_path: Path):
     assert pq.read_table(tmp_path / "a" / "objects.parquet").schema.equals(OBJECTS_SCHEMA)
 
 
-def test_load_scenes_missing_column_named(tmp_path: Path):
+def test_load_scenes_missing_column_named(tmp_path: Path) -> None:
     write_scenes([_scene("FloorPlan1", "Kitchen", [_o("k|1")])], tmp_path)
     t = pq.read_table(tmp_path / "objects.parquet").drop(["aabb_sx"])
     pq.write_table(t, tmp_path / "objects.parquet")
@@ -118,7 +112,7 @@ def test_load_scenes_missing_column_named(tmp_path: Path):
         load_scenes(tmp_path)
 
 
-def test_validate_scene():
+def test_validate_scene() -> None:
     ok = _scene("FloorPlan1", "Kitchen", [_o("a|1")])
     validate_scene(ok)
     with pytest.raises(SceneDataError, match="field split"):
@@ -127,8 +121,9 @@ def test_validate_scene():
         validate_scene(Scene("FloorPlan1", "Kitchen", "train", "t", (), ok.reachable))
 
 
-def test_check_mapping_radius():
-    near = _scene("FloorPlan1", "Kitchen", [_o("a|1", pos=(1.0, 1.0, 1.0)), _o("t|1", "Table", (9, 0, 9), pickup=False)], [(0.0, 0.0)])
+def test_check_mapping_radius() -> None:
+    objs = [_o("a|1", pos=(1.0, 1.0, 1.0)), _o("t|1", "Table", (9, 0, 9), pickup=False)]
+    near = _scene("FloorPlan1", "Kitchen", objs, [(0.0, 0.0)])
     far = _scene("FloorPlan2", "Kitchen", [_o("a|1", pos=(3.0, 1.0, 0.0))], [(0.0, 0.0)])
     c = check_mapping([near, far], radius=1.5, min_fraction=0.5)
     assert (c.objects, c.near, c.far) == (2, 1, (("FloorPlan2", "a|1"),)) and c.ok

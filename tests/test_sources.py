@@ -9,27 +9,33 @@ import os
 import time
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from kg.scenes import SceneDataError, check_mapping, load_scenes, validate_scene
-from kg.sources.wheels import ALFWORLD, PROCTHOR, WheelFetchError, fetch_wheel, sha256_file
+from kg.files import sha256_file
+from kg.scenes.mapping import check_mapping
+from kg.scenes.model import SceneDataError
+from kg.scenes.tables import load_scenes
+from kg.scenes.validation import validate_scene
+from kg.sources.wheels import ALFWORLD, PROCTHOR, WheelFetchError, fetch_wheel
 from pipeline.stage import StageContext
+from tests.support.scenes import raw_object
 
 NO_REGISTRY = {"PIP_CONFIG_FILE": os.devnull, "PIP_INDEX_URL": "http://127.0.0.1:9/simple", "PIP_FIND_LINKS": ""}
 
 
 @pytest.fixture
-def no_registry(monkeypatch):
+def no_registry(monkeypatch: pytest.MonkeyPatch) -> None:
     """pip sees no config file, no find-links, and an index URL nobody listens on."""
     for k, v in NO_REGISTRY.items():
         monkeypatch.setenv(k, v)
     monkeypatch.delenv("PIP_EXTRA_INDEX_URL", raising=False)
 
 
-def test_fetch_from_wheelhouse_then_cache_hit(wheelhouse: Path, tmp_path: Path, no_registry):
+def test_fetch_from_wheelhouse_then_cache_hit(wheelhouse: Path, tmp_path: Path, no_registry: None) -> None:
     cache = tmp_path / "cache"
     got = fetch_wheel(ALFWORLD, cache_dir=cache, wheelhouse=wheelhouse)
     assert got == cache / ALFWORLD.filename and sha256_file(got) == ALFWORLD.sha256
@@ -40,7 +46,7 @@ def test_fetch_from_wheelhouse_then_cache_hit(wheelhouse: Path, tmp_path: Path, 
     assert [p.name for p in cache.iterdir()] == [ALFWORLD.filename]  # no temp leftovers
 
 
-def test_corrupt_cache_and_wheelhouse_are_rejected(wheelhouse: Path, tmp_path: Path, no_registry):
+def test_corrupt_cache_and_wheelhouse_are_rejected(wheelhouse: Path, tmp_path: Path, no_registry: None) -> None:
     bad_house = tmp_path / "house"
     bad_house.mkdir()
     src = wheelhouse / ALFWORLD.filename
@@ -57,7 +63,7 @@ def test_corrupt_cache_and_wheelhouse_are_rejected(wheelhouse: Path, tmp_path: P
     assert sha256_file(fetch_wheel(ALFWORLD, cache_dir=cache, wheelhouse=wheelhouse)) == ALFWORLD.sha256
 
 
-def test_registry_unreachable_and_no_local_copy(tmp_path: Path, no_registry):
+def test_registry_unreachable_and_no_local_copy(tmp_path: Path, no_registry: None) -> None:
     with pytest.raises(WheelFetchError) as e:
         fetch_wheel(PROCTHOR, cache_dir=tmp_path / "cache", wheelhouse=None)
     msg = str(e.value)
@@ -66,7 +72,9 @@ def test_registry_unreachable_and_no_local_copy(tmp_path: Path, no_registry):
         fetch_wheel(PROCTHOR, cache_dir=tmp_path / "cache", offline=True)
 
 
-def test_pip_find_links_env_is_honoured(wheelhouse: Path, tmp_path: Path, no_registry, monkeypatch):
+def test_pip_find_links_env_is_honoured(
+    wheelhouse: Path, tmp_path: Path, no_registry: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv("PIP_FIND_LINKS", str(wheelhouse))
     got = fetch_wheel(ALFWORLD, cache_dir=tmp_path / "c", wheelhouse=None)
     assert sha256_file(got) == ALFWORLD.sha256
@@ -75,18 +83,19 @@ def test_pip_find_links_env_is_honoured(wheelhouse: Path, tmp_path: Path, no_reg
 # --------------------------------------------------------------------------- metadata_dir
 
 
-def _ithor_dump(wheelhouse: Path) -> dict:
+def _ithor_dump(wheelhouse: Path) -> Any:
     with zipfile.ZipFile(wheelhouse / PROCTHOR.filename) as z:
         return json.loads(z.read("procthor/databases/ai2thor-object-metadata.json"))
 
 
 def _layout(wheelhouse: Path, n: int) -> np.ndarray:
     with zipfile.ZipFile(wheelhouse / ALFWORLD.filename) as z:
-        return np.load(io.BytesIO(z.read(f"alfworld/gen/layouts/FloorPlan{n}-layout.npy")))
+        layout: np.ndarray = np.load(io.BytesIO(z.read(f"alfworld/gen/layouts/FloorPlan{n}-layout.npy")))
+        return layout
 
 
 @pytest.mark.slow
-def test_metadata_dir_matches_ithor(wheelhouse: Path, ithor_scenes: Path, tmp_path: Path):
+def test_metadata_dir_matches_ithor(wheelhouse: Path, ithor_scenes: Path, tmp_path: Path) -> None:
     """Real event.metadata object lists written as dumps the way a user would, read
     back through the metadata_dir source: same scenes as acquire's ithor source."""
     dump = _ithor_dump(wheelhouse)
@@ -117,49 +126,41 @@ def test_metadata_dir_matches_ithor(wheelhouse: Path, ithor_scenes: Path, tmp_pa
         assert s.source == "metadata_dir"
 
 
-def _write(folder: Path, name: str, meta: dict) -> None:
+def _write(folder: Path, name: str, meta: dict[str, Any]) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     (folder / name).write_text(json.dumps(meta))
 
 
-def _raw_obj(oid="Mug|1", otype="Mug", **over):
-    o = {"objectId": oid, "objectType": otype, "position": {"x": 0, "y": 1, "z": 0},
-         "axisAlignedBoundingBox": {"center": {"x": 0, "y": 1, "z": 0}, "size": {"x": 0.1, "y": 0.1, "z": 0.1}},
-         "objectOrientedBoundingBox": None, "parentReceptacles": None, "openable": False, "isOpen": False,
-         "pickupable": True, "receptacle": False}
-    o.update(over)
-    return o
-
-
-def test_metadata_dir_room_type_field_and_errors(tmp_path: Path):
+def test_metadata_dir_room_type_field_and_errors(tmp_path: Path) -> None:
     from kg.sources.metadata_dir import load_metadata_dir
 
-    _write(tmp_path / "a", "house_a.json", {"roomType": "living room", "objects": [_raw_obj()]})
-    _write(tmp_path / "a", "house_b.json", {"roomType": "LivingRoom", "split": "test", "objects": [_raw_obj()]})
+    _write(tmp_path / "a", "house_a.json", {"roomType": "living room", "objects": [raw_object()]})
+    _write(tmp_path / "a", "house_b.json", {"roomType": "LivingRoom", "split": "test", "objects": [raw_object()]})
     scenes = load_metadata_dir(tmp_path / "a")
-    assert [(s.name, s.room_type, s.split) for s in scenes] == [("house_a", "LivingRoom", "train"), ("house_b", "LivingRoom", "test")]
+    assert [(s.name, s.room_type, s.split) for s in scenes] == [
+        ("house_a", "LivingRoom", "train"), ("house_b", "LivingRoom", "test")]
     assert scenes[0].reachable.shape == (0, 2)
 
-    _write(tmp_path / "b", "x.json", {"roomType": "Garage", "objects": [_raw_obj()]})
+    _write(tmp_path / "b", "x.json", {"roomType": "Garage", "objects": [raw_object()]})
     with pytest.raises(SceneDataError, match=r"x\.json, scene x, field roomType: unknown room type 'Garage'"):
         load_metadata_dir(tmp_path / "b")
 
     pos = {"x": 0, "y": float("nan"), "z": 0}
-    _write(tmp_path / "c", "FloorPlan5.json", {"objects": [_raw_obj(position=pos)]})
+    _write(tmp_path / "c", "FloorPlan5.json", {"objects": [raw_object(position=pos)]})
     with pytest.raises(SceneDataError, match=r"FloorPlan5\.json, scene FloorPlan5, object Mug\|1, field position\.y"):
         load_metadata_dir(tmp_path / "c")
 
-    bad = _raw_obj()
+    bad = raw_object()
     del bad["axisAlignedBoundingBox"]
     _write(tmp_path / "d", "FloorPlan6.json", {"objects": [bad]})
     with pytest.raises(SceneDataError, match=r"object Mug\|1, field axisAlignedBoundingBox"):
         load_metadata_dir(tmp_path / "d")
 
 
-def test_acquire_validates_and_writes_nothing_on_bad_input(tmp_path: Path):
+def test_acquire_validates_and_writes_nothing_on_bad_input(tmp_path: Path) -> None:
     from stages.acquire import run
 
-    _write(tmp_path / "dumps", "FloorPlan7.json", {"objects": [_raw_obj(), _raw_obj()]})  # duplicate id
+    _write(tmp_path / "dumps", "FloorPlan7.json", {"objects": [raw_object(), raw_object()]})  # duplicate id
     root = tmp_path / "proj"
     with pytest.raises(SceneDataError, match=r"scene FloorPlan7, object Mug\|1, field object_id: duplicate"):
         run(StageContext(root=root, params={"data": {"source": "metadata_dir", "path": str(tmp_path / "dumps")}}))
@@ -169,8 +170,8 @@ def test_acquire_validates_and_writes_nothing_on_bad_input(tmp_path: Path):
 # --------------------------------------------------------------------------- procthor
 
 
-def test_procthor_rasterise_and_boxes():
-    from kg.sources.procthor import _rotated_box, rasterise_floor
+def test_procthor_rasterise_and_boxes() -> None:
+    from kg.sources.procthor_geometry import rasterise_floor, rotated_box
 
     square = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], dtype=float)
     free = rasterise_floor(square, [], 0.25, agent_radius=0.2)
@@ -181,14 +182,16 @@ def test_procthor_rasterise_and_boxes():
     assert gone == {(x, 1.0) for x in (0.75, 1.0, 1.25)}
     rotated = rasterise_floor(square, [(1.0, 1.0, 0.2, 0.04, 90.0)], 0.25, agent_radius=0.2)
     assert {tuple(p) for p in free} - {tuple(p) for p in rotated} == {(1.0, z) for z in (0.75, 1.0, 1.25)}
-    aabb, corners = _rotated_box((0, 0.5, 0), (2.0, 1.0, 0.5), 90.0)
+    aabb, corners = rotated_box((0, 0.5, 0), (2.0, 1.0, 0.5), 90.0)
     assert aabb == pytest.approx((0.5, 1.0, 2.0))
-    assert np.ptp(np.array(corners)[:, 0]) == pytest.approx(0.5) and np.ptp(np.array(corners)[:, 2]) == pytest.approx(2.0)
+    pts = np.array(corners)
+    assert np.ptp(pts[:, 0]) == pytest.approx(0.5) and np.ptp(pts[:, 2]) == pytest.approx(2.0)
 
 
 @pytest.mark.slow
-def test_procthor_1k(shared_data: Path, wheelhouse: Path, tmp_path: Path):
-    from kg.relations import ExtractOptions, extract_relations
+def test_procthor_1k(shared_data: Path, wheelhouse: Path, tmp_path: Path) -> None:
+    from kg.relations.extract import extract_relations
+    from kg.relations.model import ExtractOptions
     from stages.acquire import run
 
     root = tmp_path / "proj"

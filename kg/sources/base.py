@@ -1,10 +1,12 @@
-"""One interface over every scene source (param `data.source`)."""
+"""One interface over every scene source (param ``data.source``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-from kg.scenes import MappingCheck, Scene
+from kg.errors import InputError
+from kg.scenes.mapping import MappingCheck
+from kg.scenes.model import Scene
 
 SOURCES = ("ithor", "metadata_dir", "procthor")
 
@@ -30,8 +32,9 @@ class SourceResult:
     wheels: dict[str, str] | None = None
 
 
-class SourceError(RuntimeError):
-    pass
+class SourceError(InputError):
+    """A source that cannot be used as the params name it (unknown source, missing
+    path, a scene pairing that fails its check)."""
 
 
 def load_source(opts: SourceOptions) -> SourceResult:

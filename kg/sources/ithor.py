@@ -1,36 +1,31 @@
 """The 120 real iTHOR scenes: object metadata from the procthor wheel, reachable
-cells from the alfworld wheel (see DESIGN.md "Real data")."""
+cells from the alfworld wheel.
+
+The procthor wheel's ``ai2thor-object-metadata.json`` lists, per room type, the
+``event.metadata['objects']`` of its 30 iTHOR scenes in floor-plan order; the
+alfworld wheel holds each FloorPlan's ``layout.npy`` of reachable (x, z) cells (row
+order = cell index). The dump names no scenes, so the pairing of its entries with
+FloorPlan numbers is checked geometrically (:func:`check_ithor_mapping`).
+"""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from kg.scenes import (
-    FLOORPLAN_BASE,
-    ROOM_TYPES,
-    MappingCheck,
-    Scene,
-    SceneDataError,
-    check_mapping,
-    object_from_metadata,
-    reachable_array,
-    sort_scenes,
-    split_for_index,
-)
+from kg.scenes.mapping import MappingCheck, check_mapping
+from kg.scenes.model import Scene, SceneDataError, sort_scenes
+from kg.scenes.parsing import object_from_metadata, reachable_array
 from kg.sources.wheels import ALFWORLD, PROCTHOR, read_member, read_npy_members
+from kg.vocabulary import FLOORPLAN_BASE, ROOM_TYPES, split_for_index
 
 METADATA_MEMBER = "procthor/databases/ai2thor-object-metadata.json"
 LAYOUT_MEMBER = "alfworld/gen/layouts/FloorPlan{n}-layout.npy"
 SOURCE = "ithor"
+WHEELS = (PROCTHOR, ALFWORLD)
 
-#: Keys of the dump, in the dump's own order of scenes: key[i] is FloorPlan{base+i+1}.
-#: (`robothor` is ignored.)
-DUMP_KEYS: dict[str, str] = {"kitchens": "Kitchen", "living_rooms": "LivingRoom", "bedrooms": "Bedroom", "bathrooms": "Bathroom"}
-
-
-def ithor_scene_names() -> list[tuple[str, str, int]]:
-    """[(scene, room_type, index 1..30)] in contract order."""
-    return [(f"FloorPlan{FLOORPLAN_BASE[r] + i}", r, i) for r in ROOM_TYPES for i in range(1, 31)]
+#: Keys of the dump -> room type; under each key, entry i is FloorPlan{base+i+1}.
+#: (The dump's `robothor` key is ignored.)
+DUMP_KEYS: dict[str, str] = dict(zip(("kitchens", "living_rooms", "bedrooms", "bathrooms"), ROOM_TYPES))
 
 
 def load_ithor(procthor_wheel: Path, alfworld_wheel: Path, *, order: dict[str, list[int]] | None = None) -> list[Scene]:
@@ -54,7 +49,9 @@ def load_ithor(procthor_wheel: Path, alfworld_wheel: Path, *, order: dict[str, l
             name = f"FloorPlan{FLOORPLAN_BASE[room] + i}"
             raw = entries[idx[i - 1]]
             if not isinstance(raw, list):
-                raise SceneDataError("scene entry is not a list of objects", file=meta_file, scene=name, field=f"{key}[{idx[i - 1]}]")
+                raise SceneDataError(
+                    "scene entry is not a list of objects", file=meta_file, scene=name, field=f"{key}[{idx[i - 1]}]"
+                )
             objs = tuple(object_from_metadata(o, scene=name, file=meta_file) for o in raw)
             member = LAYOUT_MEMBER.format(n=FLOORPLAN_BASE[room] + i)
             cells = reachable_array(layouts[member], scene=name, file=f"{alfworld_wheel.name}!{member}")
@@ -63,7 +60,5 @@ def load_ithor(procthor_wheel: Path, alfworld_wheel: Path, *, order: dict[str, l
 
 
 def check_ithor_mapping(scenes: list[Scene]) -> MappingCheck:
+    """At least 99% of the pickupable objects lie within 1.5 m of a reachable cell."""
     return check_mapping(scenes, radius=1.5, min_fraction=0.99)
-
-
-WHEELS = (PROCTHOR, ALFWORLD)

@@ -18,19 +18,16 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from kg.scenes import (
-    SPLITS,
-    Scene,
-    SceneDataError,
+from kg.scenes.model import Scene, SceneDataError, sort_scenes
+from kg.scenes.parsing import object_from_metadata, reachable_array
+from kg.sources.procthor import proportional_split
+from kg.vocabulary import (
+    SCENE_SPLITS,
     floorplan_number,
     normalise_room_type,
-    object_from_metadata,
-    reachable_array,
     room_type_for_floorplan,
-    sort_scenes,
     split_for_floorplan,
 )
-from kg.sources.procthor import proportional_split
 
 SOURCE = "metadata_dir"
 
@@ -64,10 +61,12 @@ def scene_from_metadata(meta: Mapping[str, Any], *, file: Path, default_name: st
         except ValueError as e:
             raise SceneDataError(str(e), file=file, scene=name, field="sceneName") from None
     else:
-        raise SceneDataError("no roomType field and the name is not an iTHOR FloorPlan", file=file, scene=name, field="roomType")
+        raise SceneDataError(
+            "no roomType field and the name is not an iTHOR FloorPlan", file=file, scene=name, field="roomType"
+        )
     split = meta.get("split")
     given = split is not None
-    if given and split not in SPLITS:
+    if given and split not in SCENE_SPLITS:
         raise SceneDataError(f"unknown split {split!r}", file=file, scene=name, field="split")
     if not given and n is not None:
         split, given = split_for_floorplan(n), True

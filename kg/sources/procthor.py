@@ -29,8 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from kg.scenes import Scene, SceneDataError, SceneObject, normalise_room_type, reachable_array, sort_scenes
+from kg.scenes.model import Scene, SceneDataError, SceneObject, Vec3, sort_scenes
+from kg.scenes.parsing import reachable_array
+from kg.sources.procthor_geometry import Footprint, polygon_area, rasterise_floor, rotated_box
 from kg.sources.wheels import read_member
+from kg.vocabulary import FLOOR_TYPE, normalise_room_type
 
 ASSET_MEMBER = "procthor/databases/asset-database.json"
 SOURCE = "procthor"
@@ -83,7 +86,9 @@ def _stem(path: Path) -> str:
     return name
 
 
-def iter_houses(path: Path) -> Iterator[tuple[Path, int, dict]]:
+def iter_houses(path: Path) -> Iterator[tuple[Path, int, Any]]:
+    """(file, index in the file, house) of every house of a .json (one house or a
+    list) or .jsonl file, optionally gzipped."""
     opener = gzip.open if path.name.endswith(".gz") else open
     with opener(path, "rt", encoding="utf-8") as f:
         if path.name.endswith((".jsonl", ".jsonl.gz")):
@@ -100,72 +105,7 @@ def iter_houses(path: Path) -> Iterator[tuple[Path, int, dict]]:
                 yield path, i, h
 
 
-def _polygon_area(poly: np.ndarray) -> float:
-    x, z = poly[:, 0], poly[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(z, -1)) - np.dot(z, np.roll(x, -1))))
-
-
-def points_in_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Even-odd rule; ``points`` (N, 2), ``poly`` (M, 2)."""
-    x, z = points[:, 0:1], points[:, 1:2]
-    x1, z1 = poly[:, 0][None, :], poly[:, 1][None, :]
-    x2, z2 = np.roll(poly[:, 0], -1)[None, :], np.roll(poly[:, 1], -1)[None, :]
-    crosses = (z1 > z) != (z2 > z)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x1 + (z - z1) * (x2 - x1) / (z2 - z1)
-    return (crosses & (x < xi)).sum(axis=1) % 2 == 1
-
-
-def distance_to_polygon_edges(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    a = poly[None, :, :]
-    b = np.roll(poly, -1, axis=0)[None, :, :]
-    p = points[:, None, :]
-    ab = b - a
-    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1)
-    d = p - (a + t[..., None] * ab)
-    return np.sqrt((d * d).sum(-1)).min(axis=1)
-
-
-def rasterise_floor(
-    poly: np.ndarray, blockers: list[tuple[float, float, float, float, float]], grid_size: float, agent_radius: float = AGENT_RADIUS
-) -> np.ndarray:
-    """Reachable (x, z) lattice points, row-major (z then x ascending).
-
-    ``blockers``: (cx, cz, half_x, half_z, yaw_deg) rotated footprints."""
-    lo, hi = poly.min(axis=0), poly.max(axis=0)
-    xs = np.arange(math.ceil(lo[0] / grid_size), math.floor(hi[0] / grid_size) + 1) * grid_size
-    zs = np.arange(math.ceil(lo[1] / grid_size), math.floor(hi[1] / grid_size) + 1) * grid_size
-    if not len(xs) or not len(zs):
-        return np.zeros((0, 2))
-    gz, gx = np.meshgrid(zs, xs, indexing="ij")
-    pts = np.stack([gx.ravel(), gz.ravel()], axis=1)
-    keep = points_in_polygon(pts, poly) & (distance_to_polygon_edges(pts, poly) >= agent_radius)
-    for cx, cz, hx, hz, yaw in blockers:
-        th = math.radians(yaw)
-        dx, dz = pts[:, 0] - cx, pts[:, 1] - cz
-        # into the object's frame (Unity yaw: clockwise seen from above)
-        u = dx * math.cos(th) - dz * math.sin(th)
-        v = dx * math.sin(th) + dz * math.cos(th)
-        keep &= ~((np.abs(u) < hx + agent_radius) & (np.abs(v) < hz + agent_radius))
-    return np.round(pts[keep], 6)
-
-
-def _rotated_box(center, size, yaw_deg) -> tuple[tuple[float, float, float], tuple[tuple[float, float, float], ...]]:
-    th = math.radians(yaw_deg)
-    c, s = abs(math.cos(th)), abs(math.sin(th))
-    sx, sy, sz = size
-    aabb = (c * sx + s * sz, sy, s * sx + c * sz)
-    cos, sin = math.cos(th), math.sin(th)
-    corners = []
-    for ux in (-0.5, 0.5):
-        for uy in (-0.5, 0.5):
-            for uz in (-0.5, 0.5):
-                lx, lz = ux * sx, uz * sz
-                corners.append((center[0] + lx * cos + lz * sin, center[1] + uy * sy, center[2] - lx * sin + lz * cos))
-    return aabb, tuple(corners)
-
-
-def _vec(raw: Mapping, key: str, *, file, scene, oid) -> tuple[float, float, float]:
+def _vec(raw: Mapping[str, Any], key: str, *, file: Path, scene: str, oid: str) -> Vec3:
     v = raw.get(key)
     if not isinstance(v, Mapping):
         raise SceneDataError("missing or not an {x, y, z} object", file=file, scene=scene, object_id=oid, field=key)
@@ -173,9 +113,11 @@ def _vec(raw: Mapping, key: str, *, file, scene, oid) -> tuple[float, float, flo
     for a in "xyz":
         c = v.get(a, 0.0 if key == "rotation" else None)
         if not isinstance(c, (int, float)) or isinstance(c, bool) or not math.isfinite(c):
-            raise SceneDataError(f"{a} is {c!r}, not a finite number", file=file, scene=scene, object_id=oid, field=f"{key}.{a}")
+            raise SceneDataError(
+                f"{a} is {c!r}, not a finite number", file=file, scene=scene, object_id=oid, field=f"{key}.{a}"
+            )
         out.append(float(c))
-    return tuple(out)  # type: ignore[return-value]
+    return (out[0], out[1], out[2])
 
 
 def house_to_scene(house: Mapping[str, Any], name: str, split: str, assets: Mapping[str, Asset], *, file: Path,
@@ -191,37 +133,47 @@ def house_to_scene(house: Mapping[str, Any], name: str, split: str, assets: Mapp
         try:
             poly = np.array([(float(p["x"]), float(p["z"])) for p in pts])
         except (KeyError, TypeError, ValueError):
-            raise SceneDataError("points must be {x, z} numbers", file=file, scene=name, field=f"rooms[{k}].floorPolygon") from None
+            raise SceneDataError(
+                "points must be {x, z} numbers", file=file, scene=name, field=f"rooms[{k}].floorPolygon"
+            ) from None
         if not np.isfinite(poly).all():
             raise SceneDataError("non-finite point", file=file, scene=name, field=f"rooms[{k}].floorPolygon")
         polys.append(poly)
-    main = max(range(len(rooms)), key=lambda k: _polygon_area(polys[k]))
+    main = max(range(len(rooms)), key=lambda k: polygon_area(polys[k]))
     room_type = normalise_room_type(rooms[main].get("roomType", ""))
     if room_type is None:
-        raise SceneDataError(f"unknown room type {rooms[main].get('roomType')!r}", file=file, scene=name, field=f"rooms[{main}].roomType")
-    floor_id = f"Floor|{name}"
+        raise SceneDataError(
+            f"unknown room type {rooms[main].get('roomType')!r}", file=file, scene=name, field=f"rooms[{main}].roomType"
+        )
+    floor_id = f"{FLOOR_TYPE}|{name}"
     allpts = np.concatenate(polys)
     lo, hi = allpts.min(axis=0), allpts.max(axis=0)
-    floor_c = ((lo[0] + hi[0]) / 2, -0.05, (lo[1] + hi[1]) / 2)
+    floor_c: Vec3 = ((lo[0] + hi[0]) / 2, -0.05, (lo[1] + hi[1]) / 2)
+    floor_size: Vec3 = (float(hi[0] - lo[0]), 0.1, float(hi[1] - lo[1]))
     objects: list[SceneObject] = [
-        SceneObject(floor_id, "Floor", floor_c, floor_c, (float(hi[0] - lo[0]), 0.1, float(hi[1] - lo[1])), None, (), False, False, False, True)
+        SceneObject(floor_id, FLOOR_TYPE, floor_c, floor_c, floor_size, None, (), False, False, False, True)
     ]
-    blockers = []
+    blockers: list[Footprint] = []
 
     def visit(raw: Any, parent: str | None) -> None:
         if not isinstance(raw, Mapping):
-            raise SceneDataError("object entry is not a JSON object", file=file, scene=name, object_id=parent, field="children")
+            raise SceneDataError(
+                "object entry is not a JSON object", file=file, scene=name, object_id=parent, field="children"
+            )
         oid = raw.get("id")
         if not isinstance(oid, str) or not oid:
             raise SceneDataError("missing or empty id", file=file, scene=name, field="id")
         aid = raw.get("assetId")
-        if aid not in assets:
-            raise SceneDataError(f"asset {aid!r} not in {ASSET_MEMBER}", file=file, scene=name, object_id=oid, field="assetId")
+        if not isinstance(aid, str) or aid not in assets:
+            raise SceneDataError(
+                f"asset {aid!r} not in {ASSET_MEMBER}", file=file, scene=name, object_id=oid, field="assetId"
+            )
         a = assets[aid]
         pos = _vec(raw, "position", file=file, scene=name, oid=oid)
         rot = _vec(raw, "rotation", file=file, scene=name, oid=oid)
-        aabb, corners = _rotated_box(pos, a.size, rot[1])
+        aabb, corners = rotated_box(pos, a.size, rot[1])
         bottom = pos[1] - a.size[1] / 2
+        parents: tuple[str, ...]
         if parent is None:
             parents = (floor_id,) if bottom <= FLOOR_CONTACT else ()
             if bottom < BLOCK_BELOW:
@@ -239,7 +191,7 @@ def house_to_scene(house: Mapping[str, Any], name: str, split: str, assets: Mapp
         raise SceneDataError("missing or not a list", file=file, scene=name, field="objects")
     for o in objs:
         visit(o, None)
-    cells = np.concatenate([rasterise_floor(p, blockers, grid_size, agent_radius) for p in polys]) if polys else np.zeros((0, 2))
+    cells = np.concatenate([rasterise_floor(p, blockers, grid_size, agent_radius) for p in polys])
     cells = np.unique(cells, axis=0) if len(polys) > 1 else cells
     return Scene(name, room_type, split, SOURCE, tuple(objects), reachable_array(cells, scene=name, file=file))
 
@@ -260,7 +212,7 @@ def proportional_split(rank: int, n: int) -> str:
 def load_procthor(path: Path, procthor_wheel: Path, *, max_houses: int | None = None, grid_size: float = 0.25,
                   agent_radius: float = AGENT_RADIUS) -> list[Scene]:
     assets = load_asset_database(procthor_wheel)
-    raw: list[tuple[Path, str, dict]] = []
+    raw: list[tuple[Path, str, Any]] = []
     for f in house_files(Path(path)):
         for file, i, house in iter_houses(f):
             if max_houses is not None and len(raw) >= max_houses:

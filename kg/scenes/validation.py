@@ -1,0 +1,51 @@
+"""The checks a scene must pass before later stages trust it."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from kg.scenes.model import Scene, SceneDataError
+from kg.vocabulary import ROOM_TYPES, SCENE_SPLITS
+
+
+def validate_scene(scene: Scene, *, file: str | Path | None = None) -> None:
+    """Raise :class:`SceneDataError` (naming file, scene, object and field) on a scene
+    that later stages cannot trust: unknown room type or split, no objects,
+    empty/duplicate object ids, empty type, NaN/inf or negative sizes, a parent id
+    that is not in the scene, a non-finite reachable cell."""
+    name = scene.name
+
+    def error(message: str, field: str, object_id: str | None = None) -> SceneDataError:
+        return SceneDataError(message, file=file, scene=name, object_id=object_id, field=field)
+
+    if scene.room_type not in ROOM_TYPES:
+        raise error(f"unknown room type {scene.room_type!r} (expected one of {', '.join(ROOM_TYPES)})", "room_type")
+    if scene.split not in SCENE_SPLITS:
+        raise error(f"unknown split {scene.split!r} (expected one of {', '.join(SCENE_SPLITS)})", "split")
+    if not scene.objects:
+        raise error("scene has no objects", "objects")
+    ids: set[str] = set()
+    for o in scene.objects:
+        if not o.object_id:
+            raise error("empty object id", "object_id")
+        if o.object_id in ids:
+            raise error("duplicate object id", "object_id", o.object_id)
+        ids.add(o.object_id)
+    for o in scene.objects:
+        if not o.object_type:
+            raise error("empty object type", "object_type", o.object_id)
+        for vec_name, vec in (("position", o.position), ("aabb_center", o.aabb_center), ("aabb_size", o.aabb_size)):
+            for axis, c in zip("xyz", vec):
+                if c is None or not math.isfinite(c):
+                    raise error(f"{c!r} is not a finite number", f"{vec_name}.{axis}", o.object_id)
+        if any(s < 0 for s in o.aabb_size):
+            raise error(f"negative size {o.aabb_size}", "aabb_size", o.object_id)
+        if o.obb_corners is not None and not all(math.isfinite(c) for p in o.obb_corners for c in p):
+            raise error("non-finite corner", "obb_corners", o.object_id)
+        for p in o.parent_ids:
+            if p not in ids:
+                raise error(f"parent id {p!r} is not an object of the scene", "parent_ids", o.object_id)
+    if scene.reachable.size and not np.isfinite(scene.reachable).all():
+        raise error("non-finite reachable cell", "reachable")
