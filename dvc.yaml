@@ -6,13 +6,22 @@ stages:
     desc: Real AI2-THOR scene metadata and reachable cells -> scenes/objects/reachable tables
     deps:
     - kg/__init__.py
-    - kg/scenes.py
+    - kg/errors.py
+    - kg/files.py
+    - kg/scenes/__init__.py
+    - kg/scenes/mapping.py
+    - kg/scenes/model.py
+    - kg/scenes/parsing.py
+    - kg/scenes/tables.py
+    - kg/scenes/validation.py
     - kg/sources/__init__.py
     - kg/sources/base.py
     - kg/sources/ithor.py
     - kg/sources/metadata_dir.py
     - kg/sources/procthor.py
+    - kg/sources/procthor_geometry.py
     - kg/sources/wheels.py
+    - kg/vocabulary.py
     - stages/__init__.py
     - stages/acquire.py
     params:
@@ -24,8 +33,19 @@ stages:
     desc: Typed spatial relations (on/in/near/in_room) per scene
     deps:
     - kg/__init__.py
-    - kg/relations.py
-    - kg/scenes.py
+    - kg/errors.py
+    - kg/files.py
+    - kg/relations/__init__.py
+    - kg/relations/extract.py
+    - kg/relations/model.py
+    - kg/relations/near.py
+    - kg/relations/parents.py
+    - kg/relations/tables.py
+    - kg/scenes/__init__.py
+    - kg/scenes/model.py
+    - kg/scenes/tables.py
+    - kg/scenes/validation.py
+    - kg/vocabulary.py
     - stages/__init__.py
     - stages/extract.py
     - data/scenes
@@ -38,8 +58,16 @@ stages:
     desc: Multi-relational knowledge graph, triples and link-prediction splits
     deps:
     - kg/__init__.py
-    - kg/graph.py
+    - kg/errors.py
+    - kg/graph/__init__.py
+    - kg/graph/build.py
+    - kg/graph/config.py
+    - kg/graph/io.py
+    - kg/graph/metrics.py
+    - kg/graph/model.py
+    - kg/graph/split.py
     - kg/openke.py
+    - kg/vocabulary.py
     - stages/__init__.py
     - stages/build_kg.py
     - data/relations
@@ -53,8 +81,14 @@ stages:
     desc: DeepWalk (CSR random walks + gensim skip-gram)
     deps:
     - kg/__init__.py
-    - kg/graph.py
+    - kg/errors.py
+    - kg/graph/__init__.py
+    - kg/graph/config.py
+    - kg/graph/io.py
+    - kg/graph/metrics.py
+    - kg/graph/model.py
     - kg/openke.py
+    - kg/vocabulary.py
     - models/__init__.py
     - models/deepwalk.py
     - models/vectors.py
@@ -74,6 +108,7 @@ stages:
     desc: ANALOGY multi-relational embeddings with filtered link-prediction evaluation
     deps:
     - kg/__init__.py
+    - kg/errors.py
     - kg/openke.py
     - models/__init__.py
     - models/analogy.py
