@@ -53,9 +53,11 @@ def test_dvc_document_mirrors_the_registry():
     for spec in project.stages:
         stage = doc["stages"][spec.name]
         assert stage["cmd"] == f"pipeline run {spec.name} --force --no-upstream"
-        assert set(stage.get("deps", [])) == {p.rstrip("/") for p in spec.code + spec.deps}
+        code = {key for key, _ in project.code.closure(spec.entry.partition(":")[0]).files}
+        assert set(stage.get("deps", [])) == {p.rstrip("/") for p in (*code, *spec.code, *spec.data, *spec.deps)}
         assert stage.get("params", []) == list(spec.params)
-        outs = set(stage.get("outs", [])) | {k for m in stage.get("metrics", []) + stage.get("plots", []) for k in m}
+        plain = {o if isinstance(o, str) else next(iter(o)) for o in stage.get("outs", [])}
+        outs = plain | {k for m in stage.get("metrics", []) + stage.get("plots", []) for k in m}
         assert outs == {o.rstrip("/") for o in spec.outs}
     # Metrics inside an out folder cannot be DVC outs of their own: top-level entries.
     inside = [m for s in project.stages for m in s.metrics if m not in s.outs]
@@ -77,9 +79,10 @@ def test_real_dvc_accepts_the_projects_dvc_yaml(tmp_path: Path):
         shutil.copy(ROOT / name, repo / name)
     project = load_project(ROOT)
     for spec in project.stages:
-        for path in spec.code + spec.deps + spec.outs:
+        code = (*(key for key, _ in project.code.closure(spec.entry.partition(":")[0]).files), *spec.code, *spec.data)
+        for path in code + spec.deps + spec.outs:
             src, dst = ROOT / path, repo / path
-            if path in spec.code and src.exists():
+            if path in code and src.exists():
                 if src.is_dir():
                     shutil.copytree(src, dst, dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__"))
                 else:
