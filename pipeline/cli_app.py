@@ -4,11 +4,13 @@ The engine modules are imported inside the commands. A project adds its own
 commands by listing them in ``[tool.pipeline] commands = ["module:attribute"]``
 (as Kedro registers CLI plugins); they are imported only when invoked, so that no
 command loads numpy, torch, pandas or pyarrow unless it needs them. A registered
-command finds the project root with ``ctx.obj["find_root"]()``.
+command finds the project root with ``ctx.obj["find_root"]()`` and holds the run
+lock with ``with ctx.obj["run_lock"]():`` while it changes an output.
 """
 from __future__ import annotations
 
 import sys
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -130,9 +132,18 @@ def cli(ctx: click.Context, project: Path | None, verbose: int, quiet: int) -> N
     say why a stage is stale, and keep every output whole."""
     from pipeline.project import find_root
 
+    def root() -> Path:
+        return find_root() if project is None else project.resolve()
+
+    def run_lock(wait: bool = True) -> AbstractContextManager[None]:
+        from pipeline.engine import root_lock
+
+        return root_lock(root(), wait, what=f"`pipeline {ctx.invoked_subcommand}`")
+
     ctx.ensure_object(dict)
-    ctx.obj.update(project=project, verbose=verbose, quiet=quiet,
-                   find_root=lambda: find_root() if project is None else project.resolve())
+    # What a registered command may use: the project root, and the run lock to hold
+    # while it changes an output (so that no run swaps it away meanwhile).
+    ctx.obj.update(project=project, verbose=verbose, quiet=quiet, find_root=root, run_lock=run_lock)
     setup_logging(verbose, quiet)
 
 

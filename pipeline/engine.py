@@ -29,7 +29,7 @@ from pipeline.faults import fault_point
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, write_lock
 from pipeline.params import stage_param_values
-from pipeline.project import Project, import_ref
+from pipeline.project import STATE_DIR, Project, import_ref
 from pipeline.stage import StageContext, StageNotImplemented, StageSpec
 from pipeline.status import current_inputs, current_outs, stage_status
 
@@ -250,8 +250,17 @@ def _install_outs(project: Project, spec: StageSpec, new_dir: Path, old_dir: Pat
 
 @contextmanager
 def run_lock(project: Project, wait: bool = False) -> Iterator[None]:
-    project.state_dir.mkdir(parents=True, exist_ok=True)
-    path = project.state_dir / "run.lock"
+    with root_lock(project.root, wait) as held:
+        yield held
+
+
+@contextmanager
+def root_lock(root: Path, wait: bool = False, what: str = "`pipeline run`") -> Iterator[None]:
+    """Hold the project's run lock (``.pipeline/run.lock``): one writer at a time, be
+    it a run or a command that changes an output (``ctx.obj["run_lock"]()``)."""
+    state_dir = root / STATE_DIR
+    state_dir.mkdir(parents=True, exist_ok=True)
+    path = state_dir / "run.lock"
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
@@ -260,13 +269,13 @@ def run_lock(project: Project, wait: bool = False) -> Iterator[None]:
             holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
             if not wait:
                 raise RunLockedError(
-                    f"another `pipeline run` is already running in {project.root} ({holder}); "
+                    f"another `pipeline run` is already running in {root} ({holder}); "
                     "wait for it to finish, or pass --wait to queue behind it"
                 ) from None
             log.warning("waiting for the other `pipeline run` (%s) to finish...", holder)
             fcntl.flock(fd, fcntl.LOCK_EX)
         os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()}".encode(), 0)
+        os.pwrite(fd, f"pid {os.getpid()}: {what}".encode(), 0)
         yield
     finally:
         os.close(fd)  # closing releases the flock

@@ -146,6 +146,14 @@ import click
 def toy_hello(ctx: click.Context, name: str) -> None:
     """Greet NAME from the project root (a command the project registers)."""
     click.echo(f"hello {name} from {ctx.obj['find_root']().name}")
+
+
+@click.command()
+@click.pass_context
+def toy_touch(ctx: click.Context) -> None:
+    """Change an output by hand, holding the run lock (as an import into a store does)."""
+    with ctx.obj["run_lock"](wait=False):
+        (ctx.obj["find_root"]() / "data" / "other.txt").write_text("touched\\n")
 '''
 
 _PYPROJECT = """\
@@ -155,7 +163,7 @@ version = "0"
 
 [tool.pipeline]
 stages = "{pkg}.registry:STAGES"
-commands = ["{pkg}.cli:toy_hello", "{pkg}.no_such_module:ghost"]
+commands = ["{pkg}.cli:toy_hello", "{pkg}.cli:toy_touch", "{pkg}.no_such_module:ghost"]
 """
 
 

@@ -226,3 +226,16 @@ def test_version_and_did_you_mean_for_stages(toy: Path):
     assert version.exit_code == 0 and version.output.startswith("pipeline, from ")
     typo = invoke(toy, "run", "sumary")
     assert typo.exit_code == 2 and "no stage named 'sumary' (did you mean 'summary'?)" in typo.output
+
+
+def test_a_registered_command_that_changes_an_output_holds_the_run_lock(toy: Path, capsys):
+    from pipeline.cli_app import run_click
+    from pipeline.engine import root_lock
+
+    assert invoke(toy, "run").exit_code == 0
+    with root_lock(toy):
+        code = run_click(["--project", str(toy), "toy-touch"])
+    assert code == 2 and "another `pipeline run` is already running" in capsys.readouterr().err
+    assert (toy / "data" / "other.txt").read_text() != "touched\n"
+    assert invoke(toy, "toy-touch").exit_code == 0
+    assert invoke(toy, "status").exit_code == 1  # the engine sees the hand-made change
