@@ -27,8 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from kg.openke import read_openke  # noqa: E402
-from models.kge_data import TripleSplits  # noqa: E402
-from models.kge_run import make_config, run_experiment  # noqa: E402
+from models.kge.data import TripleSplits  # noqa: E402
+from models.kge.experiment import make_config, run_experiment  # noqa: E402
 
 DEFAULT_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data")) / "robocse_thor_u"
 KEYS = ("mrr", "hits@1", "hits@3", "hits@10")

@@ -8,11 +8,13 @@ part, then complex part) and ``metrics.json`` (filtered valid/test MRR, Hits@k).
 from __future__ import annotations
 
 import json
-from pathlib import Path
+from typing import Any
 
 from pipeline.stage import StageContext
 
 OUT = "artifacts/models/analogy/"
+#: The figures recorded with the vectors (metrics.json has them all).
+HEADLINE = ("mrr", "hits@1", "hits@3", "hits@10")
 
 
 def _kinds(ctx: StageContext, entities: list[str]) -> list[str]:
@@ -28,7 +30,7 @@ def _kinds(ctx: StageContext, entities: list[str]) -> list[str]:
     return [known.get(e) or "object" for e in entities]
 
 
-def _figures(m: dict) -> dict:
+def _figures(m: dict[str, Any]) -> dict[str, Any]:
     keep = ("mrr", "hits@1", "hits@3", "hits@10", "mean_rank", "count")
     out = {k: m[k] for k in keep if k in m}
     for side in ("head", "tail"):
@@ -39,27 +41,13 @@ def _figures(m: dict) -> dict:
     return out
 
 
-def _code_hash() -> str:
-    """The training code's content, recorded with the vectors (export's version provenance)."""
-    import kg.openke
-    import models.analogy
-    import models.kge_data
-    import models.kge_eval
-    import models.kge_loss
-    import models.kge_run
-    import models.kge_train
-    from models.vectors import content_hash
-
-    mods = (kg.openke, models.analogy, models.kge_data, models.kge_eval, models.kge_loss, models.kge_run, models.kge_train)
-    return content_hash(*(Path(m.__file__) for m in mods), Path(__file__))
-
-
 def run(ctx: StageContext) -> None:
+    from kg.files import content_hash
     from kg.openke import read_openke
-    from models.kge_data import TripleSplits
-    from models.kge_run import make_config, run_experiment
-    from models.kge_train import entity_matrix
-    from models.vectors import EntityVectors, content_hash, write_vectors
+    from models.kge.data import TripleSplits
+    from models.kge.experiment import make_config, run_experiment
+    from models.kge.training import entity_matrix
+    from models.vectors import EntityVectors, write_vectors
 
     config = make_config(ctx.param("analogy"), seed=int(ctx.param("seed")))
     ds = read_openke(ctx.dep("data/kg/openke"))
@@ -68,10 +56,10 @@ def run(ctx: StageContext) -> None:
         "train_analogy: %d entities, %d relations, splits %s",
         data.num_entities, data.num_relations, {k: len(v) for k, v in data.splits.items()},
     )
-    exp = run_experiment(data, config, progress=True, log=ctx.log)
+    exp = run_experiment(data, config, progress=True)
     ctx.log.info("train_analogy: %s", json.dumps(exp.summary()))
 
-    metrics = {
+    metrics: dict[str, Any] = {
         "model": "analogy",
         "dim": config.dim,
         "best_epoch": exp.result.best_epoch,
@@ -82,6 +70,7 @@ def run(ctx: StageContext) -> None:
         "test": _figures(exp.test),
     }
     out = ctx.out(OUT)
+    half = config.dim // 2
     vectors = EntityVectors(
         list(ds.entities),
         _kinds(ctx, list(ds.entities)),
@@ -89,10 +78,10 @@ def run(ctx: StageContext) -> None:
         metadata={
             "model": "analogy",
             "input_hash": content_hash(ctx.dep("data/kg")),
-            "code_hash": _code_hash(),
-            "layout": f"[0:{config.dim // 2}] real part, [{config.dim // 2}:{config.dim}] complex part as (re, im) pairs",
+            "code_hash": ctx.code_hash,
+            "layout": f"[0:{half}] real part, [{half}:{config.dim}] complex part as (re, im) pairs",
             "params": config.to_dict(),
-            "metrics": {s: {k: metrics[s].get(k) for k in ("mrr", "hits@1", "hits@3", "hits@10")} for s in ("valid", "test")},
+            "metrics": {s: {k: metrics[s].get(k) for k in HEADLINE} for s in ("valid", "test")},
         },
     )
     write_vectors(out / "vectors.parquet", vectors)

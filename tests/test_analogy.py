@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from models.analogy import Analogy, check_dim, dense_relation, n3_penalty
+from models.kge.analogy import Analogy, check_dim, dense_relation, n3_penalty
 
 
 @pytest.fixture()

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -13,8 +14,8 @@ import yaml
 from click.testing import CliRunner
 
 from kg.openke import read_openke
+from models.kge.cli import kge_eval
 from models.vectors import read_vectors
-from pipeline.commands.kge import kge_eval
 from pipeline.stage import StageContext
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,8 +39,8 @@ def kg_root(shared_data: Path, tmp_path: Path) -> Path:
     return tmp_path
 
 
-def _params(**analogy) -> dict:
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+def _params(**analogy: Any) -> dict[str, Any]:
+    params: dict[str, Any] = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["analogy"] = {**params["analogy"], **FAST, **analogy}
     return params
 
@@ -47,7 +48,8 @@ def _params(**analogy) -> dict:
 def test_stage_writes_vectors_and_metrics(kg_root: Path) -> None:
     from stages.train_analogy import run
 
-    run(StageContext(root=kg_root, params=_params()))
+    ctx = StageContext(root=kg_root, params=_params(), code_hash="train-analogy-code")
+    run(ctx)
     out = kg_root / "artifacts" / "models" / "analogy"
     ev = read_vectors(out / "vectors.parquet")
     ents = read_openke(kg_root / "data" / "kg" / "openke").entities
@@ -56,13 +58,14 @@ def test_stage_writes_vectors_and_metrics(kg_root: Path) -> None:
     assert [k for e, k in zip(ents, ev.kinds) if e.endswith(".l")] == ["room"] * sum(e.endswith(".l") for e in ents)
     assert np.isfinite(ev.vectors).all() and ev.vectors.std() > 0
     assert ev.metadata["model"] == "analogy" and ev.metadata["params"]["dim"] == 16
+    assert ev.metadata["code_hash"] == "train-analogy-code"  # the engine's hash of the stage's code
     m = json.loads((out / "metrics.json").read_text())
     for split in ("valid", "test"):
         assert 0 < m[split]["mrr"] <= 1 and m[split]["hits@1"] <= m[split]["hits@3"] <= m[split]["hits@10"] <= 1
         assert m[split]["per_relation"]
     assert m["ties"] == "mean" and m["filter_splits"] == ["train", "valid", "test"]
     first = (out / "vectors.parquet").read_bytes()
-    run(StageContext(root=kg_root, params=_params()))
+    run(ctx)
     assert (out / "vectors.parquet").read_bytes() == first  # deterministic, byte-identical
 
 

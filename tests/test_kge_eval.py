@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from models.analogy import Analogy
-from models.kge_data import FilterIndex, TripleSplits
-from models.kge_eval import EvalConfig, ReciprocalScorer, compute_ranks, evaluate, rank_of_target, summarize
+from models.kge.analogy import Analogy
+from models.kge.data import FilterIndex, TripleSplits
+from models.kge.evaluation import EvalConfig, ReciprocalScorer, compute_ranks, evaluate, rank_of_target, summarize
 
 
 def test_rank_ties_and_filter_by_hand() -> None:
@@ -48,7 +48,8 @@ def test_filter_index_masks_match_sets() -> None:
     n, R = 15, 3
     fi = FilterIndex.build(triples, n, R)
     known = set(map(tuple, triples.tolist()))
-    qh = np.array([0, 3, 7, 14, 2, 2]); qr = np.array([0, 1, 2, 0, 1, 1])
+    qh = np.array([0, 3, 7, 14, 2, 2])
+    qr = np.array([0, 1, 2, 0, 1, 1])
     tm = fi.tail_mask(qh, qr).numpy()
     hm = fi.head_mask(qr, qh).numpy()
     for i, (a, r) in enumerate(zip(qh, qr)):
@@ -56,8 +57,10 @@ def test_filter_index_masks_match_sets() -> None:
         assert set(np.flatnonzero(hm[i])) == {h for (h, rr, t) in known if t == a and rr == r}
 
 
-def _brute_force_ranks(model: Analogy, test: np.ndarray, known: set, n: int, ties: str) -> tuple[list, list]:
-    heads, tails = [], []
+def _brute_force_ranks(model: Analogy, test: np.ndarray, known: set[tuple[int, int, int]], n: int,
+                       ties: str) -> tuple[list[float], list[float]]:
+    heads: list[float] = []
+    tails: list[float] = []
     with torch.no_grad():
         for h, r, t in test.tolist():
             for side in ("head", "tail"):

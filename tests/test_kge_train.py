@@ -1,28 +1,32 @@
 """Training: negative scoring, determinism, learning, early stopping, checkpoints, config errors."""
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import pytest
 import torch
 
 from kg.openke import read_openke
-from models import kge_train
-from models.analogy import Analogy
-from models.kge_data import TripleSplits, corrupt, sample_negatives, with_reciprocals
-from models.kge_eval import evaluate
-from models.kge_loss import softplus_loss
-from models.kge_train import TrainConfig, _step_softplus, load_checkpoint, train
+from models.kge import training
+from models.kge.analogy import Analogy
+from models.kge.data import TripleSplits, corrupt, sample_negatives, with_reciprocals
+from models.kge.evaluation import evaluate
+from models.kge.losses import softplus_loss
+from models.kge.training import TrainConfig, _step_softplus, load_checkpoint, train
 
 
 @pytest.fixture(scope="module")
-def thor_u(shared_data) -> TripleSplits:
+def thor_u(shared_data: Path) -> TripleSplits:
     return TripleSplits.from_openke(read_openke(shared_data / "robocse_thor_u"))
 
 
 @pytest.mark.parametrize("dense_factor", [10_000, 0])  # the GEMM+gather path and the bmm path
 @pytest.mark.parametrize("reciprocal", [False, True])
-def test_factorised_negative_loss_equals_explicit_corrupted_triples(monkeypatch, dense_factor: int, reciprocal: bool) -> None:
-    monkeypatch.setattr(kge_train, "DENSE_NEGATIVES_FACTOR", dense_factor)
+def test_factorised_negative_loss_equals_explicit_corrupted_triples(monkeypatch: pytest.MonkeyPatch, dense_factor: int,
+                                                                     reciprocal: bool) -> None:
+    monkeypatch.setattr(training, "DENSE_NEGATIVES_FACTOR", dense_factor)
     torch.manual_seed(0)
     model = Analogy(30, 6 if reciprocal else 3, 16, init="normal", init_scale=0.5).double()
     batch = torch.tensor([[0, 1, 2], [5, 0, 9], [29, 2, 3], [4, 1, 4]])
@@ -38,7 +42,8 @@ def test_factorised_negative_loss_equals_explicit_corrupted_triples(monkeypatch,
     assert torch.equal(neg[~head.reshape(-1), 0], rep[~head.reshape(-1), 0])
     if reciprocal:
         assert not head.any()
-    explicit = softplus_loss(model.score(batch[:, 0], batch[:, 1], batch[:, 2]), model.score(neg[:, 0], neg[:, 1], neg[:, 2]))
+    explicit = softplus_loss(model.score(batch[:, 0], batch[:, 1], batch[:, 2]),
+                             model.score(neg[:, 0], neg[:, 1], neg[:, 2]))
     torch.testing.assert_close(fast, explicit)
 
 
@@ -64,14 +69,15 @@ def test_training_is_deterministic_for_a_seed(thor_u: TripleSplits, loss: str) -
     "settings",
     [
         dict(loss="softplus", regularizer="l2", negatives=10, epochs=30, dim=40),
-        dict(loss="cross_entropy", regularizer="n3", reg_weight=0.05, reciprocal=True, init="normal", epochs=30, dim=40, batch_size=128),
+        dict(loss="cross_entropy", regularizer="n3", reg_weight=0.05, reciprocal=True, init="normal", epochs=30, dim=40,
+             batch_size=128),
     ],
 )
-def test_training_learns_thor_u(thor_u: TripleSplits, settings: dict) -> None:
+def test_training_learns_thor_u(thor_u: TripleSplits, settings: dict[str, Any]) -> None:
     cfg = TrainConfig(eval_every=10, patience=3, filter_splits=("gt",), **settings)
     torch.manual_seed(0)
     untrained = Analogy(thor_u.num_entities, thor_u.num_relations * (2 if cfg.reciprocal else 1), cfg.dim)
-    before = evaluate(kge_train.make_scorer(untrained, cfg, thor_u.num_relations), thor_u, "test", cfg.eval_config())
+    before = evaluate(training.make_scorer(untrained, cfg, thor_u.num_relations), thor_u, "test", cfg.eval_config())
     res = train(thor_u, cfg, progress=False)
     after = evaluate(res.scorer, thor_u, "test", cfg.eval_config())
     assert before["mrr"] < 0.15
@@ -80,7 +86,7 @@ def test_training_learns_thor_u(thor_u: TripleSplits, settings: dict) -> None:
     assert losses[-1] < losses[0]
 
 
-def test_early_stopping_restores_best_and_checkpoint(thor_u: TripleSplits, tmp_path) -> None:
+def test_early_stopping_restores_best_and_checkpoint(thor_u: TripleSplits, tmp_path: Path) -> None:
     # A huge Adam step overshoots after the first evaluations: validation MRR stops improving.
     cfg = TrainConfig(dim=16, epochs=200, loss="cross_entropy", optimizer="adam", lr=0.5, regularizer="none",
                       eval_every=1, patience=3, filter_splits=("gt",))
@@ -135,7 +141,7 @@ def test_thor_u_preset_reaches_the_goal_on_one_seed(thor_u: TripleSplits) -> Non
     The 5-seed mean is benchmarks/kge_thor_u.py's job; one seed must already clear
     RoboCSE's reported ANALOGY figures (MRR 0.64, Hits@10 0.86) by a margin.
     """
-    from models.kge_run import make_config, run_experiment
+    from models.kge.experiment import make_config, run_experiment
 
     exp = run_experiment(thor_u, make_config(preset_name="thor_u", filter_splits=["gt"], seed=0))
     assert exp.test["mrr"] >= 0.70 and exp.test["hits@10"] >= 0.88

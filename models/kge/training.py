@@ -16,9 +16,11 @@ algorithms are switched on for the duration of :func:`train`.
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -26,10 +28,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from models.analogy import Analogy, check_dim
-from models.kge_data import TripleSplits, sample_negatives, with_reciprocals
-from models.kge_eval import EvalConfig, ReciprocalScorer, Scorer, build_filter, evaluate
-from models.kge_loss import LOSSES, REGULARIZERS, cross_entropy_loss, regularization, softplus_loss
+from kg.errors import InputError
+from kg.vocabulary import LP_SPLITS
+from models.kge.analogy import Analogy, check_dim
+from models.kge.data import TripleSplits, sample_negatives, with_reciprocals
+from models.kge.evaluation import EvalConfig, ReciprocalScorer, TripleScorer, build_filter, evaluate
+from models.kge.losses import LOSSES, REGULARIZERS, cross_entropy_loss, regularization, softplus_loss
+
+log = logging.getLogger(__name__)
 
 OPTIMIZERS = ("adagrad", "adam")
 #: Negative sampling scores all entities with one GEMM (then gathers the sampled ones)
@@ -54,7 +60,7 @@ class TrainConfig:
     init_scale: float = 1e-3
     eval_every: int = 10
     patience: int = 5
-    filter_splits: tuple[str, ...] = ("train", "valid", "test")
+    filter_splits: tuple[str, ...] = LP_SPLITS
     ties: str = "mean"
     seed: int = 33
     threads: int = 1
@@ -64,7 +70,8 @@ class TrainConfig:
         object.__setattr__(self, "filter_splits", tuple(self.filter_splits))
         checks = [
             (self.loss in LOSSES, f"loss={self.loss!r}: expected one of {', '.join(LOSSES)}"),
-            (self.regularizer in REGULARIZERS, f"regularizer={self.regularizer!r}: expected one of {', '.join(REGULARIZERS)}"),
+            (self.regularizer in REGULARIZERS,
+             f"regularizer={self.regularizer!r}: expected one of {', '.join(REGULARIZERS)}"),
             (self.optimizer in OPTIMIZERS, f"optimizer={self.optimizer!r}: expected one of {', '.join(OPTIMIZERS)}"),
             (self.epochs >= 1, f"epochs={self.epochs}: must be >= 1"),
             (self.batch_size >= 1, f"batch_size={self.batch_size}: must be >= 1"),
@@ -77,7 +84,7 @@ class TrainConfig:
         ]
         for ok, msg in checks:
             if not ok:
-                raise ValueError(f"analogy params: {msg}")
+                raise InputError(f"analogy params: {msg}")
         EvalConfig(self.filter_splits, self.ties)  # validates ties
 
     @classmethod
@@ -87,7 +94,7 @@ class TrainConfig:
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(merged) - set(known))
         if unknown:
-            raise ValueError(f"analogy params: unknown key(s) {unknown} (known: {', '.join(known)})")
+            raise InputError(f"analogy params: unknown key(s) {unknown} (known: {', '.join(known)})")
         out = {}
         for name, value in merged.items():
             typ = type(getattr(cls, name)) if hasattr(cls, name) else None
@@ -100,12 +107,13 @@ class TrainConfig:
                             raise ValueError(value)
                         value = value.lower() in ("true", "1", "yes")
                     value = bool(value)
-                elif typ in (int, float, str):
+                elif typ is not None and typ in (int, float, str):
                     if typ is int and isinstance(value, float) and not value.is_integer():
                         raise ValueError(value)
                     value = typ(value)
             except (TypeError, ValueError):
-                raise ValueError(f"analogy params: {name}={value!r} is not a valid {typ.__name__ if typ else 'value'}") from None
+                kind = typ.__name__ if typ else "value"
+                raise InputError(f"analogy params: {name}={value!r} is not a valid {kind}") from None
             out[name] = value
         return cls(**out)
 
@@ -121,7 +129,7 @@ class TrainConfig:
 @dataclass
 class TrainResult:
     model: Analogy
-    scorer: Scorer
+    scorer: TripleScorer
     config: TrainConfig
     best_epoch: int
     epochs_run: int
@@ -140,7 +148,7 @@ class TrainResult:
         return self.triples_seen / self.train_seconds if self.train_seconds > 0 else float("nan")
 
 
-def make_scorer(model: Analogy, config: TrainConfig, num_relations: int) -> Scorer:
+def make_scorer(model: Analogy, config: TrainConfig, num_relations: int) -> TripleScorer:
     return ReciprocalScorer(model, num_relations) if config.reciprocal else model
 
 
@@ -164,7 +172,8 @@ def _step_softplus(model: Analogy, batch: torch.Tensor, config: TrainConfig, gen
     t = model.entity(batch[:, 2])
     q_tail = model.left(h, r)  # scores any tail e as q_tail . e
     pos = (q_tail * t).sum(-1)
-    queries = q_tail.unsqueeze(-1) if config.reciprocal else torch.stack([q_tail, model.right(r, t)], dim=-1)  # (B, d, 1|2)
+    # (B, d, 1|2): the tail query, and the head query unless heads are predicted as inverse tails
+    queries = q_tail.unsqueeze(-1) if config.reciprocal else torch.stack([q_tail, model.right(r, t)], dim=-1)
     if model.num_entities <= DENSE_NEGATIVES_FACTOR * config.negatives:
         # Few entities: score every entity in one GEMM, then pick the sampled ones.
         per = queries.transpose(1, 2) @ model.entity.weight.T  # (B, 1|2, n)
@@ -188,9 +197,80 @@ def _step_cross_entropy(model: Analogy, batch: torch.Tensor, config: TrainConfig
     else:
         head_scores = model.right(r, t) @ all_e.T
     loss = 0.5 * (
-        cross_entropy_loss(tail_scores, ti, config.label_smoothing) + cross_entropy_loss(head_scores, hi, config.label_smoothing)
+        cross_entropy_loss(tail_scores, ti, config.label_smoothing)
+        + cross_entropy_loss(head_scores, hi, config.label_smoothing)
     )
     return loss + config.reg_weight * regularization(config.regularizer, factors)
+
+
+@contextmanager
+def deterministic_torch(threads: int) -> Iterator[None]:
+    """Run the body with ``threads`` torch threads and deterministic algorithms, then
+    restore the caller's settings (thread count, deterministic mode, memory filling)."""
+    prev_threads = torch.get_num_threads()
+    prev_det = torch.are_deterministic_algorithms_enabled()
+    prev_fill = torch.utils.deterministic.fill_uninitialized_memory  # type: ignore[attr-defined]
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+    # Deterministic mode would also NaN-fill every new tensor: pure overhead here.
+    torch.utils.deterministic.fill_uninitialized_memory = False  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        torch.set_num_threads(prev_threads)
+        torch.use_deterministic_algorithms(prev_det)
+        torch.utils.deterministic.fill_uninitialized_memory = prev_fill  # type: ignore[attr-defined]
+
+
+class EarlyStopping:
+    """Tracks validation MRR: keeps the best model state and says when ``patience``
+    evaluations in a row brought no improvement."""
+
+    def __init__(self, patience: int) -> None:
+        self.patience = patience
+        self.best_mrr = -math.inf
+        self.best_epoch = 0
+        self.best_metrics: dict[str, Any] = {}
+        self.best_state: dict[str, torch.Tensor] | None = None
+        self.bad_evals = 0
+
+    def update(self, epoch: int, metrics: dict[str, Any], model: torch.nn.Module) -> None:
+        """Record one evaluation (``metrics["mrr"]``) of ``model`` after ``epoch``."""
+        if metrics["mrr"] > self.best_mrr:
+            self.best_mrr, self.best_epoch, self.best_metrics, self.bad_evals = metrics["mrr"], epoch, metrics, 0
+            self.best_state = copy.deepcopy(model.state_dict())
+        else:
+            self.bad_evals += 1
+
+    @property
+    def should_stop(self) -> bool:
+        return self.bad_evals >= self.patience
+
+
+def _train_epoch(model: Analogy, optimizer: torch.optim.Optimizer, triples: torch.Tensor, config: TrainConfig,
+                 gen: torch.Generator, num_relations: int) -> tuple[float, int]:
+    """One pass over the shuffled training triples: (summed batch losses, batches)."""
+    model.train()
+    perm = torch.randperm(len(triples), generator=gen)
+    total, nb = 0.0, 0
+    for start in range(0, len(perm), config.batch_size):
+        batch = triples[perm[start : start + config.batch_size]]
+        if config.loss == "softplus":
+            loss = _step_softplus(model, batch, config, gen)
+        else:
+            loss = _step_cross_entropy(model, batch, config, num_relations)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()  # type: ignore[no-untyped-call]
+        optimizer.step()
+        total += float(loss.detach())
+        nb += 1
+    return total, nb
+
+
+def save_checkpoint(path: Path, model: Analogy, config: TrainConfig, best_epoch: int) -> None:
+    """The model's state with its config, for :func:`load_checkpoint`."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"state_dict": model.state_dict(), "config": config.to_dict(), "best_epoch": best_epoch}, path)
 
 
 def train(
@@ -200,7 +280,6 @@ def train(
     valid_split: str | None = "valid",
     checkpoint: Path | None = None,
     progress: bool = True,
-    log=None,
 ) -> TrainResult:
     """Train on ``data.splits["train"]``, early-stop on filtered MRR of ``valid_split``.
 
@@ -209,93 +288,72 @@ def train(
     state is also saved to ``checkpoint`` when given). Without a validation split
     (``valid_split=None`` or absent/empty) it trains all epochs and keeps the last.
     """
+    with deterministic_torch(config.threads):
+        return _train(data, config, valid_split, checkpoint, progress)
+
+
+def _train(data: TripleSplits, config: TrainConfig, valid_split: str | None, checkpoint: Path | None,
+           progress: bool) -> TrainResult:
     from tqdm.auto import tqdm
 
-    prev_threads = torch.get_num_threads()
-    prev_det = torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(config.threads)
-    prev_fill = torch.utils.deterministic.fill_uninitialized_memory
-    torch.use_deterministic_algorithms(True)
-    # Deterministic mode would also NaN-fill every new tensor: pure overhead here.
-    torch.utils.deterministic.fill_uninitialized_memory = False
-    try:
-        R = data.num_relations
-        torch.manual_seed(config.seed)
-        model = Analogy(data.num_entities, 2 * R if config.reciprocal else R, config.dim, init=config.init, init_scale=config.init_scale)
-        scorer = make_scorer(model, config, R)
-        gen = torch.Generator().manual_seed(config.seed)
-        optimizer = _optimizer(model, config)
+    R = data.num_relations
+    torch.manual_seed(config.seed)
+    model = Analogy(data.num_entities, 2 * R if config.reciprocal else R, config.dim, init=config.init,
+                    init_scale=config.init_scale)
+    scorer = make_scorer(model, config, R)
+    gen = torch.Generator().manual_seed(config.seed)
+    optimizer = _optimizer(model, config)
 
-        base = data.get("train")
-        train_np = with_reciprocals(base, R) if (config.reciprocal and config.loss == "softplus") else base
-        train_t = torch.from_numpy(train_np)
-        has_valid = valid_split is not None and valid_split in data.splits and len(data.splits[valid_split]) > 0
-        eval_cfg = config.eval_config()
-        filt = build_filter(data, eval_cfg.filter_splits) if has_valid else None
+    base = data.get("train")
+    train_np = with_reciprocals(base, R) if (config.reciprocal and config.loss == "softplus") else base
+    train_t = torch.from_numpy(train_np)
+    if valid_split is not None and (valid_split not in data.splits or len(data.splits[valid_split]) == 0):
+        valid_split = None
+    eval_cfg = config.eval_config()
+    filt = build_filter(data, eval_cfg.filter_splits) if valid_split is not None else None
 
-        best_mrr, best_epoch, best_state, best_valid = -math.inf, 0, None, {}
-        history: list[dict[str, float]] = []
-        epoch_times: list[float] = []
-        bad_evals = 0
-        train_s = eval_s = 0.0
-        seen = 0
-        last_mrr = float("nan")
-        bar = tqdm(range(1, config.epochs + 1), desc="analogy", unit="epoch", disable=not progress, leave=False)
-        epoch = 0
-        for epoch in bar:
-            t0 = time.perf_counter()
-            model.train()
-            perm = torch.randperm(len(train_t), generator=gen)
-            total, nb = 0.0, 0
-            for start in range(0, len(perm), config.batch_size):
-                batch = train_t[perm[start : start + config.batch_size]]
-                if config.loss == "softplus":
-                    loss = _step_softplus(model, batch, config, gen)
-                else:
-                    loss = _step_cross_entropy(model, batch, config, R)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                total += float(loss.detach())
-                nb += 1
-            if not math.isfinite(total):
-                raise FloatingPointError(f"analogy: loss became {total} at epoch {epoch} (lower lr or reg_weight)")
-            epoch_times.append(time.perf_counter() - t0)
-            train_s += epoch_times[-1]
-            seen += len(train_t)
-            record = {"epoch": epoch, "loss": total / max(nb, 1)}
-            if has_valid and (epoch % config.eval_every == 0 or epoch == config.epochs):
-                t1 = time.perf_counter()
-                model.eval()
-                metrics = evaluate(scorer, data, valid_split, eval_cfg, filt)
-                eval_s += time.perf_counter() - t1
-                last_mrr = metrics["mrr"]
-                record["valid_mrr"] = last_mrr
-                if last_mrr > best_mrr:
-                    best_mrr, best_epoch, best_valid, bad_evals = last_mrr, epoch, metrics, 0
-                    best_state = copy.deepcopy(model.state_dict())
-                else:
-                    bad_evals += 1
-            history.append(record)
-            bar.set_postfix(loss=f"{record['loss']:.4f}", valid_mrr=f"{last_mrr:.4f}")
-            if has_valid and bad_evals >= config.patience:
-                if log is not None:
-                    log.info("analogy: early stop at epoch %d (best valid MRR %.4f at epoch %d)", epoch, best_mrr, best_epoch)
-                break
-        bar.close()
-        if best_state is not None:
-            model.load_state_dict(best_state)
-        else:
-            best_epoch = epoch
-        model.eval()
-        if checkpoint is not None:
-            Path(checkpoint).parent.mkdir(parents=True, exist_ok=True)
-            torch.save({"state_dict": model.state_dict(), "config": config.to_dict(), "best_epoch": best_epoch}, checkpoint)
-        return TrainResult(model, scorer, config, best_epoch, epoch, best_valid, history, train_s, eval_s, seen, epoch_times)
-    finally:
-        torch.set_num_threads(prev_threads)
-        torch.use_deterministic_algorithms(prev_det)
-        torch.utils.deterministic.fill_uninitialized_memory = prev_fill
+    stopping = EarlyStopping(config.patience)
+    history: list[dict[str, float]] = []
+    epoch_times: list[float] = []
+    train_s = eval_s = 0.0
+    seen = 0
+    last_mrr = float("nan")
+    bar = tqdm(range(1, config.epochs + 1), desc="analogy", unit="epoch", disable=not progress, leave=False)
+    epoch = 0
+    for epoch in bar:
+        t0 = time.perf_counter()
+        total, nb = _train_epoch(model, optimizer, train_t, config, gen, R)
+        if not math.isfinite(total):
+            raise FloatingPointError(f"analogy: loss became {total} at epoch {epoch} (lower lr or reg_weight)")
+        epoch_times.append(time.perf_counter() - t0)
+        train_s += epoch_times[-1]
+        seen += len(train_t)
+        record = {"epoch": epoch, "loss": total / max(nb, 1)}
+        if valid_split is not None and (epoch % config.eval_every == 0 or epoch == config.epochs):
+            t1 = time.perf_counter()
+            model.eval()
+            metrics = evaluate(scorer, data, valid_split, eval_cfg, filt)
+            eval_s += time.perf_counter() - t1
+            last_mrr = metrics["mrr"]
+            record["valid_mrr"] = last_mrr
+            stopping.update(epoch, metrics, model)
+        history.append(record)
+        bar.set_postfix(loss=f"{record['loss']:.4f}", valid_mrr=f"{last_mrr:.4f}")
+        if valid_split is not None and stopping.should_stop:
+            log.info("analogy: early stop at epoch %d (best valid MRR %.4f at epoch %d)",
+                     epoch, stopping.best_mrr, stopping.best_epoch)
+            break
+    bar.close()
+    if stopping.best_state is not None:
+        model.load_state_dict(stopping.best_state)
+        best_epoch = stopping.best_epoch
+    else:
+        best_epoch = epoch
+    model.eval()
+    if checkpoint is not None:
+        save_checkpoint(checkpoint, model, config, best_epoch)
+    return TrainResult(model, scorer, config, best_epoch, epoch, stopping.best_metrics, history, train_s, eval_s, seen,
+                       epoch_times)
 
 
 def load_checkpoint(path: Path, num_entities: int, num_relations: int) -> tuple[Analogy, TrainConfig]:

@@ -20,20 +20,24 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from kg.errors import InputError
+
 
 def check_dim(dim: int) -> None:
+    """A usable ANALOGY dimension (a params value): a positive multiple of 4."""
     if dim <= 0 or dim % 4:
-        raise ValueError(f"ANALOGY dim must be a positive multiple of 4 (d/2 real + d/4 2x2 blocks), got {dim}")
+        raise InputError(f"ANALOGY dim must be a positive multiple of 4 (d/2 real + d/4 2x2 blocks), got {dim}")
 
 
 class Analogy(nn.Module):
     """Entity and relation embeddings with the ANALOGY score.
 
     ``num_relations`` is the number of relation *parameters*: with reciprocal
-    training (:mod:`models.kge_train`) it is twice the KG's relations.
+    training (:mod:`models.kge.training`) it is twice the KG's relations.
     """
 
-    def __init__(self, num_entities: int, num_relations: int, dim: int, *, init: str = "xavier", init_scale: float = 1e-3) -> None:
+    def __init__(self, num_entities: int, num_relations: int, dim: int, *, init: str = "xavier",
+                 init_scale: float = 1e-3) -> None:
         super().__init__()
         check_dim(dim)
         if num_entities <= 0 or num_relations <= 0:
@@ -59,7 +63,7 @@ class Analogy(nn.Module):
     # ------------------------------------------------------------------ factors
     def _split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         half = self.dim // 2
-        pairs = x[..., half:].unflatten(-1, (self.dim // 4, 2))
+        pairs = x[..., half:].unflatten(-1, (self.dim // 4, 2))  # type: ignore[no-untyped-call]
         return x[..., :half], pairs[..., 0], pairs[..., 1]
 
     def _join(self, re: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
@@ -127,7 +131,7 @@ def n3_penalty(x: torch.Tensor) -> torch.Tensor:
     """
     dim = x.shape[-1]
     half = dim // 2
-    pairs = x[..., half:].unflatten(-1, (dim // 4, 2))
+    pairs = x[..., half:].unflatten(-1, (dim // 4, 2))  # type: ignore[no-untyped-call]
     modulus = torch.sqrt((pairs ** 2).sum(-1) + 1e-18)
     return x[..., :half].abs().pow(3).sum(-1) + modulus.pow(3).sum(-1)
 

@@ -6,11 +6,14 @@ dataclasses; no training logic here.
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
+
+from kg.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -27,17 +30,18 @@ class TripleSplits:
         for name, arr in self.splits.items():
             arr = np.asarray(arr)
             if arr.ndim != 2 or arr.shape[1] != 3:
-                raise ValueError(f"split {name!r}: expected an (n, 3) array of (head, relation, tail), got {arr.shape}")
+                raise InputError(f"split {name!r}: expected an (n, 3) array of (head, relation, tail), got {arr.shape}")
             if len(arr) and (arr[:, [0, 2]].min() < 0 or arr[:, [0, 2]].max() >= self.num_entities):
-                raise ValueError(f"split {name!r}: entity id out of range 0..{self.num_entities - 1}")
+                raise InputError(f"split {name!r}: entity id out of range 0..{self.num_entities - 1}")
             if len(arr) and (arr[:, 1].min() < 0 or arr[:, 1].max() >= self.num_relations):
-                raise ValueError(f"split {name!r}: relation id out of range 0..{self.num_relations - 1}")
+                raise InputError(f"split {name!r}: relation id out of range 0..{self.num_relations - 1}")
         if "train" not in self.splits or len(self.splits["train"]) == 0:
-            raise ValueError("no training triples (split 'train' missing or empty)")
+            raise InputError("no training triples (split 'train' missing or empty)")
 
     @classmethod
-    def from_openke(cls, ds) -> TripleSplits:
-        """From a :class:`kg.openke.OpenKEDataset`."""
+    def from_openke(cls, ds: Any) -> TripleSplits:
+        """From a :class:`kg.openke.OpenKEDataset` (or anything with its ``num_entities``,
+        ``num_relations``, ``triples``, ``entities`` and ``relations``)."""
         return cls(ds.num_entities, ds.num_relations, dict(ds.triples), tuple(ds.entities), tuple(ds.relations))
 
     def get(self, name: str) -> np.ndarray:
@@ -45,7 +49,7 @@ class TripleSplits:
             raise KeyError(f"no split {name!r} (have {sorted(self.splits)})")
         return np.asarray(self.splits[name], dtype=np.int64)
 
-    def union(self, names) -> np.ndarray:
+    def union(self, names: Iterable[str]) -> np.ndarray:
         arrays = [self.get(n) for n in names]
         if not arrays:
             return np.empty((0, 3), dtype=np.int64)
@@ -98,14 +102,17 @@ class FilterIndex:
 
     def tail_mask(self, heads: np.ndarray, rels: np.ndarray) -> torch.Tensor:
         """(B, num_entities) bool: True where (head, rel, entity) is a known triple."""
-        return self._mask(self._tail_keys, self._tail_vals, np.asarray(heads) * self.num_relations + np.asarray(rels), self.num_entities)
+        query = np.asarray(heads) * self.num_relations + np.asarray(rels)
+        return self._mask(self._tail_keys, self._tail_vals, query, self.num_entities)
 
     def head_mask(self, rels: np.ndarray, tails: np.ndarray) -> torch.Tensor:
         """(B, num_entities) bool: True where (entity, rel, tail) is a known triple."""
-        return self._mask(self._head_keys, self._head_vals, np.asarray(tails) * self.num_relations + np.asarray(rels), self.num_entities)
+        query = np.asarray(tails) * self.num_relations + np.asarray(rels)
+        return self._mask(self._head_keys, self._head_vals, query, self.num_entities)
 
 
-def sample_negatives(batch_size: int, negatives: int, num_entities: int, generator: torch.Generator, *, tails_only: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_negatives(batch_size: int, negatives: int, num_entities: int, generator: torch.Generator, *,
+                     tails_only: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Uniform corruption entities (B, negatives) and whether each replaces the head (B, negatives) bool.
 
     Head or tail with p = 1/2 each; with ``tails_only`` (reciprocal training, where

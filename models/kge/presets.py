@@ -10,7 +10,7 @@
 """
 from __future__ import annotations
 
-PRESETS: dict[str, dict] = {
+PRESETS: dict[str, dict[str, object]] = {
     "robocse": {
         "dim": 100,
         "loss": "softplus",
@@ -44,7 +44,8 @@ PRESETS: dict[str, dict] = {
 }
 
 
-def preset(name: str) -> dict:
+def preset(name: str) -> dict[str, object]:
+    """A copy of the named settings; an unknown name is a KeyError naming the known ones."""
     if name not in PRESETS:
         raise KeyError(f"unknown ANALOGY preset {name!r} (have {', '.join(PRESETS)})")
     return dict(PRESETS[name])

@@ -16,17 +16,23 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import EllipsisType
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 
-from models.kge_data import FilterIndex, TripleSplits
+from kg.errors import InputError
+from kg.vocabulary import LP_SPLITS
+from models.kge.data import FilterIndex, TripleSplits
 
 TIES = ("mean", "optimistic", "pessimistic")
 
 
-class Scorer(Protocol):
+class TripleScorer(Protocol):
+    """Scores every entity as the missing end of (head, relation, ?) or (?, relation, tail):
+    :class:`models.kge.analogy.Analogy` itself, or :class:`ReciprocalScorer` around it."""
+
     def score_tails(self, heads: torch.Tensor, rels: torch.Tensor) -> torch.Tensor: ...
     def score_heads(self, rels: torch.Tensor, tails: torch.Tensor) -> torch.Tensor: ...
 
@@ -35,7 +41,7 @@ class Scorer(Protocol):
 class ReciprocalScorer:
     """Head prediction of (?, r, t) as tail prediction of (t, r + R, ?) (reciprocal relations)."""
 
-    model: Any
+    model: TripleScorer
     num_relations: int
 
     def score_tails(self, heads: torch.Tensor, rels: torch.Tensor) -> torch.Tensor:
@@ -47,17 +53,18 @@ class ReciprocalScorer:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    filter_splits: tuple[str, ...] = ("train", "valid", "test")
+    filter_splits: tuple[str, ...] = LP_SPLITS
     ties: str = "mean"
     hits_at: tuple[int, ...] = (1, 3, 10)
     batch_size: int = 1024
 
     def __post_init__(self) -> None:
         if self.ties not in TIES:
-            raise ValueError(f"ties={self.ties!r}: expected one of {', '.join(TIES)}")
+            raise InputError(f"ties={self.ties!r}: expected one of {', '.join(TIES)}")
 
 
-def rank_of_target(scores: torch.Tensor, targets: torch.Tensor, known: torch.Tensor | None, ties: str = "mean") -> torch.Tensor:
+def rank_of_target(scores: torch.Tensor, targets: torch.Tensor, known: torch.Tensor | None,
+                   ties: str = "mean") -> torch.Tensor:
     """Filtered rank (float, 1 = best) of ``targets`` in each row of ``scores`` (B, n).
 
     ``known`` (B, n) bool marks candidates to filter out; the target itself is
@@ -86,7 +93,8 @@ def rank_of_target(scores: torch.Tensor, targets: torch.Tensor, known: torch.Ten
 def summarize(ranks: np.ndarray, hits_at: Sequence[int] = (1, 3, 10)) -> dict[str, float]:
     ranks = np.asarray(ranks, dtype=np.float64)
     if len(ranks) == 0:
-        return {"mrr": float("nan"), **{f"hits@{k}": float("nan") for k in hits_at}, "mean_rank": float("nan"), "count": 0}
+        return {"mrr": float("nan"), **{f"hits@{k}": float("nan") for k in hits_at}, "mean_rank": float("nan"),
+                "count": 0}
     out: dict[str, float] = {"mrr": float(np.mean(1.0 / ranks))}
     for k in hits_at:
         out[f"hits@{k}"] = float(np.mean(ranks <= k))
@@ -118,7 +126,8 @@ class Ranks:
 
 
 @torch.no_grad()
-def compute_ranks(scorer: Scorer, triples: np.ndarray, filter_index: FilterIndex | None, config: EvalConfig) -> Ranks:
+def compute_ranks(scorer: TripleScorer, triples: np.ndarray, filter_index: FilterIndex | None,
+                  config: EvalConfig) -> Ranks:
     triples = np.asarray(triples, dtype=np.int64).reshape(-1, 3)
     heads, tails = [], []
     for start in range(0, len(triples), config.batch_size):
@@ -130,8 +139,11 @@ def compute_ranks(scorer: Scorer, triples: np.ndarray, filter_index: FilterIndex
         s_h = scorer.score_heads(r, t)
         m_h = filter_index.head_mask(b[:, 1], b[:, 2]) if filter_index is not None else None
         heads.append(rank_of_target(s_h, h, m_h, config.ties).numpy())
-    cat = lambda xs: np.concatenate(xs) if xs else np.empty(0)  # noqa: E731
-    return Ranks(triples, cat(heads), cat(tails))
+    return Ranks(triples, _concat(heads), _concat(tails))
+
+
+def _concat(parts: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate(parts) if parts else np.empty(0)
 
 
 def build_filter(data: TripleSplits, filter_splits: Sequence[str]) -> FilterIndex | None:
@@ -144,7 +156,8 @@ def build_filter(data: TripleSplits, filter_splits: Sequence[str]) -> FilterInde
     return FilterIndex.build(data.union(filter_splits), data.num_entities, data.num_relations)
 
 
-def evaluate(scorer: Scorer, data: TripleSplits, split: str, config: EvalConfig = EvalConfig(), filter_index: FilterIndex | None = ...) -> dict[str, Any]:
+def evaluate(scorer: TripleScorer, data: TripleSplits, split: str, config: EvalConfig = EvalConfig(),
+             filter_index: FilterIndex | None | EllipsisType = ...) -> dict[str, Any]:
     """Filtered metrics on ``data.splits[split]``: mrr, hits@k, mean_rank, count, head, tail, per_relation."""
     if filter_index is ...:
         filter_index = build_filter(data, config.filter_splits)

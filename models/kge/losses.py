@@ -4,7 +4,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from models.analogy import n3_penalty
+from kg.errors import InputError
+from models.kge.analogy import n3_penalty
 
 LOSSES = ("softplus", "cross_entropy")
 REGULARIZERS = ("none", "l2", "n3")
@@ -20,6 +21,14 @@ def cross_entropy_loss(scores: torch.Tensor, targets: torch.Tensor, label_smooth
     return F.cross_entropy(scores, targets, label_smoothing=label_smoothing)
 
 
+def _total(terms: list[torch.Tensor]) -> torch.Tensor:
+    """The terms added up in order (elementwise)."""
+    total = terms[0]
+    for term in terms[1:]:
+        total = total + term
+    return total
+
+
 def regularization(kind: str, factors: list[torch.Tensor]) -> torch.Tensor:
     """Penalty of the factor rows used by a batch (each (B, d)), averaged over the batch.
 
@@ -30,7 +39,7 @@ def regularization(kind: str, factors: list[torch.Tensor]) -> torch.Tensor:
     if kind == "none" or not factors:
         return factors[0].new_zeros(()) if factors else torch.zeros(())
     if kind == "l2":
-        return sum((f ** 2).sum(-1) for f in factors).mean()
+        return _total([(f ** 2).sum(-1) for f in factors]).mean()
     if kind == "n3":
-        return sum(n3_penalty(f) for f in factors).mean()
-    raise ValueError(f"unknown regularizer {kind!r} (one of {', '.join(REGULARIZERS)})")
+        return _total([n3_penalty(f) for f in factors]).mean()
+    raise InputError(f"unknown regularizer {kind!r} (one of {', '.join(REGULARIZERS)})")

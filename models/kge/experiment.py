@@ -10,10 +10,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from models.kge_data import TripleSplits
-from models.kge_eval import evaluate
-from models.kge_presets import preset
-from models.kge_train import TrainConfig, TrainResult, train
+from models.kge.data import TripleSplits
+from models.kge.evaluation import evaluate
+from models.kge.presets import preset
+from models.kge.training import TrainConfig, TrainResult, train
 
 
 @dataclass
@@ -41,17 +41,20 @@ class Experiment:
         return out
 
 
-def make_config(section: Mapping[str, Any] | None = None, *, preset_name: str | None = None, **overrides: Any) -> TrainConfig:
+def make_config(section: Mapping[str, Any] | None = None, *, preset_name: str | None = None,
+                **overrides: Any) -> TrainConfig:
     """Preset (if any) < params section < explicit overrides."""
     base = preset(preset_name) if preset_name else {}
     merged = {**base, **dict(section or {}), **overrides}
     return TrainConfig.from_mapping(merged)
 
 
-def run_experiment(data: TripleSplits, config: TrainConfig, *, progress: bool = False, checkpoint: Path | None = None, log=None) -> Experiment:
+def run_experiment(data: TripleSplits, config: TrainConfig, *, progress: bool = False,
+                   checkpoint: Path | None = None) -> Experiment:
+    """Train with early stopping on ``valid`` (when the data has it), then score ``valid`` and ``test``."""
     t0 = time.perf_counter()
     has_valid = "valid" in data.splits and len(data.splits["valid"]) > 0
-    result = train(data, config, valid_split="valid" if has_valid else None, progress=progress, checkpoint=checkpoint, log=log)
+    result = train(data, config, valid_split="valid" if has_valid else None, progress=progress, checkpoint=checkpoint)
     ev = config.eval_config()
     valid = result.best_valid or (evaluate(result.scorer, data, "valid", ev) if has_valid else {})
     has_test = "test" in data.splits and len(data.splits["test"]) > 0

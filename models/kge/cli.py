@@ -4,14 +4,16 @@
 
 Settings: the ``analogy:`` section of params.yaml (``--params``, default
 ``./params.yaml`` when present) and its top-level ``seed``; ``--preset NAME``
-replaces that section with a named preset (models.kge_presets); then each ``-P key=value`` (``dim=200`` or ``analogy.dim=200``; values parsed as
-YAML). Prints one JSON line: mrr, hits@1, hits@3, hits@10 (filtered, test split),
-the seconds taken and the settings.
+replaces that section with a named preset (:mod:`models.kge.presets`); then each
+``-P key=value`` (``dim=200`` or ``analogy.dim=200``; values parsed as YAML).
+Prints one JSON line: mrr, hits@1, hits@3, hits@10 (filtered, test split), the
+seconds taken and the settings.
 """
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import click
 import yaml
@@ -19,8 +21,8 @@ import yaml
 MODELS = ("analogy",)
 
 
-def _settings(params_file: Path | None, overrides: tuple[str, ...]) -> tuple[dict, dict]:
-    section: dict = {}
+def _settings(params_file: Path | None, overrides: tuple[str, ...]) -> tuple[dict[str, Any], dict[str, Any]]:
+    section: dict[str, Any] = {}
     seed = None
     path = params_file if params_file is not None else Path("params.yaml")
     if path.exists():
@@ -32,7 +34,7 @@ def _settings(params_file: Path | None, overrides: tuple[str, ...]) -> tuple[dic
         seed = loaded.get("seed")
     elif params_file is not None:
         raise click.ClickException(f"{path}: file not found")
-    extra: dict = {} if seed is None else {"seed": seed}
+    extra: dict[str, Any] = {} if seed is None else {"seed": seed}
     for item in overrides:
         key, sep, raw = item.partition("=")
         key = key.strip().removeprefix("analogy.")
@@ -49,16 +51,17 @@ def _settings(params_file: Path | None, overrides: tuple[str, ...]) -> tuple[dic
 @click.option("--openke", "folder", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="OpenKE folder: entity2id, relation2id, train2id, valid2id, test2id (gt2id optional).")
 @click.option("--model", type=click.Choice(MODELS), default="analogy", show_default=True)
-@click.option("--preset", default=None, help="Named settings from models.kge_presets (robocse, thor_u).")
+@click.option("--preset", default=None, help="Named settings from models.kge.presets (robocse, thor_u).")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="params.yaml whose analogy section gives the defaults (default ./params.yaml if present).")
 @click.option("-P", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a setting (repeatable).")
 @click.option("--progress/--no-progress", default=False, help="Per-epoch progress bar on stderr.")
-def kge_eval(folder: Path, model: str, preset: str | None, params_file: Path | None, overrides: tuple[str, ...], progress: bool) -> None:
+def kge_eval(folder: Path, model: str, preset: str | None, params_file: Path | None, overrides: tuple[str, ...],
+             progress: bool) -> None:
     """Train on train2id, early-stop on valid2id, print filtered test metrics as one JSON line."""
     from kg.openke import OpenKEFormatError, read_openke
-    from models.kge_data import TripleSplits
-    from models.kge_run import make_config, run_experiment
+    from models.kge.data import TripleSplits
+    from models.kge.experiment import make_config, run_experiment
 
     section, extra = _settings(params_file, overrides)
     if "filter_splits" not in extra and (folder / "gt2id.txt").is_file():
