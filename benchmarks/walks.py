@@ -1,4 +1,4 @@
-"""Walk generation: ours (models.walks, a numba kernel) vs PecanPy (numba), same graph, same work.
+"""Walk generation: ours (models.deepwalk.walks, a numba kernel) vs PecanPy (numba), same graph, same work.
 
     .venv/bin/python benchmarks/walks.py \
         --pecanpy-python .bench-venvs/pecanpy/bin/python [--repeats 5] [--workers 1 2]
@@ -48,7 +48,9 @@ OURS = r"""
 import json, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[1])
-from models.walks import CSRGraph, random_walks, read_edge_arrays, token_counts, walks_to_corpus
+from models.deepwalk.edgelist import read_edge_arrays
+from models.deepwalk.skipgram import token_counts, walks_to_corpus
+from models.deepwalk.walks import CSRGraph, random_walks
 path, workers, num_walks, walk_nodes, mode = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
 import pyarrow as pa, pyarrow.csv  # noqa: E401  imports are not timed, on either side
 from gensim.models import Word2Vec

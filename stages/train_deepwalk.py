@@ -3,21 +3,10 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 
 from pipeline.stage import StageContext
 
 OUT = "artifacts/models/deepwalk/"
-
-
-def _code_hash() -> str:
-    """The training code's content, recorded with the vectors (export's version provenance)."""
-    import kg.graph
-    import models.deepwalk
-    import models.walks
-    from models.vectors import content_hash
-
-    return content_hash(*(Path(m.__file__) for m in (kg.graph, models.deepwalk, models.walks)), Path(__file__))
 
 
 def run(ctx: StageContext) -> None:
@@ -26,10 +15,14 @@ def run(ctx: StageContext) -> None:
     import numpy as np
     import pandas as pd
 
+    from kg.files import content_hash
     from kg.graph import load_kg, read_relations
-    from models.deepwalk import DeepWalkConfig, kg_walk_graph, receptacle_check, small_pickupable_types, train_skipgram
-    from models.vectors import EntityVectors, content_hash, write_vectors
-    from models.walks import random_walks
+    from models.deepwalk.config import DeepWalkConfig
+    from models.deepwalk.graph import kg_walk_graph
+    from models.deepwalk.intrinsic import receptacle_check, small_pickupable_types
+    from models.deepwalk.skipgram import train_skipgram
+    from models.deepwalk.walks import random_walks
+    from models.vectors import EntityVectors, write_vectors
 
     logging.getLogger("gensim").setLevel(max(logging.WARNING, logging.getLogger("gensim").getEffectiveLevel()))
     cfg = DeepWalkConfig.from_params(dict(ctx.param("deepwalk")), seed=ctx.param("seed"))
@@ -69,7 +62,7 @@ def run(ctx: StageContext) -> None:
     write_vectors(out / "vectors.parquet", EntityVectors(
         list(kg.entities), list(kg.kinds), vectors,
         metadata={"model": "deepwalk", "params": cfg.to_dict(), "metrics": metrics,
-                  "input_hash": content_hash(ctx.dep("data/kg")), "code_hash": _code_hash()},
+                  "input_hash": content_hash(ctx.dep("data/kg")), "code_hash": ctx.code_hash},
     ))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     ctx.log.info("train_deepwalk: receptacle top-%d hit rate %s (random vectors %s)",

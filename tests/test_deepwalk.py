@@ -1,11 +1,12 @@
-"""models.deepwalk and the train_deepwalk stage: real gensim, small graphs written here
-and the real iTHOR KG."""
+"""models.deepwalk (config, walk graph, skip-gram, intrinsic check) and the train_deepwalk stage:
+real gensim, small graphs written here and the real iTHOR KG."""
 from __future__ import annotations
 
 import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -13,28 +14,24 @@ import pytest
 import yaml
 
 from kg.graph import KGConfig, kg_from_relations, write_kg
-from models.deepwalk import (
-    DeepWalkConfig,
-    deepwalk,
-    kg_walk_graph,
-    receptacle_check,
-    small_pickupable_types,
-    train_skipgram,
-)
+from models.deepwalk.config import DeepWalkConfig
+from models.deepwalk.graph import kg_walk_graph
+from models.deepwalk.intrinsic import receptacle_check, small_pickupable_types
+from models.deepwalk.skipgram import deepwalk, train_skipgram
+from models.deepwalk.walks import CSRGraph
 from models.vectors import read_vectors
-from models.walks import CSRGraph
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
 
 
-def two_cliques(k=12):
+def two_cliques(k: int = 12) -> tuple[CSRGraph, int]:
     a = [(i, j) for i in range(k) for j in range(i + 1, k)]
     b = [(i + k, j + k) for i, j in a]
     e = np.array(a + b + [(0, k)])  # one bridge
     return CSRGraph.from_edges(e[:, 0], e[:, 1], 2 * k), k
 
 
-def test_skipgram_separates_communities():
+def test_skipgram_separates_communities() -> None:
     g, k = two_cliques()
     vec, walks = deepwalk(g, DeepWalkConfig(num_walks=40, walk_length=10, dim=16, epochs=10, seed=3))
     assert vec.shape == (2 * k, 16) and vec.dtype == np.float32
@@ -50,7 +47,7 @@ def test_skipgram_separates_communities():
     assert not np.array_equal(vec, other)
 
 
-def test_config_validation_and_params():
+def test_config_validation_and_params() -> None:
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     cfg = DeepWalkConfig.from_params(params["deepwalk"], params["seed"])
     assert (cfg.num_walks, cfg.walk_length, cfg.window, cfg.dim, cfg.seed) == (20, 8, 3, 25, 33)
@@ -78,7 +75,8 @@ def tiny_relations() -> pd.DataFrame:
             objs = ["SoapBar", "Sink", "Toilet", "ToiletPaper", "ToiletPaperHanger", "Floor"]
         spec += [(h, r, t, scene, room, split, 1) for h, r, t in rel]
         spec += [(o, "in_room", room, scene, room, split, 1) for o in objs]
-        spec += [("Fork", "near", "Knife", scene, room, split, 1), ("Knife", "near", "Fork", scene, room, split, 1)] if room == "Kitchen" else []
+        if room == "Kitchen":
+            spec += [("Fork", "near", "Knife", scene, room, split, 1), ("Knife", "near", "Fork", scene, room, split, 1)]
     return pd.DataFrame(spec, columns=["head", "relation", "tail", "scene", "room_type", "split", "count"])
 
 
@@ -88,13 +86,14 @@ def tiny_objects() -> pd.DataFrame:
                          for t, s in size.items()])
 
 
-def test_walk_graph_merges_relations():
+def test_walk_graph_merges_relations() -> None:
     kg = kg_from_relations(tiny_relations(), KGConfig(valid_fraction=0, test_fraction=0))
     g = kg_walk_graph(kg)
     i = kg.entity_index
     # Fork-Knife: on? no; near both ways (2 train kitchens x 1 each, twice) -> one edge of weight 4
     nb = g.neighbours(i["Fork"]).tolist()
     assert nb.count(i["Knife"]) == 1
+    assert g.weights is not None
     w = g.weights[g.indptr[i["Fork"]] + nb.index(i["Knife"])]
     assert w == 4.0
     assert (g.degree() > 0).all()
@@ -102,7 +101,7 @@ def test_walk_graph_merges_relations():
     assert only_train.num_edges == 0
 
 
-def test_small_types_and_receptacle_check_on_known_vectors():
+def test_small_types_and_receptacle_check_on_known_vectors() -> None:
     assert small_pickupable_types(tiny_objects(), 0.001) == ["Egg", "Fork", "Knife", "SoapBar"]
     rel = tiny_relations()
     kg = kg_from_relations(rel, KGConfig(valid_fraction=0, test_fraction=0))
@@ -122,7 +121,7 @@ def test_small_types_and_receptacle_check_on_known_vectors():
     assert abs(many["random_vectors"]["mean"] - many["chance"]) < 0.03
 
 
-def make_root(root):
+def make_root(root: Path) -> None:
     (root / "data/scenes").mkdir(parents=True)
     (root / "data/relations").mkdir(parents=True)
     rel = tiny_relations()
@@ -144,7 +143,7 @@ run(StageContext(root=root, params=params, out_paths={"artifacts/models/deepwalk
 
 
 @pytest.mark.slow
-def test_fresh_processes_with_different_hash_seeds_give_identical_bytes(tmp_path):
+def test_fresh_processes_with_different_hash_seeds_give_identical_bytes(tmp_path: Path) -> None:
     make_root(tmp_path)
     outs = []
     for hs in ("1", "12345"):
@@ -162,7 +161,7 @@ def test_fresh_processes_with_different_hash_seeds_give_identical_bytes(tmp_path
     assert np.abs(ev.vectors).sum() > 0
 
 
-def test_stage_errors_name_the_missing_file(tmp_path):
+def test_stage_errors_name_the_missing_file(tmp_path: Path) -> None:
     from stages.train_deepwalk import run
 
     make_root(tmp_path)
@@ -175,7 +174,7 @@ def test_stage_errors_name_the_missing_file(tmp_path):
 
 
 @pytest.mark.slow
-def test_real_ithor_kg_deepwalk(tmp_path, ithor_relations, ithor_scenes):
+def test_real_ithor_kg_deepwalk(tmp_path: Path, ithor_relations: Path, ithor_scenes: Path) -> None:
     import stages.build_kg
     import stages.train_deepwalk
 
@@ -207,10 +206,11 @@ def test_real_ithor_kg_deepwalk(tmp_path, ithor_relations, ithor_scenes):
     assert len(one) >= 30 and acc >= 0.5, acc
 
 
-def test_int_corpus_and_bincount_vocab_match_gensims_own_scan():
+def test_int_corpus_and_bincount_vocab_match_gensims_own_scan() -> None:
     from gensim.models import Word2Vec
 
-    from models.walks import random_walks, token_counts, walks_to_corpus
+    from models.deepwalk.skipgram import token_counts, walks_to_corpus
+    from models.deepwalk.walks import random_walks
 
     g, _ = two_cliques(6)
     walks = random_walks(g, 5, 7, seed=0)
@@ -227,7 +227,7 @@ def test_int_corpus_and_bincount_vocab_match_gensims_own_scan():
 
 
 @pytest.mark.slow
-def test_thor_u_deepwalk_rebuilds_the_papers_graph_embedding(shared_data):
+def test_thor_u_deepwalk_rebuilds_the_papers_graph_embedding(shared_data: Path) -> None:
     """DeepWalk on RoboCSE's THOR_U KB (the paper's source) with the paper's settings:
     the pairwise cosine similarities agree with the paper's released vectors far beyond
     chance (random vectors: ~0)."""
@@ -242,9 +242,10 @@ def test_thor_u_deepwalk_rebuilds_the_papers_graph_embedding(shared_data):
     ref = np.loadtxt(shared_data / "spatialembeddings" / "graph_vectors.tsv")
     ours = vec[[kg.entity_index[n] for n in names]]
 
-    def cos(x):
+    def cos(x: np.ndarray) -> np.ndarray:
         u = x / np.linalg.norm(x, axis=1, keepdims=True)
-        return (u @ u.T)[np.triu_indices(len(x), 1)]
+        pairs: np.ndarray = (u @ u.T)[np.triu_indices(len(x), 1)]
+        return pairs
 
     rho = spearmanr(cos(ours), cos(ref)).statistic
     rand = spearmanr(cos(np.random.default_rng(0).standard_normal(ours.shape)), cos(ref)).statistic

@@ -1,13 +1,16 @@
-"""models.walks: CSR construction and the vectorised walk kernel."""
+"""models.deepwalk.walks: CSR construction and the vectorised walk kernel (and edge-list files)."""
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from models.walks import CHUNK, CSRGraph, random_walks, read_edgelist
+from models.deepwalk.edgelist import read_edgelist
+from models.deepwalk.walks import BLOCK, CSRGraph, random_walks
 
 
-def random_graph(n=3000, m=12000, seed=0):
+def random_graph(n: int = 3000, m: int = 12000, seed: int = 0) -> CSRGraph:
     rng = np.random.default_rng(seed)
     return CSRGraph.from_edges(rng.integers(0, n, m), rng.integers(0, n, m), n)
 
@@ -17,11 +20,12 @@ def edge_set(g: CSRGraph) -> set[tuple[int, int]]:
     return set(zip(rows.tolist(), g.indices.tolist()))
 
 
-def test_from_edges_merges_symmetrises_and_sorts():
+def test_from_edges_merges_symmetrises_and_sorts() -> None:
     g = CSRGraph.from_edges([0, 1, 0, 2, 2], [1, 0, 2, 2, 3], 5, weights=[1.0, 2.0, 3.0, 4.0, 5.0])
     assert g.indptr.tolist() == [0, 2, 3, 6, 7, 7]
     assert g.indices.tolist() == [1, 2, 0, 0, 2, 3, 2]
     # (0,1) and (1,0) merge: weight 3 both ways; the self-loop is stored once
+    assert g.weights is not None
     assert g.weights.tolist() == [3.0, 3.0, 3.0, 3.0, 4.0, 5.0, 5.0]
     d = CSRGraph.from_edges([0, 0], [1, 1], 2, undirected=False)
     assert d.indptr.tolist() == [0, 1, 1] and d.indices.tolist() == [1]
@@ -31,9 +35,9 @@ def test_from_edges_merges_symmetrises_and_sorts():
         CSRGraph.from_edges([0], [1], 2, weights=[0.0])
 
 
-def test_walks_follow_edges_start_everywhere_and_are_seeded():
+def test_walks_follow_edges_start_everywhere_and_are_seeded() -> None:
     g = random_graph()
-    assert g.num_nodes * 20 > 2 * CHUNK  # several chunks
+    assert g.num_nodes * 20 > 2 * BLOCK  # several blocks of walkers
     w = random_walks(g, 20, 8, seed=5)
     assert w.shape == (20 * g.num_nodes, 8) and w.dtype == np.int32
     assert (np.bincount(w[:, 0], minlength=g.num_nodes) == 20).all()
@@ -49,7 +53,7 @@ def test_walks_follow_edges_start_everywhere_and_are_seeded():
     assert not np.array_equal(w, random_walks(g, 20, 8, seed=6))
 
 
-def test_uniform_and_weighted_transition_frequencies():
+def test_uniform_and_weighted_transition_frequencies() -> None:
     # star: 0 linked to 1..4 with weights 1, 2, 3, 4
     g = CSRGraph.from_edges([0, 0, 0, 0], [1, 2, 3, 4], 5, weights=[1.0, 2.0, 3.0, 4.0])
     n = 40000
@@ -65,7 +69,7 @@ def test_uniform_and_weighted_transition_frequencies():
         random_walks(CSRGraph.from_edges([0], [1], 2), 1, 3, seed=0, weighted=True)
 
 
-def test_isolated_node_stays_put():
+def test_isolated_node_stays_put() -> None:
     g = CSRGraph.from_edges([0], [1], 3)
     w = random_walks(g, 3, 5, seed=0)
     assert (w[w[:, 0] == 2] == 2).all()
@@ -77,7 +81,7 @@ def test_isolated_node_stays_put():
     assert empty.shape == (6, 4) and (empty == empty[:, :1]).all()
 
 
-def test_read_edgelist_names_and_ints(tmp_path):
+def test_read_edgelist_names_and_ints(tmp_path: Path) -> None:
     p = tmp_path / "g.edg"
     p.write_text("a\tb\nb\tc\nc\ta\nd\ta\n")
     g, names = read_edgelist(p)
@@ -87,6 +91,7 @@ def test_read_edgelist_names_and_ints(tmp_path):
     q.write_text("10\t7\t2.5\n7\t3\t1\n")
     g, names = read_edgelist(q, weighted=True)
     assert names.tolist() == [3, 7, 10]
+    assert g.weights is not None
     assert g.neighbours(1).tolist() == [0, 2] and g.weights.tolist() == [1.0, 1.0, 2.5, 2.5]
     r = tmp_path / "sparse.edg"
     r.write_text("1000000000\t5\n5\t7\n")
@@ -96,10 +101,8 @@ def test_read_edgelist_names_and_ints(tmp_path):
         read_edgelist(p, weighted=True)
 
 
-def test_high_degree_hub_uses_the_exact_integer_path():
-    from models.walks import FLOAT32_MAX_DEGREE
-
-    leaves = FLOAT32_MAX_DEGREE + 904  # 5000 leaves: above the float32 threshold
+def test_high_degree_hub_picks_uniformly_among_many_neighbours() -> None:
+    leaves = 5000  # a hub of high degree: each neighbour must stay reachable, uniformly
     g = CSRGraph.from_edges(np.zeros(leaves, dtype=int), np.arange(1, leaves + 1), leaves + 1)
     w = random_walks(g, 4, 3, seed=2)
     from_leaf = w[w[:, 0] != 0]
@@ -111,7 +114,7 @@ def test_high_degree_hub_uses_the_exact_integer_path():
     assert len(np.unique(picks)) > 0.97 * expected_distinct
 
 
-def test_walks_identical_for_any_number_of_workers_and_seeded():
+def test_walks_identical_for_any_number_of_workers_and_seeded() -> None:
     import numba
 
     g = random_graph(seed=3)
@@ -136,7 +139,7 @@ def test_walks_identical_for_any_number_of_workers_and_seeded():
     assert np.array_equal(random_walks(g, 3, 4, seed=2), random_walks(g, 3, 9, seed=2)[:, :4])
 
 
-def test_steps_are_independent_draws():
+def test_steps_are_independent_draws() -> None:
     # star 0 - {1..4}: a walk from the hub alternates hub / leaf; the two leaf choices
     # (steps 1 and 3) of one walker must be independent and uniform over the 16 pairs
     g = CSRGraph.from_edges([0, 0, 0, 0], [1, 2, 3, 4], 5)
@@ -149,7 +152,7 @@ def test_steps_are_independent_draws():
     assert chi2 < 45.0, pairs  # 15 degrees of freedom: p ~ 1e-4
 
 
-def test_weighted_transitions_match_weights_on_many_rows():
+def test_weighted_transitions_match_weights_on_many_rows() -> None:
     rng = np.random.default_rng(7)
     n = 200
     src = rng.integers(0, n, 3000)
@@ -158,6 +161,7 @@ def test_weighted_transitions_match_weights_on_many_rows():
     w = random_walks(g, 400, 2, seed=9, weighted=True, workers=2)
     # pooled over all rows: observed counts per edge vs. their probabilities
     row = np.repeat(np.arange(n), g.degree())
+    assert g.weights is not None
     rowsum = np.bincount(row, weights=g.weights, minlength=n)
     p = g.weights / rowsum[row]
     key = w[:, 0].astype(np.int64) * n + w[:, 1]
@@ -171,7 +175,7 @@ def test_weighted_transitions_match_weights_on_many_rows():
     assert np.abs(z).max() < 6
 
 
-def test_each_round_is_its_own_shuffle():
+def test_each_round_is_its_own_shuffle() -> None:
     g = random_graph(n=500, m=2000)
     w = random_walks(g, 4, 2, seed=1, workers=2)
     rounds = w[:, 0].reshape(4, g.num_nodes)

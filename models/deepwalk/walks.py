@@ -13,17 +13,12 @@ A walker on a node without neighbours stays there (as if on a self-loop).
 """
 from __future__ import annotations
 
-import gc
 from dataclasses import dataclass
-from pathlib import Path
 
 import numba
 import numpy as np
+import numpy.typing as npt
 from numba import njit, prange
-
-#: Walkers per chunk in older versions of this module; kept for callers and tests that
-#: size their graphs by it (the kernel itself no longer chunks).
-CHUNK = 1 << 14
 
 
 @dataclass(frozen=True)
@@ -58,10 +53,10 @@ class CSRGraph:
     @classmethod
     def from_edges(
         cls,
-        src: np.ndarray,
-        dst: np.ndarray,
+        src: npt.ArrayLike,
+        dst: npt.ArrayLike,
         num_nodes: int | None = None,
-        weights: np.ndarray | None = None,
+        weights: npt.ArrayLike | None = None,
         undirected: bool = True,
     ) -> CSRGraph:
         """CSR of an edge list; parallel edges are merged (weights summed), rows sorted.
@@ -108,10 +103,6 @@ class CSRGraph:
         return cls(indptr, (ukey % num_nodes).astype(np.int32), w)
 
 
-#: Kept for compatibility: the kernel now always picks a uniform neighbour with exact
-#: 32-bit integer arithmetic, whatever the degree.
-FLOAT32_MAX_DEGREE = 4096
-
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _STEP = np.uint64(0xBF58476D1CE4E5B9)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -125,7 +116,7 @@ _INV53 = 1.0 / 9007199254740992.0  # 2^-53
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _mix(z):
+def _mix(z: np.uint64) -> np.uint64:
     """splitmix64's output function: a bijection of uint64 with full avalanche."""
     z = (z ^ (z >> _S30)) * _M1
     z = (z ^ (z >> _S27)) * _M2
@@ -133,7 +124,7 @@ def _mix(z):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _draw(key, walker, step):
+def _draw(key: np.uint64, walker: int, step: int) -> np.uint64:
     """The random 64 bits of (seed key, walker, step): a counter-based generator."""
     return _mix(key ^ (np.uint64(walker) * _GOLDEN) ^ (np.uint64(step) * _STEP))
 
@@ -146,7 +137,7 @@ BLOCK = 256
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def _walk_uniform(indptr, indices, starts, key, out):
+def _walk_uniform(indptr: np.ndarray, indices: np.ndarray, starts: np.ndarray, key: np.uint64, out: np.ndarray) -> None:
     """Uniform walks: the next node is ``indices[lo + floor(r32 * d / 2^32)]``.
 
     ``r32`` is the top 32 bits of the draw (Lemire's multiply-shift, exact in uint64
@@ -177,7 +168,7 @@ def _walk_uniform(indptr, indices, starts, key, out):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def _start_nodes(n, rounds, key):
+def _start_nodes(n: int, rounds: int, key: np.uint64) -> np.ndarray:
     """Round k's block ``out[k*n:(k+1)*n]`` is a permutation of 0..n-1 (Fisher-Yates,
     draws keyed by (round, position), so rounds shuffle in parallel)."""
     out = np.empty(rounds * n, dtype=np.int32)
@@ -195,7 +186,7 @@ def _start_nodes(n, rounds, key):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def _row_cumsum(indptr, weights):
+def _row_cumsum(indptr: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Cumulative weights within each row (each row starts again from 0)."""
     n = len(indptr) - 1
     cum = np.empty(len(weights), dtype=np.float64)
@@ -208,7 +199,8 @@ def _row_cumsum(indptr, weights):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def _walk_weighted(indptr, indices, cum, starts, key, out):
+def _walk_weighted(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, starts: np.ndarray, key: np.uint64,
+                   out: np.ndarray) -> None:
     """Weighted walks: a uniform x in [0, row total) from the top 53 bits of the draw,
     then the first edge of the row whose cumulative weight exceeds x (binary search).
 
@@ -276,7 +268,7 @@ def random_walks(
     indptr = np.ascontiguousarray(g.indptr, dtype=np.int64)
     indices = np.ascontiguousarray(g.indices, dtype=np.int32)
     before = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
+    numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
     try:
         starts = _start_nodes(n, num_walks, order_key)
         if g.num_edges == 0 or n == 0:  # nowhere to go: every walker stays at its start
@@ -290,86 +282,3 @@ def random_walks(
     finally:
         numba.set_num_threads(before)
     return out
-
-
-def walks_to_corpus(walks: np.ndarray) -> list[list[int]]:
-    """The walk array as gensim sentences: one list of int node ids per walk.
-
-    gensim accepts any hashable token, so no string conversion is needed. The
-    cyclic garbage collector is paused while the lists are made (lists of ints hold
-    no cycles; with it running, millions of new lists trigger repeated full
-    collections and the conversion takes several times longer).
-    """
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        return np.asarray(walks).tolist()
-    finally:
-        if enabled:
-            gc.enable()
-
-
-def token_counts(walks: np.ndarray, num_nodes: int) -> dict[int, int]:
-    """{node id: occurrences} of the nodes that occur: gensim's ``build_vocab_from_freq`` input."""
-    counts = np.bincount(np.asarray(walks).reshape(-1), minlength=num_nodes)
-    nz = np.flatnonzero(counts)
-    return dict(zip(nz.tolist(), counts[nz].tolist()))
-
-
-# --------------------------------------------------------------------------- edge-list files
-
-def read_edge_arrays(path: Path, weighted: bool = False, use_threads: bool = True):
-    """Read a tab-separated ``u v [w]`` edge list (PecanPy's ``.edg``).
-
-    Returns ``(src, dst, weights or None, names)``: int64 node ids and the names indexed
-    by id. String names are numbered in order of first appearance; integer names stay
-    integers and are numbered in increasing order.
-    """
-    import pyarrow as pa
-    import pyarrow.csv as pcsv
-
-    path = Path(path)
-    ncols = 3 if weighted else 2
-    try:
-        table = pcsv.read_csv(
-            path,
-            read_options=pcsv.ReadOptions(autogenerate_column_names=True, use_threads=use_threads),
-            parse_options=pcsv.ParseOptions(delimiter="\t"),
-        )
-    except (pa.ArrowInvalid, FileNotFoundError) as e:
-        raise ValueError(f"{path}: cannot read edge list ({e})") from None
-    if table.num_columns < ncols:
-        raise ValueError(f"{path}: expected {ncols} tab-separated columns (u v{' w' if weighted else ''}), got {table.num_columns}")
-    u = table.column(0).combine_chunks()
-    v = table.column(1).combine_chunks()
-    m = len(u)
-    if pa.types.is_integer(u.type) and pa.types.is_integer(v.type):
-        names, inv = _first_appearance_ids(np.concatenate([u.to_numpy(), v.to_numpy()]))
-    else:
-        both = pa.concat_arrays([u.cast(pa.string()), v.cast(pa.string())])
-        enc = both.dictionary_encode()  # dictionary in order of first appearance
-        names = np.asarray(enc.dictionary.to_pylist(), dtype=object)
-        inv = enc.indices.to_numpy().astype(np.int64)
-    w = table.column(2).to_numpy().astype(np.float64) if weighted else None
-    return inv[:m], inv[m:], w, names
-
-
-def read_edgelist(path: Path, weighted: bool = False, use_threads: bool = True) -> tuple[CSRGraph, np.ndarray]:
-    """An edge-list file as an undirected CSR graph plus the node names indexed by id."""
-    src, dst, w, names = read_edge_arrays(path, weighted, use_threads)
-    return CSRGraph.from_edges(src, dst, len(names), w, undirected=True), names
-
-
-def _first_appearance_ids(arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Integer names -> (names, ids): ids number the distinct names in increasing order."""
-    arr = np.asarray(arr, dtype=np.int64)
-    if not len(arr):
-        return arr, arr
-    lo, hi = int(arr.min()), int(arr.max())
-    if hi - lo < 4 * len(arr) + 1024:  # dense range: a presence table, no sort
-        present = np.zeros(hi - lo + 1, dtype=bool)
-        present[arr - lo] = True
-        rank = np.cumsum(present) - 1
-        return np.flatnonzero(present) + lo, rank[arr - lo]
-    names, inv = np.unique(arr, return_inverse=True)
-    return names, inv.reshape(-1)
