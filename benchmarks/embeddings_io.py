@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
     from gensim.models import KeyedVectors
 
-    from models.store import load_embeddings, write_version
+    from models.store.versions import load_embeddings, write_version
 
     rng = np.random.default_rng(33)
     names = [f"Entity{i:05d}" for i in range(args.entities)]

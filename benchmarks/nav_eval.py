@@ -55,7 +55,7 @@ def load_embeddings_all(tmp: Path, store_arg: str | None = None):
 
     root = Path(store_arg) if store_arg else ROOT / "artifacts" / "embeddings"
     if not (root / "index.json").is_file():
-        from models.imports import import_vectors
+        from models.store.formats import import_vectors
 
         root = tmp / "store"
         src = ROOT.parent / "shared" / "data" / "spatialembeddings"

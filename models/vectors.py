@@ -1,7 +1,8 @@
 """The hand-off format of trained vectors: entity names, kinds and a float32 matrix.
 
-A training stage writes ``vectors.parquet`` with :func:`write_vectors`; the
-`export` stage turns it into a versioned table of the embedding store. Same
+A training stage writes ``vectors.parquet`` with :func:`write_vectors` (its
+provenance, ``input_hash`` and ``code_hash``, goes in the metadata); the `export`
+stage turns it into a versioned table of the embedding store. Same
 content -> byte-identical file (no timestamps, explicit schema).
 """
 from __future__ import annotations
@@ -51,7 +52,8 @@ def write_vectors(path: Path, ev: EntityVectors) -> None:
         metadata={b"metadata": json.dumps(ev.metadata, sort_keys=True).encode()},
     )
     table = pa.table(
-        [pa.array(ev.entities, pa.string()), pa.array(ev.kinds, pa.string()), pa.FixedSizeListArray.from_arrays(flat, dim)],
+        [pa.array(ev.entities, pa.string()), pa.array(ev.kinds, pa.string()),
+         pa.FixedSizeListArray.from_arrays(flat, dim)],
         schema=schema,
     )
     pq.write_table(table, path, compression="zstd")
@@ -68,19 +70,3 @@ def read_vectors(path: Path) -> EntityVectors:
     return EntityVectors(
         table.column("entity").to_pylist(), table.column("kind").to_pylist(), vectors, meta
     )
-
-
-def content_hash(*paths: Path) -> str:
-    """SHA-256 over the content of files and folders (a folder's files in sorted
-    relative order, each with its relative name), independent of where they lie:
-    the provenance ("input_hash", "code_hash") a training stage records in its
-    vectors' metadata."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    for path in map(Path, paths):
-        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-        for f in files:
-            rel = f.relative_to(path) if path.is_dir() else Path(f.name)
-            digest.update(str(rel).encode() + b"\0" + f.read_bytes() + b"\0")
-    return digest.hexdigest()

@@ -18,7 +18,7 @@ from pipeline.actions import EXIT_STALE_OR_FAILED, EXIT_USAGE, do_run, do_status
 #: name -> ("module:attribute", one-line help shown without importing the module)
 LAZY_COMMANDS: dict[str, tuple[str, str]] = {
     "kge-eval": ("models.kge.cli:kge_eval", "Train and score a KGE model on an OpenKE folder (filtered link prediction)."),
-    "embeddings": ("pipeline.commands.embeddings:embeddings", "The versioned embedding store (list, show, similar, export, import)."),
+    "embeddings": ("models.store.cli:embeddings", "The versioned embedding store (list, show, similar, export, import)."),
 }
 
 class LazyGroup(click.Group):

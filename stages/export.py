@@ -1,10 +1,10 @@
 """Stage `export`: trained vectors + language baselines (+ the paper's vectors) -> embedding store.
 
-Thin glue over :mod:`models.store`, :mod:`models.language` and :mod:`models.imports`.
-Writes new versions to ``artifacts/embeddings/`` (append-only: an unchanged model
-adds nothing) and its declared out ``artifacts/export_manifest.json``: the
-versions this run stands for, with the language-coverage report. No wall-clock
-time in the manifest, so an unchanged run leaves it byte-identical.
+Thin glue over :func:`models.store.export.export_all`. Writes new versions to
+``artifacts/embeddings/`` (append-only: an unchanged model adds nothing) and its
+declared out ``artifacts/export_manifest.json``: the versions this run stands for,
+with the language-coverage report. No wall-clock time in the manifest, so an
+unchanged run leaves it byte-identical.
 """
 from __future__ import annotations
 
@@ -19,9 +19,8 @@ STORE = "artifacts/embeddings"
 
 
 def run(ctx: StageContext) -> None:
-    from models import imports as ex
+    from models.store.export import export_all
 
-    root = ctx.root / STORE
     trained = {}
     for model in TRAINED:
         path = ctx.dep(f"artifacts/models/{model}/vectors.parquet")
@@ -33,6 +32,6 @@ def run(ctx: StageContext) -> None:
     ref_path = None
     if ref:
         ref_path = Path(ref) if Path(ref).is_absolute() else ctx.root / ref
-    manifest = ex.export_all(trained, baselines, ref_path, root, log=ctx.log.info)
+    manifest = export_all(trained, baselines, ref_path, ctx.root / STORE, code_hash=ctx.code_hash)
     out = ctx.out(MANIFEST)
     out.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")

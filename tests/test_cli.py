@@ -13,10 +13,12 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from pipeline.cli import LazyGroup, cli
+from pipeline.cli import LAZY_COMMANDS, LazyGroup, cli
 from pipeline.testing import write_toy_project
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The modules behind the lazily loaded commands (`kge-eval`, `embeddings`).
+LAZY_MODULES = {ref.partition(":")[0] for ref, _ in LAZY_COMMANDS.values()}
 HEAVY = ("numpy", "torch", "pandas", "pyarrow", "scipy", "networkx", "gensim", "matplotlib")
 
 
@@ -177,7 +179,8 @@ def test_no_op_path_imports_no_heavy_library(toy: Path):
         assert result["code"] in (0, None), argv
         heavy = [m for m in result["modules"] if m.split(".")[0] in HEAVY]
         assert heavy == [], (argv, heavy)
-        assert not any(m.startswith("pipeline.commands.") for m in result["modules"]), argv
+        # The application's extra commands (kge-eval, embeddings) load only when invoked.
+        assert not set(result["modules"]) & LAZY_MODULES, argv
         if argv != ["--help"]:
             # Unchanged params.yaml / pipeline.lock / pyproject.toml come from the parse cache,
             # and plain status/run are parsed without click.

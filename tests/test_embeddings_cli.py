@@ -2,40 +2,43 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from click.testing import CliRunner
+from click.testing import CliRunner, Result
 
 from models.store import list_versions, load_embeddings
-from pipeline.commands.embeddings import embeddings
+from models.store.cli import embeddings
 
 
-def cli(root, *args):
+def cli(root: Path, *args: object) -> Result:
     result = CliRunner().invoke(embeddings, ["--root", str(root), *map(str, args)], catch_exceptions=False)
     return result
 
 
 @pytest.fixture()
-def store(tmp_path, shared_data):
+def store(tmp_path: Path, shared_data: Path) -> Path:
     root = tmp_path / "store"
     folder = shared_data / "spatialembeddings"
     r = cli(root, "import", "--format", "spatialembeddings-graph", folder, "--name", "reference-graph")
     assert r.exit_code == 0, r.output
-    r = cli(root, "import", "--format", "spatialembeddings-robocse", folder / "robocse_vectors.npy", "--name", "reference-robocse")
+    r = cli(root, "import", "--format", "spatialembeddings-robocse", folder / "robocse_vectors.npy",
+            "--name", "reference-robocse")
     assert r.exit_code == 0, r.output
     return root
 
 
-def test_import_list_show_similar(store, shared_data):
+def test_import_list_show_similar(store: Path, shared_data: Path) -> None:
     r = cli(store, "list")
     assert r.exit_code == 0
     assert "reference-graph" in r.output and "reference-robocse" in r.output and "(latest)" in r.output
     listed = json.loads(cli(store, "list", "--json").output)
     assert [e["rows"] for e in listed["reference-graph"]] == [210]
-    again = cli(store, "import", "--format", "spatialembeddings-graph", shared_data / "spatialembeddings", "--name", "reference-graph")
+    again = cli(store, "import", "--format", "spatialembeddings-graph", shared_data / "spatialembeddings",
+                "--name", "reference-graph")
     assert "already stored" in again.output and len(list_versions("reference-graph", store)) == 1
     shown = json.loads(cli(store, "show", "reference-robocse").output)
     assert shown["dim"] == 25 and shown["rows"] == 210 and shown["alias"]["rule"] == "max"
@@ -48,7 +51,7 @@ def test_import_list_show_similar(store, shared_data):
     assert [ln.split()[1] for ln in lines] == [n for n, _ in table.most_similar("CreditCard", 3)]
 
 
-def test_errors_are_clear(store, tmp_path):
+def test_errors_are_clear(store: Path, tmp_path: Path) -> None:
     r = cli(store, "show", "nosuch")
     assert r.exit_code == 2 and "no model 'nosuch'" in r.output
     r = cli(store, "show", "reference-graph@ffffffff")
@@ -63,7 +66,7 @@ def test_errors_are_clear(store, tmp_path):
     assert r.exit_code == 2 and "no such file" in r.output
 
 
-def test_export_word2vec_and_csv_round_trip(store, tmp_path):
+def test_export_word2vec_and_csv_round_trip(store: Path, tmp_path: Path) -> None:
     from gensim.models import KeyedVectors
 
     table = load_embeddings("reference-robocse", root=store)
@@ -85,13 +88,13 @@ def test_export_word2vec_and_csv_round_trip(store, tmp_path):
     assert pd.read_parquet(store / entry.path)["entity"].iloc[0] == "alarmclock.o"
 
 
-def _sentences():
+def _sentences() -> list[list[str]]:
     rooms = [["fridge", "counter", "apple", "tomato", "knife", "kitchen"], ["bed", "pillow", "lamp", "bedroom", "book"],
              ["toilet", "towel", "soap", "sink", "bathroom"], ["sofa", "television", "remote", "living", "room"]]
     return [s for _ in range(30) for s in rooms]
 
 
-def test_import_word2vec_text_and_binary(tmp_path):
+def test_import_word2vec_text_and_binary(tmp_path: Path) -> None:
     from gensim.models import Word2Vec
 
     model = Word2Vec(_sentences(), vector_size=12, min_count=1, window=3, seed=7, workers=1, epochs=3)
@@ -123,7 +126,7 @@ def test_import_word2vec_text_and_binary(tmp_path):
     assert t.kinds == ["object", "room"]
 
 
-def test_import_fasttext(tmp_path):
+def test_import_fasttext(tmp_path: Path) -> None:
     from gensim.models import FastText
     from gensim.models.fasttext import load_facebook_vectors, save_facebook_model
 

@@ -2,34 +2,39 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from models.imports import read_spatialembeddings_graph, read_spatialembeddings_robocse
-from models.language import minilm_available
-from models.names import kind_of, split_suffix, thor_name
 from models.store import list_models, list_versions, load_embeddings
-from models.vectors import EntityVectors, write_vectors
+from models.store.formats import ImportedVectors, read_spatialembeddings_graph, read_spatialembeddings_robocse
+from models.store.language import minilm_available
+from models.store.names import kind_of, split_suffix, thor_name
+from models.vectors import EntityVectors, read_vectors, write_vectors
 from pipeline.stage import StageContext
 from stages.export import run
 
 
-def _thor_rows(imp, suffixes=("o", "r")):
-    ents, rows = [], []
+def _thor_rows(imp: ImportedVectors, suffixes: tuple[str, ...] = ("o", "r")) -> tuple[list[str], np.ndarray]:
+    ents: list[str] = []
+    rows: list[int] = []
     for i, e in enumerate(imp.entities):
         base, suffix = split_suffix(e)
-        if suffix in suffixes and thor_name(base) and thor_name(base) not in ents:
-            ents.append(thor_name(base))
+        name = thor_name(base)
+        if suffix in suffixes and name and name not in ents:
+            ents.append(name)
             rows.append(i)
     return ents, imp.vectors[rows]
 
 
 @pytest.fixture()
-def project(tmp_path, shared_data):
+def project(tmp_path: Path, shared_data: Path) -> Path:
     """A project folder whose trained models are the paper's real vectors renamed to AI2-THOR types."""
     folder = shared_data / "spatialembeddings"
-    for model, imp in (("deepwalk", read_spatialembeddings_graph(folder)), ("analogy", read_spatialembeddings_robocse(folder))):
+    trained = (("deepwalk", read_spatialembeddings_graph(folder)), ("analogy", read_spatialembeddings_robocse(folder)))
+    for model, imp in trained:
         ents, vecs = _thor_rows(imp)
         if model == "analogy":  # a different entity set, so the baseline must take the union
             ents, vecs = ents[:-5], vecs[:-5]
@@ -42,12 +47,14 @@ def project(tmp_path, shared_data):
     return tmp_path
 
 
-def params(**export):
+def params(**export: Any) -> dict[str, Any]:
     return {"export": {"language_baselines": ["glove50"], "reference_path": None, **export}}
 
 
-def test_export_writes_versions_and_manifest(project):
-    run(StageContext(root=project, params=params()))
+def test_export_writes_versions_and_manifest(project: Path) -> None:
+    # The engine gives the stage its code hash; the trained vectors here record none, so the
+    # tables record the export's.
+    run(StageContext(root=project, params=params(), code_hash="export-code"))
     manifest_path = project / "artifacts" / "export_manifest.json"
     manifest = json.loads(manifest_path.read_text())
     assert [v["model"] for v in manifest["versions"]] == ["deepwalk", "analogy", "glove50"]
@@ -58,6 +65,7 @@ def test_export_writes_versions_and_manifest(project):
     gl = load_embeddings("glove50", root=store)
     assert dw.meta.params == {"dim": 25} and dw.meta.metrics == {"rows": len(dw)}
     assert dw.meta.input_hash and dw.meta.code_hash
+    assert dw.meta.code_hash == gl.meta.code_hash == "export-code"
     assert set(an.entities) < set(dw.entities)
     assert an.meta.params == {"dim": 25, "vectors_metadata": {"layout": "real then complex"}}
     assert gl.entities == sorted(set(dw.entities) | set(an.entities)) and gl.dim == 50
@@ -68,7 +76,7 @@ def test_export_writes_versions_and_manifest(project):
     assert gl.similarity("Apple", "Tomato") > gl.similarity("Apple", "Toilet")
 
 
-def test_rerun_is_a_no_op_and_new_vectors_append(project):
+def test_rerun_is_a_no_op_and_new_vectors_append(project: Path) -> None:
     ctx = StageContext(root=project, params=params())
     run(ctx)
     manifest = (project / "artifacts" / "export_manifest.json").read_bytes()
@@ -92,18 +100,30 @@ def test_rerun_is_a_no_op_and_new_vectors_append(project):
     assert new_manifest["versions"][0]["version"] == versions[1].version
 
 
-def test_reference_vectors_imported(project, shared_data):
-    run(StageContext(root=project, params=params(language_baselines=[], reference_path=str(shared_data / "spatialembeddings"))))
+def test_trained_code_hash_is_kept(project: Path) -> None:
+    """A trained table records its training code's hash (from its vectors), not the export's."""
+    path = project / "artifacts" / "models" / "deepwalk" / "vectors.parquet"
+    ev = read_vectors(path)
+    write_vectors(path, EntityVectors(ev.entities, ev.kinds, ev.vectors, {**ev.metadata, "code_hash": "train-code"}))
+    run(StageContext(root=project, params=params(language_baselines=[]), code_hash="export-code"))
+    store = project / "artifacts" / "embeddings"
+    assert load_embeddings("deepwalk", root=store).meta.code_hash == "train-code"
+    assert load_embeddings("analogy", root=store).meta.code_hash == "export-code"
+
+
+def test_reference_vectors_imported(project: Path, shared_data: Path) -> None:
+    reference = str(shared_data / "spatialembeddings")
+    run(StageContext(root=project, params=params(language_baselines=[], reference_path=reference)))
     manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
     assert [v["model"] for v in manifest["versions"]] == ["deepwalk", "analogy", "reference-graph", "reference-robocse"]
     t = load_embeddings("reference-robocse", root=project / "artifacts" / "embeddings")
-    assert t.meta.alias["rule"] == "max" and sorted(t.resolve("Bed")) == ["bed.l", "bed.o"]
+    assert t.meta.alias is not None and t.meta.alias["rule"] == "max" and sorted(t.resolve("Bed")) == ["bed.l", "bed.o"]
     run(StageContext(root=project, params=params(language_baselines=[], reference_path=str(project / "nowhere"))))
     manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
     assert "reference" in manifest["skipped"]
 
 
-def test_bad_inputs(project):
+def test_bad_inputs(project: Path) -> None:
     with pytest.raises(ValueError, match="unknown baseline 'bert'"):
         run(StageContext(root=project, params=params(language_baselines=["bert"])))
     (project / "artifacts" / "models" / "analogy" / "vectors.parquet").unlink()
@@ -112,7 +132,7 @@ def test_bad_inputs(project):
 
 
 @pytest.mark.slow
-def test_minilm_baseline_or_clean_skip(project):
+def test_minilm_baseline_or_clean_skip(project: Path) -> None:
     run(StageContext(root=project, params=params(language_baselines=["minilm"])))
     manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
     if minilm_available():
@@ -122,13 +142,14 @@ def test_minilm_baseline_or_clean_skip(project):
         assert "minilm" in manifest["skipped"] and "minilm" not in list_models(project / "artifacts" / "embeddings")
 
 
-def test_stage_and_cli_imports_agree(project, shared_data):
+def test_stage_and_cli_imports_agree(project: Path, shared_data: Path) -> None:
     """The paper's vectors imported by the stage and by `embeddings import` are one version, not two."""
     from click.testing import CliRunner
 
-    from pipeline.commands.embeddings import embeddings
+    from models.store.cli import embeddings
 
-    run(StageContext(root=project, params=params(language_baselines=[], reference_path=str(shared_data / "spatialembeddings"))))
+    reference = str(shared_data / "spatialembeddings")
+    run(StageContext(root=project, params=params(language_baselines=[], reference_path=reference)))
     store = project / "artifacts" / "embeddings"
     r = CliRunner().invoke(embeddings, ["--root", str(store), "import", "--format", "spatialembeddings-graph",
                                         str(shared_data / "spatialembeddings"), "--name", "reference-graph"])

@@ -32,7 +32,7 @@ def tables(ithor_scenes):
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory, shared_data):
-    from models.imports import import_vectors
+    from models.store.formats import import_vectors
 
     root = tmp_path_factory.mktemp("store") / "artifacts" / "embeddings"
     src = shared_data / "spatialembeddings"

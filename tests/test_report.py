@@ -20,7 +20,7 @@ from pipeline.stage import StageContext
 def nav_dir(tmp_path_factory, ithor_scenes, shared_data):
     import pyarrow.parquet as pq
 
-    from models.imports import import_vectors
+    from models.store.formats import import_vectors
     from models.store import load_embeddings
 
     root = tmp_path_factory.mktemp("rep")

@@ -6,15 +6,13 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from models import store
-from models.imports import read_spatialembeddings_graph, read_spatialembeddings_robocse
-from models.names import thor_name
 from models.store import (
     CorruptTableError,
     ImmutableVersionError,
@@ -24,34 +22,40 @@ from models.store import (
     list_models,
     list_versions,
     load_embeddings,
-    read_index,
-    read_table_file,
-    write_version,
 )
+from models.store.formats import ImportedVectors, read_spatialembeddings_graph, read_spatialembeddings_robocse
+from models.store.index import FORMAT, ROOT_ENV, read_index
+from models.store.names import thor_name
+from models.store.versions import StoredVersion, read_table_file, write_version
+
+#: (entities, kinds, vectors) of a table
+ThorRows = tuple[list[str], list[str], np.ndarray]
 
 
 @pytest.fixture(scope="module")
-def graph(shared_data):
+def graph(shared_data: Path) -> ImportedVectors:
     return read_spatialembeddings_graph(shared_data / "spatialembeddings")
 
 
 @pytest.fixture(scope="module")
-def thor_graph(graph):
+def thor_graph(graph: ImportedVectors) -> ThorRows:
     """The paper's graph vectors of the object rows, renamed to AI2-THOR types (like a trained table)."""
-    ents, rows = [], []
+    ents: list[str] = []
+    rows: list[int] = []
     for i, e in enumerate(graph.entities):
-        if e.endswith(".o") and thor_name(e[:-2]):
-            ents.append(thor_name(e[:-2]))
+        name = thor_name(e[:-2])
+        if e.endswith(".o") and name:
+            ents.append(name)
             rows.append(i)
     return ents, ["object"] * len(ents), graph.vectors[rows]
 
 
-def put(root, model, ents, kinds, vecs, **kw):
+def put(root: Path | None, model: str, ents: list[str], kinds: list[str], vecs: np.ndarray, **kw: Any) -> StoredVersion:
     return write_version(model, ents, kinds, vecs, params={"dim": int(vecs.shape[1])}, input_hash="kg123",
                          code_hash="code456", metrics={"mrr": 0.5}, source="test", root=root, **kw)
 
 
-def test_round_trip_and_metadata(tmp_path, thor_graph):
+def test_round_trip_and_metadata(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, kinds, vecs = thor_graph
     sv = put(tmp_path, "deepwalk", ents, kinds, vecs)
     assert sv.created_new and sv.entry.rows == len(ents) and sv.entry.dim == 25
@@ -77,7 +81,7 @@ def test_round_trip_and_metadata(tmp_path, thor_graph):
     assert t.to_pandas()["entity"].tolist() == ents
 
 
-def test_same_content_same_version_byte_identical(tmp_path, thor_graph):
+def test_same_content_same_version_byte_identical(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, kinds, vecs = thor_graph
     a = put(tmp_path / "a", "deepwalk", ents, kinds, vecs)
     b = put(tmp_path / "b", "deepwalk", ents, kinds, vecs)
@@ -91,7 +95,7 @@ def test_same_content_same_version_byte_identical(tmp_path, thor_graph):
     assert len(list_versions("deepwalk", tmp_path / "a")) == 1
 
 
-def test_new_content_appends_latest_moves(tmp_path, thor_graph):
+def test_new_content_appends_latest_moves(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, kinds, vecs = thor_graph
     v1 = put(tmp_path, "deepwalk", ents, kinds, vecs).entry
     v2 = put(tmp_path, "deepwalk", ents, kinds, vecs * 2).entry
@@ -108,7 +112,7 @@ def test_new_content_appends_latest_moves(tmp_path, thor_graph):
     assert list_models(tmp_path) == ["deepwalk"]
 
 
-def test_unknown_model_and_version(tmp_path, thor_graph):
+def test_unknown_model_and_version(tmp_path: Path, thor_graph: ThorRows) -> None:
     with pytest.raises(UnknownModelError, match="no embedding store"):
         load_embeddings("deepwalk", root=tmp_path)
     ents, kinds, vecs = thor_graph
@@ -120,15 +124,15 @@ def test_unknown_model_and_version(tmp_path, thor_graph):
     assert list_models(tmp_path / "nothing") == []
 
 
-def test_root_from_environment(tmp_path, thor_graph, monkeypatch):
+def test_root_from_environment(tmp_path: Path, thor_graph: ThorRows, monkeypatch: pytest.MonkeyPatch) -> None:
     ents, kinds, vecs = thor_graph
-    monkeypatch.setenv(store.ROOT_ENV, str(tmp_path))
+    monkeypatch.setenv(ROOT_ENV, str(tmp_path))
     put(None, "deepwalk", ents, kinds, vecs)
     assert (tmp_path / "index.json").is_file()
     assert load_embeddings("deepwalk").dim == 25
 
 
-def test_bad_input_is_refused(tmp_path, thor_graph):
+def test_bad_input_is_refused(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, kinds, vecs = thor_graph
     bad = vecs.copy()
     bad[3, 2] = np.nan
@@ -148,7 +152,7 @@ def test_bad_input_is_refused(tmp_path, thor_graph):
     assert not (tmp_path / "index.json").exists()  # nothing half-written
 
 
-def test_corrupted_and_truncated_files(tmp_path, thor_graph):
+def test_corrupted_and_truncated_files(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, kinds, vecs = thor_graph
     e = put(tmp_path, "deepwalk", ents, kinds, vecs).entry
     path = tmp_path / e.path
@@ -172,18 +176,19 @@ def test_corrupted_and_truncated_files(tmp_path, thor_graph):
         put(tmp_path, "deepwalk", ents, kinds, vecs)
 
 
-def _write_raw(path: Path, ents, vecs, meta: dict, vtype=None):
+def _write_raw(path: Path, ents: list[str], vecs: np.ndarray, meta: dict[str, Any],
+               vtype: pa.DataType | None = None) -> None:
     dim = vecs.shape[1]
     flat = pa.array(vecs.reshape(-1).astype(np.float32))
     vec_col = pa.FixedSizeListArray.from_arrays(flat, dim) if vtype is None else pa.array(vecs.tolist(), vtype)
     t = pa.table({"entity": ents, "kind": ["object"] * len(ents), "vector": vec_col})
     full = {"model": "m", "version": "0" * 16, "dim": dim, "params": {}, "input_hash": None, "code_hash": None,
-            "metrics": {}, "alias": None, "source": "", "format": store.FORMAT, **meta}
+            "metrics": {}, "alias": None, "source": "", "format": FORMAT, **meta}
     t = t.replace_schema_metadata({k: json.dumps(v) for k, v in full.items()})
     pq.write_table(t, path)
 
 
-def test_table_file_validation(tmp_path, thor_graph):
+def test_table_file_validation(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, _, vecs = thor_graph
     p = tmp_path / "t.parquet"
     _write_raw(p, ents, vecs, {"dim": 50})
@@ -208,7 +213,7 @@ def test_table_file_validation(tmp_path, thor_graph):
         read_table_file(p)
 
 
-def test_names_similarity_most_similar(tmp_path, thor_graph):
+def test_names_similarity_most_similar(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, kinds, vecs = thor_graph
     put(tmp_path, "deepwalk", ents, kinds, vecs)
     t = load_embeddings("deepwalk", root=tmp_path)
@@ -244,7 +249,7 @@ def test_names_similarity_most_similar(tmp_path, thor_graph):
     assert [n for n, _ in kv.most_similar("Apple", topn=5)] == order[:5]
 
 
-def test_robocse_alias_rule_is_max(tmp_path, shared_data):
+def test_robocse_alias_rule_is_max(tmp_path: Path, shared_data: Path) -> None:
     imp = read_spatialembeddings_robocse(shared_data / "spatialembeddings")
     write_version("reference-robocse", imp.entities, imp.kinds, imp.vectors, alias=imp.alias, root=tmp_path)
     t = load_embeddings("reference-robocse", root=tmp_path)
@@ -253,7 +258,10 @@ def test_robocse_alias_rule_is_max(tmp_path, shared_data):
     assert t.resolve("bed.l") == ["bed.l"]  # a raw row name means that row
     assert "Apple" in t.names and "Bed" in t.names and "LivingRoom" in t.names and "bed.o" not in t.names
     v = {e: imp.vectors[i].astype(np.float64) for i, e in enumerate(imp.entities)}
-    cos = lambda x, y: float(x @ y / np.linalg.norm(x) / np.linalg.norm(y))
+
+    def cos(x: np.ndarray, y: np.ndarray) -> float:
+        return float(x @ y / np.linalg.norm(x) / np.linalg.norm(y))
+
     expect = max(cos(v["bed.o"], v["pillow.o"]), cos(v["bed.l"], v["pillow.o"]))
     assert t.similarity("Bed", "Pillow") == pytest.approx(expect, abs=1e-6)
     assert t.similarity("Bed", "Pillow") > min(cos(v["bed.o"], v["pillow.o"]), cos(v["bed.l"], v["pillow.o"]))
@@ -266,7 +274,7 @@ def test_robocse_alias_rule_is_max(tmp_path, shared_data):
     assert many == pytest.approx([s for _, s in top], abs=1e-6)
 
 
-def test_index_survives_reload_and_rejects_garbage(tmp_path, thor_graph):
+def test_index_survives_reload_and_rejects_garbage(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, kinds, vecs = thor_graph
     put(tmp_path, "deepwalk", ents, kinds, vecs)
     assert set(read_index(tmp_path)) == {"deepwalk"}
@@ -276,7 +284,7 @@ def test_index_survives_reload_and_rejects_garbage(tmp_path, thor_graph):
         read_index(tmp_path)
 
 
-def test_io_benchmark_runs_small(capsys):
+def test_io_benchmark_runs_small(capsys: pytest.CaptureFixture[str]) -> None:
     import runpy
 
     bench = runpy.run_path(str(Path(__file__).resolve().parents[1] / "benchmarks" / "embeddings_io.py"))

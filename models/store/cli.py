@@ -1,6 +1,6 @@
 """`pipeline embeddings ...`: list, show, query, export and import tables of the embedding store.
 
-Registered lazily by pipeline/cli.py. The store root is ``--root``, else
+A click group, loaded by the ``pipeline`` CLI only when invoked. The store root is ``--root``, else
 ``$SPATIAL_EMBEDDINGS_ROOT``, else ``<project>/artifacts/embeddings`` (the
 ``--project`` of ``pipeline``, or the nearest folder upwards with params.yaml
 and pyproject.toml).
@@ -11,10 +11,16 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 import click
 
-IMPORT_FORMATS = ("spatialembeddings-graph", "spatialembeddings-robocse", "word2vec", "fasttext")
+from kg.vocabulary import ROOM_TYPES, thor_types
+from models.store.errors import StoreError
+from models.store.formats import FORMATS, ImportFormatError, import_vectors
+from models.store.index import ROOT_ENV, parse_ref, read_index, store_root
+from models.store.table import describe
+from models.store.versions import load_embeddings
 
 
 def _find_project(start: Path) -> Path | None:
@@ -29,28 +35,23 @@ def _root(ctx: click.Context) -> Path:
     explicit = ctx.obj.get("root") if isinstance(ctx.obj, dict) else None
     if explicit is not None:
         return Path(explicit)
-    if os.environ.get("SPATIAL_EMBEDDINGS_ROOT"):
-        return Path(os.environ["SPATIAL_EMBEDDINGS_ROOT"])
-    project = obj.get("project") if isinstance(obj, dict) else None
-    project = Path(project) if project else _find_project(Path.cwd())
+    if os.environ.get(ROOT_ENV):
+        return Path(os.environ[ROOT_ENV])
+    given = obj.get("project") if isinstance(obj, dict) else None
+    project = Path(given) if given else _find_project(Path.cwd())
     if project is not None:
         return project / "artifacts" / "embeddings"
-    from models.store import store_root
-
     return store_root(None)
 
 
-def _fail(exc: Exception) -> None:
+def _fail(exc: Exception) -> NoReturn:
     msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
     click.echo(f"error: {msg}", err=True)
     sys.exit(2)
 
 
-def _errors():
-    from models.imports import ImportFormatError
-    from models.store import StoreError
-
-    return (StoreError, ImportFormatError, KeyError, FileNotFoundError, ValueError)
+#: What a command reports as "error: ..." (exit status 2) instead of a traceback.
+_ERRORS = (StoreError, ImportFormatError, KeyError, FileNotFoundError, ValueError)
 
 
 @click.group()
@@ -68,12 +69,10 @@ def embeddings(ctx: click.Context, root: Path | None) -> None:
 @click.pass_context
 def list_cmd(ctx: click.Context, as_json: bool) -> None:
     """Every model with its versions (newest last)."""
-    from models.store import read_index
-
     root = _root(ctx)
     try:
         index = read_index(root)
-    except _errors() as exc:
+    except _ERRORS as exc:
         _fail(exc)
     if as_json:
         click.echo(json.dumps({m: [e.__dict__ for e in es] for m, es in sorted(index.items())}, indent=2))
@@ -94,12 +93,11 @@ def list_cmd(ctx: click.Context, as_json: bool) -> None:
 @click.pass_context
 def show_cmd(ctx: click.Context, ref: str) -> None:
     """Metadata of one version (params, hashes, metrics, alias rule, kinds)."""
-    from models.store import describe, load_embeddings, parse_ref
 
     model, version = parse_ref(ref)
     try:
         table = load_embeddings(model, version, root=_root(ctx))
-    except _errors() as exc:
+    except _ERRORS as exc:
         _fail(exc)
     click.echo(json.dumps(describe(table), indent=2, sort_keys=True))
 
@@ -111,13 +109,12 @@ def show_cmd(ctx: click.Context, ref: str) -> None:
 @click.pass_context
 def similar_cmd(ctx: click.Context, ref: str, entity: str, k: int) -> None:
     """The K names most similar to ENTITY (cosine)."""
-    from models.store import load_embeddings, parse_ref
 
     model, version = parse_ref(ref)
     try:
         table = load_embeddings(model, version, root=_root(ctx))
         hits = table.most_similar(entity, k)
-    except _errors() as exc:
+    except _ERRORS as exc:
         _fail(exc)
     click.echo(f"# {table.model}@{table.version}: nearest to {entity!r} ({', '.join(table.resolve(entity))})")
     for name, sim in hits:
@@ -132,12 +129,11 @@ def similar_cmd(ctx: click.Context, ref: str, entity: str, k: int) -> None:
 @click.pass_context
 def export_cmd(ctx: click.Context, ref: str, fmt: str, binary: bool, path: Path) -> None:
     """Write one version as a word2vec file (gensim) or a CSV (entity, kind, v0..v{dim-1})."""
-    from models.store import load_embeddings, parse_ref
 
     model, version = parse_ref(ref)
     try:
         table = load_embeddings(model, version, root=_root(ctx))
-    except _errors() as exc:
+    except _ERRORS as exc:
         _fail(exc)
     path.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "word2vec":
@@ -156,7 +152,7 @@ def export_cmd(ctx: click.Context, ref: str, fmt: str, binary: bool, path: Path)
 
 
 @embeddings.command("import")
-@click.option("--format", "fmt", type=click.Choice(IMPORT_FORMATS), required=True)
+@click.option("--format", "fmt", type=click.Choice(FORMATS), required=True)
 @click.argument("path", type=click.Path(exists=True, path_type=Path))
 @click.option("--name", required=True, help="Model name in the store (e.g. reference-graph, word2vec).")
 @click.option("--names", "names_from", default=None, metavar="thor|FILE",
@@ -165,15 +161,11 @@ def export_cmd(ctx: click.Context, ref: str, fmt: str, binary: bool, path: Path)
 @click.pass_context
 def import_cmd(ctx: click.Context, fmt: str, path: Path, name: str, names_from: str | None) -> None:
     """Add a vector file to the store as a new version of NAME (nothing if identical content is there)."""
-    from models.imports import import_vectors
-
     names = None
     if names_from is not None:
         if fmt.startswith("spatialembeddings"):
             _fail(ValueError("--names applies to word2vec and fasttext imports only"))
         if names_from == "thor":
-            from models.names import ROOM_TYPES, thor_types
-
             names = list(thor_types()) + list(ROOM_TYPES)
         else:
             p = Path(names_from)
@@ -182,7 +174,7 @@ def import_cmd(ctx: click.Context, fmt: str, path: Path, name: str, names_from: 
             names = [ln.strip() for ln in p.read_text(encoding="utf-8").splitlines() if ln.strip()]
     try:
         sv = import_vectors(fmt, path, name, root=_root(ctx), names=names)
-    except _errors() as exc:
+    except _ERRORS as exc:
         _fail(exc)
     e = sv.entry
     state = "new version" if sv.created_new else "already stored (identical content)"

@@ -21,8 +21,6 @@ from functools import lru_cache
 
 from kg.vocabulary import ROOM_TYPES, SUFFIX_KINDS, thor_types
 
-__all__ = ["ROOM_TYPES", "SUFFIX_KINDS", "thor_types", "split_words", "name_key", "split_suffix", "thor_name",
-           "is_room", "kind_of"]
 # An upper-case run followed by a capitalised word (TV|Stand), a capitalised or
 # lower-case word, a lone upper-case run (CD), or digits.
 _WORD = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|[0-9]+")
