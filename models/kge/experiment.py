@@ -7,7 +7,6 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from models.kge.data import TripleSplits
@@ -49,12 +48,11 @@ def make_config(section: Mapping[str, Any] | None = None, *, preset_name: str | 
     return TrainConfig.from_mapping(merged)
 
 
-def run_experiment(data: TripleSplits, config: TrainConfig, *, progress: bool = False,
-                   checkpoint: Path | None = None) -> Experiment:
+def run_experiment(data: TripleSplits, config: TrainConfig, *, progress: bool = False) -> Experiment:
     """Train with early stopping on ``valid`` (when the data has it), then score ``valid`` and ``test``."""
     t0 = time.perf_counter()
     has_valid = "valid" in data.splits and len(data.splits["valid"]) > 0
-    result = train(data, config, valid_split="valid" if has_valid else None, progress=progress, checkpoint=checkpoint)
+    result = train(data, config, valid_split="valid" if has_valid else None, progress=progress)
     ev = config.eval_config()
     valid = result.best_valid or (evaluate(result.scorer, data, "valid", ev) if has_valid else {})
     has_test = "test" in data.splits and len(data.splits["test"]) > 0
