@@ -12,7 +12,7 @@ TOOL_PIPELINE = """\
 [tool.pipeline]
 stages = "stages.registry:STAGES"
 packages = ["stages", "kg", "models", "nav_eval"]
-commands = ["pipeline.commands.kge:kge_eval", "pipeline.commands.embeddings:embeddings"]
+commands = ["models.kge.cli:kge_eval", "models.store.cli:embeddings"]
 untracked-packages = ["tqdm", "click"]
 params-schema = "stages.params_schema:SCHEMA"
 """

@@ -179,9 +179,10 @@ def test_no_op_path_imports_no_heavy_library(toy: Path):
             # Unchanged params.yaml / pipeline.lock / pyproject.toml come from the parse cache,
             # and plain status/run are parsed without click.
             assert not [m for m in result["modules"] if m.split(".")[0] in ("yaml", "tomllib", "click")], argv
-    # The real project's registry must keep the no-op path light, too.
-    real = _modules_after(["status"], ROOT)
-    assert [m for m in real["modules"] if m.split(".")[0] in HEAVY] == []
+    # The real project's registry and registered commands must keep these light, too.
+    for argv in (["status"], ["--help"]):
+        real = _modules_after(argv, ROOT)
+        assert [m for m in real["modules"] if m.split(".")[0] in HEAVY] == [], argv
 
 
 def test_python_dash_m_and_root_discovery_from_a_subfolder(toy: Path):
