@@ -82,6 +82,7 @@ stages:
     deps:
     - kg/__init__.py
     - kg/errors.py
+    - kg/files.py
     - kg/graph/__init__.py
     - kg/graph/config.py
     - kg/graph/io.py
@@ -90,9 +91,13 @@ stages:
     - kg/openke.py
     - kg/vocabulary.py
     - models/__init__.py
-    - models/deepwalk.py
+    - models/deepwalk/__init__.py
+    - models/deepwalk/config.py
+    - models/deepwalk/graph.py
+    - models/deepwalk/intrinsic.py
+    - models/deepwalk/skipgram.py
+    - models/deepwalk/walks.py
     - models/vectors.py
-    - models/walks.py
     - stages/__init__.py
     - stages/train_deepwalk.py
     - data/kg
@@ -109,15 +114,18 @@ stages:
     deps:
     - kg/__init__.py
     - kg/errors.py
+    - kg/files.py
     - kg/openke.py
+    - kg/vocabulary.py
     - models/__init__.py
-    - models/analogy.py
-    - models/kge_data.py
-    - models/kge_eval.py
-    - models/kge_loss.py
-    - models/kge_presets.py
-    - models/kge_run.py
-    - models/kge_train.py
+    - models/kge/__init__.py
+    - models/kge/analogy.py
+    - models/kge/data.py
+    - models/kge/evaluation.py
+    - models/kge/experiment.py
+    - models/kge/losses.py
+    - models/kge/presets.py
+    - models/kge/training.py
     - models/vectors.py
     - stages/__init__.py
     - stages/train_analogy.py
@@ -132,12 +140,19 @@ stages:
     desc: Versioned, append-only embedding tables + language baselines
     deps:
     - kg/__init__.py
+    - kg/errors.py
+    - kg/files.py
     - kg/vocabulary.py
     - models/__init__.py
-    - models/imports.py
-    - models/language.py
-    - models/names.py
-    - models/store.py
+    - models/store/__init__.py
+    - models/store/errors.py
+    - models/store/export.py
+    - models/store/formats.py
+    - models/store/index.py
+    - models/store/language.py
+    - models/store/names.py
+    - models/store/table.py
+    - models/store/versions.py
     - models/vectors.py
     - stages/__init__.py
     - stages/export.py
@@ -173,10 +188,16 @@ stages:
     desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding'
     deps:
     - kg/__init__.py
+    - kg/errors.py
+    - kg/files.py
     - kg/vocabulary.py
     - models/__init__.py
-    - models/names.py
-    - models/store.py
+    - models/store/__init__.py
+    - models/store/errors.py
+    - models/store/index.py
+    - models/store/names.py
+    - models/store/table.py
+    - models/store/versions.py
     - nav_eval/__init__.py
     - nav_eval/episodes.py
     - nav_eval/grid.py

@@ -28,8 +28,10 @@ def imports_of(package: str) -> dict[str, set[str]]:
 
 
 def offenders(package: str, allowed) -> list[str]:
+    """Imports that break the rule. A package's ``cli`` module is command glue (as a
+    stage is): it adapts the libraries to the `pipeline` command and may use them all."""
     return [f"{mod} imports {target}" for mod, targets in imports_of(package).items()
-            for target in sorted(targets) if not allowed(target)]
+            if mod.rpartition(".")[2] != "cli" for target in sorted(targets) if not allowed(target)]
 
 
 def test_the_engine_imports_nothing_of_the_application():
@@ -51,8 +53,9 @@ def test_models_and_nav_eval_share_only_kg_base_modules(package: str):
 
 def test_stages_use_only_the_stage_contract_of_the_engine():
     def allowed(target: str) -> bool:
-        contract = ("pipeline", "pipeline.stage", "pipeline.stage.StageContext", "pipeline.stage.StageSpec")
-        return not target.startswith("pipeline") or target in contract
+        # The stage contract, and the schema language params_schema declares params.yaml in.
+        contract = ("pipeline", "pipeline.stage", "pipeline.schema")
+        return not target.startswith("pipeline") or target.rpartition(".")[0] in contract or target in contract
 
     assert offenders("stages", allowed) == []
 

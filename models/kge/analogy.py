@@ -63,7 +63,7 @@ class Analogy(nn.Module):
     # ------------------------------------------------------------------ factors
     def _split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         half = self.dim // 2
-        pairs = x[..., half:].unflatten(-1, (self.dim // 4, 2))  # type: ignore[no-untyped-call]
+        pairs = x[..., half:].unflatten(-1, (self.dim // 4, 2))
         return x[..., :half], pairs[..., 0], pairs[..., 1]
 
     def _join(self, re: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
@@ -131,7 +131,7 @@ def n3_penalty(x: torch.Tensor) -> torch.Tensor:
     """
     dim = x.shape[-1]
     half = dim // 2
-    pairs = x[..., half:].unflatten(-1, (dim // 4, 2))  # type: ignore[no-untyped-call]
+    pairs = x[..., half:].unflatten(-1, (dim // 4, 2))
     modulus = torch.sqrt((pairs ** 2).sum(-1) + 1e-18)
     return x[..., :half].abs().pow(3).sum(-1) + modulus.pow(3).sum(-1)
 

@@ -260,7 +260,7 @@ def _train_epoch(model: Analogy, optimizer: torch.optim.Optimizer, triples: torc
         else:
             loss = _step_cross_entropy(model, batch, config, num_relations)
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()  # type: ignore[no-untyped-call]
+        loss.backward()
         optimizer.step()
         total += float(loss.detach())
         nb += 1
