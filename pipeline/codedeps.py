@@ -25,7 +25,6 @@ Trade-offs, stated:
 from __future__ import annotations
 
 import ast
-import json
 import os
 import sys
 import time
@@ -33,7 +32,7 @@ from dataclasses import dataclass
 from importlib import util as importlib_util
 from pathlib import Path
 
-from pipeline.hashing import RACY_NS, save_cache_file
+from pipeline.hashing import RACY_NS, load_cache_file, save_cache_file
 
 #: Bump when what the parser extracts changes: older caches are then ignored.
 CACHE_VERSION = 2
@@ -101,13 +100,7 @@ class CodeIndex:
         self._bases: dict[str, Path | None] = {}
         self._resolved: dict[str, tuple[str, Path, bool] | None] = {}
         self._closures: dict[str, Closure] = {}
-        if cache_file is not None and cache_file.exists():
-            try:
-                data = json.loads(cache_file.read_text(encoding="utf-8"))
-                if data.get("version") == CACHE_VERSION and isinstance(data.get("files"), dict):
-                    self._entries = data["files"]
-            except (ValueError, OSError, AttributeError):
-                self._entries = {}  # a corrupt cache only costs a re-parse
+        self._entries = load_cache_file(cache_file, CACHE_VERSION).get("files", {})
 
     # -- locating modules ----------------------------------------------------------
     def _base(self, top: str) -> Path | None:
@@ -229,13 +222,8 @@ class PackageVersions:
         self._key = self._environment_key()
         self._modules: dict[str, list[str] | None] = {}
         self._dirty = False
-        if cache_file is not None and cache_file.exists():
-            try:
-                data = json.loads(cache_file.read_text(encoding="utf-8"))
-                if data.get("version") == CACHE_VERSION and data.get("key") == self._key:
-                    self._modules = dict(data["modules"])
-            except (ValueError, OSError, AttributeError, KeyError, TypeError):
-                self._modules = {}
+        modules = load_cache_file(cache_file, CACHE_VERSION, key=self._key).get("modules", {})
+        self._modules = dict(modules) if isinstance(modules, dict) else {}
 
     @staticmethod
     def _environment_key() -> list[list[object]]:

@@ -87,13 +87,7 @@ class HashCache:
         self.state_file = state_file
         self._entries: dict[str, list[Any]] = {}
         self._dirty = False
-        if state_file is not None and state_file.exists():
-            try:
-                data = json.loads(state_file.read_text(encoding="utf-8"))
-                if data.get("version") == STATE_VERSION and isinstance(data.get("files"), dict):
-                    self._entries = data["files"]
-            except (ValueError, OSError, AttributeError):
-                self._entries = {}  # a corrupt cache is only a slower run
+        self._entries = load_cache_file(state_file, STATE_VERSION).get("files", {})
 
     def _is_cached(self, rel: str, st: os.stat_result) -> bool:
         cached = self._entries.get(rel)
@@ -164,6 +158,23 @@ class HashCache:
 
 
 _warned: set[str] = set()
+
+
+def load_cache_file(path: Path | None, version: int, **match: object) -> dict[str, Any]:
+    """One of the engine's JSON caches, or {} when it is absent, unreadable, of another
+    version, or does not match ``match`` (e.g. the environment it was made in): a bad
+    cache only makes a run slower. A ``files`` entry must be a mapping."""
+    if path is None:
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(data, dict) or data.get("version") != version:
+        return {}
+    if any(data.get(k) != v for k, v in match.items()) or not isinstance(data.get("files", {}), dict):
+        return {}
+    return data
 
 
 def save_cache_file(path: Path, data: object) -> bool:

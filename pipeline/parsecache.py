@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pipeline.hashing import RACY_NS, save_cache_file
+from pipeline.hashing import RACY_NS, load_cache_file, save_cache_file
 
 VERSION = 1
 
@@ -44,13 +44,7 @@ class ParseCache:
         self.file = file
         self._entries: dict[str, dict[str, Any]] = {}
         self._dirty = False
-        if file is not None and file.exists():
-            try:
-                data = json.loads(file.read_text(encoding="utf-8"))
-                if data.get("version") == VERSION and isinstance(data.get("files"), dict):
-                    self._entries = data["files"]
-            except (ValueError, OSError, AttributeError):
-                self._entries = {}
+        self._entries = load_cache_file(file, VERSION).get("files", {})
 
     def load(self, path: Path, parse: Callable[[str], Any]) -> Any:
         st = path.stat()
