@@ -83,14 +83,12 @@ def from_start_cells(scenes, objects, reachable, table) -> dict:
     and nav.starts_per_pair, all 30 scenes per room type)."""
     import yaml
 
-    try:
-        from nav_eval.episodes import make_episodes
-        from nav_eval.nav_env import build_scene_envs
-        from nav_eval.sight_table import load_query_types
-    except ImportError as exc:  # the navigation library is another issue's
-        return {"unavailable": str(exc)}
+    from kg.vocabulary import query_types
+    from nav_eval.env import build_scene_envs
+    from nav_eval.episodes import make_episodes
+
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    query = load_query_types()
+    query = query_types()
     thr = float(params["nav"]["visible_area_threshold"])
     envs = build_scene_envs(scenes, objects, reachable, table, query, thr)
     episodes = make_episodes(envs, query, int(params["nav"]["starts_per_pair"]), int(params["seed"]))
@@ -117,15 +115,15 @@ def scan_figure(objects, reachable, cam, scene: str, cell: int, path: Path, thre
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from nav_eval.boxes import boxes_from_frame
-    from nav_eval.sight import candidate_mask, cast_scene, nearest_box_buffer, scene_eyes
-    from nav_eval.sight_table import load_query_types
+    from kg.vocabulary import query_types
+    from nav_eval.sight.boxes import boxes_from_frame
+    from nav_eval.sight.raycast import candidate_mask, cast_scene, nearest_box_buffer, scene_eyes
 
     g = objects[objects["scene"] == scene].sort_values("object_id", kind="stable").reset_index(drop=True)
     boxes = boxes_from_frame(g)
     xz = reachable[reachable["scene"] == scene][["x", "z"]].to_numpy()[cell:cell + 1]
     eye = scene_eyes(boxes, xz, cam)[0]
-    sight = cast_scene(boxes, xz, cam, candidate_mask(boxes, load_query_types()))
+    sight = cast_scene(boxes, xz, cam, candidate_mask(boxes, query_types()))
     area = sight.area_fraction()[0]
     fig, axs = plt.subplots(1, cam.views, figsize=(4 * cam.views, 4.4))
     palette = np.random.default_rng(0).uniform(0.25, 1.0, (len(boxes) + 1, 3))
@@ -166,9 +164,9 @@ def main() -> None:
     import pandas as pd
     import yaml
 
-    from nav_eval.camera import CameraSpec
-    from nav_eval.sight_agreement import agreement, sample_views
-    from nav_eval.sight_table import SightParams, visibility_table
+    from nav_eval.sight.agreement import agreement, sample_views
+    from nav_eval.sight.camera import CameraSpec
+    from nav_eval.sight.table import SightParams, visibility_table
 
     sight = yaml.safe_load((ROOT / "params.yaml").read_text())["sight"]
     with tempfile.TemporaryDirectory() as tmp:

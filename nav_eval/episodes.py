@@ -1,7 +1,8 @@
 """Episodes: which (scene, query type, start cell) are played, and playing them.
 
 - Scenes: every scene of the evaluated split (``unseen`` = val + test, ``all``).
-- Query types: every type of the paper's query list present in the scene.
+- Query types: every type of the paper's query list (``kg.vocabulary.query_types()``)
+  present in the scene.
 - Start cells: ``starts_per_pair`` cells drawn without replacement, from a generator
   seeded with (seed, scene, query) through a stable hash, among the cells that share
   a (metric-grid) component with the nearest reachable cell of an instance of the
@@ -15,29 +16,29 @@
 from __future__ import annotations
 
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from kg import vocabulary
-from nav_eval.nav_env import SceneEnv
-from nav_eval.policy import EpisodeResult, PolicyConfig, RandomScorer, run_episode, run_oracle, score_ranks
-from nav_eval.task import TaskConfig, make_task
+from kg.errors import InputError
+from kg.vocabulary import SCENE_SPLITS
+from nav_eval.agents import Agent, EpisodeResult
+from nav_eval.env import SceneEnv
+from nav_eval.task import Task, TaskConfig, make_task
 
-SPLITS = {"unseen": ("val", "test"), "all": ("train", "val", "test")}
+if TYPE_CHECKING:
+    import pandas as pd
+
+#: ``nav.split`` -> the scene splits evaluated (``unseen``: the scenes no embedding was trained on).
+EVALUATED_SPLITS: dict[str, tuple[str, ...]] = {"unseen": SCENE_SPLITS[1:], "all": SCENE_SPLITS}
 EPISODE_MODES = ("independent", "chained")
 
 
 def stable_seed(*parts: str) -> list[int]:
     """A platform-independent integer seed sequence from strings (crc32)."""
     return [zlib.crc32(p.encode("utf-8")) for p in parts]
-
-
-def query_types() -> list[str]:
-    """The paper's 111 query types (:func:`kg.vocabulary.query_types`), in list order."""
-    return list(vocabulary.query_types())
 
 
 @dataclass(frozen=True)
@@ -49,18 +50,20 @@ class EpisodeSpec:
     draw: int  # index of the start draw (0..K-1)
 
 
+def _scene_splits(split: str) -> tuple[str, ...]:
+    if split not in EVALUATED_SPLITS:
+        raise InputError(f"nav.split must be one of {tuple(EVALUATED_SPLITS)}, got {split!r}")
+    return EVALUATED_SPLITS[split]
+
+
 def select_scenes(envs: Iterable[SceneEnv], split: str) -> list[SceneEnv]:
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {tuple(SPLITS)}")
-    keep = SPLITS[split]
+    keep = _scene_splits(split)
     return [e for e in envs if e.split in keep]
 
 
-def split_scene_names(scenes, split: str) -> list[str]:
+def split_scene_names(scenes: pd.DataFrame, split: str) -> list[str]:
     """Scene names (table order) of the evaluated split, from scenes.parquet rows."""
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {tuple(SPLITS)}")
-    keep = SPLITS[split]
+    keep = _scene_splits(split)
     return [str(n) for n, s in zip(scenes["scene"], scenes["split"]) if s in keep]
 
 
@@ -81,7 +84,7 @@ def draw_starts(env: SceneEnv, query: str, k: int, seed: int) -> list[int]:
     return [int(cells[i]) for i in pick]
 
 
-def make_episodes(envs: Iterable[SceneEnv], queries: list[str], starts_per_pair: int, seed: int) -> list[EpisodeSpec]:
+def make_episodes(envs: Iterable[SceneEnv], queries: Sequence[str], starts_per_pair: int, seed: int) -> list[EpisodeSpec]:
     out = []
     for env in envs:
         present = set(env.objects.types)
@@ -122,49 +125,26 @@ def _record(spec: EpisodeSpec, start: int, agent: str, protocol: str, r: Episode
 def play(
     envs: dict[str, SceneEnv],
     episodes: list[EpisodeSpec],
-    agent: str,
-    scorer,
+    agent: Agent,
     task_config: TaskConfig,
-    policy_config: PolicyConfig,
     mode: str = "independent",
-    task_cache: dict | None = None,
+    task_cache: dict[tuple[str, str, int, TaskConfig], Task] | None = None,
 ) -> Iterator[EpisodeRecord]:
-    """Play every episode with one agent. ``scorer``: a Scorer, or None for the
-    oracle. In ``chained`` mode the start of each episode after the first of its
-    (scene, draw) chain is where the previous one ended. ``task_cache``: a dict
-    shared between agents, so each task is made once."""
+    """Play every episode with one agent. In ``chained`` mode the start of each
+    episode after the first of its (scene, draw) chain is where the previous one
+    ended. ``task_cache``: a dict shared between agents, so each task is made once."""
     if mode not in EPISODE_MODES:
-        raise ValueError(f"episode mode must be one of {EPISODE_MODES}")
-    score_cache: dict[tuple[str, str], tuple[np.ndarray, list[int]]] = {}
+        raise InputError(f"nav.episode_mode must be one of {EPISODE_MODES}, got {mode!r}")
+    chained = mode == "chained"
     tasks = {} if task_cache is None else task_cache
     last_end: dict[tuple[str, int], int] = {}
     for spec in episodes:
         env = envs[spec.scene]
-        start = spec.start
-        if mode == "chained":
-            start = last_end.get((spec.scene, spec.draw), spec.start)
-        tkey = (spec.scene, spec.query, start, task_config)
-        task = tasks.get(tkey)
+        start = last_end.get((spec.scene, spec.draw), spec.start) if chained else spec.start
+        key = (spec.scene, spec.query, start, task_config)
+        task = tasks.get(key)
         if task is None:
-            task = tasks[tkey] = make_task(env, spec.query, start, task_config)
-        if scorer is None:
-            res = run_oracle(env, task)
-        else:
-            key = (spec.scene, spec.query)
-            got = score_cache.get(key)
-            if got is None:
-                sc = scorer.object_scores(env, spec.query)
-                got = score_cache[key] = (sc, score_ranks(sc))
-            rng = scorer.rng((spec.scene, spec.query, spec.draw, task_config.protocol))
-            res = run_episode(env, task, got[0], policy_config, rng=rng, ranks=got[1])
+            task = tasks[key] = make_task(env, spec.query, start, task_config)
+        res = agent.run(env, task, spec.draw)
         last_end[(spec.scene, spec.draw)] = res.final_cell
-        yield _record(spec, start, agent, task_config.protocol, res)
-
-
-def baseline_scorer(name: str, seed: int):
-    """'random' -> RandomScorer; 'oracle' -> None (handled by :func:`play`)."""
-    if name == "random":
-        return RandomScorer(seed=seed)
-    if name == "oracle":
-        return None
-    raise ValueError(f"unknown baseline {name!r}")
+        yield _record(spec, start, agent.name, task_config.protocol, res)

@@ -1,6 +1,6 @@
 """The navigation environment's geometry: a scene's reachable cells as a graph.
 
-Two accountings of one 8-neighbour grid (DESIGN.md, "Navigation evaluation"):
+Two accountings of one 8-neighbour grid of reachable cells (``cell_size`` apart, 0.25 m in iTHOR):
 
 - ``seed`` (the reference code's): orthogonal edges weight 1, diagonal edges weight
   2, added whenever the diagonal cell is reachable (corners are not checked). A path
@@ -17,10 +17,13 @@ predecessor with the lowest cell index. Nothing depends on set or hash order.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
+
+from kg.errors import InputError
 
 ACCOUNTINGS = ("seed", "metric")
 #: 8-neighbour offsets in a fixed order (dx, dz): orthogonal first.
@@ -52,6 +55,23 @@ class Grid:
     def n(self) -> int:
         return int(self.xz.shape[0])
 
+    # Scalar lookups for the policy loop: ``view[s, t]`` is a plain Python int or
+    # float (the same value as the array's), at a third of numpy's indexing cost.
+    @cached_property
+    def dist_view(self) -> memoryview:
+        """``dist`` as a memoryview: ``dist_view[s, t]`` is a float."""
+        return memoryview(np.ascontiguousarray(self.dist, dtype=np.float64))
+
+    @cached_property
+    def nodes_view(self) -> memoryview:
+        """``nodes`` as a memoryview: ``nodes_view[s, t]`` is an int."""
+        return memoryview(np.ascontiguousarray(self.nodes, dtype=np.int32))
+
+    @cached_property
+    def pred_view(self) -> memoryview:
+        """``pred`` as a memoryview: ``pred_view[s, t]`` is an int."""
+        return memoryview(np.ascontiguousarray(self.pred, dtype=np.int32))
+
     def connected(self, s: int, t: int) -> bool:
         return bool(self.component[s] == self.component[t])
 
@@ -70,14 +90,21 @@ class Grid:
 
     def step_along(self, s: int, t: int, k: int) -> int:
         """The node at index ``k`` of the plan from ``s`` to ``t`` (0 = s)."""
-        back = int(self.nodes[s, t]) - 1 - k
+        back = self.nodes_view[s, t] - 1 - k
         if back < 0:
             raise ValueError("k beyond the end of the plan")
-        row = self.pred[s]
+        pred = self.pred_view
         v = t
         for _ in range(back):
-            v = int(row[v])
+            v = pred[s, v]
         return v
+
+    def plan_length(self, s: int, t: int) -> float:
+        """Length of the plan ``s`` -> ``t`` as the accounting counts it: A* nodes
+        (seed), metres (metric)."""
+        if self.accounting == "seed":
+            return float(self.nodes_view[s, t])
+        return float(self.dist_view[s, t])
 
     def path_length(self, path: np.ndarray) -> float:
         """Length of a (sub-)path in the accounting's unit (sum of its edges)."""
@@ -89,14 +116,6 @@ class Grid:
             total += float(self.edge_len[a, k])
         return total
 
-    def nearest_cell(self, x: float, z: float, within: np.ndarray | None = None) -> int:
-        """The reachable cell nearest the point (x, z) (Euclidean); ties -> lowest
-        index. ``within``: boolean mask of allowed cells (e.g. one component)."""
-        d2 = (self.xz[:, 0] - x) ** 2 + (self.xz[:, 1] - z) ** 2
-        if within is not None:
-            d2 = np.where(within, d2, np.inf)
-        return int(np.argmin(d2))
-
 
 def _integer_coords(xz: np.ndarray, cell_size: float) -> np.ndarray:
     return np.rint(np.asarray(xz, dtype=np.float64) / cell_size).astype(np.int64)
@@ -105,13 +124,13 @@ def _integer_coords(xz: np.ndarray, cell_size: float) -> np.ndarray:
 def build_grid(xz: np.ndarray, accounting: str = "seed", cell_size: float = 0.25) -> Grid:
     """Build the grid graph of reachable cells ``xz`` (rows = cell indices)."""
     if accounting not in ACCOUNTINGS:
-        raise ValueError(f"accounting must be one of {ACCOUNTINGS}, got {accounting!r}")
+        raise InputError(f"nav.accounting must be one of {ACCOUNTINGS}, got {accounting!r}")
     xz = np.asarray(xz, dtype=np.float64).reshape(-1, 2)
     n = len(xz)
     ij = _integer_coords(xz, cell_size)
     index = {(int(a), int(b)): k for k, (a, b) in enumerate(ij)}
     if len(index) != n:
-        raise ValueError("duplicate reachable cells")
+        raise InputError(f"{n - len(index)} duplicate reachable cell(s) (same x, z at cell size {cell_size})")
     nbr = np.full((n, 8), -1, dtype=np.int32)
     for k, (a, b) in enumerate(ij):
         a, b = int(a), int(b)

@@ -15,12 +15,16 @@ from __future__ import annotations
 import ast
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+
+from kg.vocabulary import ROOM_TYPES
 
 BUCKET_EDGES_NODES = (10.0, 20.0)
 BUCKET_LABELS = ("l<10", "10<=l<20", "l>=20")
@@ -50,12 +54,10 @@ def bucket_of(l: np.ndarray, unit: float = 1.0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class EpisodeMetric:
-    """A metric declared once: its per-episode value and the episodes it averages."""
+    """A metric declared once: its per-episode value (averaged over the playable episodes)."""
 
     name: str
     value: Callable[[pd.DataFrame], np.ndarray]
-    #: which episodes the mean is over (default: all playable ones)
-    subset: Callable[[pd.DataFrame], np.ndarray] | None = None
     label: str = ""
 
 
@@ -71,14 +73,6 @@ METRICS: tuple[EpisodeMetric, ...] = (
     EpisodeMetric("SR", _success, label="success rate"),
     EpisodeMetric("SPL", _spl, label="success weighted by path length"),
 )
-
-
-def emit(df: pd.DataFrame) -> pd.DataFrame:
-    """Add every declared metric's per-episode value as a column."""
-    out = df.copy()
-    for m in METRICS:
-        out[m.name] = m.value(df)
-    return out
 
 
 def playable(df: pd.DataFrame) -> pd.DataFrame:
@@ -193,7 +187,7 @@ def summarize(
     samples: int = 1000,
     confidence: float = 0.95,
     seed: int = 33,
-    room_types: tuple[str, ...] = ("Kitchen", "LivingRoom", "Bedroom", "Bathroom"),
+    room_types: tuple[str, ...] = ROOM_TYPES,
 ) -> dict:
     """summary.json: per protocol, per embedding: overall and per room type metrics,
     and the paired test of each embedding against the best language baseline."""
@@ -232,7 +226,7 @@ REFERENCE_NAMES = {"GraphEmbedding": "graph", "RobocseEmbedding": "robocse",
                    "FastTextEmbedding": "fasttext", "NoobEmbedding": "word2vec", "Word2VecEmbedding": "word2vec"}
 
 
-def read_reference_results(path, room_type: str = "LivingRoom") -> pd.DataFrame:
+def read_reference_results(path: str | Path, room_type: str = "LivingRoom") -> pd.DataFrame:
     """The reference code's results CSV (``_val`` = "[l, p]" on success, -1 query
     absent from the scene, -2 nothing left to see, -3 p >= 10 l) as episode rows."""
     raw = pd.read_csv(path)
@@ -264,9 +258,10 @@ COVERAGE_SCHEMA = pa.schema([
 ])
 
 
-def episodes_table(records) -> pa.Table:
-    """The per-episode table; ``spl`` is the SPL metric emitted per episode."""
-    records = list(records)
+def episodes_table(rows: Iterable[Any]) -> pa.Table:
+    """The per-episode table of records (``EpisodeRecord`` tuples, or objects with
+    those attributes); ``spl`` is the SPL metric emitted per episode."""
+    records = list(rows)
     names = [f.name for f in EPISODE_SCHEMA if f.name != "spl"]
     if records and isinstance(records[0], tuple) and list(getattr(records[0], "_fields", ())) == names:
         cols = dict(zip(names, (list(c) for c in zip(*records))))

@@ -1,33 +1,40 @@
-"""The object-goal task: an episode's target, shortest length and success rules.
+"""The object-goal task of one episode: its target, its shortest length ``l`` (in
+the accounting it is measured in) and the rules that end the search.
 
-Two protocols (DESIGN.md, "Navigation evaluation"):
+One type per protocol; :func:`make_task` picks it by the protocol's name.
 
-- ``seed``: the reference code's. The target instance is fixed at the start: the
-  instance of the query type whose nearest reachable cell has the shortest plan
-  from the start (ties: first by objectId); ``l`` = that plan's length (A* nodes in
-  the ``seed`` accounting, metres in ``metric``). Success when the query type is in
-  a scan (above the visible-area threshold) or when the agent, on the position from
-  before a move, is within sqrt(seed_success_sq_distance) of the target instance;
-  either way the plan from there to the target's cell is added to p.
-- ``objectnav``: stricter, always the ``metric`` accounting. A *success cell* is a
-  cell within ``success_distance`` (x, z) of an instance of the query type with at
-  least one visible pixel from that cell. ``l`` = geodesic from the start to the
-  nearest success cell. The agent stops when it stands on a success cell (it sees
-  the object close by; ``objectnav_auto_stop``, a param) or when a scan detects the query type (above the threshold),
-  then walks to the nearest success cell of the detected instances. Success iff the
-  final cell is a success cell. Episodes with no reachable success cell fail
-  (``no_success_cell``); the oracle's SR shows that ceiling.
+- :class:`SeedTask` (``seed``, the reference code's). The target instance is fixed
+  at the start: the instance of the query type whose nearest reachable cell has
+  the shortest plan from the start (ties: first by objectId); ``l`` = that plan's
+  length (A* nodes in the ``seed`` accounting, metres in ``metric``). Success when
+  the query type is in a scan (above the visible-area threshold) or when the
+  agent, on the position from before a move, is within
+  sqrt(``seed_success_sq_distance``) of the target instance; either way the plan
+  from there to the target's cell is added to p.
+- :class:`ObjectNavTask` (``objectnav``): stricter, always the ``metric``
+  accounting. A *success cell* is a cell within ``success_distance`` (x, z) of an
+  instance of the query type with at least one visible pixel from that cell.
+  ``l`` = geodesic from the start to the nearest success cell. The agent stops when
+  it stands on a success cell (it sees the object close by; ``objectnav_auto_stop``)
+  or when a scan detects the query type (above the threshold), then walks to the
+  nearest success cell of the detected instances. Success iff the final cell is a
+  success cell. Episodes with no reachable success cell fail (``no_success_cell``);
+  the oracle's SR shows that ceiling.
+
+The policy loop (:func:`nav_eval.agents.run_episode`) reads a task's rules as
+plain-Python per-cell lists (``stop_cells``, ``near_cells``, ``subgoal_cells``) and
+calls its methods only once, when the search ends.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import ClassVar, Protocol
 
 import numpy as np
 
-from nav_eval.grid import Grid
-from nav_eval.nav_env import SceneEnv
-
-PROTOCOLS = ("seed", "objectnav")
+from kg.errors import InputError
+from nav_eval.env import SceneEnv
+from nav_eval.grid import ACCOUNTINGS, Grid
 
 
 @dataclass(frozen=True)
@@ -41,10 +48,16 @@ class TaskConfig:
     #: only a scan detection above the threshold ends the search.
     objectnav_auto_stop: bool = True
 
+    def __post_init__(self) -> None:
+        if self.protocol not in TASK_TYPES:
+            raise InputError(f"nav.protocols: unknown protocol {self.protocol!r}; expected one of {PROTOCOLS}")
+        if self.accounting not in ACCOUNTINGS:
+            raise InputError(f"nav.accounting must be one of {ACCOUNTINGS}, got {self.accounting!r}")
+
 
 @dataclass(frozen=True)
 class Finish:
-    """How an episode ends once the target is found."""
+    """How an episode ends once the search stops."""
 
     cost: float  # added to p
     final_cell: int
@@ -52,101 +65,170 @@ class Finish:
     reason: str
 
 
+class Task(Protocol):
+    """One episode's task under a protocol (see the module docstring)."""
+
+    @property
+    def protocol(self) -> str: ...
+
+    @property
+    def query(self) -> str: ...
+
+    @property
+    def start(self) -> int: ...
+
+    @property
+    def grid(self) -> Grid:
+        """The grid of the task's accounting: every length is in its unit."""
+
+    @property
+    def l(self) -> float:  # noqa: E743 (the paper's name)
+        """Shortest length in the grid's unit; nan when the episode has no target."""
+
+    @property
+    def invalid(self) -> str:
+        """"" for a playable episode, else why not (``unreachable``, ``no_success_cell``)."""
+
+    @property
+    def stop_cells(self) -> list[bool] | None:
+        """Per cell: standing there ends the search, before the scan (None: no such rule)."""
+
+    @property
+    def near_cells(self) -> list[bool] | None:
+        """Per cell: having stood there before a move ends the search (None: no such rule)."""
+
+    @property
+    def subgoal_cells(self) -> list[int]:
+        """Per object, the cell a plan to it ends at: its nearest cell in the start's component."""
+
+    def finish_at(self, cell: int) -> Finish:
+        """The end of the search when ``stop_cells`` or ``near_cells`` fires at ``cell``."""
+
+    def found_in_scan(self, env: SceneEnv, cell: int, detected: list[int]) -> Finish:
+        """The end of the search when a scan at ``cell`` detects the query type
+        (``detected``: its object indices in the scan, above the threshold)."""
+
+    def oracle_cell(self) -> int:
+        """Where the shortest path of length ``l`` ends."""
+
+
 @dataclass(frozen=True)
-class Task:
-    protocol: str
+class SeedTask:
+    """The reference code's task: a target instance fixed at the start."""
+
+    protocol: ClassVar[str] = "seed"
     query: str
     start: int
     grid: Grid
-    #: shortest length in the grid's unit; nan when the episode has no target.
     l: float
-    #: "" for a playable episode, else why not ("unreachable", "no_success_cell").
-    invalid: str
-    target: int = -1  # seed: the target instance (object index)
+    invalid: str = ""
+    target: int = -1  # the target instance (object index)
     target_cell: int = -1
-    success_mask: np.ndarray | None = None  # objectnav: (N,) bool
-    sq_distance: float = 5.0  # seed: squared distance of the reference code's check
-    success_distance: float = 1.0  # objectnav: metres
-    auto_stop: bool = True  # objectnav: see TaskConfig.objectnav_auto_stop
+    near_cells: list[bool] | None = None
+    subgoal_cells: list[int] = field(default_factory=list)
+    stop_cells: list[bool] | None = None
 
-    @property
-    def accounting(self) -> str:
-        return self.grid.accounting
-
-    def length(self, s: int, t: int) -> float:
-        """Plan length s -> t in this task's unit (seed: nodes; metric: metres)."""
-        if self.grid.accounting == "seed":
-            return float(self.grid.nodes[s, t])
-        return float(self.grid.dist[s, t])
-
-    # -- success rules -----------------------------------------------------------
-    def stop_here(self, env: SceneEnv, cell: int) -> Finish | None:
-        """Checked at every scan before anything else (objectnav only)."""
-        if self.auto_stop and self.success_mask is not None and self.success_mask[cell]:
-            return Finish(0.0, cell, True, "success")
-        return None
-
-    def found_in_scan(self, env: SceneEnv, cell: int, detected: list[int]) -> Finish | None:
-        """``detected``: object indices of the query type in the scan (above threshold)."""
-        if not detected:
-            return None
-        if self.protocol == "seed":
-            return Finish(self.length(cell, self.target_cell), self.target_cell, True, "success")
-        comp = int(self.grid.component[cell])
-        mask = self.success_mask
-        det = np.asarray(detected, dtype=np.int64)
-        close = env.obj_dist2[det] <= (self._succ_d2())
-        cand = (close & env.seen_px[:, det].T).any(axis=0) & (self.grid.component == comp)
-        if cand.any():
-            d = np.where(cand, self.grid.dist[cell], np.inf)
-            goal = int(np.argmin(d))
-            return Finish(float(d[goal]), goal, bool(mask[goal]), "success")
-        near = env.nearest_cell_in_component(self.grid.accounting, comp)[det]
-        d = self.grid.dist[cell, near]
-        goal = int(near[int(np.argmin(d))])
-        return Finish(float(self.grid.dist[cell, goal]), goal, bool(mask[goal]), "stopped_outside")
-
-    def found_near(self, env: SceneEnv, prev_cell: int) -> Finish | None:
-        """Seed protocol: the reference code's squared-distance check, on the
-        position from before the move."""
-        if self.protocol != "seed":
-            return None
-        if env.obj_dist2[self.target, prev_cell] <= self.sq_distance:
-            return Finish(self.length(prev_cell, self.target_cell), self.target_cell, True, "success")
-        return None
-
-    def _succ_d2(self) -> float:
-        return self.success_distance ** 2 + 1e-12
-
-
-def make_task(env: SceneEnv, query: str, start: int, config: TaskConfig) -> Task:
-    """The task of one episode (target, l, success rules) under a protocol."""
-    if config.protocol == "seed":
+    @classmethod
+    def make(cls, env: SceneEnv, query: str, start: int, config: TaskConfig) -> SeedTask:
         grid = env.grids[config.accounting]
-        idx = env.type_indices(query)
-        comp = grid.component[start]
-        reach = [int(m) for m in idx if grid.component[env.obj_cell[m]] == comp]
+        comp = int(grid.component[start])
+        # (a few instances per type: plain loops beat numpy's per-call cost here)
+        reach = [int(m) for m in env.type_indices(query) if grid.component[env.obj_cell[m]] == comp]
         if not reach:
-            return Task("seed", query, start, grid, float("nan"), "unreachable", sq_distance=config.seed_success_sq_distance)
-        if grid.accounting == "seed":
-            lengths = [float(grid.nodes[start, env.obj_cell[m]]) for m in reach]
-        else:
-            lengths = [float(grid.dist[start, env.obj_cell[m]]) for m in reach]
-        k = int(np.argmin(lengths))  # first minimum: lowest objectId
+            return cls(query, start, grid, float("nan"), "unreachable")
+        lengths = [grid.plan_length(start, int(env.obj_cell[m])) for m in reach]
+        k = min(range(len(reach)), key=lengths.__getitem__)  # first minimum: lowest objectId
         target = reach[k]
-        return Task(
-            "seed", query, start, grid, lengths[k], "", target=target,
-            target_cell=int(env.obj_cell[target]), sq_distance=config.seed_success_sq_distance,
+        return cls(
+            query, start, grid, lengths[k], "", target=target, target_cell=int(env.obj_cell[target]),
+            # the reference code's squared-distance check, on the position before a move
+            near_cells=env.cells_within(target, config.seed_success_sq_distance),
+            subgoal_cells=env.subgoal_cells(grid.accounting, comp),
         )
-    if config.protocol == "objectnav":
+
+    @staticmethod
+    def length_unit(accounting: str, cell_size: float) -> float:
+        """Length of one orthogonal step in this protocol's unit."""
+        return 1.0 if accounting == "seed" else cell_size
+
+    def finish_at(self, cell: int) -> Finish:
+        """Found: the plan from ``cell`` to the target's cell is added."""
+        return Finish(self.grid.plan_length(cell, self.target_cell), self.target_cell, True, "success")
+
+    def found_in_scan(self, env: SceneEnv, cell: int, detected: list[int]) -> Finish:  # noqa: ARG002
+        """Found: whichever instance was seen, the plan to the target's cell is added."""
+        return self.finish_at(cell)
+
+    def oracle_cell(self) -> int:
+        return self.target_cell
+
+
+@dataclass(frozen=True)
+class ObjectNavTask:
+    """Reach a success cell: close to an instance of the query type that is seen from there."""
+
+    protocol: ClassVar[str] = "objectnav"
+    query: str
+    start: int
+    grid: Grid
+    l: float
+    invalid: str
+    success_mask: np.ndarray  # (N,) bool: the success cells
+    success_distance: float = 1.0  # metres
+    stop_cells: list[bool] | None = None
+    subgoal_cells: list[int] = field(default_factory=list)
+    near_cells: list[bool] | None = None
+
+    @classmethod
+    def make(cls, env: SceneEnv, query: str, start: int, config: TaskConfig) -> ObjectNavTask:
         grid = env.grids["metric"]
         mask = env.success_cells(query, config.success_distance)
         d = np.where(mask, grid.dist[start], np.inf)
         l = float(d.min()) if len(d) else float("inf")
-        task = Task(
-            "objectnav", query, start, grid, l if np.isfinite(l) else float("nan"),
-            "" if np.isfinite(l) else "no_success_cell", success_mask=mask,
-            success_distance=config.success_distance, auto_stop=config.objectnav_auto_stop,
+        if not np.isfinite(l):
+            return cls(query, start, grid, float("nan"), "no_success_cell", mask, config.success_distance)
+        return cls(
+            query, start, grid, l, "", mask, config.success_distance,
+            stop_cells=env.success_flags(query, config.success_distance) if config.objectnav_auto_stop else None,
+            subgoal_cells=env.subgoal_cells("metric", int(grid.component[start])),
         )
-        return task
-    raise ValueError(f"unknown protocol {config.protocol!r}; expected one of {PROTOCOLS}")
+
+    @staticmethod
+    def length_unit(accounting: str, cell_size: float) -> float:
+        """Length of one orthogonal step in this protocol's unit (metres, whatever ``nav.accounting``)."""
+        return cell_size
+
+    def finish_at(self, cell: int) -> Finish:
+        """The agent stops where it stands: a success iff that is a success cell."""
+        ok = bool(self.success_mask[cell])
+        return Finish(0.0, cell, ok, "success" if ok else "stopped_outside")
+
+    def found_in_scan(self, env: SceneEnv, cell: int, detected: list[int]) -> Finish:
+        """Walk to the nearest success cell of the detected instances; when none is
+        reachable, to the nearest cell of the nearest detected instance (a failure
+        unless that is a success cell of another instance)."""
+        comp = int(self.grid.component[cell])
+        det = np.asarray(detected, dtype=np.int64)
+        close = env.obj_dist2[det] <= self.success_distance ** 2 + 1e-12
+        cand = (close & env.seen_px[:, det].T).any(axis=0) & (self.grid.component == comp)
+        if cand.any():
+            d = np.where(cand, self.grid.dist[cell], np.inf)
+            goal = int(np.argmin(d))
+            return Finish(float(d[goal]), goal, bool(self.success_mask[goal]), "success")
+        near = env.nearest_cell_in_component(self.grid.accounting, comp)[det]
+        goal = int(near[int(np.argmin(self.grid.dist[cell, near]))])
+        return Finish(float(self.grid.dist[cell, goal]), goal, bool(self.success_mask[goal]), "stopped_outside")
+
+    def oracle_cell(self) -> int:
+        return int(np.argmin(np.where(self.success_mask, self.grid.dist[self.start], np.inf)))
+
+
+#: protocol name -> task type.
+TASK_TYPES: dict[str, type[SeedTask] | type[ObjectNavTask]] = {SeedTask.protocol: SeedTask,
+                                                                ObjectNavTask.protocol: ObjectNavTask}
+PROTOCOLS: tuple[str, ...] = tuple(TASK_TYPES)
+
+
+def make_task(env: SceneEnv, query: str, start: int, config: TaskConfig) -> Task:
+    """The task of one episode (target, l, success rules) under ``config.protocol``."""
+    return TASK_TYPES[config.protocol].make(env, query, start, config)

@@ -3,7 +3,7 @@
 Thin glue: reads the scene tables, the visibility table and the embedding store
 (the versions named by the export manifest, the latest version of every other
 model, or the list in ``nav.models``), calls
-:func:`nav_eval.nav_run.evaluate`, writes ``artifacts/nav_eval/``:
+:func:`nav_eval.evaluate.evaluate`, writes ``artifacts/nav_eval/``:
 ``episodes.parquet``, ``summary.json``, ``coverage.parquet``, ``examples.json``.
 """
 from __future__ import annotations
@@ -20,10 +20,12 @@ def run(ctx: StageContext) -> None:
     import pandas as pd
     import pyarrow.parquet as pq
 
+    from kg import vocabulary
+    from kg.errors import InputError
     from models.store import list_models, load_embeddings
-    from nav_eval.episodes import query_types, split_scene_names
-    from nav_eval.nav_env import build_scene_envs
-    from nav_eval.nav_run import NavConfig, evaluate
+    from nav_eval.env import build_scene_envs
+    from nav_eval.episodes import split_scene_names
+    from nav_eval.evaluate import NavConfig, evaluate
 
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
     scenes_dir = ctx.dep("data/scenes")
@@ -36,7 +38,7 @@ def run(ctx: StageContext) -> None:
     )
     names = split_scene_names(scenes, config.split)
     if not names:
-        raise ValueError(f"nav_eval: the acquired scenes have no scene of nav.split {config.split!r} "
+        raise InputError(f"nav_eval: the acquired scenes have no scene of nav.split {config.split!r} "
                          f"(their splits: {sorted(set(scenes['split']))}); try -P nav.split=all")
     # Scenes the visibility stage did not cast (sight.scenes) would play as "nothing
     # visible" and drag SR down silently: leave them out, and say so.
@@ -49,10 +51,10 @@ def run(ctx: StageContext) -> None:
                             len(dropped), config.split, ", ".join(dropped))
         names = [n for n in names if n in rendered]
         if not names:
-            raise ValueError(f"nav_eval: no scene of split {config.split!r} was rendered by the visibility stage "
+            raise InputError(f"nav_eval: no scene of split {config.split!r} was rendered by the visibility stage "
                              f"(sight.scenes); nothing to evaluate")
-    envs = build_scene_envs(scenes, objects, reachable, visibility, query_types(), config.visible_area_threshold,
-                            scene_names=names)
+    envs = build_scene_envs(scenes, objects, reachable, visibility, vocabulary.query_types(),
+                            config.visible_area_threshold, scene_names=names)
 
     root = ctx.dep(STORE)
     wanted = ctx.param("nav.models", "all")
@@ -66,7 +68,7 @@ def run(ctx: StageContext) -> None:
     embeddings = {name: load_embeddings(name, exported.get(name, "latest"), root=root) for name in sorted(models)}
     ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
 
-    result = evaluate(envs, embeddings, config, log=ctx.log.info)
+    result = evaluate(envs, embeddings, config)
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
 
     out = ctx.out(OUT)

@@ -1,6 +1,6 @@
 """Stage `report`: reports/nav_eval.md + reports/index.html + PNG plots.
 
-Thin glue over :mod:`nav_eval.report`: reads artifacts/nav_eval/ (summary, episodes,
+Thin glue over :mod:`nav_eval.report.document`: reads artifacts/nav_eval/ (summary, episodes,
 examples, coverage) and every artifacts/models/*/metrics.json.
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ OUT = "reports/"
 def run(ctx: StageContext) -> None:
     import pandas as pd
 
-    from nav_eval.report import build_report
+    from nav_eval.report.document import build_report
 
     nav = ctx.dep("artifacts/nav_eval")
     summary = json.loads((nav / "summary.json").read_text(encoding="utf-8"))

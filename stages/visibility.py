@@ -2,7 +2,6 @@
 pixels and visible-bbox area fraction (box ray casting, nav_eval.sight)."""
 from __future__ import annotations
 
-import json
 import time
 
 from pipeline.stage import StageContext
@@ -13,8 +12,10 @@ def run(ctx: StageContext) -> None:
     import pyarrow.parquet as pq
     from tqdm import tqdm
 
-    from nav_eval.camera import CameraSpec
-    from nav_eval.sight_table import SightParams, visibility_summary, visibility_table
+    from kg.errors import InputError
+    from kg.files import write_json
+    from nav_eval.sight.camera import CameraSpec
+    from nav_eval.sight.table import SightParams, visibility_summary, visibility_table
 
     scenes_dir = ctx.dep("data/scenes/")
     scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
@@ -29,7 +30,7 @@ def run(ctx: StageContext) -> None:
     )
     boxes = ctx.param("sight.boxes")
     if boxes not in ("aabb", "obb"):
-        raise ValueError(f"sight.boxes must be aabb or obb, not {boxes!r}")
+        raise InputError(f"sight.boxes must be aabb or obb, not {boxes!r}")
     params = SightParams(camera=cam, render_size=int(ctx.param("sight.render_size")), use_obb=boxes == "obb")
     only = ctx.param("sight.scenes", None)
 
@@ -59,6 +60,6 @@ def run(ctx: StageContext) -> None:
     }
     # No timings in the file: same scenes -> the same bytes, so a forced rerun keeps
     # nav_eval fresh (the timing is logged, and benchmarks/visibility.py measures it).
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_json(metrics, out / "metrics.json")
     ctx.log.info("visibility: %d views in %.1f s (%.0f views/s), %d rows",
                  facts["views"], seconds, facts["views"] / seconds if seconds > 0 else 0, table.num_rows)

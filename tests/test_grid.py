@@ -77,7 +77,7 @@ def test_real_grids(layouts):
     assert len(layouts) == 120 and sum(len(v) for v in layouts.values()) == 14642
     split = {acc: sorted(s for s, xz in layouts.items() if build_grid(xz, acc).component.max() > 0)
              for acc in ("seed", "metric")}
-    assert len(split["metric"]) == 10  # DESIGN.md: 10 scenes have split grids
+    assert len(split["metric"]) == 10  # 10 scenes have split grids (more than one component)
     assert set(split["seed"]) <= set(split["metric"]) and len(split["seed"]) == 7
     rng = np.random.default_rng(0)
     for name in ("FloorPlan1", "FloorPlan204", "FloorPlan330", "FloorPlan408"):

@@ -1,9 +1,9 @@
 """The nav_eval stage end to end on the 120 real scenes.
 
-The visibility table here is the occlusion-free stand-in of nav_eval.nav_standin
-(written by the test, never a stage output) until the real visibility stage's
-table is used; the embeddings are the paper's released vectors imported into a
-temporary store with the real importer."""
+The visibility table here is the occlusion-free stand-in of tests.support.nav_standin
+(written by the test, never a stage output; casting the real one takes a minute);
+the embeddings are the paper's released vectors imported into a temporary store
+with the real importer."""
 import json
 import shutil
 
@@ -13,12 +13,13 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from nav_eval.episodes import query_types, split_scene_names
-from nav_eval.nav_env import build_scene_envs
-from nav_eval.nav_run import NavConfig, evaluate
-from nav_eval.nav_standin import standin_visibility
+from kg.vocabulary import query_types
+from nav_eval.env import build_scene_envs
+from nav_eval.episodes import split_scene_names
+from nav_eval.evaluate import NavConfig, evaluate
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
+from tests.support.nav_standin import standin_visibility
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +44,7 @@ def store(tmp_path_factory, shared_data):
 
 def test_objectnav_reachability_matches_design(tables):
     scenes, objects, reachable, _ = tables
-    # DESIGN.md: 253 of 3,615 scene-type pairs have no reachable cell within 1.0 m
+    # 253 of the 3,615 scene-type pairs have no reachable cell within 1.0 m of an instance
     envs = build_scene_envs(scenes, objects, reachable, objects.iloc[:0].assign(
         cell=[], area_fraction=[], visible_pixels=[]), query_types(), 0.01)
     pairs = [(e, t) for e in envs for t in sorted(set(e.objects.types))]

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from nav_eval.nav_env import build_scene_env
-from nav_eval.policy import PolicyConfig, RandomScorer, SimilarityScorer, run_episode, run_oracle
-from nav_eval.task import TaskConfig, make_task
+from nav_eval.agents import EmbeddingScorer, OracleAgent, PolicyConfig, RandomAgent, SimilarityAgent
+from nav_eval.env import build_scene_env
+from nav_eval.task import ObjectNavTask, SeedTask, TaskConfig, make_task
 
 QUERY = {"Apple", "DiningTable", "Sofa", "Chair"}
 
@@ -32,19 +32,20 @@ def corridor_env(extra_objects=(), vis_rows=None, threshold=0.01):
 SIM = {"DiningTable": 0.9, "Sofa": 0.1, "Chair": 0.5, "Apple": 1.0}
 
 
-def scorer(sim=SIM):
-    return SimilarityScorer("hand", lambda q, names: np.array([sim.get(n, np.nan) for n in names]))
+def agent(sim=SIM, mode="fraction", factor=10.0):
+    scorer = EmbeddingScorer(lambda q, names: np.array([sim.get(n, np.nan) for n in names]))
+    return SimilarityAgent("hand", scorer, PolicyConfig(5, mode, factor))
 
 
 def play(env, protocol="seed", accounting="seed", mode="fraction", sq=5.0, factor=10.0, record=True, sim=SIM):
     task = make_task(env, "Apple", 0, TaskConfig(protocol, accounting, 1.0, sq))
-    sc = scorer(sim).object_scores(env, "Apple")
-    return task, run_episode(env, task, sc, PolicyConfig(5, mode, factor), record=record)
+    return task, agent(sim, mode, factor).run(env, task, 0, record=record)
 
 
 def test_seed_fraction_reference_accounting():
     env = corridor_env()
     task, r = play(env)
+    assert isinstance(task, SeedTask)
     assert task.l == 17  # A* nodes from cell 0 to cell 16 (nearest the apple)
     # moves: 0->3 (+3), 3->5 (+2), 5->7 (+2), 7->9 (+2), 9->10 (+1); the check on the
     # position before the last move (x = 2.25: 1.75^2 + 0.6^2 <= 5) finds it: + 8 nodes 9->16
@@ -70,6 +71,7 @@ def test_cells_mode_moves_fixed_cells():
 def test_objectnav_metric():
     env = corridor_env()
     task, r = play(env, protocol="objectnav")
+    assert isinstance(task, ObjectNavTask)
     # success cells: within 1 m of the apple with a visible pixel: x in [3.25, 4.75]
     assert list(np.nonzero(task.success_mask)[0]) == list(range(13, 20))
     assert task.l == pytest.approx(13 * 0.25)
@@ -81,7 +83,7 @@ def test_objectnav_never_seen_is_no_success_cell():
     env = corridor_env(vis_rows=rows)
     task, r = play(env, protocol="objectnav")
     assert task.invalid == "no_success_cell" and not r.success and r.reason == "no_success_cell"
-    assert not run_oracle(env, task).success
+    assert not OracleAgent().run(env, task, 0).success
 
 
 def test_failures():
@@ -110,11 +112,10 @@ def test_missing_name_ranks_last_and_ties():
 def test_random_baseline_is_seeded_and_oracle_walks_l():
     env = corridor_env()
     task = make_task(env, "Apple", 0, TaskConfig("seed", "seed"))
-    rs = RandomScorer(seed=33)
-    a = run_episode(env, task, rs.object_scores(env, "Apple"), PolicyConfig(), rng=rs.rng(("Hand", "Apple", 0)), record=True)
-    b = run_episode(env, task, rs.object_scores(env, "Apple"), PolicyConfig(), rng=rs.rng(("Hand", "Apple", 0)), record=True)
+    a = RandomAgent(seed=33).run(env, task, 0, record=True)
+    b = RandomAgent(seed=33).run(env, task, 0, record=True)
     assert a.trajectory == b.trajectory and a.p == b.p
-    o = run_oracle(env, task)
+    o = OracleAgent().run(env, task, 0)
     assert o.success and o.p == o.l == 17
 
 
@@ -154,10 +155,9 @@ def test_objectnav_auto_stop_is_what_finds_small_objects():
     for c in range(20):
         rows += [(c, "DiningTable|4|0|0.5", 0.05, 900), (c, "Sofa|-1|0|0", 0.05, 900), (c, "Apple|4|1|0.6", 0.002, 20)]
     env = corridor_env(vis_rows=rows)
-    sc = scorer().object_scores(env, "Apple")
     results = {}
     for auto in (True, False):
         task = make_task(env, "Apple", 0, TaskConfig("objectnav", "seed", 1.0, 5.0, objectnav_auto_stop=auto))
-        results[auto] = run_episode(env, task, sc, PolicyConfig(5, "fraction", 10.0))
+        results[auto] = agent().run(env, task, 0)
     assert results[True].success and results[True].final_cell in range(13, 20)
     assert not results[False].success

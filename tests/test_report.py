@@ -8,12 +8,13 @@ import shutil
 import pandas as pd
 import pytest
 
-from nav_eval.episodes import query_types
-from nav_eval.nav_env import build_scene_envs
-from nav_eval.nav_run import NavConfig, evaluate
-from nav_eval.nav_standin import standin_visibility
-from nav_eval.report import PAPER_TABLE1, paper_counterpart, table1
+from kg.vocabulary import query_types
+from nav_eval.env import build_scene_envs
+from nav_eval.evaluate import NavConfig, evaluate
+from nav_eval.report.paper import PAPER_TABLE1, paper_counterpart
+from nav_eval.report.tables import table1
 from pipeline.stage import StageContext
+from tests.support.nav_standin import standin_visibility
 
 
 @pytest.fixture(scope="module")

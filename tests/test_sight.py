@@ -4,13 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nav_eval.boxes import make_boxes, obb_from_corners
-from nav_eval.camera import CameraSpec, camera_rays, view_basis
-from nav_eval.occlusion import ancestors, footprint_contains, hide_matrix, ignored_by_camera
-from nav_eval.sight import ViewHits, candidate_mask, cast_scene, cast_view_exact, scene_eyes
-from nav_eval.sight_table import load_query_types
+from kg.vocabulary import query_types
+from nav_eval.sight.boxes import make_boxes, obb_from_corners
+from nav_eval.sight.camera import CameraSpec, camera_rays, view_basis
+from nav_eval.sight.occlusion import ancestors, footprint_contains, hide_matrix, ignored_by_camera
+from nav_eval.sight.raycast import ViewHits, candidate_mask, cast_scene, cast_view_exact, scene_eyes
 
-QUERY = load_query_types()
+QUERY = list(query_types())
 CAM = CameraSpec()
 EYE_Y = 1.576  # the Floor box's top is at y = 0
 
@@ -249,7 +249,7 @@ def test_fast_equals_exact_on_random_oriented_boxes_and_tilted_cameras():
 
 
 def test_nearest_box_buffer_shows_the_wall_in_front():
-    from nav_eval.sight import nearest_box_buffer
+    from nav_eval.sight.raycast import nearest_box_buffer
 
     b = scene(obj("TV|x", "Television", (0.0, EYE_Y, 4.0), (1.0, 0.6, 0.1)),
               obj("Wall|x", "Wall", (0.0, 1.5, 2.0), (6.0, 3.0, 0.2)))

@@ -10,14 +10,15 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-from nav_eval.boxes import boxes_from_frame
-from nav_eval.occlusion import ancestors, hide_matrix
-from nav_eval.sight import candidate_mask, cast_scene, cast_view_exact, scene_eyes
-from nav_eval.sight_agreement import agreement, sample_views
-from nav_eval.sight_table import SCHEMA, SightParams, load_query_types
+from kg.vocabulary import query_types
+from nav_eval.sight.agreement import agreement, sample_views
+from nav_eval.sight.boxes import boxes_from_frame
+from nav_eval.sight.occlusion import ancestors, hide_matrix
+from nav_eval.sight.raycast import candidate_mask, cast_scene, cast_view_exact, scene_eyes
+from nav_eval.sight.table import SCHEMA, SightParams
 
 pytestmark = pytest.mark.slow
-QUERY = load_query_types()
+QUERY = list(query_types())
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +68,7 @@ def test_eggs_in_closed_fridges_never_seen_others_are(tables):
             if t == "Egg":
                 seen = bool(sight.counts[:, :, i].any())
                 (hidden if any(closed[j] for j in anc[i]) else free).append(seen)
-    assert len(hidden) == 17  # DESIGN: 17 of 30 eggs are in a closed fridge
+    assert len(hidden) == 17  # 17 of the 30 eggs are in a closed fridge
     assert not any(hidden)
     assert sum(free) >= len(free) - 1
 

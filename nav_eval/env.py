@@ -7,11 +7,17 @@ query is a lookup in arrays precomputed per scene.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from nav_eval.grid import Grid, build_grid
+from kg.errors import InputError
+from nav_eval.grid import ACCOUNTINGS, Grid, build_grid
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 @dataclass(frozen=True)
@@ -41,13 +47,20 @@ class SceneEnv:
     grids: dict[str, Grid] = field(default_factory=dict)
     #: per cell: object indices visible above the threshold, ascending.
     visible: tuple[tuple[int, ...], ...] = ()
-    _nearest: dict[str, np.ndarray] = field(default_factory=dict)
+    _nearest: dict[tuple[str, int], np.ndarray] = field(default_factory=dict)
+    _subgoal_cells: dict[tuple[str, int], list[int]] = field(default_factory=dict)
     _types: dict[str, np.ndarray] = field(default_factory=dict)
+    _type_sets: dict[str, frozenset[int]] = field(default_factory=dict)
     _success: dict[tuple[str, float], np.ndarray] = field(default_factory=dict)
+    _success_flags: dict[tuple[str, float], list[bool]] = field(default_factory=dict)
+    _within: dict[tuple[int, float], list[bool]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.grids:
-            self.grids = {acc: build_grid(self.cells, acc, self.cell_size) for acc in ("seed", "metric")}
+            try:
+                self.grids = {acc: build_grid(self.cells, acc, self.cell_size) for acc in ACCOUNTINGS}
+            except InputError as e:
+                raise InputError(f"data/scenes/reachable.parquet, scene {self.scene}: {e}") from e
         above = self.area > self.visible_area_threshold
         self.visible = tuple(tuple(int(j) for j in np.nonzero(row)[0]) for row in above)
         # Global nearest reachable cell of each object (ties -> lowest cell index).
@@ -66,14 +79,30 @@ class SceneEnv:
             self._types[object_type] = got
         return got
 
+    def type_set(self, object_type: str) -> frozenset[int]:
+        """:meth:`type_indices` as a set (the policy loop's membership test)."""
+        got = self._type_sets.get(object_type)
+        if got is None:
+            got = self._type_sets[object_type] = frozenset(self.type_indices(object_type).tolist())
+        return got
+
     def nearest_cell_in_component(self, accounting: str, comp: int) -> np.ndarray:
         """(M,) nearest cell of every object among the cells of component ``comp``."""
-        key = f"{accounting}:{comp}"
+        key = (accounting, comp)
         got = self._nearest.get(key)
         if got is None:
             mask = self.grids[accounting].component == comp
             got = np.argmin(np.where(mask[None, :], self.obj_dist2, np.inf), axis=1).astype(np.int64)
             self._nearest[key] = got
+        return got
+
+    def subgoal_cells(self, accounting: str, comp: int) -> list[int]:
+        """Per object, the cell a plan to it ends at from component ``comp``: its
+        nearest cell there (:meth:`nearest_cell_in_component` as a plain list)."""
+        key = (accounting, comp)
+        got = self._subgoal_cells.get(key)
+        if got is None:
+            got = self._subgoal_cells[key] = self.nearest_cell_in_component(accounting, comp).tolist()
         return got
 
     def success_cells(self, object_type: str, distance: float) -> np.ndarray:
@@ -92,6 +121,23 @@ class SceneEnv:
             self._success[key] = got
         return got
 
+    def success_flags(self, object_type: str, distance: float) -> list[bool]:
+        """:meth:`success_cells` as a plain list (cached)."""
+        key = (object_type, float(distance))
+        got = self._success_flags.get(key)
+        if got is None:
+            got = self._success_flags[key] = self.success_cells(object_type, distance).tolist()
+        return got
+
+    def cells_within(self, obj: int, sq_distance: float) -> list[bool]:
+        """Per cell: whether its squared (x, z) distance to object ``obj`` is at most
+        ``sq_distance`` (a plain list, cached)."""
+        key = (obj, float(sq_distance))
+        got = self._within.get(key)
+        if got is None:
+            got = self._within[key] = (self.obj_dist2[obj] <= sq_distance).tolist()
+        return got
+
 
 def build_scene_env(
     scene: str,
@@ -105,14 +151,13 @@ def build_scene_env(
     vis_object_id: list[str] | np.ndarray,
     vis_area: np.ndarray,
     vis_pixels: np.ndarray,
-    query_types: set[str] | frozenset[str],
+    query_types: Iterable[str],
     visible_area_threshold: float,
     cell_size: float = 0.25,
 ) -> SceneEnv:
     """Assemble a scene's environment from plain arrays (rows of the tables)."""
-    order = sorted(
-        (oid, typ, k) for k, (oid, typ) in enumerate(zip(object_ids, object_types)) if typ in query_types
-    )
+    wanted = frozenset(query_types)
+    order = sorted((oid, typ, k) for k, (oid, typ) in enumerate(zip(object_ids, object_types)) if typ in wanted)
     ids = tuple(o for o, _, _ in order)
     types = tuple(t for _, t, _ in order)
     xz = np.asarray(object_xz, dtype=np.float64).reshape(-1, 2)[[k for _, _, k in order]].reshape(-1, 2)
@@ -141,16 +186,18 @@ def build_scene_env(
 
 
 def build_scene_envs(
-    scenes,
-    objects,
-    reachable,
-    visibility,
-    query_types: list[str],
+    scenes: pd.DataFrame,
+    objects: pd.DataFrame,
+    reachable: pd.DataFrame,
+    visibility: pd.DataFrame,
+    query_types: Iterable[str],
     visible_area_threshold: float,
     scene_names: list[str] | None = None,
     cell_size: float = 0.25,
 ) -> list[SceneEnv]:
-    """Environments of the given scenes from the four pandas tables of CONTRACTS.md."""
+    """Environments of the given scenes (default: every scene, table order) from the
+    rows of scenes, objects, reachable and visibility.parquet (docs/CONTRACTS.md);
+    a scene without objects or reachable cells is left out."""
     qset = frozenset(query_types)
     names = list(scenes["scene"]) if scene_names is None else scene_names
     meta = scenes.set_index("scene")

@@ -15,9 +15,11 @@ import pandas as pd
 import pyarrow as pa
 
 from kg import vocabulary
-from nav_eval.boxes import boxes_from_frame
-from nav_eval.camera import CameraSpec
-from nav_eval.sight import candidate_mask, cast_scene
+from kg.errors import InputError
+from nav_eval.sight.boxes import SceneBoxes, boxes_from_frame
+from nav_eval.sight.camera import CameraSpec
+from nav_eval.sight.occlusion import ancestors
+from nav_eval.sight.raycast import SceneSight, candidate_mask, cast_scene
 
 SCHEMA = pa.schema([
     ("scene", pa.string()),
@@ -29,13 +31,6 @@ SCHEMA = pa.schema([
     ("visible_pixels", pa.int32()),
 ])
 
-ROOM_TYPES = ("Kitchen", "LivingRoom", "Bedroom", "Bathroom")
-
-
-def load_query_types() -> list[str]:
-    """The paper's 111 query types (:func:`kg.vocabulary.query_types`), in list order."""
-    return list(vocabulary.query_types())
-
 
 @dataclass(frozen=True)
 class SightParams:
@@ -44,13 +39,11 @@ class SightParams:
     use_obb: bool = False
 
 
-def never_seen(boxes, sight, candidates: np.ndarray) -> list[dict]:
+def never_seen(boxes: SceneBoxes, sight: SceneSight, candidates: np.ndarray) -> list[dict]:
     """Why each candidate with no visible pixel from any cell is never seen:
     ``closed_container`` (a closed openable ancestor), ``ignored_at_every_cell``
     (the camera rule), ``never_in_view`` (no ray of any view hits it), or
     ``occluded`` with the box that most often hides it."""
-    from nav_eval.occlusion import ancestors
-
     anc = ancestors(boxes)
     closed = boxes.openable & ~boxes.is_open
     out = []
@@ -76,7 +69,10 @@ def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: 
     objects = objects.sort_values("object_id", kind="stable").reset_index(drop=True)
     boxes = boxes_from_frame(objects, use_obb=params.use_obb)
     cand = candidate_mask(boxes, query_types)
-    sight = cast_scene(boxes, cells_xz, params.camera, cand, render_size=params.render_size)
+    try:
+        sight = cast_scene(boxes, cells_xz, params.camera, cand, render_size=params.render_size)
+    except InputError as e:
+        raise InputError(f"data/scenes/objects.parquet, scene {scene}: {e}") from e
     cell, view, obj = np.nonzero(sight.counts)  # C-order: cell, view, object (= object_id order)
     area = sight.area_fraction()[cell, view, obj]
     pixels = sight.visible_pixels()[cell, view, obj]
@@ -104,11 +100,11 @@ def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: Sig
 
     ``workers`` > 1 casts scenes on that many threads (the kernel releases the
     GIL); results are gathered in scene order, so the output does not change."""
-    query = list(query_types) if query_types is not None else load_query_types()
+    query = list(query_types) if query_types is not None else list(vocabulary.query_types())
     names = sorted(set(scenes) if scenes is not None else set(reachable["scene"]))
     unknown = sorted(set(names) - set(reachable["scene"]) | set(names) - set(objects["scene"]))
     if unknown:
-        raise ValueError(f"sight.scenes: scene(s) {unknown} are not in the acquired scenes (data/scenes/)")
+        raise InputError(f"sight.scenes: scene(s) {unknown} are not in the acquired scenes (data/scenes/)")
     by_obj = dict(tuple(objects.groupby("scene", sort=False)))
     by_cell = dict(tuple(reachable.groupby("scene", sort=False)))
     cells = {n: by_cell[n][["x", "z"]].to_numpy(np.float64) for n in names}  # row order = cell index
@@ -144,7 +140,7 @@ def visibility_summary(table: pd.DataFrame, objects: pd.DataFrame, scenes: pd.Da
     """Per room type: query-list objects present, seen (>= 1 pixel) and visible
     (area fraction > threshold) from at least one cell; objects never seen.
     ``rendered``: the scenes that were cast (default: every scene of ``scenes``)."""
-    query = set(query_types) if query_types is not None else set(load_query_types())
+    query = set(query_types) if query_types is not None else set(vocabulary.query_types())
     keep = set(rendered) if rendered is not None else set(scenes["scene"])
     room = {s: r for s, r in zip(scenes["scene"], scenes["room_type"]) if s in keep}
     cand = objects[objects["object_type"].isin(query) & objects["scene"].isin(room)]
@@ -153,7 +149,8 @@ def visibility_summary(table: pd.DataFrame, objects: pd.DataFrame, scenes: pd.Da
     above = set(best[best > threshold].index)
     per_room: dict[str, dict] = {}
     never: list[dict] = []
-    for rt in [r for r in ROOM_TYPES if r in set(room.values())] + sorted(set(room.values()) - set(ROOM_TYPES)):
+    known = vocabulary.ROOM_TYPES
+    for rt in [r for r in known if r in set(room.values())] + sorted(set(room.values()) - set(known)):
         rows = cand[cand["scene"].map(room) == rt]
         keys = list(zip(rows["scene"], rows["object_id"]))
         types_all = set(rows["object_type"])

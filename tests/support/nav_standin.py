@@ -1,21 +1,24 @@
 """A simple stand-in visibility table, for tests and benchmarks only.
 
 Not the `visibility` stage and never a stage output: it has no occlusion at all.
-Each object's box is projected as seen from the eye of every reachable cell with
-the reference camera (4 views, 120° field of view, 300×300): the view containing the
+Each object's box is projected as seen from every reachable cell with the
+reference camera (4 views, 120° field of view, 300×300): the view containing the
 direction to the object's centre gets the fraction of the image covered by the
 box's apparent width × height (clipped to the frame). Enough to exercise the
-policy, the tasks and the stage on the real scene geometry before the real
-visibility table exists.
+policy, the tasks and the stage on the real scene geometry in seconds, where
+casting the real table would take a minute.
 """
 from __future__ import annotations
+
+from collections.abc import Iterable
 
 import numpy as np
 import pandas as pd
 
 
-def standin_visibility(objects: pd.DataFrame, reachable: pd.DataFrame, query_types: list[str],
-                       eye_height: float = 1.5, fov_deg: float = 120.0, image: int = 300) -> pd.DataFrame:
+def standin_visibility(objects: pd.DataFrame, reachable: pd.DataFrame, query_types: Iterable[str],
+                       fov_deg: float = 120.0, image: int = 300) -> pd.DataFrame:
+    """Rows of the visibility table's schema (docs/CONTRACTS.md) for the query types' objects."""
     qset = set(query_types)
     half = np.tan(np.radians(fov_deg) / 2.0)
     frames = []

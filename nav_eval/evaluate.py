@@ -4,27 +4,47 @@ trajectories. Pure library code: the stage only reads tables and writes results.
 """
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pyarrow as pa
 
+from kg import vocabulary
+from kg.errors import InputError
+from nav_eval.agents import (
+    BASELINES,
+    Agent,
+    EmbeddingScorer,
+    PolicyConfig,
+    SimilarityAgent,
+    baseline_agent,
+)
+from nav_eval.env import SceneEnv
 from nav_eval.episodes import (
+    EPISODE_MODES,
+    EVALUATED_SPLITS,
     EpisodeRecord,
     EpisodeSpec,
-    baseline_scorer,
     make_episodes,
     play,
-    query_types,
     select_scenes,
 )
 from nav_eval.metrics import COVERAGE_SCHEMA, episodes_table, summarize
-from nav_eval.nav_env import SceneEnv
-from nav_eval.policy import PolicyConfig, SimilarityScorer, run_episode
-from nav_eval.task import TaskConfig, make_task
+from nav_eval.task import TASK_TYPES, SeedTask, Task, TaskConfig
+
+log = logging.getLogger(__name__)
+
+
+class Embedding(Protocol):
+    """What the evaluation needs of an embedding table (``models.store.EmbeddingTable``)."""
+
+    def similarity_to_many(self, query: str, names: list[str]) -> np.ndarray: ...
+
+    def has(self, name: str) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -46,6 +66,19 @@ class NavConfig:
     confidence: float = 0.95
     seed: int = 33
 
+    def __post_init__(self) -> None:
+        """Every value checked here, so a typo fails before any episode is played."""
+        for key, value, known in (("episode_mode", self.episode_mode, EPISODE_MODES),
+                                  ("split", self.split, tuple(EVALUATED_SPLITS))):
+            if value not in known:
+                raise InputError(f"nav.{key} must be one of {known}, got {value!r}")
+        unknown = [b for b in self.baselines if b not in BASELINES]
+        if unknown:
+            raise InputError(f"nav.baselines: unknown baseline(s) {unknown}; known: {BASELINES}")
+        self.policy()
+        for protocol in self.protocols:
+            self.task(protocol)
+
     @classmethod
     def from_params(cls, nav: Mapping[str, Any], seed: int) -> NavConfig:
         known = {f for f in cls.__dataclass_fields__}
@@ -53,7 +86,7 @@ class NavConfig:
         # silently leave a setting at its default.
         unknown = sorted(set(nav) - known - {"models", "seed"})
         if unknown:
-            raise ValueError(f"params nav: unknown key(s) {unknown}; known: {sorted(known - {'seed'} | {'models'})}")
+            raise InputError(f"params nav: unknown key(s) {unknown}; known: {sorted(known - {'seed'} | {'models'})}")
         kw = {k: v for k, v in nav.items() if k in known}
         for k in ("protocols", "baselines"):
             if k in kw:
@@ -69,9 +102,7 @@ class NavConfig:
 
     def unit(self, protocol: str, cell_size: float = 0.25) -> float:
         """Length of one node-step in the protocol's unit (for the l buckets)."""
-        if protocol == "objectnav" or self.accounting == "metric":
-            return cell_size
-        return 1.0
+        return TASK_TYPES[protocol].length_unit(self.accounting, cell_size)
 
 
 @dataclass
@@ -83,13 +114,13 @@ class NavResult:
     specs: list[EpisodeSpec] = field(default_factory=list)
 
 
-def coverage_table(embeddings: Mapping[str, Any], envs: list[SceneEnv], specs: list[EpisodeSpec]) -> pa.Table:
+def coverage_table(embeddings: Mapping[str, Embedding], envs: list[SceneEnv], specs: list[EpisodeSpec]) -> pa.Table:
     """Per embedding, every query type played and every candidate type seen (above
     the threshold from some cell): whether the embedding has the name."""
-    q_scenes: dict[str, set] = {}
+    q_scenes: dict[str, set[str]] = {}
     for s in specs:
         q_scenes.setdefault(s.query, set()).add(s.scene)
-    c_scenes: dict[str, set] = {}
+    c_scenes: dict[str, set[str]] = {}
     for env in envs:
         seen = np.unique([j for row in env.visible for j in row]) if env.visible else []
         for j in seen:
@@ -104,7 +135,7 @@ def coverage_table(embeddings: Mapping[str, Any], envs: list[SceneEnv], specs: l
     return pa.table({f.name: list(c) for f, c in zip(COVERAGE_SCHEMA, cols)}, schema=COVERAGE_SCHEMA)
 
 
-def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: str, scorer, config: NavConfig,
+def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: SimilarityAgent, config: NavConfig,
              limit: int = 1500) -> dict | None:
     """One successful seed-protocol episode with at least 3 sub-goals, replayed with
     its trajectory recorded: the most efficient (highest SPL term) among the first
@@ -113,8 +144,8 @@ def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: str, sc
     best = None
     for spec in specs[:limit]:
         env = envs[spec.scene]
-        task = make_task(env, spec.query, spec.start, tc)
-        r = run_episode(env, task, scorer.object_scores(env, spec.query), config.policy(), record=True)
+        task = SeedTask.make(env, spec.query, spec.start, tc)
+        r = agent.run(env, task, spec.draw, record=True)
         if r.success and r.steps >= 3:
             eff = r.l / max(r.p, r.l)
             if best is None or eff > best[3]:
@@ -124,7 +155,7 @@ def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: str, sc
     spec, task, r, _ = best
     env = envs[spec.scene]
     return {
-        "agent": agent, "scene": spec.scene, "room_type": spec.room_type, "query": spec.query,
+        "agent": agent.name, "scene": spec.scene, "room_type": spec.room_type, "query": spec.query,
         "start": spec.start, "p": r.p, "l": r.l, "success": r.success,
         "cells_xz": env.cells.round(4).tolist(),
         "path": [int(c) for c in r.cells],
@@ -136,24 +167,23 @@ def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: str, sc
     }
 
 
-def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Any], config: NavConfig, log=lambda *a: None) -> NavResult:
-    """Play every agent on every protocol. ``embeddings``: name -> object with
-    ``similarity_to_many(query, names)`` and ``has(name)`` (an EmbeddingTable)."""
+def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], config: NavConfig) -> NavResult:
+    """Play every agent on every protocol: one :class:`SimilarityAgent` per
+    embedding (by name), then the baselines of ``config.baselines``."""
     envs = select_scenes(all_envs, config.split)
     by_name = {e.scene: e for e in envs}
-    specs = make_episodes(envs, query_types(), config.starts_per_pair, config.seed)
-    log(f"nav_eval: {len(envs)} scenes, {len(specs)} episodes per agent and protocol")
-    agents: list[tuple[str, Any]] = []
-    for name in sorted(embeddings):
-        agents.append((name, SimilarityScorer(name, embeddings[name].similarity_to_many)))
-    for b in config.baselines:
-        agents.append((b, baseline_scorer(b, config.seed)))
+    specs = make_episodes(envs, vocabulary.query_types(), config.starts_per_pair, config.seed)
+    log.info("nav_eval: %d scenes, %d episodes per agent and protocol", len(envs), len(specs))
+    policy = config.policy()
+    similarity = [SimilarityAgent(name, EmbeddingScorer(embeddings[name].similarity_to_many), policy)
+                  for name in sorted(embeddings)]
+    agents: list[Agent] = [*similarity, *(baseline_agent(b, config.seed, policy) for b in config.baselines)]
     records: list[EpisodeRecord] = []
-    tasks: dict = {}
+    tasks: dict[tuple[str, str, int, TaskConfig], Task] = {}
     for protocol in config.protocols:
         tc = config.task(protocol)
-        for name, scorer in agents:
-            records.extend(play(by_name, specs, name, scorer, tc, config.policy(), config.episode_mode, tasks))
+        for agent in agents:
+            records.extend(play(by_name, specs, agent, tc, config.episode_mode, tasks))
     table = episodes_table(records)
     df = table.to_pandas()
     units = {p: config.unit(p) for p in config.protocols}
@@ -162,11 +192,10 @@ def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Any], config: Na
     summary["episodes_per_agent_protocol"] = len(specs)
     summary["scenes"] = len(envs)
     examples = {}
-    for name, scorer in agents:
-        if isinstance(scorer, SimilarityScorer):
-            ex = _example(by_name, specs, name, scorer, config)
-            if ex is not None:
-                examples[name] = ex
+    for agent in similarity:
+        ex = _example(by_name, specs, agent, config)
+        if ex is not None:
+            examples[agent.name] = ex
     return NavResult(table, _clean(summary), coverage_table(embeddings, envs, specs), examples, specs)
 
 

@@ -7,10 +7,11 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from nav_eval.boxes import boxes_from_frame
-from nav_eval.occlusion import hide_matrix
-from nav_eval.sight import candidate_mask, cast_scene, cast_view_exact, scene_eyes
-from nav_eval.sight_table import SightParams, load_query_types
+from kg import vocabulary
+from nav_eval.sight.boxes import boxes_from_frame
+from nav_eval.sight.occlusion import hide_matrix
+from nav_eval.sight.raycast import candidate_mask, cast_scene, cast_view_exact, scene_eyes
+from nav_eval.sight.table import SightParams
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ def agreement(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParam
               views: list[tuple[str, int, int]], threshold: float = 0.01,
               query_types: Iterable[str] | None = None) -> Agreement:
     """Fast caster (``params.render_size``) against the exact reference (``camera.image_size``)."""
-    query = list(query_types) if query_types is not None else load_query_types()
+    query = list(query_types) if query_types is not None else list(vocabulary.query_types())
     cam = params.camera
     jt, js, diffs, same, nonempty = [], [], [], 0, []
     by_obj = dict(tuple(objects.groupby("scene", sort=False)))

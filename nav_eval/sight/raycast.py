@@ -1,7 +1,7 @@
 """What the agent sees from a cell: box ray casting with the occlusion rules.
 
 Two casters with the same meaning (pixel-centre rays, the rules of
-``nav_eval.occlusion``, a near plane at ``camera.NEAR``):
+``nav_eval.sight.occlusion``, a near plane at ``camera.NEAR``):
 
 - :func:`cast_view_exact`, the reference: a plain numpy per-pixel ray/box slab
   test of every box, then, per target, the nearest entry depth of the boxes that
@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from nav_eval.boxes import SceneBoxes
-from nav_eval.camera import NEAR, CameraSpec, camera_rays, eye_positions, view_basis
-from nav_eval.occlusion import hide_matrix, ignored_by_camera
+from nav_eval.sight.boxes import SceneBoxes
+from nav_eval.sight.camera import NEAR, CameraSpec, camera_rays, eye_positions, view_basis
+from nav_eval.sight.occlusion import hide_matrix, ignored_by_camera
 
 
 @dataclass(frozen=True)

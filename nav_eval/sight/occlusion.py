@@ -1,9 +1,11 @@
-"""The occlusion rules the iTHOR data forces (DESIGN.md, "Sight").
+"""The occlusion rules the iTHOR data forces: which box may hide which.
 
 - A box never hides an object whose centre lies inside it, nor one it is a
   (transitive) parent of; parent links are never followed *through* the Floor
   (the dump has a Floor listing closed Cabinets as parents).
-- Except a closed openable parent (transitively): it hides what is in it.
+- Except a closed openable parent (transitively): it hides what is in it. Openable
+  types whose closed state encloses nothing (:data:`OPENABLE_NOT_ENCLOSING`: a
+  Toilet's lid, a Laptop, a Book, blinds, shower doors) do not.
 - A box whose footprint contains the camera's (x, z), or that contains the
   camera point, is ignored, as occluder and as target.
 """
@@ -11,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from nav_eval.boxes import FLOOR_TYPE, SceneBoxes
+from kg.vocabulary import FLOOR_TYPE
+from nav_eval.sight.boxes import SceneBoxes
 
 
 def ancestors(boxes: SceneBoxes) -> list[frozenset[int]]:

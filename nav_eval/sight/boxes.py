@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-FLOOR_TYPE = "Floor"
+from kg.errors import InputError
+from kg.vocabulary import FLOOR_TYPE
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class SceneBoxes:
         """Top (max y) of the Floor object's box: the agent stands on it."""
         idx = [i for i, t in enumerate(self.object_type) if t == FLOOR_TYPE]
         if not idx:
-            raise ValueError("scene has no Floor object")
+            raise InputError(f"no {FLOOR_TYPE} object among the scene's boxes: the eye height is measured from its top")
         return float(max(np.abs(self.axes[i, :, 1]) @ self.half[i] + self.center[i, 1] for i in idx))
 
 
