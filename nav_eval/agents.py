@@ -70,7 +70,8 @@ class EpisodeResult:
     p: float
     l: float
     steps: int
-    reason: str  # success | nothing_visible | path_limit | iteration_limit | stopped_outside | unreachable | no_success_cell
+    #: success | nothing_visible | path_limit | iteration_limit | stopped_outside | unreachable | no_success_cell
+    reason: str
     final_cell: int
     #: (cell before the move, sub-goal object index) per move; only when recorded.
     trajectory: list[tuple[int, int]] = field(default_factory=list)
@@ -88,8 +89,12 @@ def scan(visible_here: tuple[int, ...], visited: set[int]) -> list[int]:
     return [j for j in visible_here if j not in visited]
 
 
-def move_fraction(grid: Grid, cell: int, goal: int, step_multiple: int, seed_units: bool) -> tuple[int, int, float, bool]:
-    """``fraction`` move: (next cell, cells moved, length added to p, sub-goal reached)."""
+#: a move's (next cell, cells moved, length added to p, sub-goal reached)
+Move = tuple[int, int, float, bool]
+
+
+def move_fraction(grid: Grid, cell: int, goal: int, step_multiple: int, seed_units: bool) -> Move:
+    """The reference code's move: all the way when the plan is short, else a fraction of it."""
     plan = grid.nodes_view[cell, goal]
     if plan - 1 <= step_multiple:
         return goal, plan - 1, float(step_multiple - 1) if seed_units else grid.dist_view[cell, goal], True
@@ -98,8 +103,8 @@ def move_fraction(grid: Grid, cell: int, goal: int, step_multiple: int, seed_uni
     return nxt, k, float(k) if seed_units else grid.dist_view[cell, nxt], False
 
 
-def move_cells(grid: Grid, cell: int, goal: int, step_multiple: int, seed_units: bool) -> tuple[int, int, float, bool]:
-    """``cells`` move: (next cell, cells moved, length added to p, sub-goal reached)."""
+def move_cells(grid: Grid, cell: int, goal: int, step_multiple: int, seed_units: bool) -> Move:
+    """A move of at most ``step_multiple`` cells along the plan."""
     k = min(step_multiple, grid.nodes_view[cell, goal] - 1)
     nxt = grid.step_along(cell, goal, k)
     # a prefix of a plan is a plan: its length is the geodesic
@@ -249,7 +254,7 @@ class SimilarityAgent:
 
         return most_similar
 
-    def run(self, env: SceneEnv, task: Task, draw: int, record: bool = False) -> EpisodeResult:
+    def run(self, env: SceneEnv, task: Task, draw: int, record: bool = False) -> EpisodeResult:  # noqa: ARG002
         return run_episode(env, task, self.chooser(env, task), self.policy, record)
 
 

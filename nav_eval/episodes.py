@@ -84,7 +84,9 @@ def draw_starts(env: SceneEnv, query: str, k: int, seed: int) -> list[int]:
     return [int(cells[i]) for i in pick]
 
 
-def make_episodes(envs: Iterable[SceneEnv], queries: Sequence[str], starts_per_pair: int, seed: int) -> list[EpisodeSpec]:
+def make_episodes(envs: Iterable[SceneEnv], queries: Sequence[str], starts_per_pair: int,
+                  seed: int) -> list[EpisodeSpec]:
+    """Per scene, every query type present (in ``queries`` order), its start draws."""
     out = []
     for env in envs:
         present = set(env.objects.types)

@@ -108,9 +108,9 @@ class NavConfig:
 @dataclass
 class NavResult:
     episodes: pa.Table
-    summary: dict
+    summary: dict[str, Any]
     coverage: pa.Table
-    examples: dict
+    examples: dict[str, dict[str, Any]]
     specs: list[EpisodeSpec] = field(default_factory=list)
 
 
@@ -122,21 +122,21 @@ def coverage_table(embeddings: Mapping[str, Embedding], envs: list[SceneEnv], sp
         q_scenes.setdefault(s.query, set()).add(s.scene)
     c_scenes: dict[str, set[str]] = {}
     for env in envs:
-        seen = np.unique([j for row in env.visible for j in row]) if env.visible else []
+        seen: list[int] = np.unique([j for row in env.visible for j in row]).tolist() if env.visible else []
         for j in seen:
             c_scenes.setdefault(env.objects.types[int(j)], set()).add(env.scene)
-    rows = []
+    rows: list[tuple[str, str, str, bool, int]] = []
     for name in sorted(embeddings):
         has = embeddings[name].has
         for role, table in (("query", q_scenes), ("candidate", c_scenes)):
             for t in sorted(table):
                 rows.append((name, t, role, bool(has(t)), len(table[t])))
-    cols = list(zip(*rows)) if rows else [[] for _ in COVERAGE_SCHEMA]
-    return pa.table({f.name: list(c) for f, c in zip(COVERAGE_SCHEMA, cols)}, schema=COVERAGE_SCHEMA)
+    cols: list[list[Any]] = [list(c) for c in zip(*rows)] if rows else [[] for _ in COVERAGE_SCHEMA]
+    return pa.table({f.name: c for f, c in zip(COVERAGE_SCHEMA, cols)}, schema=COVERAGE_SCHEMA)
 
 
 def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: SimilarityAgent, config: NavConfig,
-             limit: int = 1500) -> dict | None:
+             limit: int = 1500) -> dict[str, Any] | None:
     """One successful seed-protocol episode with at least 3 sub-goals, replayed with
     its trajectory recorded: the most efficient (highest SPL term) among the first
     ``limit`` episodes, ties to the first."""
@@ -199,7 +199,7 @@ def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], conf
     return NavResult(table, _clean(summary), coverage_table(embeddings, envs, specs), examples, specs)
 
 
-def _clean(obj):
+def _clean(obj: Any) -> Any:
     """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
     if isinstance(obj, dict):
         return {str(k): _clean(v) for k, v in obj.items()}

@@ -60,17 +60,17 @@ class Grid:
     @cached_property
     def dist_view(self) -> memoryview:
         """``dist`` as a memoryview: ``dist_view[s, t]`` is a float."""
-        return memoryview(np.ascontiguousarray(self.dist, dtype=np.float64))
+        return np.ascontiguousarray(self.dist, dtype=np.float64).data
 
     @cached_property
     def nodes_view(self) -> memoryview:
         """``nodes`` as a memoryview: ``nodes_view[s, t]`` is an int."""
-        return memoryview(np.ascontiguousarray(self.nodes, dtype=np.int32))
+        return np.ascontiguousarray(self.nodes, dtype=np.int32).data
 
     @cached_property
     def pred_view(self) -> memoryview:
         """``pred`` as a memoryview: ``pred_view[s, t]`` is an int."""
-        return memoryview(np.ascontiguousarray(self.pred, dtype=np.int32))
+        return np.ascontiguousarray(self.pred, dtype=np.int32).data
 
     def connected(self, s: int, t: int) -> bool:
         return bool(self.component[s] == self.component[t])

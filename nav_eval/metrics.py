@@ -62,7 +62,7 @@ class EpisodeMetric:
 
 
 def _success(df: pd.DataFrame) -> np.ndarray:
-    return df["success"].to_numpy(bool).astype(np.float64)
+    return np.asarray(df["success"].to_numpy(bool), dtype=np.float64)
 
 
 def _spl(df: pd.DataFrame) -> np.ndarray:
@@ -108,11 +108,11 @@ def aggregate(
     samples: int = 1000,
     confidence: float = 0.95,
     seed: int = 33,
-) -> dict:
+) -> dict[str, Any]:
     """Metrics of one group of episodes (already restricted to one agent/protocol)."""
     d = playable(df)
     rng = np.random.default_rng(seed)
-    out: dict = {"episodes": int(len(d)), "excluded": int(len(df) - len(d))}
+    out: dict[str, Any] = {"episodes": int(len(d)), "excluded": int(len(df) - len(d))}
     for m in METRICS:
         vals = m.value(d)
         out[m.name] = float(vals.mean()) if len(vals) else float("nan")
@@ -131,7 +131,7 @@ def aggregate(
     return out
 
 
-def paired_test(a: pd.DataFrame, b: pd.DataFrame, samples: int, confidence: float, seed: int) -> dict:
+def paired_test(a: pd.DataFrame, b: pd.DataFrame, samples: int, confidence: float, seed: int) -> dict[str, Any]:
     """Paired comparison of agent a vs b on the same episodes (matched by scene,
     query, draw): mean SPL difference a - b, its paired-bootstrap interval, the
     Wilcoxon signed-rank p-value of the SPL terms, and the SR difference."""
@@ -188,17 +188,17 @@ def summarize(
     confidence: float = 0.95,
     seed: int = 33,
     room_types: tuple[str, ...] = ROOM_TYPES,
-) -> dict:
+) -> dict[str, Any]:
     """summary.json: per protocol, per embedding: overall and per room type metrics,
     and the paired test of each embedding against the best language baseline."""
-    out: dict = {"bucket_labels": list(BUCKET_LABELS), "bucket_note":
+    out: dict[str, Any] = {"bucket_labels": list(BUCKET_LABELS), "bucket_note":
                  "SPL by l bucket is averaged over successful episodes only (as the paper's Table 1)",
                  "confidence": confidence, "bootstrap_samples": samples, "protocols": {}}
     for protocol in sorted(episodes["protocol"].unique()):
         dp = episodes[episodes["protocol"] == protocol]
         unit = units.get(protocol, 1.0)
         agents = list(dict.fromkeys(dp["embedding"]))
-        per: dict = {}
+        per: dict[str, Any] = {}
         for agent in agents:
             da = dp[dp["embedding"] == agent]
             entry = {"overall": aggregate(da, unit, samples, confidence, seed)}
@@ -235,7 +235,8 @@ def read_reference_results(path: str | Path, room_type: str = "LivingRoom") -> p
         val = str(val).strip()
         if val.startswith("["):
             l, p = ast.literal_eval(val)
-            rows.append((REFERENCE_NAMES.get(emb, emb), scene, room_type, query, int(seed), True, float(p), float(l), "success"))
+            rows.append((REFERENCE_NAMES.get(emb, emb), scene, room_type, query, int(seed), True, float(p), float(l),
+                         "success"))
         else:
             rows.append((REFERENCE_NAMES.get(emb, emb), scene, room_type, query, int(seed), False, np.nan, np.nan,
                          REFERENCE_CODES[int(float(val))]))

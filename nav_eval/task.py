@@ -194,7 +194,7 @@ class ObjectNavTask:
         )
 
     @staticmethod
-    def length_unit(accounting: str, cell_size: float) -> float:
+    def length_unit(accounting: str, cell_size: float) -> float:  # noqa: ARG004
         """Length of one orthogonal step in this protocol's unit (metres, whatever ``nav.accounting``)."""
         return cell_size
 

@@ -30,7 +30,8 @@ def run(ctx: StageContext) -> None:
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
     scenes_dir = ctx.dep("data/scenes")
     scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
-    objects = pd.read_parquet(scenes_dir / "objects.parquet", columns=["scene", "object_id", "object_type", "pos_x", "pos_z"])
+    objects = pd.read_parquet(scenes_dir / "objects.parquet",
+                              columns=["scene", "object_id", "object_type", "pos_x", "pos_z"])
     reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
     visibility = pd.read_parquet(
         ctx.dep("data/visibility/visibility.parquet"),
@@ -47,8 +48,8 @@ def run(ctx: StageContext) -> None:
         rendered = set(json.loads(meta[b"rendered_scenes"]))
         dropped = [n for n in names if n not in rendered]
         if dropped:
-            ctx.log.warning("nav_eval: %d scene(s) of split %r have no cached sight (sight.scenes) and are left out: %s",
-                            len(dropped), config.split, ", ".join(dropped))
+            ctx.log.warning("nav_eval: %d scene(s) of split %r have no cached sight (sight.scenes) "
+                            "and are left out: %s", len(dropped), config.split, ", ".join(dropped))
         names = [n for n in names if n in rendered]
         if not names:
             raise InputError(f"nav_eval: no scene of split {config.split!r} was rendered by the visibility stage "

@@ -1,6 +1,7 @@
 """Grid accountings on hand-made layouts and on the 120 real reachable-cell grids."""
 import io
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,11 +11,11 @@ from nav_eval.grid import build_grid
 S = 0.25
 
 
-def cells(*ij):
+def cells(*ij: tuple[int, int]) -> np.ndarray:
     return np.asarray(ij, dtype=np.float64) * S
 
 
-def test_seed_cuts_corners_metric_does_not():
+def test_seed_cuts_corners_metric_does_not() -> None:
     # (0,0) and (1,1) touch only diagonally; (1,0) and (0,1) are missing
     g_seed = build_grid(cells((0, 0), (1, 1)), "seed")
     g_metric = build_grid(cells((0, 0), (1, 1)), "metric")
@@ -24,7 +25,7 @@ def test_seed_cuts_corners_metric_does_not():
         g_metric.path(0, 1)
 
 
-def test_lengths_in_each_accounting():
+def test_lengths_in_each_accounting() -> None:
     # a full 3x3 block: corner to corner
     xz = cells(*[(i, j) for i in range(3) for j in range(3)])
     g = build_grid(xz, "seed")
@@ -40,7 +41,7 @@ def test_lengths_in_each_accounting():
     assert g.nodes[0, 2] == 3 and g.dist[0, 2] == 2 and m.dist[0, 2] == pytest.approx(0.5)
 
 
-def test_ties_go_to_the_lowest_cell_index():
+def test_ties_go_to_the_lowest_cell_index() -> None:
     # a 2x2 block: (0,0)->(1,1) orthogonally via (0,1) or (1,0) costs 2 = one diagonal,
     # the diagonal has fewer hops in seed; in metric the diagonal is shorter.
     xz = cells((0, 0), (0, 1), (1, 0), (1, 1))
@@ -58,7 +59,7 @@ def test_ties_go_to_the_lowest_cell_index():
     assert g2.dist[perm.tolist().index(1), perm.tolist().index(6)] == pytest.approx(g.dist[1, 6])
 
 
-def test_components():
+def test_components() -> None:
     xz = cells((0, 0), (1, 0), (5, 5), (5, 6))
     g = build_grid(xz, "seed")
     assert g.component[0] == g.component[1] != g.component[2] == g.component[3]
@@ -66,14 +67,14 @@ def test_components():
 
 
 @pytest.fixture(scope="module")
-def layouts(wheelhouse):
+def layouts(wheelhouse: Path) -> dict[str, np.ndarray]:
     z = zipfile.ZipFile(wheelhouse / "alfworld-0.4.2-py3-none-any.whl")
     names = sorted(n for n in z.namelist() if n.endswith("-layout.npy"))
     return {n.rsplit("/", 1)[1][: -len("-layout.npy")]: np.load(io.BytesIO(z.read(n))) for n in names}
 
 
 @pytest.mark.slow
-def test_real_grids(layouts):
+def test_real_grids(layouts: dict[str, np.ndarray]) -> None:
     assert len(layouts) == 120 and sum(len(v) for v in layouts.values()) == 14642
     split = {acc: sorted(s for s, xz in layouts.items() if build_grid(xz, acc).component.max() > 0)
              for acc in ("seed", "metric")}

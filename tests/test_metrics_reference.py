@@ -1,5 +1,8 @@
 """The paper's released per-episode results reproduce its living-room SPL."""
+from pathlib import Path
+
 import numpy as np
+import pandas as pd
 import pytest
 
 from nav_eval.metrics import aggregate, bucket_of, read_reference_results, spl_terms, summarize
@@ -13,11 +16,11 @@ PAPER_LIVING_ROOM = {  # Table 1: SR / SPL, SPL by l bucket (successful episodes
 
 
 @pytest.fixture(scope="module")
-def reference(shared_data):
+def reference(shared_data: Path) -> pd.DataFrame:
     return read_reference_results(shared_data / "spatialembeddings" / "results_Livingroom.csv")
 
 
-def test_reference_csv_accounting(reference):
+def test_reference_csv_accounting(reference: pd.DataFrame) -> None:
     assert set(reference["embedding"]) == set(PAPER_LIVING_ROOM)
     # absent queries (-1) are excluded; -2 / -3 count as failures with SPL 0
     for emb, (spl, buckets) in PAPER_LIVING_ROOM.items():
@@ -29,13 +32,13 @@ def test_reference_csv_accounting(reference):
         assert m["excluded"] == (reference[reference["embedding"] == emb]["reason"] == "absent").sum() > 0
 
 
-def test_counting_absent_as_failure_breaks_the_match(reference):
+def test_counting_absent_as_failure_breaks_the_match(reference: pd.DataFrame) -> None:
     d = reference[reference["embedding"] == "graph"]
     terms = spl_terms(d["success"].to_numpy(bool), d["p"].fillna(0).to_numpy(), d["l"].fillna(0).to_numpy())
     assert abs(terms.mean() - 0.692) > 0.1
 
 
-def test_spl_terms_and_buckets():
+def test_spl_terms_and_buckets() -> None:
     s = np.array([True, True, False, True])
     p = np.array([12.0, 3.0, 5.0, 0.0])
     l = np.array([6.0, 6.0, 5.0, 0.0])
@@ -44,7 +47,7 @@ def test_spl_terms_and_buckets():
     assert list(bucket_of(np.array([2.4, 2.5, 5.0]), unit=0.25)) == [0, 1, 2]
 
 
-def test_summary_paired_against_best_language(reference):
+def test_summary_paired_against_best_language(reference: pd.DataFrame) -> None:
     s = summarize(reference, units={"seed": 1.0}, samples=200)
     proto = s["protocols"]["seed"]
     assert proto["best_language_baseline"] == "fasttext"  # 0.6825 > 0.6669
@@ -55,7 +58,7 @@ def test_summary_paired_against_best_language(reference):
     assert "LivingRoom" in proto["agents"]["graph"]
 
 
-def test_wilcoxon_matches_scipy():
+def test_wilcoxon_matches_scipy() -> None:
     from scipy.stats import wilcoxon
 
     from nav_eval.metrics import wilcoxon_p
@@ -67,7 +70,7 @@ def test_wilcoxon_matches_scipy():
     assert wilcoxon_p(a - b) == pytest.approx(ref, rel=1e-6)
 
 
-def test_binary_bootstrap_interval_is_the_resampling_one():
+def test_binary_bootstrap_interval_is_the_resampling_one() -> None:
     from nav_eval.metrics import bootstrap_ci
 
     v = (np.arange(400) % 5 == 0).astype(float)  # SR 0.2

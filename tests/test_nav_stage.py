@@ -6,6 +6,7 @@ the embeddings are the paper's released vectors imported into a temporary store
 with the real importer."""
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -14,16 +15,19 @@ import pytest
 import yaml
 
 from kg.vocabulary import query_types
-from nav_eval.env import build_scene_envs
+from nav_eval.env import SceneEnv, build_scene_envs
 from nav_eval.episodes import split_scene_names
 from nav_eval.evaluate import NavConfig, evaluate
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
 from tests.support.nav_standin import standin_visibility
 
+#: scenes, objects, reachable, (stand-in) visibility
+Tables = tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, pd.DataFrame]
+
 
 @pytest.fixture(scope="module")
-def tables(ithor_scenes):
+def tables(ithor_scenes: Path) -> Tables:
     scenes = pd.read_parquet(ithor_scenes / "scenes.parquet")
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")
     reachable = pd.read_parquet(ithor_scenes / "reachable.parquet")
@@ -32,7 +36,7 @@ def tables(ithor_scenes):
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory, shared_data):
+def store(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
     from models.imports import import_vectors
 
     root = tmp_path_factory.mktemp("store") / "artifacts" / "embeddings"
@@ -42,7 +46,7 @@ def store(tmp_path_factory, shared_data):
     return root
 
 
-def test_objectnav_reachability_matches_design(tables):
+def test_objectnav_reachability_matches_design(tables: Tables) -> None:
     scenes, objects, reachable, _ = tables
     # 253 of the 3,615 scene-type pairs have no reachable cell within 1.0 m of an instance
     envs = build_scene_envs(scenes, objects, reachable, objects.iloc[:0].assign(
@@ -52,12 +56,12 @@ def test_objectnav_reachability_matches_design(tables):
     assert (len(pairs), far) == (3615, 253)
 
 
-def _subset(tables, names):
+def _subset(tables: Tables, names: list[str]) -> list[SceneEnv]:
     scenes, objects, reachable, vis = tables
     return build_scene_envs(scenes, objects, reachable, vis, query_types(), 0.01, scene_names=names)
 
 
-def test_episodes_are_paired_and_deterministic(tables, store):
+def test_episodes_are_paired_and_deterministic(tables: Tables, store: Path) -> None:
     from models.store import load_embeddings
 
     names = ["FloorPlan21", "FloorPlan226", "FloorPlan204"]  # 204: a split grid
@@ -82,7 +86,7 @@ def test_episodes_are_paired_and_deterministic(tables, store):
     assert a.summary["protocols"]["seed"]["best_language_baseline"] is None
 
 
-def test_chained_mode_starts_where_the_last_ended(tables, store):
+def test_chained_mode_starts_where_the_last_ended(tables: Tables, store: Path) -> None:
     from models.store import load_embeddings
 
     embs = {"reference-graph": load_embeddings("reference-graph", root=store)}
@@ -94,7 +98,7 @@ def test_chained_mode_starts_where_the_last_ended(tables, store):
 
 
 @pytest.mark.slow
-def test_stage_writes_the_contract(tmp_path, ithor_scenes, tables, store):
+def test_stage_writes_the_contract(tmp_path: Path, ithor_scenes: Path, tables: Tables, store: Path) -> None:
     scenes, objects, reachable, vis = tables
     shutil.copytree(ithor_scenes, tmp_path / "data" / "scenes")
     (tmp_path / "data" / "visibility").mkdir(parents=True)

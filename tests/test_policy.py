@@ -1,16 +1,34 @@
 """Algorithm 1 on a hand-made corridor scene whose accounting is worked out by hand."""
 
+from collections.abc import Iterable, Mapping
+
 import numpy as np
 import pytest
 
-from nav_eval.agents import EmbeddingScorer, OracleAgent, PolicyConfig, RandomAgent, SimilarityAgent
-from nav_eval.env import build_scene_env
-from nav_eval.task import ObjectNavTask, SeedTask, TaskConfig, make_task
+from kg.errors import InputError
+from nav_eval.agents import (
+    BASELINES,
+    EmbeddingScorer,
+    EpisodeResult,
+    OracleAgent,
+    PolicyConfig,
+    RandomAgent,
+    SimilarityAgent,
+    baseline_agent,
+)
+from nav_eval.env import SceneEnv, build_scene_env
+from nav_eval.task import ObjectNavTask, SeedTask, Task, TaskConfig, make_task
 
 QUERY = {"Apple", "DiningTable", "Sofa", "Chair"}
 
 
-def corridor_env(extra_objects=(), vis_rows=None, threshold=0.01):
+#: (object_id, object_type, x, z) and (cell, object_id, area fraction, visible pixels)
+Obj = tuple[str, str, float, float]
+VisRow = tuple[int, str, float, int]
+
+
+def corridor_env(extra_objects: Iterable[Obj] = (), vis_rows: list[VisRow] | None = None,
+                 threshold: float = 0.01) -> SceneEnv:
     """Cells x = 0, 0.25, ..., 4.75 (z = 0). Apple on a DiningTable at x = 4, z = 0.6;
     Sofa at x = -1. Cells 0..9 see table and sofa (5%), the apple tiny (0.2%, 20 px);
     cells 10..19 see the apple at 2%."""
@@ -32,17 +50,18 @@ def corridor_env(extra_objects=(), vis_rows=None, threshold=0.01):
 SIM = {"DiningTable": 0.9, "Sofa": 0.1, "Chair": 0.5, "Apple": 1.0}
 
 
-def agent(sim=SIM, mode="fraction", factor=10.0):
-    scorer = EmbeddingScorer(lambda q, names: np.array([sim.get(n, np.nan) for n in names]))
+def agent(sim: Mapping[str, float] = SIM, mode: str = "fraction", factor: float = 10.0) -> SimilarityAgent:
+    scorer = EmbeddingScorer(lambda _query, names: np.array([sim.get(n, np.nan) for n in names]))
     return SimilarityAgent("hand", scorer, PolicyConfig(5, mode, factor))
 
 
-def play(env, protocol="seed", accounting="seed", mode="fraction", sq=5.0, factor=10.0, record=True, sim=SIM):
+def play(env: SceneEnv, protocol: str = "seed", accounting: str = "seed", mode: str = "fraction", sq: float = 5.0,
+         factor: float = 10.0, record: bool = True, sim: Mapping[str, float] = SIM) -> tuple[Task, EpisodeResult]:
     task = make_task(env, "Apple", 0, TaskConfig(protocol, accounting, 1.0, sq))
     return task, agent(sim, mode, factor).run(env, task, 0, record=record)
 
 
-def test_seed_fraction_reference_accounting():
+def test_seed_fraction_reference_accounting() -> None:
     env = corridor_env()
     task, r = play(env)
     assert isinstance(task, SeedTask)
@@ -54,21 +73,21 @@ def test_seed_fraction_reference_accounting():
     assert {env.objects.ids[s] for _, s in r.trajectory} == {"DiningTable|4|0|0.5"}
 
 
-def test_seed_scan_success_without_distance_check():
+def test_seed_scan_success_without_distance_check() -> None:
     env = corridor_env()
     _, r = play(env, sq=0.0)
     # at cell 10 the apple passes the 1% threshold: + 7 nodes (10 -> 16)
     assert r.success and r.steps == 5 and r.p == 10 + 7
 
 
-def test_cells_mode_moves_fixed_cells():
+def test_cells_mode_moves_fixed_cells() -> None:
     env = corridor_env()
     _, r = play(env, mode="cells")
     # 0->5, 5->10 (+5 each); scan at 10 sees the apple: + 7
     assert r.success and r.steps == 2 and r.p == 17
 
 
-def test_objectnav_metric():
+def test_objectnav_metric() -> None:
     env = corridor_env()
     task, r = play(env, protocol="objectnav")
     assert isinstance(task, ObjectNavTask)
@@ -78,7 +97,7 @@ def test_objectnav_metric():
     assert r.success and r.final_cell == 13 and r.p == pytest.approx(task.l) and r.steps == 5
 
 
-def test_objectnav_never_seen_is_no_success_cell():
+def test_objectnav_never_seen_is_no_success_cell() -> None:
     rows = [(c, "DiningTable|4|0|0.5", 0.05, 900) for c in range(20)]
     env = corridor_env(vis_rows=rows)
     task, r = play(env, protocol="objectnav")
@@ -86,7 +105,7 @@ def test_objectnav_never_seen_is_no_success_cell():
     assert not OracleAgent().run(env, task, 0).success
 
 
-def test_failures():
+def test_failures() -> None:
     env = corridor_env(vis_rows=[(c, "Apple|4|1|0.6", 0.001, 5) for c in range(20)])
     _, r = play(env)
     assert not r.success and r.reason == "nothing_visible" and r.steps == 0
@@ -94,7 +113,7 @@ def test_failures():
     assert not r.success and r.reason == "path_limit" and r.steps == 1 and r.p == 3
 
 
-def test_missing_name_ranks_last_and_ties():
+def test_missing_name_ranks_last_and_ties() -> None:
     env = corridor_env()
     _, r = play(env, sim={"Sofa": 0.1}, sq=0.0)  # DiningTable missing -> the sofa first
     assert env.objects.ids[r.trajectory[0][1]] == "Sofa|-1|0|0"
@@ -109,7 +128,7 @@ def test_missing_name_ranks_last_and_ties():
     assert firsts[1] == "Chair|c|0|0"  # b visited: c (same cell) before a
 
 
-def test_random_baseline_is_seeded_and_oracle_walks_l():
+def test_random_baseline_is_seeded_and_oracle_walks_l() -> None:
     env = corridor_env()
     task = make_task(env, "Apple", 0, TaskConfig("seed", "seed"))
     a = RandomAgent(seed=33).run(env, task, 0, record=True)
@@ -119,7 +138,7 @@ def test_random_baseline_is_seeded_and_oracle_walks_l():
     assert o.success and o.p == o.l == 17
 
 
-def test_seed_protocol_metric_accounting_counts_metres():
+def test_seed_protocol_metric_accounting_counts_metres() -> None:
     env = corridor_env()
     task, r = play(env, accounting="metric")
     assert task.l == pytest.approx(16 * 0.25)  # geodesic metres to cell 16
@@ -128,7 +147,7 @@ def test_seed_protocol_metric_accounting_counts_metres():
     assert r.success and r.steps == 5 and r.p == pytest.approx(2.5 + 1.75)
 
 
-def test_start_draws():
+def test_start_draws() -> None:
     from nav_eval.episodes import draw_starts, eligible_starts, make_episodes
 
     env = corridor_env()
@@ -148,7 +167,7 @@ def test_start_draws():
     assert [e.start for e in eps[:5]] == a
 
 
-def test_objectnav_auto_stop_is_what_finds_small_objects():
+def test_objectnav_auto_stop_is_what_finds_small_objects() -> None:
     # The apple never passes 1% but shows pixels everywhere: only standing on a
     # success cell (auto stop) can end the search; without it the scan never detects it.
     rows = []
@@ -161,3 +180,24 @@ def test_objectnav_auto_stop_is_what_finds_small_objects():
         results[auto] = agent().run(env, task, 0)
     assert results[True].success and results[True].final_cell in range(13, 20)
     assert not results[False].success
+
+
+def test_protocols_and_agents_are_types() -> None:
+    env = corridor_env()
+    assert isinstance(make_task(env, "Apple", 0, TaskConfig("seed")), SeedTask)
+    on = make_task(env, "Apple", 0, TaskConfig("objectnav", "seed"))
+    assert isinstance(on, ObjectNavTask) and on.grid.accounting == "metric"  # objectnav is always metric
+    assert [type(baseline_agent(b, 33, PolicyConfig())) for b in BASELINES] == [RandomAgent, OracleAgent]
+
+
+def test_bad_nav_params_are_input_errors() -> None:
+    from nav_eval.evaluate import NavConfig
+
+    for bad in ({"protocols": ("seed", "pointnav")}, {"move_mode": "half"}, {"accounting": "euclid"},
+                {"episode_mode": "loop"}, {"split": "val"}, {"baselines": ("random", "greedy")}, {"step_multiple": 0}):
+        with pytest.raises(InputError):
+            NavConfig(**bad)
+    with pytest.raises(InputError, match="step_multipel"):
+        NavConfig.from_params({"step_multipel": 4}, seed=33)
+    with pytest.raises(InputError):
+        baseline_agent("greedy", 33, PolicyConfig())

@@ -4,6 +4,8 @@ deterministic bytes."""
 import hashlib
 import json
 import shutil
+from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import pytest
@@ -18,7 +20,8 @@ from tests.support.nav_standin import standin_visibility
 
 
 @pytest.fixture(scope="module")
-def nav_dir(tmp_path_factory, ithor_scenes, shared_data):
+def nav_dir(tmp_path_factory: pytest.TempPathFactory, ithor_scenes: Path,
+            shared_data: Path) -> tuple[Path, dict[str, Any]]:
     import pyarrow.parquet as pq
 
     from models.imports import import_vectors
@@ -49,14 +52,14 @@ def nav_dir(tmp_path_factory, ithor_scenes, shared_data):
     return root, res.summary
 
 
-def test_paper_table_is_the_paper_and_rows_match():
+def test_paper_table_is_the_paper_and_rows_match() -> None:
     assert PAPER_TABLE1["LivingRoom"]["Graph Embedding"][:2] == (0.919, 0.692)
     assert PAPER_TABLE1["Bathroom"]["Word2Vec"][4] is None
     assert paper_counterpart("reference-robocse") == "RoboCSE" and paper_counterpart("deepwalk") == "Graph Embedding"
     assert paper_counterpart("glove50") is None
 
 
-def test_report_stage(tmp_path, nav_dir):
+def test_report_stage(tmp_path: Path, nav_dir: tuple[Path, dict[str, Any]]) -> None:
     root, summary = nav_dir
     from stages.report import run
 

@@ -1,23 +1,28 @@
 """Sight on hand-made scenes: camera axes, occlusion rules, the fast caster = the exact one."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pytest
 
 from kg.vocabulary import query_types
-from nav_eval.sight.boxes import make_boxes, obb_from_corners
+from nav_eval.sight.boxes import SceneBoxes, make_boxes, obb_from_corners
 from nav_eval.sight.camera import CameraSpec, camera_rays, view_basis
 from nav_eval.sight.occlusion import ancestors, footprint_contains, hide_matrix, ignored_by_camera
-from nav_eval.sight.raycast import ViewHits, candidate_mask, cast_scene, cast_view_exact, scene_eyes
+from nav_eval.sight.raycast import SceneSight, ViewHits, candidate_mask, cast_scene, cast_view_exact, scene_eyes
 
 QUERY = list(query_types())
 CAM = CameraSpec()
 EYE_Y = 1.576  # the Floor box's top is at y = 0
 
+#: (id, type, center, size, parents, openable, is_open)
+Obj = tuple[str, str, Sequence[float], Sequence[float], tuple[str, ...], bool, bool]
 
-def scene(*objs):
+
+def scene(*objs: Obj) -> SceneBoxes:
     """objs: (id, type, center, size, parents, openable, is_open); a Floor box is added first."""
-    rows = [("Floor|0", "Floor", (0, -0.05, 0), (40, 0.1, 40), (), False, False)] + list(objs)
+    rows: list[Obj] = [("Floor|0", "Floor", (0, -0.05, 0), (40, 0.1, 40), (), False, False), *objs]
     return make_boxes(
         object_id=[r[0] for r in rows], object_type=[r[1] for r in rows],
         aabb_center=np.array([r[2] for r in rows], float), aabb_size=np.array([r[3] for r in rows], float),
@@ -25,11 +30,12 @@ def scene(*objs):
     )
 
 
-def obj(oid, typ, center, size, parents=(), openable=False, is_open=False):
+def obj(oid: str, typ: str, center: Sequence[float], size: Sequence[float], parents: Sequence[str] = (),
+        openable: bool = False, is_open: bool = False) -> Obj:
     return (oid, typ, center, size, tuple(parents), openable, is_open)
 
 
-def both(boxes, cell=(0.0, 0.0), view=0):
+def both(boxes: SceneBoxes, cell: tuple[float, float] = (0.0, 0.0), view: int = 0) -> tuple[ViewHits, SceneSight]:
     """(exact, fast) hits of one view; asserts the two casters agree pixel for pixel."""
     cand = candidate_mask(boxes, QUERY)
     cells = np.array([cell])
@@ -42,11 +48,11 @@ def both(boxes, cell=(0.0, 0.0), view=0):
     return exact, fast
 
 
-def index(boxes, oid):
+def index(boxes: SceneBoxes, oid: str) -> int:
     return boxes.object_id.index(oid)
 
 
-def test_eye_and_axes():
+def test_eye_and_axes() -> None:
     b = scene()
     assert b.floor_top() == pytest.approx(0.0)
     eye = scene_eyes(b, np.array([[1.0, 2.0]]), CAM)[0]
@@ -62,7 +68,7 @@ def test_eye_and_axes():
     assert np.abs(rays[:, :2]).max() < np.tan(np.radians(60))
 
 
-def test_object_seen_only_in_the_view_facing_it():
+def test_object_seen_only_in_the_view_facing_it() -> None:
     b = scene(obj("TV|x", "Television", (3.0, EYE_Y, 0.0), (0.1, 0.6, 1.0)))
     t = index(b, "TV|x")
     sight = cast_scene(b, np.array([[0.0, 0.0]]), CAM, candidate_mask(b, QUERY))
@@ -73,7 +79,7 @@ def test_object_seen_only_in_the_view_facing_it():
     both(b, view=1)
 
 
-def test_box_behind_a_wall_is_hidden():
+def test_box_behind_a_wall_is_hidden() -> None:
     tv = obj("TV|x", "Television", (0.0, EYE_Y, 4.0), (1.0, 0.6, 0.1))
     wall = obj("Wall|x", "Wall", (0.0, 1.5, 2.0), (6.0, 3.0, 0.2))
     exact, _ = both(scene(tv, wall))
@@ -88,7 +94,7 @@ def test_box_behind_a_wall_is_hidden():
     assert exact.counts[index(b, "Wall|l")] == 0  # Wall is not a query type
 
 
-def test_small_far_object_under_threshold_near_one_passes():
+def test_small_far_object_under_threshold_near_one_passes() -> None:
     # A 30 cm ball: ~3 px across at 8 m, ~43 px at 0.6 m (the 120 degree lens is wide).
     far = scene(obj("BasketBall|far", "BasketBall", (0.0, EYE_Y, 8.0), (0.3, 0.3, 0.3)))
     near = scene(obj("BasketBall|near", "BasketBall", (0.0, EYE_Y, 0.6), (0.3, 0.3, 0.3)))
@@ -99,14 +105,14 @@ def test_small_far_object_under_threshold_near_one_passes():
     assert 0 < ef.counts[1] < en.counts[1]
 
 
-def _fridge_scene(is_open, egg_parents=("Fridge|x",)):
+def _fridge_scene(is_open: bool, egg_parents: Sequence[str] = ("Fridge|x",)) -> SceneBoxes:
     return scene(
         obj("Fridge|x", "Fridge", (0.0, 0.9, 2.0), (0.8, 1.8, 0.8), openable=True, is_open=is_open),
         obj("Egg|x", "Egg", (0.0, 1.0, 1.9), (0.06, 0.08, 0.06), parents=egg_parents),
     )
 
 
-def test_egg_in_closed_fridge_hidden_open_fridge_visible():
+def test_egg_in_closed_fridge_hidden_open_fridge_visible() -> None:
     b = _fridge_scene(is_open=False)
     exact, _ = both(b)
     assert exact.counts[index(b, "Egg|x")] == 0
@@ -124,14 +130,14 @@ def test_egg_in_closed_fridge_hidden_open_fridge_visible():
     assert exact.counts[index(b, "Egg|x")] == 0 and exact.counts[index(b, "Bowl|x")] == 0
 
 
-def test_centre_rule_without_parent_link():
+def test_centre_rule_without_parent_link() -> None:
     # A sink whose centre lies inside the closed cabinet below it (no link): not hidden.
     b = _fridge_scene(is_open=False, egg_parents=())
     exact, _ = both(b)
     assert exact.counts[index(b, "Egg|x")] > 0
 
 
-def test_book_on_shelf_not_hidden_by_the_shelf_box():
+def test_book_on_shelf_not_hidden_by_the_shelf_box() -> None:
     shelf = obj("Shelf|x", "Shelf", (0.0, 1.2, 2.0), (1.0, 0.4, 0.4))
     book = obj("Book|x", "Book", (0.0, 1.25, 2.0), (0.2, 0.25, 0.15), parents=("Shelf|x",), openable=True)
     b = scene(shelf, book)
@@ -148,7 +154,7 @@ def test_book_on_shelf_not_hidden_by_the_shelf_box():
     assert both(b3)[0].counts[index(b3, "Book|y")] == 0
 
 
-def test_camera_inside_a_big_box_ignores_it():
+def test_camera_inside_a_big_box_ignores_it() -> None:
     counter = obj("CounterTop|x", "CounterTop", (0.0, 0.9, 1.0), (6.0, 0.1, 6.0))
     tv = obj("TV|x", "Television", (0.0, 0.5, 3.0), (1.0, 0.6, 0.1))  # below the counter's top
     b = scene(counter, tv)
@@ -164,7 +170,7 @@ def test_camera_inside_a_big_box_ignores_it():
     assert exact.counts[index(b, "TV|x")] == 0
 
 
-def test_camera_point_inside_box_and_oriented_footprint():
+def test_camera_point_inside_box_and_oriented_footprint() -> None:
     rot = np.radians(45)
     ax = np.array([[np.cos(rot), 0, -np.sin(rot)], [0, 1, 0], [np.sin(rot), 0, np.cos(rot)]])
     half = np.array([1.0, 0.5, 0.1])
@@ -182,7 +188,7 @@ def test_camera_point_inside_box_and_oriented_footprint():
     assert inside.tolist() == [True, False, True, False]
 
 
-def test_ancestors_never_through_floor_and_cycle_safe():
+def test_ancestors_never_through_floor_and_cycle_safe() -> None:
     b = scene(
         obj("Cabinet|c", "Cabinet", (3.0, 0.4, 3.0), (0.5, 0.8, 0.5), openable=True),
         obj("Chair|c", "Chair", (1.0, 0.5, 2.0), (0.5, 1.0, 0.5), parents=("DiningTable|t",)),
@@ -193,7 +199,10 @@ def test_ancestors_never_through_floor_and_cycle_safe():
     b = make_boxes(b.object_id, b.object_type, b.center, b.half * 2,
                    parent_ids=[("Cabinet|c",)] + list(b.parent_ids[1:]), openable=b.openable, is_open=b.is_open)
     anc = ancestors(b)
-    names = lambda i: {b.object_id[j] for j in anc[index(b, i)]}  # noqa: E731
+
+    def names(i: str) -> set[str]:
+        return {b.object_id[j] for j in anc[index(b, i)]}
+
     assert names("Apple|a") == {"DiningTable|t", "Chair|c", "Floor|0"}
     assert "Cabinet|c" not in names("Apple|a")
     assert names("Floor|0") == set()
@@ -205,7 +214,7 @@ def test_ancestors_never_through_floor_and_cycle_safe():
     both(b, cell=(1.0, 0.0))
 
 
-def test_lower_render_size_scales_pixels():
+def test_lower_render_size_scales_pixels() -> None:
     b = scene(obj("TV|x", "Television", (0.0, EYE_Y, 1.5), (1.0, 0.6, 0.1)))
     cand = candidate_mask(b, QUERY)
     full = cast_scene(b, np.array([[0.0, 0.0]]), CAM, cand)
@@ -216,7 +225,7 @@ def test_lower_render_size_scales_pixels():
     assert isinstance(cast_view_exact(b, np.array([0, EYE_Y, 0.0]), 0.0, CAM, cand, size=60), ViewHits)
 
 
-def test_fast_equals_exact_on_random_oriented_boxes_and_tilted_cameras():
+def test_fast_equals_exact_on_random_oriented_boxes_and_tilted_cameras() -> None:
     rng = np.random.default_rng(5)
     n = 25
     types = [QUERY[i] for i in rng.integers(0, len(QUERY), n)]
@@ -248,7 +257,7 @@ def test_fast_equals_exact_on_random_oriented_boxes_and_tilted_cameras():
     assert seen > 5
 
 
-def test_nearest_box_buffer_shows_the_wall_in_front():
+def test_nearest_box_buffer_shows_the_wall_in_front() -> None:
     from nav_eval.sight.raycast import nearest_box_buffer
 
     b = scene(obj("TV|x", "Television", (0.0, EYE_Y, 4.0), (1.0, 0.6, 0.1)),
@@ -259,7 +268,7 @@ def test_nearest_box_buffer_shows_the_wall_in_front():
     assert buf[0, 0] == -1  # top-left looks over the wall
 
 
-def test_a_closed_lid_does_not_hide_what_rests_on_it():
+def test_a_closed_lid_does_not_hide_what_rests_on_it() -> None:
     # Toilet is openable and closed in the dump, but ToiletPaper sits *on* it; a
     # closed Fridge really encloses its Egg.
     b = scene(

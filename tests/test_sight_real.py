@@ -12,27 +12,29 @@ import pytest
 
 from kg.vocabulary import query_types
 from nav_eval.sight.agreement import agreement, sample_views
-from nav_eval.sight.boxes import boxes_from_frame
+from nav_eval.sight.boxes import SceneBoxes, boxes_from_frame
 from nav_eval.sight.occlusion import ancestors, hide_matrix
 from nav_eval.sight.raycast import candidate_mask, cast_scene, cast_view_exact, scene_eyes
 from nav_eval.sight.table import SCHEMA, SightParams
 
 pytestmark = pytest.mark.slow
 QUERY = list(query_types())
+#: objects, reachable, scenes
+Tables = tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]
 
 
 @pytest.fixture(scope="module")
-def tables(ithor_scenes):
+def tables(ithor_scenes: Path) -> Tables:
     return (pd.read_parquet(ithor_scenes / "objects.parquet"), pd.read_parquet(ithor_scenes / "reachable.parquet"),
             pd.read_parquet(ithor_scenes / "scenes.parquet"))
 
 
-def scene_boxes(objects, name):
+def scene_boxes(objects: pd.DataFrame, name: str) -> SceneBoxes:
     g = objects[objects["scene"] == name].sort_values("object_id", kind="stable").reset_index(drop=True)
     return boxes_from_frame(g)
 
 
-def test_fast_agrees_with_exact_on_200_sampled_views(tables):
+def test_fast_agrees_with_exact_on_200_sampled_views(tables: Tables) -> None:
     objects, reachable, _ = tables
     views = sample_views(reachable, 200, seed=7)
     assert len({v[0] for v in views}) > 60  # spread over the scenes
@@ -45,7 +47,7 @@ def test_fast_agrees_with_exact_on_200_sampled_views(tables):
     assert s["identical_views"] >= 0.9 * len(views)
 
 
-def test_fast_agrees_with_exact_with_oriented_boxes(tables):
+def test_fast_agrees_with_exact_with_oriented_boxes(tables: Tables) -> None:
     objects, reachable, _ = tables
     views = sample_views(reachable, 20, seed=11)
     s = agreement(objects, reachable, SightParams(use_obb=True), views).summary()
@@ -53,11 +55,12 @@ def test_fast_agrees_with_exact_with_oriented_boxes(tables):
     assert s["identical_views"] >= 18
 
 
-def test_eggs_in_closed_fridges_never_seen_others_are(tables):
+def test_eggs_in_closed_fridges_never_seen_others_are(tables: Tables) -> None:
     objects, reachable, _ = tables
     eggs = objects[objects["object_type"] == "Egg"]
     assert len(eggs) == 30
-    hidden, free = [], []
+    hidden: list[bool] = []
+    free: list[bool] = []
     for name in sorted(eggs["scene"].unique()):
         boxes = scene_boxes(objects, name)
         closed = boxes.openable & ~boxes.is_open
@@ -73,7 +76,7 @@ def test_eggs_in_closed_fridges_never_seen_others_are(tables):
     assert sum(free) >= len(free) - 1
 
 
-def test_broken_link_scenes(tables):
+def test_broken_link_scenes(tables: Tables) -> None:
     objects, reachable, _ = tables
     floors = objects[(objects["object_type"] == "Floor") & (objects["parent_ids"].map(len) > 0)]
     tables_on_chairs = objects[(objects["object_type"] == "DiningTable")
@@ -102,14 +105,15 @@ def test_broken_link_scenes(tables):
             np.testing.assert_array_equal(sight.counts[c, 0] > 0, exact.counts > 0)
 
 
-def boxes_direct(boxes, i):
+def boxes_direct(boxes: SceneBoxes, i: int) -> set[int]:
     index = {o: k for k, o in enumerate(boxes.object_id)}
     return {index[p] for p in boxes.parent_ids[i] if p in index}
 
 
-def direct_chain(boxes, i, floor):
+def direct_chain(boxes: SceneBoxes, i: int, floor: int) -> set[int]:
     """Ancestors of i reachable without passing through the Floor (the Floor has none)."""
-    seen, stack = set(), [] if i == floor else [i]
+    seen: set[int] = set()
+    stack = [] if i == floor else [i]
     while stack:
         k = stack.pop()
         for p in boxes_direct(boxes, k):
@@ -120,7 +124,7 @@ def direct_chain(boxes, i, floor):
     return seen
 
 
-def test_visibility_stage_on_real_scenes(tables, ithor_scenes, tmp_path):
+def test_visibility_stage_on_real_scenes(tables: Tables, ithor_scenes: Path, tmp_path: Path) -> None:
     import yaml
 
     from pipeline.stage import StageContext

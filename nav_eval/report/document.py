@@ -11,6 +11,7 @@ from __future__ import annotations
 import html
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -19,10 +20,10 @@ from nav_eval.report.tables import Table, model_metrics_table, paired_table, tab
 
 
 def build_report(
-    summary: Mapping,
+    summary: Mapping[str, Any],
     episodes: pd.DataFrame,
-    examples: Mapping,
-    model_metrics: Mapping[str, Mapping],
+    examples: Mapping[str, Any],
+    model_metrics: Mapping[str, Mapping[str, Any]],
     out_dir: Path,
     main_protocol: str = "seed",
     example_agent: str | None = None,
@@ -45,7 +46,7 @@ def build_report(
              f"protocol (episode mode `{cfg.get('episode_mode')}`, {cfg.get('starts_per_pair')} start cells per "
              f"scene and query type, seed {cfg.get('seed')}), move mode `{cfg.get('move_mode')}`, "
              f"STEP_MULTIPLE {cfg.get('step_multiple')}, VISIBLE_AREA_THRESHOLD {cfg.get('visible_area_threshold')}.")
-    sections: list[tuple[str, list]] = [("Navigation evaluation", [intro])]
+    sections: list[tuple[str, list[str | Table]]] = [("Navigation evaluation", [intro])]
     for p in [main, *[q for q in protocols if q != main]]:
         sections.append((f"Table 1 layout — protocol `{p}`", [table1(summary, p)]))
     sections.append(("Paired tests", [paired_table(summary)]))
@@ -78,7 +79,8 @@ def build_report(
     body.append("<h2>Figures</h2>")
     for f, cap in figs:
         md.append(f"![{cap}]({f})\n")
-        body.append(f'<figure><img src="{f}" alt="{html.escape(cap)}"><figcaption>{html.escape(cap)}</figcaption></figure>')
+        body.append(f'<figure><img src="{f}" alt="{html.escape(cap)}">'
+                    f'<figcaption>{html.escape(cap)}</figcaption></figure>')
     markdown = "# Spatial-semantic embeddings: navigation report\n\n" + "\n".join(md)
     style = ("body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;font-size:12px;"
              "margin:8px 0}td,th{border:1px solid #ccc;padding:2px 6px}caption{text-align:left;font-size:12px}"

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -14,8 +15,12 @@ import pandas as pd
 from kg.vocabulary import ROOM_TYPES
 from nav_eval.report.tables import fmt
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-def _plt():
+
+def _plt() -> ModuleType:
+    """matplotlib's pyplot on the Agg backend (imported on first use: the report's import stays cheap)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -25,11 +30,11 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig: Figure, path: Path) -> None:
     fig.savefig(path, dpi=110, metadata={"Software": None}, bbox_inches="tight")
 
 
-def plot_sr_spl(summary: Mapping, protocol: str, path: Path) -> None:
+def plot_sr_spl(summary: Mapping[str, Any], protocol: str, path: Path) -> None:
     plt = _plt()
     proto = summary["protocols"][protocol]
     agents = list(proto["agents"])
@@ -79,7 +84,7 @@ def plot_spl_by_length(episodes: pd.DataFrame, protocol: str, path: Path, unit: 
     plt.close(fig)
 
 
-def plot_trajectory(example: Mapping, path: Path) -> None:
+def plot_trajectory(example: Mapping[str, Any], path: Path) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 6))
     cells = np.asarray(example["cells_xz"])

@@ -22,7 +22,7 @@ def fmt(x: Any, nd: int = 3) -> str:
     return f"{x:.{nd}f}"
 
 
-def _ci(v: Mapping, key: str) -> str:
+def _ci(v: Mapping[str, Any], key: str) -> str:
     ci = v.get(f"{key}_ci") or [None, None]
     return f"{fmt(v.get(key))} [{fmt(ci[0])}, {fmt(ci[1])}]"
 
@@ -46,7 +46,7 @@ class Table:
         return f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>\n"
 
 
-def table1(summary: Mapping, protocol: str) -> Table:
+def table1(summary: Mapping[str, Any], protocol: str) -> Table:
     """Room type × agent: our SR/SPL (95% CI) and SPL by l bucket (successful
     episodes only), the paper's counterpart row beside it (seed protocol only: the
     paper's own success rule and accounting)."""
@@ -87,7 +87,7 @@ def table1(summary: Mapping, protocol: str) -> Table:
     return Table(header, rows, cap)
 
 
-def paired_table(summary: Mapping) -> Table:
+def paired_table(summary: Mapping[str, Any]) -> Table:
     rows = []
     for protocol, proto in summary["protocols"].items():
         best = proto.get("best_language_baseline")
@@ -115,7 +115,7 @@ def _flatten(obj: Any, prefix: str = "", depth: int = 0) -> list[tuple[str, Any]
     return out
 
 
-def model_metrics_table(models: Mapping[str, Mapping]) -> Table:
+def model_metrics_table(models: Mapping[str, Mapping[str, Any]]) -> Table:
     """Every scalar of each model's metrics.json (link prediction, intrinsic...)."""
     rows = []
     for model in sorted(models):

@@ -3,12 +3,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from kg import vocabulary
-from nav_eval.sight.boxes import boxes_from_frame
+from nav_eval.sight.boxes import SceneBoxes, boxes_from_frame
 from nav_eval.sight.occlusion import hide_matrix
 from nav_eval.sight.raycast import candidate_mask, cast_scene, cast_view_exact, scene_eyes
 from nav_eval.sight.table import SightParams
@@ -23,9 +24,9 @@ class Agreement:
     area_abs_diff: np.ndarray  # per (view, object seen by either) |fast - exact| area fraction
     identical_views: int  # views whose pixel counts and bboxes match exactly
     threshold: float
-    nonempty_threshold: np.ndarray | None = None  # per view: either set above threshold non-empty
+    nonempty_threshold: np.ndarray  # per view: either set above threshold non-empty
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         return {
             "render_size": self.render_size,
             "views": len(self.views),
@@ -43,7 +44,7 @@ class Agreement:
         }
 
 
-def _jaccard(a: set, b: set) -> float:
+def _jaccard(a: set[int], b: set[int]) -> float:
     return 1.0 if not a and not b else len(a & b) / len(a | b)
 
 
@@ -72,7 +73,7 @@ def agreement(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParam
     jt, js, diffs, same, nonempty = [], [], [], 0, []
     by_obj = dict(tuple(objects.groupby("scene", sort=False)))
     by_cell = dict(tuple(reachable.groupby("scene", sort=False)))
-    cache: dict[str, tuple] = {}
+    cache: dict[str, tuple[SceneBoxes, np.ndarray, np.ndarray]] = {}
     for scene, cell, view in views:
         if scene not in cache:
             g = by_obj[scene].sort_values("object_id", kind="stable").reset_index(drop=True)
@@ -84,10 +85,10 @@ def agreement(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParam
         exact = cast_view_exact(boxes, scene_eyes(boxes, xz, cam)[0], cam.yaws[view], cam, cand, hide)
         fa, ea = fast.area_fraction()[0, view], exact.area_fraction()
         fc, ec = fast.counts[0, view], exact.counts
-        a, b = set(np.flatnonzero(fa > threshold)), set(np.flatnonzero(ea > threshold))
+        a, b = set(np.flatnonzero(fa > threshold).tolist()), set(np.flatnonzero(ea > threshold).tolist())
         jt.append(_jaccard(a, b))
         nonempty.append(bool(a | b))
-        js.append(_jaccard(set(np.flatnonzero(fc > 0)), set(np.flatnonzero(ec > 0))))
+        js.append(_jaccard(set(np.flatnonzero(fc > 0).tolist()), set(np.flatnonzero(ec > 0).tolist())))
         either = (fc > 0) | (ec > 0)
         diffs.append(np.abs(fa - ea)[either])
         if params.render_size == cam.image_size and np.array_equal(fc, ec) and np.array_equal(

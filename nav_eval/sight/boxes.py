@@ -49,7 +49,8 @@ class SceneBoxes:
         """(N, 8, 3) corners (bit k of the corner index = + along axis k)."""
         signs = np.array([[(i >> k) & 1 for k in range(3)] for i in range(8)], dtype=np.float64) * 2 - 1
         offs = np.einsum("ck,nk,nkd->ncd", signs, self.half, self.axes)
-        return self.center[:, None, :] + offs
+        corners: np.ndarray = self.center[:, None, :] + offs
+        return corners
 
     def floor_top(self) -> float:
         """Top (max y) of the Floor object's box: the agent stands on it."""
@@ -83,8 +84,8 @@ def make_boxes(
     aabb_center: np.ndarray,
     aabb_size: np.ndarray,
     parent_ids: Iterable[Sequence[str] | None] | None = None,
-    openable: Sequence[bool] | None = None,
-    is_open: Sequence[bool] | None = None,
+    openable: Sequence[bool] | np.ndarray | None = None,
+    is_open: Sequence[bool] | np.ndarray | None = None,
     obb_corners: Sequence[Any] | None = None,
     use_obb: bool = False,
 ) -> SceneBoxes:

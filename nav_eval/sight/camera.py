@@ -32,7 +32,7 @@ def view_basis(yaw_deg: float, horizon_deg: float = 0.0) -> np.ndarray:
     th, h = np.radians(yaw_deg), np.radians(horizon_deg)
     pitch = np.array([[1, 0, 0], [0, np.cos(h), -np.sin(h)], [0, np.sin(h), np.cos(h)]])
     yaw = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]])
-    m = yaw @ pitch
+    m: np.ndarray = yaw @ pitch
     # Exact zeros for the axis-aligned views (yaw multiple of 90, horizon 0).
     m[np.abs(m) < 1e-12] = 0.0
     return m

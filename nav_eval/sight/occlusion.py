@@ -42,7 +42,8 @@ def contains_points(boxes: SceneBoxes, points: np.ndarray, tol: float = 1e-9) ->
     """(M, N) bool: point m lies inside (or on) box n."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     local = np.einsum("nkd,mnd->mnk", boxes.axes, p[:, None, :] - boxes.center[None])
-    return np.all(np.abs(local) <= boxes.half[None] + tol, axis=2)
+    inside: np.ndarray = np.all(np.abs(local) <= boxes.half[None] + tol, axis=2)
+    return inside
 
 
 def footprint_contains(boxes: SceneBoxes, xz: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -60,13 +61,15 @@ def footprint_contains(boxes: SceneBoxes, xz: np.ndarray, tol: float = 1e-9) -> 
     lo = np.where(flat[None], -np.inf, np.minimum(t1, t2)).max(axis=2)
     hi = np.where(flat[None], np.inf, np.maximum(t1, t2)).min(axis=2)
     inside_flat = np.all(~flat[None] | (np.abs(o) <= h + tol), axis=2)
-    return inside_flat & (lo <= hi + tol)
+    meets: np.ndarray = inside_flat & (lo <= hi + tol)
+    return meets
 
 
 def ignored_by_camera(boxes: SceneBoxes, eyes: np.ndarray) -> np.ndarray:
     """(M, N) bool: box n is ignored (occluder and target) for a camera at eyes[m]."""
     eyes = np.asarray(eyes, dtype=np.float64).reshape(-1, 3)
-    return footprint_contains(boxes, eyes[:, [0, 2]]) | contains_points(boxes, eyes)
+    ignored: np.ndarray = footprint_contains(boxes, eyes[:, [0, 2]]) | contains_points(boxes, eyes)
+    return ignored
 
 
 OPENABLE_NOT_ENCLOSING = frozenset({"Toilet", "Laptop", "Book", "Blinds", "ShowerDoor", "ShowerCurtain"})

@@ -17,6 +17,7 @@ A target is visible at a pixel when the ray hits it and no box that may hide it
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numba as nb
@@ -66,7 +67,7 @@ class SceneSight:
         return np.rint(self.counts * scale).astype(np.int64)
 
 
-def candidate_mask(boxes: SceneBoxes, query_types) -> np.ndarray:
+def candidate_mask(boxes: SceneBoxes, query_types: Iterable[str]) -> np.ndarray:
     q = set(query_types)
     return np.array([t in q for t in boxes.object_type], dtype=bool)
 
@@ -80,7 +81,8 @@ def scene_eyes(boxes: SceneBoxes, cells_xz: np.ndarray, cam: CameraSpec) -> np.n
 
 def _apply(vectors: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     """``vectors @ matrix.T`` without BLAS (threaded BLAS on a (P, 3) array is slow on a busy machine)."""
-    return vectors[:, 0:1] * matrix[:, 0] + vectors[:, 1:2] * matrix[:, 1] + vectors[:, 2:3] * matrix[:, 2]
+    out: np.ndarray = vectors[:, 0:1] * matrix[:, 0] + vectors[:, 1:2] * matrix[:, 1] + vectors[:, 2:3] * matrix[:, 2]
+    return out
 
 
 def _entry_depths(boxes: SceneBoxes, idx: np.ndarray, eye: np.ndarray, rays: np.ndarray) -> np.ndarray:
@@ -138,8 +140,8 @@ def cast_view_exact(
         if not np.isfinite(dt).any():
             continue
         pix = np.flatnonzero(np.isfinite(dt))  # rays that hit the target
-        occ = [pos[o] for o in idx if hide[t, o]]
-        front = depth[np.ix_(occ, pix)].min(axis=0) if occ else np.full(len(pix), np.inf)
+        occ = np.asarray([pos[o] for o in idx if hide[t, o]], dtype=np.int64)
+        front = depth[np.ix_(occ, pix)].min(axis=0) if len(occ) else np.full(len(pix), np.inf)
         vis = pix[~(front < dt[pix])]
         if len(vis):
             rr, cc = np.divmod(vis, size)
@@ -167,15 +169,18 @@ def nearest_box_buffer(boxes: SceneBoxes, eye: np.ndarray, yaw_deg: float, cam: 
 
 
 @nb.njit(cache=True, nogil=True)
-def pixel_tangents_nb(size, tan_half):
+def pixel_tangents_nb(size: int, tan_half: float) -> np.ndarray:
     out = np.empty(size)
     for j in range(size):
         out[j] = (2.0 * (j + 0.5) / size - 1.0) * tan_half
     return out
 
 @nb.njit(cache=True, nogil=True, fastmath=False)
-def _view(eye, m, center, axes, half, active, cand, hide, size, tan_half, near, tile, max_hits,
-          counts, bbox, scratch_d, scratch_i, blocked):
+def _view(eye: np.ndarray, m: np.ndarray, center: np.ndarray, axes: np.ndarray, half: np.ndarray,
+          active: np.ndarray, cand: np.ndarray, hide: np.ndarray, size: int, tan_half: float, near: float,
+          tile: int, max_hits: int, counts: np.ndarray, bbox: np.ndarray, scratch_d: np.ndarray,
+          scratch_i: np.ndarray, blocked: np.ndarray) -> int:
+    """One view into ``counts``/``bbox`` (and ``blocked``); returns the overflowed pixels."""
     n = center.shape[0]
     tg = pixel_tangents_nb(size, tan_half)
     # Per box: ray-direction transform A (box axes . camera basis), origin in box frame, pixel rect.
@@ -362,8 +367,10 @@ def _view(eye, m, center, axes, half, active, cand, hide, size, tan_half, near, 
     return overflow
 
 @nb.njit(cache=True, nogil=True)
-def _scene(eyes, bases, center, axes, half, ignored, cand, hide, size, tan_half, near, tile, max_hits,
-           counts, bbox, blocked):
+def _scene(eyes: np.ndarray, bases: np.ndarray, center: np.ndarray, axes: np.ndarray, half: np.ndarray,
+           ignored: np.ndarray, cand: np.ndarray, hide: np.ndarray, size: int, tan_half: float, near: float,
+           tile: int, max_hits: int, counts: np.ndarray, bbox: np.ndarray, blocked: np.ndarray) -> int:
+    """Every view of every cell (:func:`_view` per view); returns the overflowed pixels."""
     n_cells, n_views = counts.shape[0], counts.shape[1]
     scratch_d = np.empty(max_hits + 1)
     scratch_i = np.empty(max_hits + 1, np.int64)

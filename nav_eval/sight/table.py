@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -39,7 +40,7 @@ class SightParams:
     use_obb: bool = False
 
 
-def never_seen(boxes: SceneBoxes, sight: SceneSight, candidates: np.ndarray) -> list[dict]:
+def never_seen(boxes: SceneBoxes, sight: SceneSight, candidates: np.ndarray) -> list[dict[str, Any]]:
     """Why each candidate with no visible pixel from any cell is never seen:
     ``closed_container`` (a closed openable ancestor), ``ignored_at_every_cell``
     (the camera rule), ``never_in_view`` (no ray of any view hits it), or
@@ -48,7 +49,7 @@ def never_seen(boxes: SceneBoxes, sight: SceneSight, candidates: np.ndarray) -> 
     closed = boxes.openable & ~boxes.is_open
     out = []
     for t in np.flatnonzero(candidates & (sight.counts.sum(axis=(0, 1)) == 0)):
-        row = {"object_id": boxes.object_id[t], "object_type": boxes.object_type[t]}
+        row: dict[str, Any] = {"object_id": boxes.object_id[t], "object_type": boxes.object_type[t]}
         if any(closed[a] for a in anc[t]):
             row["reason"] = "closed_container"
         elif sight.ignored is not None and sight.ignored[:, t].all():
@@ -64,7 +65,7 @@ def never_seen(boxes: SceneBoxes, sight: SceneSight, candidates: np.ndarray) -> 
 
 
 def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: SightParams,
-               query_types: Iterable[str]) -> tuple[pd.DataFrame, dict]:
+               query_types: Iterable[str]) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Rows of one scene (sorted by cell, view, object_id) and its facts (overflow, never seen)."""
     objects = objects.sort_values("object_id", kind="stable").reset_index(drop=True)
     boxes = boxes_from_frame(objects, use_obb=params.use_obb)
@@ -94,8 +95,8 @@ def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: 
 def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParams,
                      query_types: Iterable[str] | None = None,
                      scenes: Iterable[str] | None = None,
-                     progress: Callable[[Iterable], Iterable] | None = None,
-                     workers: int = 1) -> tuple[pa.Table, dict]:
+                     progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+                     workers: int = 1) -> tuple[pa.Table, dict[str, Any]]:
     """The whole table (scenes in name order) and run facts (views, overflow, never seen).
 
     ``workers`` > 1 casts scenes on that many threads (the kernel releases the
@@ -109,15 +110,16 @@ def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: Sig
     by_cell = dict(tuple(reachable.groupby("scene", sort=False)))
     cells = {n: by_cell[n][["x", "z"]].to_numpy(np.float64) for n in names}  # row order = cell index
 
-    def one(name):
+    def one(name: str) -> tuple[pd.DataFrame, dict[str, Any]]:
         return scene_rows(name, by_obj[name], cells[name], params, query)
 
+    results: list[tuple[pd.DataFrame, dict[str, Any]]]
     if workers > 1:
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            results = pool.map(one, names)  # in order
-            results = list(progress(results) if progress else results)
+            in_order = pool.map(one, names)
+            results = list(progress(in_order) if progress else in_order)
     else:
         results = [one(n) for n in (progress(names) if progress else names)]
     frames = [r[0] for r in results]
@@ -136,7 +138,7 @@ def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: Sig
 def visibility_summary(table: pd.DataFrame, objects: pd.DataFrame, scenes: pd.DataFrame,
                        threshold: float, query_types: Iterable[str] | None = None,
                        rendered: Iterable[str] | None = None,
-                       never_seen_rows: list[dict] | None = None) -> dict:
+                       never_seen_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """Per room type: query-list objects present, seen (>= 1 pixel) and visible
     (area fraction > threshold) from at least one cell; objects never seen.
     ``rendered``: the scenes that were cast (default: every scene of ``scenes``)."""
@@ -147,8 +149,8 @@ def visibility_summary(table: pd.DataFrame, objects: pd.DataFrame, scenes: pd.Da
     best = table.groupby(["scene", "object_id"], sort=True)["area_fraction"].max()
     seen = set(best.index)
     above = set(best[best > threshold].index)
-    per_room: dict[str, dict] = {}
-    never: list[dict] = []
+    per_room: dict[str, dict[str, Any]] = {}
+    never: list[dict[str, Any]] = []
     known = vocabulary.ROOM_TYPES
     for rt in [r for r in known if r in set(room.values())] + sorted(set(room.values()) - set(known)):
         rows = cand[cand["scene"].map(room) == rt]
