@@ -46,7 +46,7 @@ def store(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
     return root
 
 
-def test_objectnav_reachability_matches_design(tables: Tables) -> None:
+def test_objectnav_reachability_of_the_real_scenes(tables: Tables) -> None:
     scenes, objects, reachable, _ = tables
     # 253 of the 3,615 scene-type pairs have no reachable cell within 1.0 m of an instance
     envs = build_scene_envs(scenes, objects, reachable, objects.iloc[:0].assign(
