@@ -1,11 +1,12 @@
 """The nav_eval stage end to end on the 120 real scenes.
 
-The visibility table here is the occlusion-free stand-in of nav_eval.nav_standin
-(written by the test, never a stage output) until the real visibility stage's
-table is used; the embeddings are the paper's released vectors imported into a
-temporary store with the real importer."""
+The visibility table here is the occlusion-free stand-in of tests.support.nav_standin
+(written by the test, never a stage output; casting the real one takes a minute);
+the embeddings are the paper's released vectors imported into a temporary store
+with the real importer."""
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -13,16 +14,20 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from nav_eval.episodes import query_types, split_scene_names
-from nav_eval.nav_env import build_scene_envs
-from nav_eval.nav_run import NavConfig, evaluate
-from nav_eval.nav_standin import standin_visibility
+from kg.vocabulary import query_types
+from nav_eval.env import SceneEnv, build_scene_envs
+from nav_eval.episodes import split_scene_names
+from nav_eval.evaluate import NavConfig, evaluate
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
+from tests.support.nav_standin import standin_visibility
+
+#: scenes, objects, reachable, (stand-in) visibility
+Tables = tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, pd.DataFrame]
 
 
 @pytest.fixture(scope="module")
-def tables(ithor_scenes):
+def tables(ithor_scenes: Path) -> Tables:
     scenes = pd.read_parquet(ithor_scenes / "scenes.parquet")
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")
     reachable = pd.read_parquet(ithor_scenes / "reachable.parquet")
@@ -31,7 +36,7 @@ def tables(ithor_scenes):
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory, shared_data):
+def store(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
     from models.store.formats import import_vectors
 
     root = tmp_path_factory.mktemp("store") / "artifacts" / "embeddings"
@@ -41,9 +46,9 @@ def store(tmp_path_factory, shared_data):
     return root
 
 
-def test_objectnav_reachability_matches_design(tables):
+def test_objectnav_reachability_of_the_real_scenes(tables: Tables) -> None:
     scenes, objects, reachable, _ = tables
-    # DESIGN.md: 253 of 3,615 scene-type pairs have no reachable cell within 1.0 m
+    # 253 of the 3,615 scene-type pairs have no reachable cell within 1.0 m of an instance
     envs = build_scene_envs(scenes, objects, reachable, objects.iloc[:0].assign(
         cell=[], area_fraction=[], visible_pixels=[]), query_types(), 0.01)
     pairs = [(e, t) for e in envs for t in sorted(set(e.objects.types))]
@@ -51,12 +56,12 @@ def test_objectnav_reachability_matches_design(tables):
     assert (len(pairs), far) == (3615, 253)
 
 
-def _subset(tables, names):
+def _subset(tables: Tables, names: list[str]) -> list[SceneEnv]:
     scenes, objects, reachable, vis = tables
     return build_scene_envs(scenes, objects, reachable, vis, query_types(), 0.01, scene_names=names)
 
 
-def test_episodes_are_paired_and_deterministic(tables, store):
+def test_episodes_are_paired_and_deterministic(tables: Tables, store: Path) -> None:
     from models.store import load_embeddings
 
     names = ["FloorPlan21", "FloorPlan226", "FloorPlan204"]  # 204: a split grid
@@ -81,7 +86,7 @@ def test_episodes_are_paired_and_deterministic(tables, store):
     assert a.summary["protocols"]["seed"]["best_language_baseline"] is None
 
 
-def test_chained_mode_starts_where_the_last_ended(tables, store):
+def test_chained_mode_starts_where_the_last_ended(tables: Tables, store: Path) -> None:
     from models.store import load_embeddings
 
     embs = {"reference-graph": load_embeddings("reference-graph", root=store)}
@@ -93,7 +98,7 @@ def test_chained_mode_starts_where_the_last_ended(tables, store):
 
 
 @pytest.mark.slow
-def test_stage_writes_the_contract(tmp_path, ithor_scenes, tables, store):
+def test_stage_writes_the_contract(tmp_path: Path, ithor_scenes: Path, tables: Tables, store: Path) -> None:
     scenes, objects, reachable, vis = tables
     shutil.copytree(ithor_scenes, tmp_path / "data" / "scenes")
     (tmp_path / "data" / "visibility").mkdir(parents=True)

@@ -4,20 +4,24 @@ deterministic bytes."""
 import hashlib
 import json
 import shutil
+from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import pytest
 
-from nav_eval.episodes import query_types
-from nav_eval.nav_env import build_scene_envs
-from nav_eval.nav_run import NavConfig, evaluate
-from nav_eval.nav_standin import standin_visibility
-from nav_eval.report import PAPER_TABLE1, paper_counterpart, table1
+from kg.vocabulary import query_types
+from nav_eval.env import build_scene_envs
+from nav_eval.evaluate import NavConfig, evaluate
+from nav_eval.report.paper import PAPER_TABLE1, paper_counterpart
+from nav_eval.report.tables import table1
 from pipeline.stage import StageContext
+from tests.support.nav_standin import standin_visibility
 
 
 @pytest.fixture(scope="module")
-def nav_dir(tmp_path_factory, ithor_scenes, shared_data):
+def nav_dir(tmp_path_factory: pytest.TempPathFactory, ithor_scenes: Path,
+            shared_data: Path) -> tuple[Path, dict[str, Any]]:
     import pyarrow.parquet as pq
 
     from models.store.formats import import_vectors
@@ -48,14 +52,14 @@ def nav_dir(tmp_path_factory, ithor_scenes, shared_data):
     return root, res.summary
 
 
-def test_paper_table_is_the_paper_and_rows_match():
+def test_paper_table_is_the_paper_and_rows_match() -> None:
     assert PAPER_TABLE1["LivingRoom"]["Graph Embedding"][:2] == (0.919, 0.692)
     assert PAPER_TABLE1["Bathroom"]["Word2Vec"][4] is None
     assert paper_counterpart("reference-robocse") == "RoboCSE" and paper_counterpart("deepwalk") == "Graph Embedding"
     assert paper_counterpart("glove50") is None
 
 
-def test_report_stage(tmp_path, nav_dir):
+def test_report_stage(tmp_path: Path, nav_dir: tuple[Path, dict[str, Any]]) -> None:
     root, summary = nav_dir
     from stages.report import run
 

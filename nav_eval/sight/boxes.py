@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-FLOOR_TYPE = "Floor"
+from kg.errors import InputError
+from kg.vocabulary import FLOOR_TYPE
 
 
 @dataclass(frozen=True)
@@ -48,13 +49,14 @@ class SceneBoxes:
         """(N, 8, 3) corners (bit k of the corner index = + along axis k)."""
         signs = np.array([[(i >> k) & 1 for k in range(3)] for i in range(8)], dtype=np.float64) * 2 - 1
         offs = np.einsum("ck,nk,nkd->ncd", signs, self.half, self.axes)
-        return self.center[:, None, :] + offs
+        corners: np.ndarray = self.center[:, None, :] + offs
+        return corners
 
     def floor_top(self) -> float:
         """Top (max y) of the Floor object's box: the agent stands on it."""
         idx = [i for i, t in enumerate(self.object_type) if t == FLOOR_TYPE]
         if not idx:
-            raise ValueError("scene has no Floor object")
+            raise InputError(f"no {FLOOR_TYPE} object among the scene's boxes: the eye height is measured from its top")
         return float(max(np.abs(self.axes[i, :, 1]) @ self.half[i] + self.center[i, 1] for i in idx))
 
 
@@ -82,8 +84,8 @@ def make_boxes(
     aabb_center: np.ndarray,
     aabb_size: np.ndarray,
     parent_ids: Iterable[Sequence[str] | None] | None = None,
-    openable: Sequence[bool] | None = None,
-    is_open: Sequence[bool] | None = None,
+    openable: Sequence[bool] | np.ndarray | None = None,
+    is_open: Sequence[bool] | np.ndarray | None = None,
     obb_corners: Sequence[Any] | None = None,
     use_obb: bool = False,
 ) -> SceneBoxes:
