@@ -168,13 +168,16 @@ stages:
     desc: Per (scene, cell, view) visible-bbox area fraction of every object (box ray casting)
     deps:
     - kg/__init__.py
+    - kg/errors.py
+    - kg/files.py
     - kg/vocabulary.py
     - nav_eval/__init__.py
-    - nav_eval/boxes.py
-    - nav_eval/camera.py
-    - nav_eval/occlusion.py
-    - nav_eval/sight.py
-    - nav_eval/sight_table.py
+    - nav_eval/sight/__init__.py
+    - nav_eval/sight/boxes.py
+    - nav_eval/sight/camera.py
+    - nav_eval/sight/occlusion.py
+    - nav_eval/sight/raycast.py
+    - nav_eval/sight/table.py
     - stages/__init__.py
     - stages/visibility.py
     - kg/data/query_types.txt
@@ -199,12 +202,12 @@ stages:
     - models/store/table.py
     - models/store/versions.py
     - nav_eval/__init__.py
+    - nav_eval/agents.py
+    - nav_eval/env.py
     - nav_eval/episodes.py
+    - nav_eval/evaluate.py
     - nav_eval/grid.py
     - nav_eval/metrics.py
-    - nav_eval/nav_env.py
-    - nav_eval/nav_run.py
-    - nav_eval/policy.py
     - nav_eval/task.py
     - stages/__init__.py
     - stages/nav_eval.py
@@ -223,8 +226,15 @@ stages:
     cmd: pipeline run report --force --no-upstream
     desc: Markdown + HTML report, the paper's Table 1 beside ours
     deps:
+    - kg/__init__.py
+    - kg/vocabulary.py
     - nav_eval/__init__.py
-    - nav_eval/report.py
+    - nav_eval/metrics.py
+    - nav_eval/report/__init__.py
+    - nav_eval/report/document.py
+    - nav_eval/report/paper.py
+    - nav_eval/report/plots.py
+    - nav_eval/report/tables.py
     - stages/__init__.py
     - stages/report.py
     - artifacts/nav_eval
