@@ -1,7 +1,7 @@
 """Stage `report`: reports/nav_eval.md + reports/index.html + PNG plots.
 
 Thin glue over :mod:`nav_eval.report.document`: reads artifacts/nav_eval/ (summary, episodes,
-examples, coverage) and every artifacts/models/*/metrics.json.
+examples, coverage), the trained models' metrics.json and the KG's.
 """
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ import json
 from pipeline.stage import StageContext
 
 OUT = "reports/"
+#: The trained models whose metrics the report shows (each one a declared dep).
+MODELS = ("deepwalk", "analogy")
 
 
 def run(ctx: StageContext) -> None:
@@ -25,10 +27,10 @@ def run(ctx: StageContext) -> None:
     cov_path = nav / "coverage.parquet"
     coverage = pd.read_parquet(cov_path) if cov_path.is_file() else None
     models = {}
-    models_dir = ctx.dep("artifacts/models")
-    if models_dir.is_dir():
-        for sub in sorted(p for p in models_dir.iterdir() if (p / "metrics.json").is_file()):
-            models[sub.name] = json.loads((sub / "metrics.json").read_text(encoding="utf-8"))
+    for name in sorted(MODELS):
+        metrics = ctx.dep(f"artifacts/models/{name}/") / "metrics.json"
+        if metrics.is_file():
+            models[name] = json.loads(metrics.read_text(encoding="utf-8"))
     kg_metrics = ctx.dep("data/kg/metrics.json")
     if kg_metrics.is_file():
         models["kg"] = json.loads(kg_metrics.read_text(encoding="utf-8"))
