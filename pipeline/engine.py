@@ -18,7 +18,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -78,6 +78,10 @@ class RunReport:
 
 class StageFailed(PipelineError):
     pass
+
+
+class ReadOnlyProjectError(PipelineError):
+    """The project's state folder cannot be written (a read-only checkout, no permission)."""
 
 
 @dataclass
@@ -259,9 +263,12 @@ def root_lock(root: Path, wait: bool = False, what: str = "`pipeline run`") -> I
     """Hold the project's run lock (``.pipeline/run.lock``): one writer at a time, be
     it a run or a command that changes an output (``ctx.obj["run_lock"]()``)."""
     state_dir = root / STATE_DIR
-    state_dir.mkdir(parents=True, exist_ok=True)
     path = state_dir / "run.lock"
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        state_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise ReadOnlyProjectError(f"{path}: cannot take the run lock ({exc.strerror or exc})") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -274,8 +281,11 @@ def root_lock(root: Path, wait: bool = False, what: str = "`pipeline run`") -> I
                 ) from None
             log.warning("waiting for the other `pipeline run` (%s) to finish...", holder)
             fcntl.flock(fd, fcntl.LOCK_EX)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()}: {what}".encode(), 0)
+        try:  # who holds it, for the message a second run prints: a nicety
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"pid {os.getpid()}: {what}".encode(), 0)
+        except OSError:
+            pass
         yield
     finally:
         os.close(fd)  # closing releases the flock
@@ -398,7 +408,20 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
         return dry_run(project, options)
     started = time.perf_counter()
     report = RunReport()
-    with run_lock(project, wait=options.wait):
+    held = ExitStack()
+    try:
+        held.enter_context(run_lock(project, wait=options.wait))
+    except ReadOnlyProjectError as exc:
+        # Nothing can be written; when nothing needs to be, a run is just a status.
+        plan = dry_run(project, options)
+        stale = [r.name for r in plan.results if r.action == "would run"]
+        if stale:
+            raise ReadOnlyProjectError(
+                f"{exc}: the project is read-only, and {', '.join(stale)} would need to run"
+            ) from None
+        plan.seconds = time.perf_counter() - started
+        return plan
+    with held:
         clean_tmp(project)
         cache = HashCache(project.root, project.state_dir / "state.json")
         lock = read_lock(project.lock_path, project.parse_cache)
