@@ -1,4 +1,4 @@
-"""File helpers shared by the libraries: content hashes and deterministic JSON.
+"""File helpers shared by the libraries: content hashes, deterministic JSON, fault points.
 
 One definition each, so that every checksum the project records (a wheel's
 sha256, a stored table's checksum, a training input's provenance) is computed the
@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -44,3 +46,18 @@ def content_hash(*paths: str | Path) -> str:
 def write_json(obj: Any, path: str | Path) -> None:
     """``obj`` as indented JSON (keys in the order given) with a final newline."""
     Path(path).write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+
+
+#: The environment variable that names a fault point (the engine reads the same one).
+FAULT_ENV = "PIPELINE_FAULT"
+
+
+def fault_point(name: str) -> None:
+    """Crash here, as a power cut would, when ``$PIPELINE_FAULT`` names this point.
+
+    The libraries' write steps are named like the engine's (pipeline/faults.py), so that
+    one test harness can SIGKILL a process between any two writes and check what is left.
+    A no-op otherwise (one environment lookup).
+    """
+    if os.environ.get(FAULT_ENV) == name:
+        os.kill(os.getpid(), signal.SIGKILL)
