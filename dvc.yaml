@@ -149,8 +149,10 @@ stages:
     - models/store/export.py
     - models/store/formats.py
     - models/store/index.py
+    - models/store/integrity.py
     - models/store/language.py
     - models/store/names.py
+    - models/store/parquet.py
     - models/store/table.py
     - models/store/versions.py
     - models/vectors.py
@@ -162,6 +164,8 @@ stages:
     params:
     - export
     outs:
+    - artifacts/embeddings:
+        persist: true
     - artifacts/export_manifest.json
   visibility:
     cmd: pipeline run visibility --force --no-upstream
@@ -198,7 +202,9 @@ stages:
     - models/store/__init__.py
     - models/store/errors.py
     - models/store/index.py
+    - models/store/integrity.py
     - models/store/names.py
+    - models/store/parquet.py
     - models/store/table.py
     - models/store/versions.py
     - nav_eval/__init__.py
@@ -215,8 +221,7 @@ stages:
     - kg/data/thor_types.txt
     - data/scenes
     - data/visibility/visibility.parquet
-    - artifacts/export_manifest.json
-    - artifacts/embeddings/index.json
+    - artifacts/embeddings
     params:
     - nav
     - seed

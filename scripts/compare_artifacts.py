@@ -38,7 +38,8 @@ def store_ids(root: Path) -> dict[str, str]:
     ids = {}
     for v in json.loads(manifest.read_text()).get("versions", []):
         ids[v["version"]] = f"<{v['model']}-version>"
-        ids[v["sha256"]] = f"<{v['model']}-sha256>"
+        if "sha256" in v:  # the store's first format recorded each file's checksum
+            ids[v["sha256"]] = f"<{v['model']}-sha256>"
     return ids
 
 

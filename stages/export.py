@@ -1,10 +1,11 @@
 """Stage `export`: trained vectors + language baselines (+ the paper's vectors) -> embedding store.
 
-Thin glue over :func:`models.store.export.export_all`. Writes new versions to
-``artifacts/embeddings/`` (append-only: an unchanged model adds nothing) and its
-declared out ``artifacts/export_manifest.json``: the versions this run stands for,
-with the language-coverage report. No wall-clock time in the manifest, so an
-unchanged run leaves it byte-identical.
+Thin glue over :func:`models.store.export.export_all`. Its outs are the store
+``artifacts/embeddings/``, a persisted out (the engine hands over a copy of the
+current store: versions imported with `pipeline embeddings import` stay, the export
+checks and repairs the copy and adds to it), and ``artifacts/export_manifest.json``:
+the versions this run stands for, with the language-coverage report. No wall-clock
+time in either, so an unchanged run leaves both byte-identical.
 """
 from __future__ import annotations
 
@@ -15,23 +16,24 @@ from pipeline.stage import StageContext
 
 TRAINED = ("deepwalk", "analogy")
 MANIFEST = "artifacts/export_manifest.json"
-STORE = "artifacts/embeddings"
+STORE = "artifacts/embeddings/"
 
 
 def run(ctx: StageContext) -> None:
+    from kg.errors import InputError
     from models.store.export import export_all
 
     trained = {}
     for model in TRAINED:
         path = ctx.dep(f"artifacts/models/{model}/vectors.parquet")
         if not path.is_file():
-            raise FileNotFoundError(f"export: {path} is missing (run train_{model} first)")
+            raise InputError(f"export: {path} is missing (run train_{model} first)")
         trained[model] = path
     baselines = list(ctx.param("export.language_baselines", []) or [])
     ref = ctx.param("export.reference_path", None)
     ref_path = None
     if ref:
         ref_path = Path(ref) if Path(ref).is_absolute() else ctx.root / ref
-    manifest = export_all(trained, baselines, ref_path, ctx.root / STORE, code_hash=ctx.code_hash)
+    manifest = export_all(trained, baselines, ref_path, ctx.out(STORE), code_hash=ctx.code_hash)
     out = ctx.out(MANIFEST)
     out.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")

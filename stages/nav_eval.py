@@ -1,8 +1,7 @@
 """Stage `nav_eval`: Algorithm 1 on the cached sight, every embedding + baselines.
 
 Thin glue: reads the scene tables, the visibility table and the embedding store
-(the versions named by the export manifest, the latest version of every other
-model, or the list in ``nav.models``), calls
+(the `current` version of every model, or of those in ``nav.models``), calls
 :func:`nav_eval.evaluate.evaluate`, writes ``artifacts/nav_eval/``:
 ``episodes.parquet``, ``summary.json``, ``coverage.parquet``, ``examples.json``.
 """
@@ -13,7 +12,7 @@ import json
 from pipeline.stage import StageContext
 
 OUT = "artifacts/nav_eval/"
-STORE = "artifacts/embeddings"
+STORE = "artifacts/embeddings/"
 
 
 def run(ctx: StageContext) -> None:
@@ -60,13 +59,10 @@ def run(ctx: StageContext) -> None:
     root = ctx.dep(STORE)
     wanted = ctx.param("nav.models", "all")
     models = list_models(root) if wanted in (None, "all") else list(wanted)
-    # The versions this run's export produced, not the store's newest: the store is
-    # append-only, so after `-P deepwalk.dim=32` and back, `latest` is still the dim-32
-    # table while the manifest names the one the current params made. Models outside
-    # the manifest (`pipeline embeddings import`) use their latest version.
-    manifest = json.loads(ctx.dep("artifacts/export_manifest.json").read_text(encoding="utf-8"))
-    exported = {v["model"]: v["version"] for v in manifest.get("versions", [])}
-    embeddings = {name: load_embeddings(name, exported.get(name, "latest"), root=root) for name in sorted(models)}
+    # Each model's `current` version: the one this run's export made, not the store's
+    # newest (the store is append-only: after `-P deepwalk.dim=32` and back, `latest` is
+    # still the dim-32 table); an imported model's last import.
+    embeddings = {name: load_embeddings(name, "current", root=root) for name in sorted(models)}
     ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
 
     result = evaluate(envs, embeddings, config)

@@ -59,7 +59,10 @@ STAGES = [
         name="export",
         entry="stages.export:run",
         deps=("artifacts/models/deepwalk/", "artifacts/models/analogy/"),
-        outs=("artifacts/export_manifest.json",),
+        # The store is append-only: the engine hands the stage the current store to add to,
+        # so versions made by `pipeline embeddings import` stay.
+        outs=("artifacts/embeddings/", "artifacts/export_manifest.json"),
+        persist=("artifacts/embeddings/",),
         params=("export",),
         path_params=("export.reference_path",),
         data=("kg/data/thor_types.txt",),
@@ -79,8 +82,7 @@ STAGES = [
         name="nav_eval",
         entry="stages.nav_eval:run",
         # Only the table: visibility's metrics.json may change without the sight changing.
-        deps=("data/scenes/", "data/visibility/visibility.parquet", "artifacts/export_manifest.json",
-              "artifacts/embeddings/index.json"),
+        deps=("data/scenes/", "data/visibility/visibility.parquet", "artifacts/embeddings/"),
         outs=("artifacts/nav_eval/",),
         params=("nav", "seed"),
         data=("kg/data/query_types.txt", "kg/data/thor_types.txt"),

@@ -34,9 +34,10 @@ def store(tmp_path: Path, shared_data: Path) -> Path:
 def test_import_list_show_similar(store: Path, shared_data: Path) -> None:
     r = cli(store, "list")
     assert r.exit_code == 0
-    assert "reference-graph" in r.output and "reference-robocse" in r.output and "(latest)" in r.output
+    assert "reference-graph@" in r.output and "reference-robocse@" in r.output and "(current, latest)" in r.output
     listed = json.loads(cli(store, "list", "--json").output)
-    assert [e["rows"] for e in listed["reference-graph"]] == [210]
+    assert [e["rows"] for e in listed["models"]["reference-graph"]] == [210]
+    assert listed["current"]["reference-graph"] == listed["models"]["reference-graph"][0]["version"]
     again = cli(store, "import", "--format", "spatialembeddings-graph", shared_data / "spatialembeddings",
                 "--name", "reference-graph")
     assert "already stored" in again.output and len(list_versions("reference-graph", store)) == 1
@@ -46,9 +47,13 @@ def test_import_list_show_similar(store: Path, shared_data: Path) -> None:
     assert json.loads(cli(store, "show", f"reference-robocse@{version[:8]}").output)["version"] == version
     r = cli(store, "similar", "reference-graph", "credit card", "-k", "3")
     assert r.exit_code == 0
-    lines = [ln for ln in r.output.splitlines() if not ln.startswith("#")]
     table = load_embeddings("reference-graph", root=store)
-    assert [ln.split()[1] for ln in lines] == [n for n, _ in table.most_similar("CreditCard", 3)]
+    assert r.output.startswith(f"# reference-graph@{table.version} (current): nearest to 'credit card'")
+    rows = [ln.split(None, 3) for ln in r.output.splitlines()[2:]]
+    assert [name for _, _, _, name in rows] == [n for n, _ in table.most_similar("CreditCard", 3)]
+    assert [int(rank) for rank, _, _, _ in rows] == [1, 2, 3]
+    assert [float(cos) for _, cos, _, _ in rows] == pytest.approx([c for _, c in table.most_similar("CreditCard", 3)],
+                                                                  abs=5e-5)
 
 
 def test_errors_are_clear(store: Path, tmp_path: Path) -> None:

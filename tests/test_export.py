@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from kg.errors import InputError
 from models.store import list_models, list_versions, load_embeddings
 from models.store.formats import ImportedVectors, read_spatialembeddings_graph, read_spatialembeddings_robocse
 from models.store.language import minilm_available
@@ -127,7 +128,7 @@ def test_bad_inputs(project: Path) -> None:
     with pytest.raises(ValueError, match="unknown baseline 'bert'"):
         run(StageContext(root=project, params=params(language_baselines=["bert"])))
     (project / "artifacts" / "models" / "analogy" / "vectors.parquet").unlink()
-    with pytest.raises(FileNotFoundError, match="train_analogy"):
+    with pytest.raises(InputError, match="train_analogy"):
         run(StageContext(root=project, params=params()))
 
 

@@ -15,7 +15,6 @@ import pytest
 
 from models.store import (
     CorruptTableError,
-    ImmutableVersionError,
     StoreError,
     UnknownModelError,
     UnknownVersionError,
@@ -106,9 +105,11 @@ def test_new_content_appends_latest_moves(tmp_path: Path, thor_graph: ThorRows) 
     old = load_embeddings("deepwalk", v1.version, root=tmp_path)
     np.testing.assert_array_equal(old.vectors, vecs)  # old versions untouched
     assert load_embeddings("deepwalk", v2.version[:6], root=tmp_path).version == v2.version  # unique prefix
+    assert load_embeddings("deepwalk", "latest", root=tmp_path).version == v3.version
     idx = json.loads((tmp_path / "index.json").read_text())
-    created = [e["created"] for e in idx["models"]["deepwalk"]]
-    assert created == sorted(created) and all(c.endswith("Z") for c in created)
+    # Creation order is a counter, never a wall-clock time.
+    assert [e["seq"] for e in idx["models"]["deepwalk"]] == [0, 1, 2]
+    assert not any("created" in e for e in idx["models"]["deepwalk"])
     assert list_models(tmp_path) == ["deepwalk"]
 
 
@@ -170,10 +171,13 @@ def test_corrupted_and_truncated_files(tmp_path: Path, thor_graph: ThorRows) -> 
         load_embeddings("deepwalk", root=tmp_path)
     path.write_bytes(data)
     assert load_embeddings("deepwalk", root=tmp_path).version == e.version
-    # the store never overwrites a version folder that disagrees with the index
+    # Writing the same content again restores a damaged folder of that version (same
+    # bytes, same creation order), instead of refusing or leaving it half-true.
     path.write_bytes(data[:100])
-    with pytest.raises(ImmutableVersionError):
-        put(tmp_path, "deepwalk", ents, kinds, vecs)
+    again = put(tmp_path, "deepwalk", ents, kinds, vecs)
+    assert again.repaired and not again.created_new and again.entry == e
+    assert path.read_bytes() == data and path.stat().st_mode & 0o222 == 0
+    assert load_embeddings("deepwalk", root=tmp_path).version == e.version
 
 
 def _write_raw(path: Path, ents: list[str], vecs: np.ndarray, meta: dict[str, Any],
@@ -277,7 +281,7 @@ def test_robocse_alias_rule_is_max(tmp_path: Path, shared_data: Path) -> None:
 def test_index_survives_reload_and_rejects_garbage(tmp_path: Path, thor_graph: ThorRows) -> None:
     ents, kinds, vecs = thor_graph
     put(tmp_path, "deepwalk", ents, kinds, vecs)
-    assert set(read_index(tmp_path)) == {"deepwalk"}
+    assert set(read_index(tmp_path).models) == {"deepwalk"}
     assert not list(tmp_path.glob("**/.tmp-*"))  # no temporary folder left behind
     (tmp_path / "index.json").write_text("{not json")
     with pytest.raises(StoreError, match="not a valid embedding-store index"):
@@ -289,6 +293,7 @@ def test_io_benchmark_runs_small(capsys: pytest.CaptureFixture[str]) -> None:
 
     bench = runpy.run_path(str(Path(__file__).resolve().parents[1] / "benchmarks" / "embeddings_io.py"))
     res = bench["main"](["--entities", "300", "--dim", "16", "--repeats", "1", "--queries", "3"])
-    assert set(res) >= {"store_load_s", "store_most_similar_s", "gensim_load_w2v_bin_s"}
+    assert set(res) >= {"store_load_s", "store_save_s", "store_most_similar_s", "gensim_load_w2v_bin_s",
+                        "gensim_save_w2v_bin_s"}
     assert all(v > 0 for v in res.values())
     assert "same top-10 as gensim: True" in capsys.readouterr().out

@@ -24,5 +24,6 @@ class CorruptTableError(StoreError):
     """The file is not a valid embedding table (truncated, wrong schema, NaN, duplicates, ...)."""
 
 
-class ImmutableVersionError(StoreError):
-    """A version folder exists with different content (the store is never overwritten)."""
+class DamagedStoreError(StoreError):
+    """The store holds damage it cannot repair by itself (the message names each version
+    and the command that restores it)."""

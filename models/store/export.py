@@ -1,5 +1,15 @@
 """The `export` stage's work: trained vectors, language baselines of their entities and,
-optionally, the paper's released vectors -> new versions of the embedding store.
+optionally, the paper's released vectors -> versions of the embedding store.
+
+The stage hands over its copy of the store (a persisted out: the current store,
+to add to). :func:`export_all` first checks it and repairs what the store itself can
+(:mod:`models.store.integrity`: leftovers of interrupted writes, records, the index),
+then writes the versions the current inputs make (a damaged folder of one of them is
+rewritten), removes damaged versions an earlier export made that the current inputs
+no longer make, and pins what it wrote as each model's ``current`` version. Damage it
+cannot repair, an imported table that changed or vanished, stops it with a
+:class:`~models.store.errors.DamagedStoreError` that names each table and the command
+that restores it: the store is then left as it was.
 
 Returns the manifest the stage writes (JSON-able, no wall-clock time, so an
 unchanged run gives the same bytes).
@@ -16,8 +26,10 @@ from typing import Any
 
 from kg.errors import InputError
 from kg.files import content_hash
+from models.store.errors import DamagedStoreError
 from models.store.formats import import_vectors
-from models.store.index import store_root
+from models.store.index import read_index, store_lock, write_index
+from models.store.integrity import drop_version, repair_store
 from models.store.language import BASELINES, embed_language, minilm_available
 from models.store.versions import StoredVersion, write_version
 from models.vectors import read_vectors
@@ -26,13 +38,16 @@ log = logging.getLogger(__name__)
 
 #: The paper's vectors in the reference folder: (import format, store model name).
 REFERENCE_MODELS = (("spatialembeddings-graph", "reference-graph"), ("spatialembeddings-robocse", "reference-robocse"))
+#: The origin the export records for what it writes (it can write them again).
+EXPORTED = {"by": "export"}
 
 
 def _entry_dict(sv: StoredVersion) -> dict[str, Any]:
     e = sv.entry
-    log.info("export: %s@%s (%s)", e.model, e.version, "new version" if sv.created_new else "unchanged, already stored")
+    state = "repaired" if sv.repaired else "new version" if sv.created_new else "unchanged, already stored"
+    log.info("export: %s (%s)", e.ref, state)
     return {"model": e.model, "version": e.version, "path": e.path, "rows": e.rows, "dim": e.dim,
-            "sha256": e.sha256, "source": e.source}
+            "bytes": e.bytes, "source": e.source}
 
 
 def export_trained(model: str, vectors_path: Path, root: str | os.PathLike[str] | None,
@@ -53,16 +68,35 @@ def export_trained(model: str, vectors_path: Path, root: str | os.PathLike[str] 
     return write_version(
         model, ev.entities, ev.kinds, ev.vectors, params=params, input_hash=input_hash,
         code_hash=meta.get("code_hash") or code_hash, metrics=meta.get("metrics", {}) or {}, alias=None,
-        source=f"train:{meta.get('model', model)}", root=root,
+        source=f"train:{meta.get('model', model)}", origin=EXPORTED, root=root,
     )
 
 
+def _made_by_export(origin: Mapping[str, Any] | None) -> bool:
+    return origin is not None and origin.get("by") == "export"
+
+
 def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_path: Path | None,
-               root: str | os.PathLike[str] | None, code_hash: str | None = None) -> dict[str, Any]:
-    """Store the trained models, the language ``baselines`` of the union of their
-    entities, and the paper's vectors from ``reference_path`` (skipped, and said so in
-    the manifest, when it is not a folder). ``code_hash`` is the export code's, recorded
-    with the baseline tables. Returns the manifest."""
+               root: str | os.PathLike[str], code_hash: str | None = None) -> dict[str, Any]:
+    """Check and repair the store at ``root``, then store the trained models, the
+    language ``baselines`` of the union of their entities, and the paper's vectors from
+    ``reference_path`` (skipped, and said so in the manifest, when it is not a folder).
+    ``code_hash`` is the export code's, recorded with the baseline tables. Returns the
+    manifest."""
+    root = Path(root)
+    scan = repair_store(root)
+    for line in scan.repaired:
+        log.warning("export: store repaired: %s", line)
+    for finding in scan.findings:
+        if finding.kind == "stray":
+            log.warning("export: %s", finding.line())
+    damaged = scan.damaged
+    blocking = [f for f in damaged if f.entry is None or not _made_by_export(f.entry.origin)]
+    if blocking:
+        raise DamagedStoreError(
+            f"the embedding store {root} holds damage the pipeline cannot repair (it did not make these):\n"
+            + "\n".join(f"  {f.line()}" for f in blocking)
+        )
     versions: list[dict[str, Any]] = []
     skipped: dict[str, str] = {}
     coverage: dict[str, Any] = {}
@@ -94,7 +128,7 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
             params={"names": "union of trained entities", "split": "camelcase",
                     "pooling": "mean" if base == "glove50" else "sentence"},
             input_hash=hashlib.sha256(json.dumps([names, emb.source], sort_keys=True).encode()).hexdigest(),
-            code_hash=code_hash, metrics=cov, alias=None, source=f"language:{base}", root=root,
+            code_hash=code_hash, metrics=cov, alias=None, source=f"language:{base}", origin=EXPORTED, root=root,
         )
         versions.append(_entry_dict(sv))
     if reference_path is not None:
@@ -104,13 +138,23 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
         else:
             for fmt, name in REFERENCE_MODELS:
                 # same call as `pipeline embeddings import`: the same files give the same version
-                sv = import_vectors(fmt, reference_path, name, root=root)
+                sv = import_vectors(fmt, reference_path, name, root=root, origin=EXPORTED)
                 versions.append(_entry_dict(sv))
+    made = {(v["model"], v["version"]) for v in versions}
+    gone = [f.entry for f in damaged if f.entry is not None and (f.entry.model, f.entry.version) not in made]
+    if gone:
+        with store_lock(root):
+            index = read_index(root)
+            for entry in gone:
+                drop_version(root, index, entry)
+                log.warning("export: removed %s: damaged, and the current inputs do not make it "
+                            "(an export with the params that made it would make it again)", entry.ref)
+            write_index(root, index)
     return {"versions": versions, "language_coverage": coverage, "skipped": skipped, "entities": len(names)}
 
 
-def _read_entities(root: str | os.PathLike[str] | None, sv: StoredVersion) -> list[tuple[str, str]]:
+def _read_entities(root: str | os.PathLike[str], sv: StoredVersion) -> list[tuple[str, str]]:
     import pyarrow.parquet as pq
 
-    t = pq.read_table(store_root(root) / sv.entry.path, columns=["entity", "kind"])
+    t = pq.read_table(Path(root) / sv.entry.path, columns=["entity", "kind"])
     return list(zip(t.column("entity").to_pylist(), t.column("kind").to_pylist()))

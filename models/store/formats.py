@@ -33,11 +33,15 @@ import numpy as np
 from kg.errors import InputError
 from kg.files import content_hash
 from kg.vocabulary import SUFFIX_KINDS
+from models.store.index import validate_model_name
 from models.store.names import kind_of, split_suffix
 from models.store.table import ROBOCSE_ALIAS
 from models.store.versions import StoredVersion, write_version
 
 _FASTTEXT_MAGIC = 793712314  # first int32 of a fastText .bin
+#: magic, version; dim ws epoch min_count neg word_ngrams loss model bucket minn maxn lr_update_rate t;
+#: vocabulary size, words, labels, tokens, pruned index size (as fastText's args and dictionary write them).
+_FASTTEXT_HEADER = struct.Struct("<2i12id3i2q")
 FORMATS = ("spatialembeddings-graph", "spatialembeddings-robocse", "word2vec", "fasttext")
 
 
@@ -121,11 +125,43 @@ def read_openke_entities(path: Path) -> list[str]:
     return [by_id[i] for i in range(count)]
 
 
+def _size_claim(path: Path, fmt: str, claim: str, needed: int, exact: bool = False) -> None:
+    """Refuse a file whose header claims more data than the file holds (before anything
+    is allocated for it), or, with ``exact``, other than it holds."""
+    actual = path.stat().st_size
+    if needed > actual or (exact and needed != actual):
+        least = "" if exact else "at least "
+        raise ImportFormatError(
+            f"{path}: not a {fmt} file: its header claims {claim}, which takes {least}{needed:,} bytes, "
+            f"but the file holds {actual:,} bytes (truncated?)"
+        )
+
+
+def _check_npy_header(path: Path) -> None:
+    """The shape and dtype an .npy header claims must be what the file holds."""
+    with open(path, "rb") as fh:
+        try:
+            major, minor = np.lib.format.read_magic(fh)
+            read_header = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+            shape, _, dtype = read_header(fh)
+        except ValueError as exc:
+            raise ImportFormatError(f"{path}: not a numeric .npy array ({exc})") from None
+        data_start = fh.tell()
+    if dtype.hasobject or dtype.kind not in "fiu":
+        raise ImportFormatError(f"{path}: not a numeric .npy array (dtype {dtype})")
+    count = 1
+    for n in shape:
+        count *= int(n)
+    _size_claim(path, "valid .npy", f"an array of shape {tuple(shape)} and dtype {dtype}",
+                data_start + count * dtype.itemsize, exact=True)
+
+
 def read_spatialembeddings_robocse(path: str | Path) -> ImportedVectors:
     npy = _locate(Path(path), "robocse_vectors.npy")
     ent_path = npy.with_name("entity2id.txt")
     if not ent_path.is_file():
         raise ImportFormatError(f"{ent_path}: entity2id.txt must lie beside {npy.name}")
+    _check_npy_header(npy)
     try:
         vectors = np.load(npy, allow_pickle=False)
     except ValueError as exc:
@@ -139,20 +175,37 @@ def read_spatialembeddings_robocse(path: str | Path) -> ImportedVectors:
                            content_hash(npy, ent_path), params={"format": "spatialembeddings-robocse"})
 
 
-def _is_binary_word2vec(path: Path) -> bool:
+def _word2vec_header(path: Path) -> tuple[int, int, int, bytes]:
+    """(count, dim, header length, start of the first record) of a word2vec file."""
     with open(path, "rb") as f:
-        header = f.readline()
+        header = f.readline(1 << 10)
         try:
-            _, dim = (int(x) for x in header.split())
+            count, dim = (int(x) for x in header.split())
         except ValueError:
             raise ImportFormatError(f"{path}: the first line must be '<count> <dim>' (word2vec format)") from None
-        line = f.readline(1 << 16)
+        if count < 1 or dim < 1:
+            raise ImportFormatError(f"{path}: the header '{count} {dim}' claims no vectors")
+        return count, dim, len(header), f.readline(1 << 16)
+
+
+def _is_binary_word2vec(path: Path) -> bool:
+    _, dim, _, line = _word2vec_header(path)
     try:
         parts = line.decode("utf-8").rstrip("\n").rstrip().split(" ")
         [float(x) for x in parts[1:]]
         return len(parts) != dim + 1
     except (UnicodeDecodeError, ValueError):
         return True
+
+
+def _check_word2vec_size(path: Path, binary: bool) -> None:
+    """The vectors a word2vec header claims must fit in the file: a record is a word of
+    at least one byte and a separator, then ``dim`` 4-byte floats (binary) or ``dim``
+    space-separated numbers of at least one character and a newline (text)."""
+    count, dim, header, _ = _word2vec_header(path)
+    record = 4 * dim + 2 if binary else 2 * dim + 2
+    _size_claim(path, f"{'binary' if binary else 'text'} word2vec", f"{count:,} vectors of {dim:,} dimensions",
+                header + count * record)
 
 
 def _from_keyed_vectors(kv: Any, fmt: str, path: Path, names: Sequence[str] | None,
@@ -182,6 +235,7 @@ def read_word2vec(path: str | Path, names: Sequence[str] | None = None, binary: 
     path = _locate(Path(path), "vectors.bin")
     if binary is None:
         binary = _is_binary_word2vec(path)
+    _check_word2vec_size(path, binary)
     try:
         kv = KeyedVectors.load_word2vec_format(str(path), binary=binary)
     except (ValueError, EOFError, UnicodeDecodeError, struct.error, KeyError) as exc:
@@ -194,9 +248,20 @@ def read_fasttext(path: str | Path, names: Sequence[str] | None = None) -> Impor
 
     path = _locate(Path(path), "model.bin")
     with open(path, "rb") as f:
-        head = f.read(4)
-    if len(head) < 4 or struct.unpack("<i", head)[0] != _FASTTEXT_MAGIC:
+        head = f.read(_FASTTEXT_HEADER.size)
+    if len(head) < 4 or struct.unpack("<i", head[:4])[0] != _FASTTEXT_MAGIC:
         raise ImportFormatError(f"{path}: not a Facebook fastText .bin model (no fastText magic number)")
+    if len(head) < _FASTTEXT_HEADER.size:
+        raise ImportFormatError(f"{path}: a fastText header, then nothing (truncated)")
+    fields = _FASTTEXT_HEADER.unpack(head)
+    dim, bucket, vocab, nwords = fields[2], fields[10], fields[15], fields[16]
+    if min(dim, bucket, vocab, nwords) < 0 or dim == 0:
+        raise ImportFormatError(f"{path}: fastText header with negative or zero sizes (dim {dim}, bucket {bucket}, "
+                                f"words {nwords})")
+    # Each word takes at least its terminator, its count and its type; then the
+    # (words + buckets) x dim float32 input matrix.
+    _size_claim(path, "Facebook fastText .bin model", f"{vocab:,} words and {nwords + bucket:,} vectors of "
+                f"{dim:,} dimensions", _FASTTEXT_HEADER.size + vocab * 10 + (nwords + bucket) * dim * 4)
     try:
         kv = load_facebook_vectors(str(path))
     except (ValueError, EOFError, NotImplementedError, AssertionError, struct.error) as exc:
@@ -217,14 +282,19 @@ def read_vectors_file(fmt: str, path: str | Path, names: Sequence[str] | None = 
 
 
 def import_vectors(fmt: str, path: str | Path, name: str, root: str | os.PathLike[str] | None = None,
-                   names: Sequence[str] | None = None) -> StoredVersion:
-    """Read a vector file and add it to the store as model ``name`` (no duplicate if already there).
+                   names: Sequence[str] | None = None, origin: dict[str, Any] | None = None) -> StoredVersion:
+    """Read a vector file and add it to the store as model ``name`` (no duplicate if
+    already there; a damaged folder of the same content is rewritten), pinned as the
+    model's ``current`` version.
 
     Imported vectors come from outside the project: their ``code_hash`` is null and
     ``input_hash`` is the content hash of the files read (:func:`kg.files.content_hash`).
+    ``origin`` is recorded with a new version: what made it, so that a damaged copy can
+    be restored (``pipeline embeddings import`` records its format, path and names).
     """
+    validate_model_name(name)  # before reading a possibly large file
     imp = read_vectors_file(fmt, path, names)
     return write_version(
         name, imp.entities, imp.kinds, imp.vectors, params=imp.params, input_hash=imp.input_hash,
-        code_hash=None, metrics=imp.metrics, alias=imp.alias, source=f"import:{fmt}", root=root,
+        code_hash=None, metrics=imp.metrics, alias=imp.alias, source=f"import:{fmt}", origin=origin, root=root,
     )

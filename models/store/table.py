@@ -8,6 +8,12 @@ Alias rule (RoboCSE-style tables such as ``reference-robocse``): rows named
 ``bed.o`` (object) and ``bed.l`` (location) are one name ``Bed`` (mapped to the
 AI2-THOR type list); ``similarity("Bed", x)`` is the max over the pairs of rows,
 as in the paper. The raw row names (``bed.l``) still resolve to their one row.
+
+Scores: :meth:`EmbeddingTable.neighbours` gives each neighbour's rank, cosine and
+z-score, ``(cosine - mean) / sd`` over the query's cosines to every other name (of
+the kind asked for). Some tables put every name in a narrow cone (DeepWalk's
+cosines lie between 0.98 and 0.995): the z-score says how far a neighbour stands
+out from the rest, which the cosine alone does not.
 """
 from __future__ import annotations
 
@@ -17,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from models.store.index import FORMAT
+from models.store.index import FORMAT, suggest
 from models.store.names import name_key, split_suffix, thor_name
 
 if TYPE_CHECKING:
@@ -49,6 +55,17 @@ class TableMeta:
 
 
 @dataclass(frozen=True)
+class Neighbour:
+    """One answer of :meth:`EmbeddingTable.neighbours`."""
+
+    rank: int
+    name: str
+    cosine: float
+    #: (cosine - mean) / sd over the query's cosines to all candidates (0 when they are all equal).
+    z: float
+
+
+@dataclass(frozen=True)
 class _Groups:
     """The resolvable names of a table and their rows."""
 
@@ -67,19 +84,20 @@ class EmbeddingTable:
     (``CreditCard`` = ``credit card`` = ``creditcard``). Unknown names raise KeyError.
     """
 
-    def __init__(self, meta: TableMeta, entities: Sequence[str], kinds: Sequence[str], vectors: np.ndarray):
+    def __init__(self, meta: TableMeta, entities: Sequence[str], kinds: Sequence[str], vectors: np.ndarray,
+                 *, copy: bool = True):
+        """``copy=False`` keeps ``vectors`` itself (the loader's read-only view of the decoded file);
+        by default the table holds its own read-only copy, so no caller's array can change it."""
         self.meta = meta
         self._entities = tuple(entities)
         self._kinds = tuple(kinds)
-        vec = np.array(vectors, dtype=np.float32, copy=True)
+        vec = np.array(vectors, dtype=np.float32, copy=copy)
+        if vec.ndim != 2 or vec.shape[0] != len(self._entities):
+            raise ValueError(f"vectors of shape {vec.shape} for {len(self._entities)} entities")
         vec.setflags(write=False)
         self._vectors = vec
-        norms = np.sqrt(np.einsum("ij,ij->i", vec, vec, dtype=np.float64))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            unit = np.where(norms[:, None] > 0, vec / norms[:, None], 0.0).astype(np.float32)
-        unit.setflags(write=False)
-        self._unit = unit
-        self._row = {e: i for i, e in enumerate(self._entities)}
+        self._unit_rows: np.ndarray | None = None
+        self._rows: dict[str, int] | None = None
         self._grouping: _Groups | None = None
 
     # -- identity
@@ -106,8 +124,32 @@ class EmbeddingTable:
 
     @property
     def vectors(self) -> np.ndarray:
-        """The (n, dim) float32 matrix (read-only)."""
+        """The (n, dim) float32 matrix, rows in :attr:`entities` order: a read-only array.
+
+        It is the decoded table itself (no copy at load), so writing to it raises.
+        Take a copy to change it or to hand it to a library that wants a writable
+        array: ``np.array(table.vectors)``, ``torch.tensor(table.vectors)``
+        (``torch.from_numpy`` warns on a read-only array).
+        """
         return self._vectors
+
+    @property
+    def _unit(self) -> np.ndarray:
+        """Unit-length rows (zero rows stay zero), computed on the first similarity query."""
+        if self._unit_rows is None:
+            vec = self._vectors
+            norms = np.sqrt(np.einsum("ij,ij->i", vec, vec, dtype=np.float64))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                unit = np.where(norms[:, None] > 0, vec / norms[:, None], 0.0).astype(np.float32)
+            unit.setflags(write=False)
+            self._unit_rows = unit
+        return self._unit_rows
+
+    @property
+    def _row(self) -> dict[str, int]:
+        if self._rows is None:
+            self._rows = {e: i for i, e in enumerate(self._entities)}
+        return self._rows
 
     @property
     def alias(self) -> dict[str, Any] | None:
@@ -169,7 +211,8 @@ class EmbeddingTable:
             return groups.rows[hits[0]]
         if len(hits) > 1:
             raise KeyError(f"{name!r} is ambiguous in {self.model}@{self.version}: {[groups.names[h] for h in hits]}")
-        raise KeyError(f"{name!r} is not in {self.model}@{self.version} ({len(self)} entities)")
+        hint = suggest(name, list(groups.names), key=name_key)
+        raise KeyError(f"{name!r} is not in {self.model}@{self.version} ({len(self)} entities){hint}")
 
     def resolve(self, name: str) -> list[str]:
         """The raw entity names a name stands for (``Bed`` -> ``['bed.l', 'bed.o']`` in a RoboCSE table)."""
@@ -221,33 +264,62 @@ class EmbeddingTable:
             out[j] = float((self._unit[rows] @ qu.T).max())
         return out
 
-    def most_similar(self, name: str, k: int = 10) -> list[tuple[str, float]]:
-        """The ``k`` names (see :attr:`names`) most similar to ``name``, itself excluded; ties by name."""
-        if not isinstance(k, (int, np.integer)) or k < 1:
-            raise ValueError(f"k must be a positive integer, got {k!r}")
+    def _group_similarities(self, name: str, kind: str | None) -> np.ndarray:
+        """Cosine of ``name`` to every group (max over rows; only rows of ``kind`` when
+        given), float64; -inf for the query's own groups and for groups without such rows."""
         q = self._resolve(name)
         groups = self._groups()
-        gnames, rows = groups.names, groups.rows
         if len(q) == 1:
-            row_sims = self._unit @ self._unit[q[0]]
+            row_sims = (self._unit @ self._unit[q[0]]).astype(np.float64)
         else:
-            row_sims = (self._unit @ self._unit[q].T).max(axis=1)
-        if len(gnames) == len(self._entities):  # no merged rows: group g is row g
+            row_sims = (self._unit @ self._unit[q].T).max(axis=1).astype(np.float64)
+        if kind is not None:
+            if kind not in set(self._kinds):
+                known = sorted(set(self._kinds))
+                raise KeyError(f"{self.model}@{self.version} has no entity of kind {kind!r} "
+                               f"(kinds: {', '.join(known)}){suggest(kind, known)}")
+            row_sims[np.asarray(self._kinds) != kind] = -np.inf
+        if len(groups.names) == len(self._entities):  # no merged rows: group g is row g
             group_sims = row_sims
         else:
-            group_sims = np.array([row_sims[r].max() for r in rows])
-        own = np.unique(groups.of_row[q])
-        group_sims = group_sims.astype(np.float64)
-        group_sims[own] = -np.inf
-        k = min(int(k), len(gnames) - len(own))
+            group_sims = np.array([row_sims[r].max() for r in groups.rows])
+        group_sims[np.unique(groups.of_row[q])] = -np.inf
+        return group_sims
+
+    def _top(self, group_sims: np.ndarray, k: int) -> list[int]:
+        """The ``k`` best groups (finite scores only), ties broken by name."""
+        if not isinstance(k, (int, np.integer)) or k < 1:
+            raise ValueError(f"k must be a positive integer, got {k!r}")
+        gnames = self._groups().names
+        k = min(int(k), int(np.isfinite(group_sims).sum()))
         if k <= 0:
             return []
         top = np.argpartition(-group_sims, k - 1)[:k] if k < len(group_sims) else np.arange(len(group_sims))
         # Exact ties at the cut are broken by name: widen to all groups scoring >= the k-th.
         kth = np.sort(group_sims[top])[::-1][k - 1]
         cand = np.flatnonzero(group_sims >= kth)
-        ranked = sorted(cand.tolist(), key=lambda g: (-group_sims[g], gnames[g]))[:k]
-        return [(gnames[g], float(group_sims[g])) for g in ranked]
+        return sorted(cand.tolist(), key=lambda g: (-group_sims[g], gnames[g]))[:k]
+
+    def most_similar(self, name: str, k: int = 10, kind: str | None = None) -> list[tuple[str, float]]:
+        """The ``k`` names (see :attr:`names`) most similar to ``name``, itself excluded; ties by name.
+
+        ``kind`` (``object``, ``room``, ``location``, ...: see :attr:`kinds`) keeps only
+        rows of that kind as candidates.
+        """
+        sims = self._group_similarities(name, kind)
+        gnames = self._groups().names
+        return [(gnames[g], float(sims[g])) for g in self._top(sims, k)]
+
+    def neighbours(self, name: str, k: int = 10, kind: str | None = None) -> list[Neighbour]:
+        """:meth:`most_similar` with each answer's rank and z-score: ``(cosine - mean) / sd``
+        over the query's cosines to every candidate (all names, or those of ``kind``)."""
+        sims = self._group_similarities(name, kind)
+        finite = sims[np.isfinite(sims)]
+        mean = float(finite.mean()) if finite.size else 0.0
+        sd = float(finite.std()) if finite.size > 1 else 0.0
+        gnames = self._groups().names
+        return [Neighbour(rank, gnames[g], float(sims[g]), (float(sims[g]) - mean) / sd if sd > 0 else 0.0)
+                for rank, g in enumerate(self._top(sims, k), 1)]
 
     # -- conversions
     def to_pandas(self) -> pd.DataFrame:
