@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,8 @@ from click.testing import CliRunner, Result
 
 from models.store import list_versions, load_embeddings
 from models.store.cli import embeddings
+from models.store.index import read_index
+from tests.support.store_project import STORE, make_store_project, pipeline, run_export, tree_hashes
 
 
 def cli(root: Path, *args: object) -> Result:
@@ -155,3 +158,154 @@ def test_import_fasttext(tmp_path: Path) -> None:
     bad.write_bytes(b"\x00" * 64)
     r = cli(root, "import", "--format", "fasttext", bad, "--name", "ft2")
     assert r.exit_code == 2 and "fastText" in r.output
+
+
+# --------------------------------------------------------------------------- the real command in a project
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
+    """A project copy whose export ran (the paper's vectors as its trained models)."""
+    project = make_store_project(tmp_path_factory.mktemp("cli") / "p", shared_data)
+    run_export(project)
+    return project
+
+
+def test_import_goes_to_the_project_store_and_says_so(exported: Path, shared_data: Path, tmp_path: Path) -> None:
+    elsewhere = tmp_path / "elsewhere"
+    proc = pipeline(exported, "embeddings", "import", "--format", "spatialembeddings-graph",
+                    str(shared_data / "spatialembeddings"), "--name", "reference-graph", cwd=exported / "stages",
+                    env={"SPATIAL_EMBEDDINGS_ROOT": str(elsewhere)})
+    assert proc.returncode == 0, proc.stderr
+    store = exported / STORE
+    version = load_embeddings("reference-graph", root=store).version
+    assert f"reference-graph@{version}: 210 x 25, new version; now reference-graph@current" in proc.stdout
+    assert f"stored in {store}" in proc.stdout
+    assert "$SPATIAL_EMBEDDINGS_ROOT" in proc.stderr and str(elsewhere) in proc.stderr and not elsewhere.exists()
+    entry = list_versions("reference-graph", store)[0]
+    assert entry.origin == {"by": "import", "format": "spatialembeddings-graph",
+                            "path": str((shared_data / "spatialembeddings").resolve()), "names": None}
+    # The store is export's out: it changed, so export (and what reads the store) is stale.
+    status = pipeline(exported, "status", "export")
+    assert status.returncode == 1 and "out artifacts/embeddings/ changed" in status.stdout
+
+
+def test_without_a_project_the_store_must_be_named(tmp_path: Path, shared_data: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """The group on its own (no `pipeline` project around it): --root or $SPATIAL_EMBEDDINGS_ROOT."""
+    monkeypatch.delenv("SPATIAL_EMBEDDINGS_ROOT", raising=False)
+    args = ["import", "--format", "spatialembeddings-graph", str(shared_data / "spatialembeddings"),
+            "--name", "reference-graph"]
+    nowhere = CliRunner().invoke(embeddings, args)
+    assert nowhere.exit_code == 2 and "not inside a project" in nowhere.output and "--root" in nowhere.output
+    monkeypatch.setenv("SPATIAL_EMBEDDINGS_ROOT", str(tmp_path / "s"))
+    there = CliRunner().invoke(embeddings, args)
+    assert there.exit_code == 0, there.output
+    assert "which is no project's store: the pipeline does not read it" in there.output
+    assert load_embeddings("reference-graph", root=tmp_path / "s").dim == 25
+
+
+def test_reserved_names_leave_the_store_whole(exported: Path, shared_data: Path) -> None:
+    before = tree_hashes(exported / STORE)
+    for name in ("index.json", ".hidden", "latest"):
+        proc = pipeline(exported, "embeddings", "import", "--format", "spatialembeddings-graph",
+                        str(shared_data / "spatialembeddings"), "--name", name)
+        assert proc.returncode == 2 and f"{name!r}" in proc.stderr, proc.stderr
+    assert tree_hashes(exported / STORE) == before
+    assert pipeline(exported, "embeddings", "list").returncode == 0
+
+
+def test_queries_name_the_version_and_suggest_names(exported: Path) -> None:
+    store = exported / STORE
+    deepwalk = load_embeddings("deepwalk", root=store)
+    proc = pipeline(exported, "embeddings", "similar", "deepwalk", "sink basin", "-k", "3", "--kind", "object")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith(f"# deepwalk@{deepwalk.version} (current): nearest to 'sink basin' (SinkBasin) "
+                               "of kind 'object'; z = (cosine - mean) / sd")
+    assert lines[1].split() == ["rank", "cosine", "z", "name"]
+    hits = deepwalk.neighbours("SinkBasin", 3, kind="object")
+    assert [ln.split() for ln in lines[2:]] == [[str(h.rank), f"{h.cosine:.4f}", f"{h.z:+.2f}", h.name] for h in hits]
+    typo = pipeline(exported, "embeddings", "similar", "deepwalk", "Toastr")
+    assert typo.returncode == 2 and "did you mean 'Toaster'" in typo.stderr
+    typo = pipeline(exported, "embeddings", "show", "deepwalks")
+    assert typo.returncode == 2 and "did you mean 'deepwalk'" in typo.stderr
+    shown = json.loads(pipeline(exported, "embeddings", "show", "analogy@latest").stdout)
+    assert shown["ref"] == f"analogy@{shown['version']} (latest)"
+    out = pipeline(exported, "embeddings", "export", "analogy", "--format", "csv", str(exported / "a.csv"))
+    assert out.returncode == 0 and f"wrote analogy@{shown['version']} (current)" in out.stdout
+    listed = pipeline(exported, "embeddings", "list").stdout
+    assert f"deepwalk@{deepwalk.version}" in listed and "(current, latest)" in listed
+
+
+def test_fsck_lists_damage_and_repairs_what_it_can(exported: Path, tmp_path: Path) -> None:
+    project = tmp_path / "p"
+    shutil.copytree(exported, project, symlinks=True)
+    store = project / STORE
+    assert pipeline(project, "embeddings", "fsck").returncode == 0
+    index = (store / "index.json").read_bytes()
+    (store / "index.json").write_bytes(index[:40])
+    (store / "deepwalk" / ".tmp-deepwalk-1").mkdir()
+    entry = list_versions("analogy", exported / STORE)[0]
+    (store / entry.path).chmod(0o644)
+    (store / entry.path).write_bytes(b"PAR1 broken")
+    check = pipeline(project, "embeddings", "fsck")
+    assert check.returncode == 1
+    assert f"damaged  analogy@{entry.version}" in check.stdout and "`pipeline run all` exports it again" in check.stdout
+    assert "leftover deepwalk/.tmp-deepwalk-1" in check.stdout and "index    index.json" in check.stdout
+    repaired = pipeline(project, "embeddings", "fsck", "--repair")
+    assert repaired.returncode == 1  # the damaged table is left for the export
+    assert "repaired rewrote index.json" in repaired.stdout and "repaired removed deepwalk/.tmp-deepwalk-1" in \
+        repaired.stdout
+    assert (store / "index.json").read_bytes() == index  # pins restored from the export manifest
+    run_export(project)
+    assert pipeline(project, "embeddings", "fsck").returncode == 0
+    assert tree_hashes(store) == tree_hashes(exported / STORE)
+
+
+@pytest.mark.parametrize("fmt, make", [
+    ("word2vec", lambda p: p.write_bytes(b"2000000000 300\n" + b"x" * 100)),
+    ("word2vec", lambda p: p.write_text("2000000000 300\nword 0.1 0.2\n")),
+    ("spatialembeddings-robocse", None),
+])
+def test_headers_claiming_absurd_sizes_are_refused_before_allocating(exported: Path, tmp_path: Path, fmt: str,
+                                                                     make) -> None:
+    if make is None:  # an .npy header claiming 2e9 x 300 floats, beside a valid entity2id.txt
+        path = tmp_path / "robocse_vectors.npy"
+        header = np.lib.format.header_data_from_array_1_0(np.zeros((1, 300), np.float32))
+        header["shape"] = (2_000_000_000, 300)
+        with open(path, "wb") as fh:
+            np.lib.format.write_array_header_1_0(fh, header)
+            fh.write(b"\0" * 1200)
+        (tmp_path / "entity2id.txt").write_text("1\napple.o\t0\n")
+    else:
+        path = tmp_path / "vectors.bin"
+        make(path)
+    proc = pipeline(exported, "embeddings", "--root", str(tmp_path / "store"), "import", "--format", fmt, str(path),
+                    "--name", "huge")
+    assert proc.returncode == 2, proc.stderr
+    assert str(path) in proc.stderr and "claims" in proc.stderr and "but the file holds" in proc.stderr
+    assert "2,000,000,000" in proc.stderr and "Traceback" not in proc.stderr and "MemoryError" not in proc.stderr
+    assert not (tmp_path / "store").exists()
+
+
+def test_import_waits_for_a_run_that_holds_the_project(exported: Path, tmp_path: Path, shared_data: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    from pipeline.engine import root_lock
+
+    project = tmp_path / "p"
+    shutil.copytree(exported, project, symlinks=True)
+    with root_lock(project):  # as a `pipeline run` holds it
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "pipeline", "--project", str(project), "embeddings", "import", "--format",
+             "spatialembeddings-graph", str(shared_data / "spatialembeddings"), "--name", "queued"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(3)
+        assert proc.poll() is None  # waiting, not writing under the run
+        assert "queued" not in read_index(project / STORE).models
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "waiting for the other" in err and "queued" in read_index(project / STORE).models

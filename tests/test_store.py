@@ -297,3 +297,115 @@ def test_io_benchmark_runs_small(capsys: pytest.CaptureFixture[str]) -> None:
                         "gensim_save_w2v_bin_s"}
     assert all(v > 0 for v in res.values())
     assert "same top-10 as gensim: True" in capsys.readouterr().out
+
+
+def test_current_is_what_the_producer_pinned_latest_is_the_newest(tmp_path: Path, thor_graph: ThorRows) -> None:
+    """`current` (the default) = the version the export made; `latest` = the newest stored."""
+    ents, kinds, vecs = thor_graph
+    made = put(tmp_path, "deepwalk", ents, kinds, vecs).entry  # the current export's table
+    other = put(tmp_path, "deepwalk", ents, kinds, vecs * 2, make_current=False).entry  # stored, not current
+    assert load_embeddings("deepwalk", root=tmp_path).version == made.version
+    assert load_embeddings("deepwalk", "current", root=tmp_path).version == made.version
+    assert load_embeddings("deepwalk", "latest", root=tmp_path).version == other.version
+    assert read_index(tmp_path).current == {"deepwalk": made.version}
+    # storing known content again moves `current` back to it, adding nothing
+    again = put(tmp_path, "deepwalk", ents, kinds, vecs * 2)
+    assert not again.created_new and load_embeddings("deepwalk", root=tmp_path).version == other.version
+    assert [e.seq for e in list_versions("deepwalk", tmp_path)] == [0, 1]
+
+
+def test_same_writes_give_the_same_bytes_everywhere(tmp_path: Path, thor_graph: ThorRows) -> None:
+    """No wall-clock time in any stored file: two stores made by the same writes are byte-equal."""
+    ents, kinds, vecs = thor_graph
+
+    def files(root: Path) -> dict[str, bytes]:
+        return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+    for root in (tmp_path / "a", tmp_path / "b"):
+        put(root, "deepwalk", ents, kinds, vecs)
+        put(root, "analogy", ents[:50], kinds[:50], vecs[:50])
+    assert files(tmp_path / "a") == files(tmp_path / "b")
+    assert sorted(files(tmp_path / "a")) == sorted(
+        [f"{m}/{v}/{f}" for m, v in ((e.model, e.version) for e in read_index(tmp_path / "a").entries())
+         for f in ("embeddings.parquet", "entry.json")] + ["index.json"])
+
+
+@pytest.mark.parametrize("name", ["index.json", "INDEX.JSON", ".hidden", "current", "latest", "notes.json",
+                                  "x.tmp", "a/b", "..", "bad@name"])
+def test_reserved_and_invalid_model_names_are_refused(tmp_path: Path, thor_graph: ThorRows, name: str) -> None:
+    ents, kinds, vecs = thor_graph
+    with pytest.raises(StoreError, match="reserved|invalid model name"):
+        put(tmp_path, name, ents, kinds, vecs)
+    assert not tmp_path.exists() or list(tmp_path.iterdir()) == []
+
+
+def test_vectors_are_a_read_only_view_copies_are_writable(tmp_path: Path, thor_graph: ThorRows) -> None:
+    import warnings
+
+    import torch
+
+    ents, kinds, vecs = thor_graph
+    put(tmp_path, "deepwalk", ents, kinds, vecs)
+    t = load_embeddings("deepwalk", root=tmp_path)
+    assert t.vectors.dtype == np.float32 and t.vectors.shape == (len(ents), 25)
+    assert not t.vectors.flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        t.vectors[0, 0] = 1.0
+    mine = np.array(t.vectors)  # the documented way to a writable copy
+    mine[0, 0] = 1.0
+    assert t.vectors[0, 0] == vecs[0, 0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # torch.tensor copies: no "non-writable" warning
+        tensor = torch.tensor(t.vectors)
+    assert tensor.shape == (len(ents), 25) and float(tensor[3, 4]) == float(vecs[3, 4])
+    with pytest.warns(UserWarning, match="not writable"):
+        torch.from_numpy(t.vectors)  # what the docs say not to do, and why
+
+
+def test_neighbours_rank_cosine_z_and_kind(tmp_path: Path, shared_data: Path) -> None:
+    imp = read_spatialembeddings_robocse(shared_data / "spatialembeddings")
+    write_version("reference-robocse", imp.entities, imp.kinds, imp.vectors, alias=imp.alias, root=tmp_path)
+    t = load_embeddings("reference-robocse", root=tmp_path)
+    hits = t.neighbours("Apple", k=5)
+    assert [h.rank for h in hits] == [1, 2, 3, 4, 5]
+    assert [(h.name, h.cosine) for h in hits] == t.most_similar("Apple", 5)
+    # z = (cosine - mean) / sd over Apple's cosines to every other name
+    others = [n for n in t.names if n != "Apple"]
+    sims = np.array([t.similarity("Apple", n) for n in others])
+    assert hits[0].z == pytest.approx((hits[0].cosine - sims.mean()) / sims.std(), abs=1e-4)
+    assert all(a.z >= b.z for a, b in zip(hits, hits[1:]))
+    # --kind: only rows of that kind compete (a name's score is the max over its rows of that kind)
+    def kinds_of(name: str) -> set[str]:
+        return {t.kinds[t.entities.index(row)] for row in t.resolve(name)}
+
+    for kind in ("location", "room"):
+        hits_of_kind = t.most_similar("Apple", k=1000, kind=kind)
+        assert hits_of_kind and all(kind in kinds_of(n) for n, _ in hits_of_kind)
+        assert len(hits_of_kind) == sum(kind in kinds_of(n) for n in t.names if n != "Apple")
+    bed = dict(t.most_similar("Apple", k=1000, kind="location"))["Bed"]
+    assert bed == pytest.approx(t.similarity("Apple", "bed.l"), abs=1e-6)  # bed.l, not bed.o
+    with pytest.raises(KeyError, match="no entity of kind 'locaton'.*did you mean 'location'"):
+        t.most_similar("Apple", kind="locaton")
+
+
+def test_unknown_names_and_models_suggest_close_ones(tmp_path: Path, thor_graph: ThorRows) -> None:
+    ents, kinds, vecs = thor_graph
+    put(tmp_path, "deepwalk", ents, kinds, vecs)
+    with pytest.raises(KeyError, match="'Toastr' is not in deepwalk@.*did you mean 'Toaster'"):
+        load_embeddings("deepwalk", root=tmp_path).vector("Toastr")
+    with pytest.raises(UnknownModelError, match="no model 'deepwalks'.*did you mean 'deepwalk'"):
+        load_embeddings("deepwalks", root=tmp_path)
+
+
+def test_loading_imports_neither_pandas_nor_gensim(tmp_path: Path, thor_graph: ThorRows) -> None:
+    import subprocess
+    import sys
+
+    ents, kinds, vecs = thor_graph
+    put(tmp_path, "deepwalk", ents, kinds, vecs)
+    code = ("import sys; from models.store import load_embeddings; t = load_embeddings('deepwalk', root=sys.argv[1]);"
+            " t.most_similar('Apple', 3); print(sorted({m.split('.')[0] for m in sys.modules}))")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=root, capture_output=True, text=True,
+                         check=True).stdout
+    assert "'pandas'" not in out and "'gensim'" not in out and "'numpy'" in out
