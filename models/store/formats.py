@@ -152,8 +152,8 @@ def _check_npy_header(path: Path) -> None:
     count = 1
     for n in shape:
         count *= int(n)
-    _size_claim(path, "valid .npy", f"an array of shape {tuple(shape)} and dtype {dtype}",
-                data_start + count * dtype.itemsize, exact=True)
+    dims = " x ".join(f"{int(n):,}" for n in shape) or "a scalar"
+    _size_claim(path, "valid .npy", f"a {dims} array of {dtype}", data_start + count * dtype.itemsize, exact=True)
 
 
 def read_spatialembeddings_robocse(path: str | Path) -> ImportedVectors:

@@ -90,6 +90,8 @@ class StoreScan:
     findings: list[Finding] = field(default_factory=list)
     #: What repair_store did (one line each).
     repaired: list[str] = field(default_factory=list)
+    #: Whether the index was missing or unreadable (its `current` pins with it).
+    index_lost: bool = False
 
     @property
     def clean(self) -> bool:
@@ -143,7 +145,7 @@ def scan_store(root: Path) -> StoreScan:
     root = Path(root)
     old, index_problem = _old_index(root)
     legacy = _legacy_order(root) if old is None else {}
-    scan = StoreScan(root, Index())
+    scan = StoreScan(root, Index(), index_lost=old is None)
     adopt: list[tuple[str, str, IndexEntry]] = []  # (model, version, entry without its final seq)
     for child in sorted(_entries(root)):
         rel = child.name
@@ -233,8 +235,9 @@ def _check_version(scan: StoreScan, old: Index | None, folder: Path, adopt: list
 
 def repair_store(root: Path, current: Mapping[str, str] | None = None, forget_lost: bool = False) -> StoreScan:
     """:func:`scan_store`, then fix what the store itself can: leftovers removed, records
-    of whole tables written, ``index.json`` rewritten from the folders (``current``
-    fills the pins an unreadable index lost). Damaged versions stay findings, and so do
+    of whole tables written, ``index.json`` rewritten from the folders (the pins an
+    unreadable index lost come from ``current``, model -> version, else are each
+    model's newest version). Damaged versions stay findings, and so do
     lost ones (listed, but their folder is gone) unless ``forget_lost``: then the index
     forgets them, and the repair log says how to restore each."""
     root = Path(root)
@@ -263,9 +266,12 @@ def repair_store(root: Path, current: Mapping[str, str] | None = None, forget_lo
                 scan.index.drop(finding.entry.model, finding.entry.version)
                 scan.repaired.append(f"forgot {finding.entry.ref if finding.entry else finding.path} "
                                      f"({finding.detail}); to restore it: {finding.remedy}")
-        for model, version in (current or {}).items():
-            if model not in scan.index.current and scan.index.find(model, version) is not None:
-                scan.index.current[model] = version
+        if scan.index_lost:
+            # The pins went with the index: the ones given (what the export made), else each
+            # model's newest version, which is what an unpinned model resolves to anyway.
+            for model, entries in scan.index.models.items():
+                given = (current or {}).get(model)
+                scan.index.current[model] = given if given and scan.index.find(model, given) else entries[-1].version
         index_file = index_path(root)
         if index_file.is_dir() or (scan.index.models and (not index_file.is_file() or index_file.read_text(
                 encoding="utf-8") != scan.index.to_json())):
