@@ -28,8 +28,6 @@ pytestmark = pytest.mark.slow
 PIPELINE = Path(sys.executable).with_name("pipeline")
 SUBSET = ["FloorPlan1", "FloorPlan26", "FloorPlan201", "FloorPlan227",
           "FloorPlan301", "FloorPlan328", "FloorPlan401", "FloorPlan429"]
-# Creation times of store versions: the one file meant to differ between runs.
-TIME_STAMPED = {"artifacts/embeddings/index.json"}
 
 
 def copy_checkout(dest: Path) -> Path:
@@ -76,7 +74,7 @@ def artifact_hashes(project: Path) -> dict[str, str]:
 
 
 def differing(a: dict[str, str], b: dict[str, str]) -> list[str]:
-    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in TIME_STAMPED)
+    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
 
 
 @pytest.fixture(scope="module")
@@ -117,9 +115,13 @@ def test_param_changes_rerun_only_what_reads_them(done_project):
     back = run_pipeline(project, "run", "all")
     assert stages_ran(back) == {"train_deepwalk", "export", "nav_eval", "report"}
     # Same params again -> the same artifacts, byte for byte (the store keeps the
-    # other deepwalk version too: it is append-only).
+    # other deepwalk version too, and its index lists it: the store is append-only).
     now = artifact_hashes(project)
-    assert [k for k in differing(hashes, now) if not k.startswith("artifacts/embeddings/deepwalk/")] == []
+    assert [k for k in differing(hashes, now) if not k.startswith("artifacts/embeddings/deepwalk/")] == [
+        "artifacts/embeddings/index.json"]
+    index = json.loads((project / "artifacts/embeddings/index.json").read_text())
+    assert len(index["models"]["deepwalk"]) == 2 and index["current"]["deepwalk"] == \
+        json.loads((project / "artifacts/export_manifest.json").read_text())["versions"][0]["version"]
 
 
 def test_truncated_output_is_detected_and_rebuilt(done_project):
@@ -132,7 +134,8 @@ def test_truncated_output_is_detected_and_rebuilt(done_project):
     assert "visibility" in status.stdout and "data/visibility" in status.stdout
     rerun = run_pipeline(project, "run", "all")
     assert "visibility" in stages_ran(rerun)
-    assert artifact_hashes(project)["data/visibility/visibility.parquet"] == hashes["data/visibility/visibility.parquet"]
+    rebuilt = artifact_hashes(project)["data/visibility/visibility.parquet"]
+    assert rebuilt == hashes["data/visibility/visibility.parquet"]
 
 
 def test_bad_scene_file_fails_clearly_and_loses_nothing(done_project, tmp_path):
@@ -180,6 +183,48 @@ def test_sigkill_mid_stage_then_rerun_equals_an_uninterrupted_run(done_project, 
     resumed = run_pipeline(project, "run", "all")
     assert "acquire" not in stages_ran(resumed) and "visibility" in stages_ran(resumed)
     assert differing(expected, artifact_hashes(project)) == []
+
+
+def test_an_import_reruns_export_nav_eval_and_report_and_is_scored(done_project, tmp_path, shared_data):
+    project = tmp_path / "imported"
+    shutil.copytree(done_project[0], project, symlinks=True)
+    store = project / "artifacts/embeddings"
+    exported = {k: v for k, v in artifact_hashes(project).items() if k.startswith("artifacts/embeddings/")}
+    imported = run_pipeline(project, "embeddings", "import", "--format", "spatialembeddings-graph",
+                            str(shared_data / "spatialembeddings"), "--name", "reference-graph")
+    assert "reference-graph@" in imported.stdout and "now reference-graph@current" in imported.stdout
+    status = run_pipeline(project, "status", check=False)
+    assert status.returncode == 1 and "out artifacts/embeddings/ changed" in status.stdout
+    # export: its output, the store, changed (it checks the store and adds nothing); nav_eval:
+    # its input, the store, changed; report: nav_eval's output changed.
+    again = run_pipeline(project, "run", "all")
+    assert stages_ran(again) == {"export", "nav_eval", "report"}
+    now = artifact_hashes(project)
+    assert {k: now[k] for k in exported if k != "artifacts/embeddings/index.json"} == {
+        k: v for k, v in exported.items() if k != "artifacts/embeddings/index.json"}
+    summary = json.loads((project / "artifacts/nav_eval/summary.json").read_text())
+    version = json.loads((store / "index.json").read_text())["current"]["reference-graph"]
+    assert summary["embedding_versions"]["reference-graph"] == version
+    assert "reference-graph" in summary["protocols"]["seed"]["agents"]
+    assert stages_ran(run_pipeline(project, "run", "all")) == set()
+
+
+def test_a_damaged_store_table_is_detected_and_exported_again(done_project, tmp_path):
+    project = tmp_path / "damaged"
+    shutil.copytree(done_project[0], project, symlinks=True)
+    before = artifact_hashes(project)
+    manifest = json.loads((project / "artifacts/export_manifest.json").read_text())
+    table = project / "artifacts/embeddings" / manifest["versions"][0]["path"]
+    table.chmod(0o644)
+    table.write_bytes(table.read_bytes()[:-100])
+    (project / "artifacts/embeddings/index.json").unlink()
+    status = run_pipeline(project, "status", check=False)
+    assert status.returncode == 1 and "export: stale" in status.stdout and "out artifacts/embeddings/ changed" in \
+        status.stdout
+    repaired = run_pipeline(project, "run", "all")
+    # The same bytes again, so nothing that reads the store is stale.
+    assert stages_ran(repaired) == {"export"}
+    assert differing(before, artifact_hashes(project)) == []
 
 
 def test_readme_consumer_example_runs(done_project):
