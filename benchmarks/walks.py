@@ -51,7 +51,8 @@ sys.path.insert(0, sys.argv[1])
 from models.deepwalk.edgelist import read_edge_arrays
 from models.deepwalk.skipgram import token_counts, walks_to_corpus
 from models.deepwalk.walks import CSRGraph, random_walks
-path, workers, num_walks, walk_nodes, mode = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+path, mode = sys.argv[2], sys.argv[6]
+workers, num_walks, walk_nodes = int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
 import pyarrow as pa, pyarrow.csv  # noqa: E401  imports are not timed, on either side
 from gensim.models import Word2Vec
 pa.set_cpu_count(max(workers, 1)); pa.set_io_thread_count(max(workers, 1))
@@ -71,18 +72,22 @@ if mode == "e2e":
     model = Word2Vec(vector_size=25, window=3, min_count=0, sg=1, workers=workers, seed=0)
     model.build_vocab_from_freq(token_counts(walks, g.num_nodes))
     t6 = time.perf_counter()
-    out.update(corpus=t5 - t4, end_to_end=t5 - t0, vocab_build=t6 - t5, tokens=int(sum(map(len, corpus))), vocab=len(model.wv))
+    out.update(corpus=t5 - t4, end_to_end=t5 - t0, vocab_build=t6 - t5, tokens=int(sum(map(len, corpus))),
+               vocab=len(model.wv))
 else:
     ks = []
     for _ in range(3):
-        a = time.perf_counter(); random_walks(g, num_walks, walk_nodes, seed=1, workers=workers); ks.append(time.perf_counter() - a)
+        a = time.perf_counter()
+        random_walks(g, num_walks, walk_nodes, seed=1, workers=workers)
+        ks.append(time.perf_counter() - a)
     out.update(kernel=sorted(ks)[1], walks=int(walks.shape[0]), nodes_per_walk=int(walks.shape[1]))
 print("RESULT " + json.dumps(out))
 """
 
 PECANPY = r"""
 import json, sys, time
-path, workers, num_walks, walk_length, mode = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+path, mode = sys.argv[2], sys.argv[6]
+workers, num_walks, walk_length = int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
 import numpy as np
 from pecanpy import pecanpy
 from numba_progress import ProgressBar
@@ -111,7 +116,8 @@ if mode == "e2e":
     model = Word2Vec(vector_size=25, window=3, min_count=0, sg=1, workers=workers, seed=0)
     model.build_vocab(walks)
     t6 = time.perf_counter()
-    out.update(corpus=t5 - t4, end_to_end=t5 - t0, vocab_build=t6 - t5, tokens=int(sum(map(len, walks))), vocab=len(model.wv))
+    out.update(corpus=t5 - t4, end_to_end=t5 - t0, vocab_build=t6 - t5, tokens=int(sum(map(len, walks))),
+               vocab=len(model.wv))
 else:
     ks = []
     for s in range(3):
@@ -163,7 +169,8 @@ def main() -> None:
     ap.add_argument("--nodes", type=int, default=100_000)
     ap.add_argument("--edges", type=int, default=1_000_000)
     ap.add_argument("--num-walks", type=int, default=20)
-    ap.add_argument("--walk-length", type=int, default=8, help="moves per walk (PecanPy's meaning); ours walks +1 nodes")
+    ap.add_argument("--walk-length", type=int, default=8,
+                    help="moves per walk (PecanPy's meaning); ours walks +1 nodes")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
@@ -172,13 +179,25 @@ def main() -> None:
 
     results: dict = {"nodes": a.nodes, "edges": a.edges, "num_walks": a.num_walks, "walk_length_moves": a.walk_length,
                      "repeats": a.repeats, "cpus": os.cpu_count(), "load_average": os.getloadavg()}
+    only = a.only
+    if only != "ours" and not Path(a.pecanpy_python).is_file():
+        # The peer runs in its own environment; without it, measure ours and say how to add it.
+        results["pecanpy"] = {"error": f"{a.pecanpy_python} not found; create it with: "
+                                       "python -m venv .bench-venvs/pecanpy && .bench-venvs/pecanpy/bin/pip install "
+                                       "pecanpy (or pass --pecanpy-python)"}
+        print(f"# PecanPy is not measured: {results['pecanpy']['error']}", file=sys.stderr, flush=True)
+        if only == "pecanpy":
+            print(json.dumps(results, indent=2))
+            return
+        only = "ours"
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "graph.edg"
         write_graph(path, a.nodes, a.edges, a.seed)
-        sides = [("ours", sys.executable, OURS, a.walk_length + 1), ("pecanpy", a.pecanpy_python, PECANPY, a.walk_length)]
+        sides = [("ours", sys.executable, OURS, a.walk_length + 1),
+                 ("pecanpy", a.pecanpy_python, PECANPY, a.walk_length)]
         for w in a.workers:
             for name, python, code, length in sides:
-                if a.only and name != a.only:
+                if only and name != only:
                     continue
                 args = [str(path), str(w), str(a.num_walks), str(length)]
                 kern = median_runs(python, code, args + ["kernel"], w, a.repeats)
@@ -198,14 +217,17 @@ def main() -> None:
         if o and p:
             results[f"ratio_w{w}"] = {
                 "kernel": p["kernel_s"] / o["kernel_s"], "end_to_end": p["end_to_end_s"] / o["end_to_end_s"],
-                "end_to_end_with_vocab": (p["end_to_end_s"] + p["vocab_build_s"]) / (o["end_to_end_s"] + o["vocab_build_s"]),
+                "end_to_end_with_vocab":
+                    (p["end_to_end_s"] + p["vocab_build_s"]) / (o["end_to_end_s"] + o["vocab_build_s"]),
             }
     print(json.dumps(results, indent=2))
-    print(f"\n{'':12s} {'kernel s':>9s} {'Mnode-steps/s':>14s} {'e2e s':>7s} {'load':>6s} {'compile':>7s} {'walks':>6s} {'corpus':>7s} {'(vocab)':>8s}")
+    print(f"\n{'':12s} {'kernel s':>9s} {'Mnode-steps/s':>14s} {'e2e s':>7s} {'load':>6s} {'compile':>7s} "
+          f"{'walks':>6s} {'corpus':>7s} {'(vocab)':>8s}")
     for key, r in results.items():
         if isinstance(r, dict) and "kernel_s" in r:
             print(f"{key:12s} {r['kernel_s']:9.3f} {r['node_steps_per_s'] / 1e6:14.1f} {r['end_to_end_s']:7.2f} "
-                  f"{r['load_s']:6.2f} {r['compile_s']:7.2f} {r['first_walks_s']:6.2f} {r['corpus_s']:7.2f} {r['vocab_build_s']:8.2f}")
+                  f"{r['load_s']:6.2f} {r['compile_s']:7.2f} {r['first_walks_s']:6.2f} {r['corpus_s']:7.2f} "
+                  f"{r['vocab_build_s']:8.2f}")
     for w in a.workers:
         if f"ratio_w{w}" in results:
             r = results[f"ratio_w{w}"]
