@@ -102,9 +102,9 @@ def _check_rows(entities: Sequence[str], kinds: Sequence[str], vectors: np.ndarr
     if len(set(entities)) != len(entities):
         dup = sorted(e for e, n in Counter(entities).items() if n > 1)
         raise CorruptTableError(f"{where}: duplicate entities {dup[:10]}")
-    finite = np.isfinite(vectors).all(axis=1)
-    if not finite.all():
-        bad = [entities[i] for i in np.flatnonzero(~finite)[:10]]
+    # min and max are NaN or infinite exactly when some value is (two passes, no temporary array).
+    if not (np.isfinite(vectors.min()) and np.isfinite(vectors.max())):
+        bad = [entities[i] for i in np.flatnonzero(~np.isfinite(vectors).all(axis=1))[:10]]
         raise CorruptTableError(f"{where}: NaN/inf vectors for {bad}")
 
 
