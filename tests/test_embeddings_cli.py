@@ -158,6 +158,16 @@ def test_import_fasttext(tmp_path: Path) -> None:
     bad.write_bytes(b"\x00" * 64)
     r = cli(root, "import", "--format", "fasttext", bad, "--name", "ft2")
     assert r.exit_code == 2 and "fastText" in r.output
+    # a header claiming 2e9 hash buckets is refused before gensim allocates them
+    import struct
+
+    data = bytearray(path.read_bytes())
+    struct.pack_into("<i", data, 40, 2_000_000_000)  # args.bucket
+    huge = tmp_path / "huge.bin"
+    huge.write_bytes(bytes(data))
+    r = cli(root, "import", "--format", "fasttext", huge, "--name", "ft3")
+    assert r.exit_code == 2 and f"{huge}: not a Facebook fastText .bin model file: its header claims" in r.output
+    assert "2,000,00" in r.output and "MemoryError" not in r.output
 
 
 # --------------------------------------------------------------------------- the real command in a project
