@@ -29,7 +29,7 @@ from kg.files import content_hash
 from models.store.errors import DamagedStoreError
 from models.store.formats import import_vectors
 from models.store.index import read_index, store_lock, write_index
-from models.store.integrity import drop_version, repair_store
+from models.store.integrity import STRAY, drop_version, repair_store
 from models.store.language import BASELINES, embed_language, minilm_available
 from models.store.versions import StoredVersion, write_version
 from models.vectors import read_vectors
@@ -88,7 +88,7 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
     for line in scan.repaired:
         log.warning("export: store repaired: %s", line)
     for finding in scan.findings:
-        if finding.kind == "stray":
+        if finding.kind == STRAY:
             log.warning("export: %s", finding.line())
     damaged = scan.damaged
     blocking = [f for f in damaged if f.entry is None or not _made_by_export(f.entry.origin)]

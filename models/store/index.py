@@ -44,7 +44,6 @@ ROOT_ENV = "SPATIAL_EMBEDDINGS_ROOT"
 #: Prefix of the temporary folders and files of an unfinished write.
 TMP_PREFIX = ".tmp-"
 CURRENT, LATEST = "current", "latest"
-ALIASES = (CURRENT, LATEST)
 
 #: A version id: the first 16 hex digits of the SHA-256 of the table's content.
 VERSION_RE = re.compile(r"^[0-9a-f]{16}$")

@@ -15,7 +15,6 @@ repairs its seeded copy of the store the same way before it adds to it.
 from __future__ import annotations
 
 import json
-import logging
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -23,6 +22,7 @@ from pathlib import Path
 
 from models.store.errors import StoreError
 from models.store.index import (
+    ENTRY_NAME,
     INDEX_NAME,
     TABLE_NAME,
     TMP_PREFIX,
@@ -43,9 +43,7 @@ from models.store.versions import (
     write_entry,
 )
 
-log = logging.getLogger(__name__)
-
-#: Finding kinds, in the order they are printed.
+#: What a finding is about.
 DAMAGED, LOST, ORPHAN, RECORD, LEFTOVER, STRAY, INDEX = (
     "damaged", "lost", "orphan", "record", "leftover", "stray", "index")
 
@@ -256,7 +254,7 @@ def repair_store(root: Path, current: Mapping[str, str] | None = None, forget_lo
             assert finding.entry is not None
             entry = scan.index.find(finding.entry.model, finding.entry.version) or finding.entry
             folder = root / entry.model / entry.version
-            (folder / "entry.json").unlink(missing_ok=True)  # may be a shared read-only link: replaced, not written
+            (folder / ENTRY_NAME).unlink(missing_ok=True)  # may be a read-only link shared with another copy
             os.chmod(folder, 0o755)
             write_entry(folder, entry)
             scan.repaired.append(f"wrote the record of {entry.ref} ({finding.detail})")
