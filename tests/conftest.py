@@ -11,6 +11,14 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
 
+@pytest.fixture
+def toy(tmp_path: Path) -> Path:
+    """A fresh copy of the engine's 6-stage toy project (pipeline.testing)."""
+    from pipeline.testing import write_toy_project
+
+    return write_toy_project(tmp_path / "toy")
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     if not SHARED_DATA.is_dir():

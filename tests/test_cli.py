@@ -14,6 +14,7 @@ from click.testing import CliRunner
 
 from pipeline.cli import cli
 from pipeline.testing import write_toy_project
+from tests.support.engine import clean_env
 
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("numpy", "torch", "pandas", "pyarrow", "scipy", "networkx", "gensim", "matplotlib")
@@ -29,19 +30,8 @@ def _keep_logging():
     root.setLevel(level)
 
 
-@pytest.fixture
-def toy(tmp_path: Path) -> Path:
-    return write_toy_project(tmp_path / "toy")
-
-
 def invoke(toy: Path, *args: str, env: dict[str, str] | None = None):
     return CliRunner().invoke(cli, ["--project", str(toy), *args], env=env, catch_exceptions=False)
-
-
-def _env(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("TOY_")}
-    env.update(extra)
-    return env
 
 
 def test_status_exit_codes_and_reasons(toy: Path):
@@ -89,7 +79,7 @@ def test_run_dry_run_and_overrides_are_recorded(toy: Path):
 
 
 def test_failing_stage_exits_1_with_a_clear_message(toy: Path):
-    result = CliRunner().invoke(cli, ["--project", str(toy), "run"], env=_env(TOY_NOT_IMPLEMENTED="count"))
+    result = CliRunner().invoke(cli, ["--project", str(toy), "run"], env=clean_env(TOY_NOT_IMPLEMENTED="count"))
     assert result.exit_code == 1
     assert "stage count failed: not implemented: stage 'count' is not implemented yet" in result.output
     table = {line.split()[0]: line.split()[1] for line in result.stdout.splitlines()[2:8]}
@@ -157,7 +147,7 @@ def _modules_after(argv: list[str], cwd: Path) -> dict:
         "try:\n    main(%r)\nexcept SystemExit as e:\n    code = e.code\n"
         "print(json.dumps({'code': code, 'modules': sorted(m for m in sys.modules)}))\n" % (argv,)
     )
-    proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=_env(), capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=clean_env(), capture_output=True, text=True,
                           timeout=60)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -187,14 +177,14 @@ def test_no_op_path_imports_no_heavy_library(toy: Path):
 
 def test_python_dash_m_and_root_discovery_from_a_subfolder(toy: Path):
     sub = toy / "raw"
-    proc = subprocess.run([sys.executable, "-m", "pipeline", "dag"], cwd=sub, env=_env(), capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "dag"], cwd=sub, env=clean_env(), capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split()[0] == "prepare"
 
 
 def _process(args: list[str], cwd: Path, **env: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=cwd, env=_env(**env), capture_output=True,
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=cwd, env=clean_env(**env), capture_output=True,
                           text=True, timeout=60)
 
 

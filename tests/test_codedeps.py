@@ -4,7 +4,6 @@ from __future__ import annotations
 import ast
 import os
 import subprocess
-import sys
 import textwrap
 import time
 from pathlib import Path
@@ -17,6 +16,7 @@ from pipeline.project import load_project
 from pipeline.stage import StageContext
 from pipeline.status import compute_status
 from pipeline.testing import write_toy_project
+from tests.support.engine import clean_env, pipeline_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -136,12 +136,10 @@ def test_a_changed_package_version_is_a_reason(tmp_path: Path):
     _fake_distribution(site, "1.0")
     count = toy / "toystages" / "count.py"
     count.write_text("import fakemod  # noqa: F401\n" + count.read_text())
-    env = {k: v for k, v in os.environ.items() if not k.startswith("TOY_")}
-    env["PYTHONPATH"] = os.pathsep.join([str(site), str(ROOT)])
+    env = clean_env(PYTHONPATH=os.pathsep.join([str(site), str(ROOT)]))
 
     def pipeline(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "pipeline", "--project", str(toy), *args], env=env,
-                              capture_output=True, text=True, timeout=120)
+        return pipeline_process(toy, *args, env=env)
 
     assert pipeline("run").returncode == 0
     assert read_lock(toy / "pipeline.lock")["count"].packages == {"fakedist": "1.0"}

@@ -19,13 +19,9 @@ from pipeline.lock import read_lock
 from pipeline.project import load_project
 from pipeline.status import compute_status
 from pipeline.testing import write_toy_project
+from tests.support.engine import clean_env
 
 ALL = ["prepare", "split", "count", "other", "report", "summary"]
-
-
-@pytest.fixture
-def toy(tmp_path: Path) -> Path:
-    return write_toy_project(tmp_path / "toy")
 
 
 def actions(report) -> dict[str, str]:
@@ -51,12 +47,6 @@ def snapshot(root: Path, skip_state: bool = False) -> dict[str, bytes]:
 
 def outputs(root: Path) -> dict[str, bytes]:
     return {k: v for k, v in snapshot(root).items() if k.split("/")[0] in ("data", "reports", "summary.txt")}
-
-
-def toy_env(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("TOY_")}
-    env.update(extra)
-    return env
 
 
 def test_first_run_runs_everything_then_skips_fresh_stages(toy: Path):
@@ -258,7 +248,7 @@ def test_bad_override_and_missing_declared_param_are_clear_errors(toy: Path):
 def _start_sleeper(toy: Path, stage: str, seconds: str = "60", *args: str) -> tuple[subprocess.Popen, Path]:
     marker = toy.parent / f"started-{stage}"
     marker.unlink(missing_ok=True)
-    env = toy_env(TOY_SLEEP=stage, TOY_MARKER=str(marker), TOY_SLEEP_SECONDS=seconds)
+    env = clean_env(TOY_SLEEP=stage, TOY_MARKER=str(marker), TOY_SLEEP_SECONDS=seconds)
     proc = subprocess.Popen([sys.executable, "-m", "pipeline", "-q", "run", *args], cwd=toy, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 30

@@ -4,25 +4,20 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from pipeline.faults import POINTS
 from pipeline.testing import write_toy_project
+from tests.support.engine import clean_env, pipeline_process
 from tests.test_engine_persist import write_project as write_persist_project
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def pipeline(project: Path, *args: str, fault: str | None = None) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("TOY_", "PIPELINE_FAULT"))}
-    env["PYTHONPATH"] = str(ROOT)
-    if fault:
-        env["PIPELINE_FAULT"] = fault
-    return subprocess.run([sys.executable, "-m", "pipeline", "--project", str(project), *args], env=env,
-                          capture_output=True, text=True, timeout=120)
+    return pipeline_process(project, *args, env=clean_env(**({"PIPELINE_FAULT": fault} if fault else {})))
 
 
 def outputs(root: Path) -> dict[str, bytes]:

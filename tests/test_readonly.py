@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
-import sys
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -15,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.testing import write_toy_project
+from tests.support.engine import pipeline_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,11 +35,7 @@ def tmpfs(path: Path, size: str) -> Iterator[Path]:
         _sh("umount", "-l", str(path))
 
 
-def pipeline(project: Path, *args: str) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("TOY_", "PIPELINE_FAULT"))}
-    env["PYTHONPATH"] = str(ROOT)
-    return subprocess.run([sys.executable, "-m", "pipeline", "--project", str(project), *args], env=env,
-                          capture_output=True, text=True, timeout=120)
+pipeline = pipeline_process
 
 
 def _fresh_toy(base: Path) -> Path:
