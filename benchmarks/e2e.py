@@ -10,6 +10,7 @@ Each clone is a `git clone` of this checkout's HEAD in a temporary folder. All b
 --project CLONE`), so they time the pipeline, not the set-up. Every command runs with
 a private wheel cache, so the data download is part of the cold run.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -72,7 +73,10 @@ def store_versions(project: Path) -> dict[str, list[str]]:
         return {}
     data = json.loads(index.read_text())
     models = data.get("models", data)
-    return {m: sorted(v["version"] for v in (vs.get("versions", vs) if isinstance(vs, dict) else vs)) for m, vs in models.items()}
+    return {
+        m: sorted(v["version"] for v in (vs.get("versions", vs) if isinstance(vs, dict) else vs))
+        for m, vs in models.items()
+    }
 
 
 def compare(a: dict[str, str], b: dict[str, str]) -> list[str]:
@@ -95,25 +99,37 @@ def cmd_fresh(args) -> None:
             subprocess.run(["bash", "scripts/run.sh"], cwd=project, env=env, check=True, capture_output=True)
             t_run = time.perf_counter() - t0
             t0 = time.perf_counter()
-            again = subprocess.run(["bash", "scripts/run.sh"], cwd=project, env=env, check=True, capture_output=True, text=True)
+            again = subprocess.run(
+                ["bash", "scripts/run.sh"], cwd=project, env=env, check=True, capture_output=True, text=True
+            )
             t_noop = time.perf_counter() - t0
-            status = subprocess.run([str(project / ".venv/bin/pipeline"), "status"], cwd=project, env=env, capture_output=True)
+            status = subprocess.run(
+                [str(project / ".venv/bin/pipeline"), "status"], cwd=project, env=env, capture_output=True
+            )
             t0 = time.perf_counter()
-            tests = subprocess.run(["bash", "scripts/test.sh", "-q", "-rfE"], cwd=project, env=env, capture_output=True, text=True)
+            tests = subprocess.run(
+                ["bash", "scripts/test.sh", "-q", "-rfE"], cwd=project, env=env, capture_output=True, text=True
+            )
             t_test = time.perf_counter() - t0
             ran_again = stage_seconds(again.stdout + again.stderr)
             for line in tests.stdout.splitlines():
                 if line.startswith(("FAILED", "ERROR")):
                     print(f"  {line}")
             runs.append((t_run, t_noop, t_test))
-            print(f"run {i + 1}: run.sh {t_run:.0f} s | second run.sh {t_noop:.1f} s (stages rerun: {sorted(ran_again) or 'none'})"
-                  f" | status exit {status.returncode} | test.sh {t_test:.0f} s exit {tests.returncode}: "
-                  f"{(tests.stdout.strip().splitlines() or ['?'])[-1]}")
-    print(f"median: run.sh {statistics.median(r[0] for r in runs):.0f} s, second run {statistics.median(r[1] for r in runs):.1f} s, "
-          f"test.sh {statistics.median(r[2] for r in runs):.0f} s ({len(runs)} fresh clones, {os.cpu_count()} cores)")
+            print(
+                f"run {i + 1}: run.sh {t_run:.0f} s | second run.sh {t_noop:.1f} s "
+                f"(stages rerun: {sorted(ran_again) or 'none'})"
+                f" | status exit {status.returncode} | test.sh {t_test:.0f} s exit {tests.returncode}: "
+                f"{(tests.stdout.strip().splitlines() or ['?'])[-1]}"
+            )
+    print(
+        f"median: run.sh {statistics.median(r[0] for r in runs):.0f} s, "
+        f"second run {statistics.median(r[1] for r in runs):.1f} s, "
+        f"test.sh {statistics.median(r[2] for r in runs):.0f} s ({len(runs)} fresh clones, {os.cpu_count()} cores)"
+    )
 
 
-def cmd_determinism(args) -> None:
+def cmd_determinism(_args) -> None:
     with tempfile.TemporaryDirectory(prefix="e2e-det-") as tmp:
         work = Path(tmp)
         hashes, versions = [], []
@@ -135,8 +151,12 @@ def cmd_determinism(args) -> None:
 def _run_until_killed(project: Path, stage: str, env: dict[str, str], delay: float) -> bool:
     """Start `run all`, SIGKILL it `delay` s after `stage` started. False if it never started."""
     proc = subprocess.Popen(
-        [str(PIPELINE), "--project", str(project), "run", "all"], env=env, text=True,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+        [str(PIPELINE), "--project", str(project), "run", "all"],
+        env=env,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
     )
     assert proc.stdout is not None
     for line in proc.stdout:
@@ -161,20 +181,28 @@ def cmd_faults(args) -> None:
             killed = _run_until_killed(project, stage, env, args.delay)
             status = pipeline(project, "status", env=env, check=False)
             stale = stage in status.stdout and f"{stage}: stale" in status.stdout
-            print(f"SIGKILL {args.delay:.0f} s into {stage}: killed={killed}; status says {stage} stale: {stale}; "
-                  f"no temp left: {not any((project / '.pipeline' / 'tmp').glob('*/new/*')) or 'cleaned on next run'}")
+            print(
+                f"SIGKILL {args.delay:.0f} s into {stage}: killed={killed}; status says {stage} stale: {stale}; "
+                f"no temp left: {not any((project / '.pipeline' / 'tmp').glob('*/new/*')) or 'cleaned on next run'}"
+            )
         pipeline(project, "run", "all", env=env)
         differ = compare(expected, artifact_hashes(project))
-        print(f"after the kills, `run all` completed; artifacts differing from an uninterrupted run: {differ or 'none'}")
+        print(
+            f"after the kills, `run all` completed; artifacts differing from an uninterrupted run: {differ or 'none'}"
+        )
 
         victim = project / "data/scenes/objects.parquet"
         victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
         status = pipeline(project, "status", env=env, check=False)
-        reason = [line.strip() for line in status.stdout.splitlines() if "objects.parquet" in line or "out " in line][:3]
+        reason = [line.strip() for line in status.stdout.splitlines() if "objects.parquet" in line or "out " in line][
+            :3
+        ]
         rerun = pipeline(project, "run", "all", env=env)
         differ = compare(expected, artifact_hashes(project))
-        print(f"truncated data/scenes/objects.parquet: status exit {status.returncode}, says {reason}; "
-              f"rerun: {sorted(stage_seconds(rerun.stdout + rerun.stderr))}; differing after: {differ or 'none'}")
+        print(
+            f"truncated data/scenes/objects.parquet: status exit {status.returncode}, says {reason}; "
+            f"rerun: {sorted(stage_seconds(rerun.stdout + rerun.stderr))}; differing after: {differ or 'none'}"
+        )
 
 
 def cmd_scale(args) -> None:
@@ -186,15 +214,26 @@ def cmd_scale(args) -> None:
             project = clone(work / f"houses-{houses}")
             t0 = time.perf_counter()
             out = pipeline(
-                project, "run", "all", "-P", "data.source=procthor", "-P", f"data.path={source}",
-                "-P", f"data.max_houses={houses}",
+                project,
+                "run",
+                "all",
+                "-P",
+                "data.source=procthor",
+                "-P",
+                f"data.path={source}",
+                "-P",
+                f"data.max_houses={houses}",
                 # The first houses are all from train.jsonl.gz: score on every house.
-                "-P", "nav.split=all", env=env_for(work / f"env-{houses}"),
+                "-P",
+                "nav.split=all",
+                env=env_for(work / f"env-{houses}"),
             )
             total = time.perf_counter() - t0
             rows.append((houses, total, stage_seconds(out.stdout + out.stderr)))
             shutil.rmtree(project, ignore_errors=True)
-        stages = sorted({s for _, _, st in rows for s in st}, key=lambda s: list(rows[0][2]).index(s) if s in rows[0][2] else 99)
+        stages = sorted(
+            {s for _, _, st in rows for s in st}, key=lambda s: list(rows[0][2]).index(s) if s in rows[0][2] else 99
+        )
         print("houses  total_s  " + "  ".join(f"{s:>14}" for s in stages))
         for houses, total, st in rows:
             print(f"{houses:6d}  {total:7.1f}  " + "  ".join(f"{st.get(s, float('nan')):14.1f}" for s in stages))

@@ -17,6 +17,7 @@ are measured: ComplEx ``embedding_dim = d`` (the issue's 3,178 triples/s setting
 2d reals) and ``embedding_dim = d/2`` (d reals, our parameter count). The
 speed-up is reported against the faster of the two. Prints JSON lines.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -69,9 +70,11 @@ class Clock(TrainingCallback):
 clock = Clock()
 loop = SLCWATrainingLoop(model=model, triples_factory=tf, optimizer=opt,
                          negative_sampler="basic",
-                         negative_sampler_kwargs={"num_negs_per_pos": a["negatives"], "corruption_scheme": ("head", "tail")})
+                         negative_sampler_kwargs={"num_negs_per_pos": a["negatives"],
+                                                  "corruption_scheme": ("head", "tail")})
 t0 = time.perf_counter()
-loop.train(triples_factory=tf, num_epochs=a["epochs"], batch_size=a["batch_size"], use_tqdm=False, use_tqdm_batch=False, callbacks=[clock])
+loop.train(triples_factory=tf, num_epochs=a["epochs"], batch_size=a["batch_size"], use_tqdm=False,
+           use_tqdm_batch=False, callbacks=[clock])
 marks = [t0] + clock.marks
 epochs = [b - a_ for a_, b in zip(marks, marks[1:])]
 print(json.dumps({"pykeen": pykeen.get_version(), "torch": torch.__version__, "epoch_seconds": epochs}))
@@ -83,13 +86,31 @@ def _median_epoch(times: list[float]) -> float:
 
 
 def run_ours(data: TripleSplits, args) -> dict:
-    cfg = TrainConfig(dim=args.dim, epochs=args.epochs_ours, batch_size=args.batch_size, lr=args.lr, loss="softplus",
-                      negatives=args.negatives, regularizer="l2", reg_weight=1e-4, filter_splits=("train",), threads=1, seed=0)
+    cfg = TrainConfig(
+        dim=args.dim,
+        epochs=args.epochs_ours,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        loss="softplus",
+        negatives=args.negatives,
+        regularizer="l2",
+        reg_weight=1e-4,
+        filter_splits=("train",),
+        threads=1,
+        seed=0,
+    )
     res = train(data, cfg, valid_split=None, progress=False)
     n = len(data.splits["train"])
     med = _median_epoch(res.epoch_seconds)
-    return {"impl": "ours ANALOGY", "dim_reals": args.dim, "negatives": args.negatives, "batch_size": args.batch_size,
-            "epochs": args.epochs_ours, "median_epoch_ms": round(1e3 * med, 2), "triples_per_second": round(n / med, 1)}
+    return {
+        "impl": "ours ANALOGY",
+        "dim_reals": args.dim,
+        "negatives": args.negatives,
+        "batch_size": args.batch_size,
+        "epochs": args.epochs_ours,
+        "median_epoch_ms": round(1e3 * med, 2),
+        "triples_per_second": round(n / med, 1),
+    }
 
 
 def run_pykeen(data: TripleSplits, args, embedding_dim: int) -> dict:
@@ -100,19 +121,37 @@ def run_pykeen(data: TripleSplits, args, embedding_dim: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "train.npy"
         np.save(path, data.splits["train"][:, [0, 1, 2]])  # PyKEEN mapped triples are (h, r, t) too
-        spec = {"triples": str(path), "num_entities": data.num_entities, "num_relations": data.num_relations,
-                "embedding_dim": embedding_dim, "negatives": args.negatives, "batch_size": args.batch_size,
-                "lr": args.lr, "epochs": args.epochs_pykeen}
+        spec = {
+            "triples": str(path),
+            "num_entities": data.num_entities,
+            "num_relations": data.num_relations,
+            "embedding_dim": embedding_dim,
+            "negatives": args.negatives,
+            "batch_size": args.batch_size,
+            "lr": args.lr,
+            "epochs": args.epochs_pykeen,
+        }
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        proc = subprocess.run([str(PYKEEN_PY), "-c", PYKEEN_WORKER, json.dumps(spec)], capture_output=True, text=True, env=env)
+        proc = subprocess.run(
+            [str(PYKEEN_PY), "-c", PYKEEN_WORKER, json.dumps(spec)], capture_output=True, text=True, env=env
+        )
     if proc.returncode != 0:
         return {"impl": "pykeen ComplEx", "error": proc.stderr.strip().splitlines()[-1:] or ["failed"]}
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     n = len(data.splits["train"])
     med = _median_epoch(got["epoch_seconds"])
-    return {"impl": "pykeen ComplEx", "pykeen": got["pykeen"], "torch": got["torch"], "embedding_dim": embedding_dim,
-            "dim_reals": 2 * embedding_dim, "negatives": args.negatives, "batch_size": args.batch_size,
-            "epochs": args.epochs_pykeen, "median_epoch_ms": round(1e3 * med, 2), "triples_per_second": round(n / med, 1)}
+    return {
+        "impl": "pykeen ComplEx",
+        "pykeen": got["pykeen"],
+        "torch": got["torch"],
+        "embedding_dim": embedding_dim,
+        "dim_reals": 2 * embedding_dim,
+        "negatives": args.negatives,
+        "batch_size": args.batch_size,
+        "epochs": args.epochs_pykeen,
+        "median_epoch_ms": round(1e3 * med, 2),
+        "triples_per_second": round(n / med, 1),
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -132,8 +171,12 @@ def main(argv: list[str] | None = None) -> dict:
         print(json.dumps(row), flush=True)
     ours = rows[0]["triples_per_second"]
     theirs = [r["triples_per_second"] for r in rows[1:] if "triples_per_second" in r]
-    summary = {"benchmark": "kge_speed", "data": str(args.data), "train_triples": int(len(data.splits["train"])),
-               "ours_triples_per_second": ours}
+    summary = {
+        "benchmark": "kge_speed",
+        "data": str(args.data),
+        "train_triples": int(len(data.splits["train"])),
+        "ours_triples_per_second": ours,
+    }
     if theirs:
         summary["pykeen_best_triples_per_second"] = max(theirs)
         summary["speedup_vs_best_pykeen"] = round(ours / max(theirs), 2)

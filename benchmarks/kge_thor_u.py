@@ -12,6 +12,7 @@ PyKEEN 1.11.1 ComplEx d=100, 50 negatives: 0.520 / 0.807).
 
 Prints one JSON line per seed and a final JSON line with the means.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -60,7 +61,10 @@ def main(argv: list[str] | None = None) -> dict:
         exp = run_experiment(data, config)
         row = exp.summary()
         rows.append(row)
-        print(json.dumps({k: row[k] for k in (*KEYS, "valid_mrr", "best_epoch", "epochs_run", "seconds", "seed")}), flush=True)
+        print(
+            json.dumps({k: row[k] for k in (*KEYS, "valid_mrr", "best_epoch", "epochs_run", "seconds", "seed")}),
+            flush=True,
+        )
     summary = {
         "benchmark": "kge_thor_u",
         "data": str(args.data),

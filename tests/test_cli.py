@@ -144,8 +144,8 @@ def _modules_after(argv: list[str], cwd: Path) -> dict:
     code = (
         "import sys, json\n"
         "from pipeline.cli import main\n"
-        "try:\n    main(%r)\nexcept SystemExit as e:\n    code = e.code\n"
-        "print(json.dumps({'code': code, 'modules': sorted(m for m in sys.modules)}))\n" % (argv,)
+        f"try:\n    main({argv!r})\nexcept SystemExit as e:\n    code = e.code\n"
+        "print(json.dumps({'code': code, 'modules': sorted(m for m in sys.modules)}))\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=clean_env(), capture_output=True, text=True,
                           timeout=60)

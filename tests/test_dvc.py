@@ -102,7 +102,8 @@ def test_real_dvc_accepts_the_projects_dvc_yaml(tmp_path: Path):
     dry = _sh([DVC, "repro", "--dry"], repo).stdout
     for name in project.dag.order:
         assert f"pipeline run {name} --force --no-upstream" in dry
-    assert dry.index("Running stage 'acquire'") < dry.index("Running stage 'extract'") < dry.index("Running stage 'report'")
+    order = [dry.index(f"Running stage '{name}'") for name in ("acquire", "extract", "report")]
+    assert order == sorted(order)
 
 
 @pytest.mark.slow

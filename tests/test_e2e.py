@@ -132,7 +132,8 @@ def test_truncated_output_is_detected_and_rebuilt(done_project):
     assert "visibility" in status.stdout and "data/visibility" in status.stdout
     rerun = run_pipeline(project, "run", "all")
     assert "visibility" in stages_ran(rerun)
-    assert artifact_hashes(project)["data/visibility/visibility.parquet"] == hashes["data/visibility/visibility.parquet"]
+    sight = "data/visibility/visibility.parquet"
+    assert artifact_hashes(project)[sight] == hashes[sight]
 
 
 def test_bad_scene_file_fails_clearly_and_loses_nothing(done_project, tmp_path):

@@ -155,7 +155,8 @@ def test_dry_run_changes_nothing(toy: Path):
 def test_selection_upstream_downstream_and_force(toy: Path):
     run(load_project(toy))
     project = load_project(toy)
-    assert actions(run(project, RunOptions(targets=("count",)))) == {"prepare": "fresh", "split": "fresh", "count": "fresh"}
+    fresh = {"prepare": "fresh", "split": "fresh", "count": "fresh"}
+    assert actions(run(project, RunOptions(targets=("count",)))) == fresh
     forced = run(project, RunOptions(targets=("count",), force=True))
     assert actions(forced) == {"prepare": "fresh", "split": "fresh", "count": "ran"}
     down = run(project, RunOptions(targets=("split",), force=True, downstream=True))
@@ -228,7 +229,8 @@ def test_undeclared_param_or_output_is_refused(toy: Path):
     (toy / "toystages" / "other.py").write_text(body.replace('ctx.out("data/other.txt")', 'ctx.out("data/sneaky.txt")'))
     report = run(load_project(toy), RunOptions(targets=("other",)))
     assert "not among its declared outs" in report.results[0].error
-    (toy / "toystages" / "other.py").write_text(body.replace("out.write_text(", "ctx.param('b.offset'); out.write_text("))
+    sneaky = body.replace("out.write_text(", "ctx.param('b.offset'); out.write_text(")
+    (toy / "toystages" / "other.py").write_text(sneaky)
     for mod in [m for m in sys.modules if m.startswith("toystages")]:
         del sys.modules[mod]  # in-process the old module would still be imported
     report = run(load_project(toy), RunOptions(targets=("other",)))

@@ -27,7 +27,8 @@ def write_project(root: Path, package: str) -> Path:
         STAGES = [StageSpec(name="copy", entry="{package}.copy:run", outs=("out.txt",),
                             params=("src",), path_params=("src.path",), code=("{package}/copy.py",))]
     '''))
-    (root / "pyproject.toml").write_text(f'[project]\nname = "p"\nversion = "0"\n[tool.pipeline]\nstages = "{package}.registry:STAGES"\n')
+    (root / "pyproject.toml").write_text(
+        f'[project]\nname = "p"\nversion = "0"\n[tool.pipeline]\nstages = "{package}.registry:STAGES"\n')
     (root / "params.yaml").write_text("src:\n  path: inputs/a.txt\n")
     (root / "inputs").mkdir()
     (root / "inputs" / "a.txt").write_text("hello\n")

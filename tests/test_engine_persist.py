@@ -38,7 +38,8 @@ def write_project(root: Path, package: str = "persiststages") -> Path:
         STAGES = [StageSpec(name="append", entry="{package}.append:run", outs=("store/",), persist=("store/",),
                             params=("tag",))]
     '''))
-    (root / "pyproject.toml").write_text(f'[project]\nname = "p"\nversion = "0"\n[tool.pipeline]\nstages = "{package}.registry:STAGES"\n')
+    (root / "pyproject.toml").write_text(
+        f'[project]\nname = "p"\nversion = "0"\n[tool.pipeline]\nstages = "{package}.registry:STAGES"\n')
     (root / "params.yaml").write_text("tag: a\n")
     return root
 

@@ -37,7 +37,8 @@ def test_dag_edges_from_outs_to_deps_including_inside_and_around_folders():
 
 
 def test_cycle_is_reported_with_its_path():
-    with pytest.raises(DagError, match=r"cycle in the stage graph: (x -> y -> z -> x|y -> z -> x -> y|z -> x -> y -> z)"):
+    cycles = r"(x -> y -> z -> x|y -> z -> x -> y|z -> x -> y -> z)"
+    with pytest.raises(DagError, match=r"cycle in the stage graph: " + cycles):
         build_dag([
             spec("x", deps=["z.txt"], outs=["x.txt"]),
             spec("y", deps=["x.txt"], outs=["y.txt"]),
@@ -267,7 +268,7 @@ def test_parse_cache_never_stores_what_json_would_change(tmp_path: Path, value):
     f.write_text("x")
     _age(f)
     cache = ParseCache(tmp_path / "parsed.json")
-    assert cache.load(f, lambda text: value) == value
+    assert cache.load(f, lambda _text: value) == value
     cache.save()
     assert not (tmp_path / "parsed.json").exists()
 
