@@ -44,6 +44,26 @@ def floorplan_number(scene: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
+_ITHOR_NAME_RE = re.compile(r"(FloorPlan\d+)(?:_physics)?")
+
+
+def ithor_scene_name(name: str) -> str | None:
+    """The iTHOR scene a name denotes: ``"FloorPlan8"`` and AI2-THOR's
+    ``"FloorPlan8_physics"`` (its ``sceneName``, and the usual dump file stem) ->
+    ``"FloorPlan8"``; None for any other name."""
+    m = _ITHOR_NAME_RE.fullmatch(name)
+    return m.group(1) if m else None
+
+
+def room_type_in_name(name: str) -> str | None:
+    """The one room type named by a word of ``name`` (``my_kitchen-2`` -> Kitchen,
+    ``living_room_a`` / ``LivingRoom3`` -> LivingRoom); None when it names none or
+    several."""
+    key = re.sub(r"[^a-z]", "", name.lower())
+    found = {room for room in ROOM_TYPES if room.lower() in key}
+    return found.pop() if len(found) == 1 else None
+
+
 def room_type_for_floorplan(number: int) -> str:
     """iTHOR convention: 1-30 Kitchen, 201-230 LivingRoom, 301-330 Bedroom, 401-430 Bathroom."""
     for room, base in FLOORPLAN_BASE.items():

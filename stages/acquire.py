@@ -15,8 +15,9 @@ def _opt_path(value: object) -> Path | None:
 
 def run(ctx: StageContext) -> None:
     from kg.scenes.model import select_scenes
+    from kg.scenes.sanity import box_outliers, outlier_metrics
     from kg.scenes.tables import write_scenes
-    from kg.scenes.validation import validate_scene
+    from kg.scenes.validation import validate_navigable, validate_scene
     from kg.sources.base import SourceOptions, load_source
 
     t0 = time.perf_counter()
@@ -30,18 +31,30 @@ def run(ctx: StageContext) -> None:
         max_houses=ctx.param("data.max_houses", None),
         grid_size=float(ctx.param("data.grid_size", 0.25)),
         cache_dir=_opt_path(ctx.param("data.cache_dir", None)),
+        reachable=str(ctx.param("data.reachable", "given")),
     )
     result = load_source(opts)
     scenes = select_scenes(result.scenes, ctx.param("data.scenes", None))
-    for s in scenes:
-        validate_scene(s)
-    extra: dict[str, object] = {"source": opts.source}
+    for s in scenes:  # every scene checked here, so later stages never meet a bad one
+        file = result.files.get(s.name)
+        validate_scene(s, file=file)
+        origin = result.reachable_origin.get(s.name, "")
+        validate_navigable(s, file=file, cells_field="reachable (derived)" if origin == "derived" else
+                           "reachablePositions")
+    outliers = box_outliers(scenes)
+    extra: dict[str, object] = {"source": opts.source, "reachable": opts.reachable}
     if len(scenes) != len(result.scenes):
         extra["selected_scenes"] = [s.name for s in scenes]
     if result.mapping is not None:
         extra["mapping_check"] = result.mapping.metrics()
     if result.wheels:
         extra["wheels"] = result.wheels
+    origins = [result.reachable_origin.get(s.name, "source") for s in scenes]
+    extra["reachable_origin"] = {
+        "counts": {o: origins.count(o) for o in sorted(set(origins))},
+        "scenes": {s.name: o for s, o in zip(scenes, origins)},
+    }
+    extra["box_outliers"] = outlier_metrics(outliers)
     metrics = write_scenes(scenes, ctx.out(OUT), extra)
     ctx.log.info(
         "acquire: %d scenes, %d objects, %d types, %d reachable cells (source %s, %.2f s)",
@@ -50,6 +63,11 @@ def run(ctx: StageContext) -> None:
     )
     for room, r in metrics["per_room_type"].items():
         ctx.log.info("  %-10s %3d scenes %5d objects %6d cells", room, r["scenes"], r["objects"], r["reachable_cells"])
+    ctx.log.info("  reachable cells from: %s",
+                 ", ".join(f"{o} ({n} scenes)" for o, n in metrics["reachable_origin"]["counts"].items()))
+    for b in outliers:
+        ctx.log.info("  box outlier %s %s: %s %.2f m (reference %.2f m), left out of near",
+                     b.scene, b.object_id, b.measure, b.value, b.reference)
     if result.mapping is not None:
         ctx.log.info("  mapping check: %d/%d pickupable objects within %.1f m of a reachable cell",
                      result.mapping.near, result.mapping.objects, result.mapping.radius)

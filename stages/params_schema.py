@@ -21,6 +21,7 @@ SCHEMA = Section({
         "scenes": List(Str(), min_len=1, unique=True, nullable=True),
         "grid_size": Float(min=0.0, min_open=True, max=5.0),
         "cache_dir": _PATH,
+        "reachable": Choice("given", "derive", "derive_all"),
     }),
     "extract": Section({
         "near_gap": Float(min=0.0, max=10.0),

@@ -37,8 +37,9 @@ def test_clear_in_on_cases() -> None:
     paper = obj("ToiletPaper|1", "ToiletPaper", (-3, 0.85, 3.2), (0.1, 0.1, 0.1), ["Toilet|1"], pickupable=True)
     objs = [FLOOR, fridge, egg, desk, book, shelf, book2, basin, soap_in, faucet, tub, soap_ledge, toilet, paper]
     ids = {o.object_id: o for o in objs}
-    parents, dropped = direct_parents(scene(objs))
-    assert not dropped
+    links = direct_parents(scene(objs))
+    parents = links.direct
+    assert not links.fixes
     assert parents["Egg|1"] == ("in", "Fridge|1")
     assert parents["Book|1"] == ("on", "Desk|1")
     assert parents["Book|2"] == ("on", "Shelf|1")
@@ -58,7 +59,7 @@ def test_direct_parent_is_innermost() -> None:
     burner = obj("StoveBurner|1", "StoveBurner", (1, 0.93, 0), (0.2, 0.03, 0.2))  # flat: smaller volume than the pot
     pot = obj("Pot|1", "Pot", (1, 1.0, 0), (0.3, 0.15, 0.3), ["StoveBurner|1"])
     spatula = obj("Spatula|1", "Spatula", (1, 1.05, 0), (0.05, 0.3, 0.05), ["StoveBurner|1", "Pot|1"])
-    parents, _ = direct_parents(scene([counter, plate, tomato, burner, pot, spatula]))
+    parents = direct_parents(scene([counter, plate, tomato, burner, pot, spatula])).direct
     assert parents["Tomato|1"] == ("on", "Plate|1")
     assert parents["Spatula|1"] == ("in", "Pot|1")
     assert parents["Pot|1"] == ("on", "StoveBurner|1")
@@ -72,10 +73,13 @@ def test_broken_links_dropped() -> None:
     floor = obj("Floor|0", "Floor", (0, -0.05, 0), (10, 0.1, 10), ["Chair|1"])
     assert not plausible_link(table, chair)
     assert plausible_link(pan, burner)
-    parents, dropped = direct_parents(scene([floor, chair, table, pan, burner]))
+    links = direct_parents(scene([floor, chair, table, pan, burner]))
+    parents = links.direct
     assert parents["DiningTable|1"] == ("on", "Floor|0")
     assert parents["Pan|1"] == ("on", "StoveBurner|1")
-    assert set(dropped) == {("DiningTable|1", "Chair|1"), ("Floor|0", "Chair|1")}
+    assert set(links.dropped) == {("DiningTable|1", "Chair|1"), ("Floor|0", "Chair|1")}
+    assert {(f.child, f.parent, f.action) for f in links.fixes} == {
+        ("DiningTable|1", "Chair|1", "dropped"), ("Floor|0", "Chair|1", "dropped")}
 
 
 def test_box_gaps_surface_to_surface() -> None:
@@ -170,7 +174,9 @@ def test_height_rule_and_hangers() -> None:
     towel = obj("Towel|1", "Towel", (2, 1.2, 0.02), (0.5, 0.6, 0.05), ["TowelHolder|1"])
     assert not plausible_link(table, plate)  # its centre is over the plate, but it stands far below it
     assert plausible_link(plate, table)
-    parents, dropped = direct_parents(scene([table, plate, holder, towel]))
+    links = direct_parents(scene([table, plate, holder, towel]))
+    parents = links.direct
     assert parents["Plate|1"] == ("on", "DiningTable|1") and "DiningTable|1" not in parents
     assert parents["Towel|1"] == ("on", "TowelHolder|1")
-    assert dropped == [("DiningTable|1", "Plate|1")]
+    # the table is no receptacle here, so the inverted link cannot be flipped: dropped
+    assert links.dropped == [("DiningTable|1", "Plate|1")]

@@ -136,7 +136,7 @@ def test_metadata_dir_room_type_field_and_errors(tmp_path: Path) -> None:
 
     _write(tmp_path / "a", "house_a.json", {"roomType": "living room", "objects": [raw_object()]})
     _write(tmp_path / "a", "house_b.json", {"roomType": "LivingRoom", "split": "test", "objects": [raw_object()]})
-    scenes = load_metadata_dir(tmp_path / "a")
+    scenes = [d.scene for d in load_metadata_dir(tmp_path / "a")]
     assert [(s.name, s.room_type, s.split) for s in scenes] == [
         ("house_a", "LivingRoom", "train"), ("house_b", "LivingRoom", "test")]
     assert scenes[0].reachable.shape == (0, 2)

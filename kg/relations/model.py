@@ -5,6 +5,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from kg.relations.parents import LinkFix
+
 if TYPE_CHECKING:
     import pyarrow as pa
 
@@ -37,6 +39,12 @@ class SceneRelations:
     direct_parents: Mapping[str, tuple[str, str]] = field(default_factory=dict)
     #: (child id, parent id) links dropped as implausible.
     dropped_links: tuple[tuple[str, str], ...] = ()
+    #: every flipped or dropped listed link, with its reason.
+    link_fixes: tuple[LinkFix, ...] = ()
+    #: parent links the scene lists (each (child, parent) once).
+    listed_links: int = 0
+    #: objects whose boxes are outliers (``kg.scenes.sanity``), left out of ``near``.
+    near_excluded: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -24,11 +24,13 @@ def box_gaps(objects: Sequence[SceneObject]) -> np.ndarray:
 
 
 def near_pairs(
-    objects: Sequence[SceneObject], near_gap: float, dropped: Collection[tuple[str, str]] = ()
+    objects: Sequence[SceneObject], near_gap: float, dropped: Collection[tuple[str, str]] = (),
+    exclude: Collection[str] = (),
 ) -> list[tuple[int, int]]:
     """Index pairs (i < j, row-major) of the objects whose boxes are closer than
     ``near_gap`` and that are not parent-linked; ``dropped`` lists the (child, parent)
-    links that do not count as links."""
+    links that do not count as links; objects in ``exclude`` (box outliers) are near
+    nothing."""
     gaps = box_gaps(objects)
     index = {o.object_id: i for i, o in enumerate(objects)}
     linked = np.zeros(gaps.shape, dtype=bool)
@@ -37,5 +39,6 @@ def near_pairs(
         for p in o.parent_ids:
             if p in index and (o.object_id, p) not in broken:
                 linked[index[o.object_id], index[p]] = linked[index[p], index[o.object_id]] = True
-    ii, jj = np.nonzero(np.triu((gaps < near_gap) & ~linked, k=1))
+    out = np.array([o.object_id in exclude for o in objects], dtype=bool)
+    ii, jj = np.nonzero(np.triu((gaps < near_gap) & ~linked & ~out[:, None] & ~out[None, :], k=1))
     return list(zip(ii.tolist(), jj.tolist()))

@@ -69,6 +69,14 @@ def relation_metrics(
         "rows": sum(v["rows"] for v in per_type.values()),
         "scenes_per_room_type": per_room,
         "dropped_parent_links": sum(len(sr.dropped_links) for sr in done),
+        "flipped_parent_links": sum(1 for sr in done for f in sr.link_fixes if f.action == "flipped"),
+        "parent_links": {
+            "listed": sum(sr.listed_links for sr in done),
+            "flipped": sum(1 for sr in done for f in sr.link_fixes if f.action == "flipped"),
+            "dropped": sum(1 for sr in done for f in sr.link_fixes if f.action == "dropped"),
+            "fixes": [f.to_json(sr.scene) for sr in done for f in sr.link_fixes],
+        },
+        "near_excluded_boxes": [{"scene": sr.scene, "object_id": oid} for sr in done for oid in sr.near_excluded],
         "near_gap": opts.near_gap,
         "keep_floor": opts.keep_floor,
     }

@@ -15,8 +15,20 @@ import numpy as np
 from kg.scenes.model import SceneDataError, SceneObject, Vec3
 
 
-def _finite(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+def _short(value: Any, limit: int = 60) -> str:
+    """repr() cut to ``limit`` characters, for error messages about arbitrary input."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def finite_number(value: Any) -> bool:
+    """A JSON number (not a boolean) that is finite as a float64."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer beyond float64
+        return False
 
 
 def _vec3(raw: Any, key: str, *, file: str | Path | None, scene: str, oid: str, field_name: str) -> Vec3:
@@ -31,7 +43,7 @@ def _vec3(raw: Any, key: str, *, file: str | Path | None, scene: str, oid: str, 
         c = v.get(axis)
         if c is None:
             raise error(f"missing {axis}", f"{field_name}.{axis}")
-        if not _finite(c):
+        if not finite_number(c):
             raise error(f"{axis} is {c!r}, not a finite number", f"{field_name}.{axis}")
         out.append(float(c))
     return (out[0], out[1], out[2])
@@ -45,7 +57,7 @@ def _corners(raw: Mapping[str, Any], *, file: str | Path | None, scene: str, oid
     if (
         not isinstance(pts, list)
         or len(pts) != 8
-        or not all(isinstance(p, (list, tuple)) and len(p) == 3 and all(_finite(c) for c in p) for p in pts)
+        or not all(isinstance(p, (list, tuple)) and len(p) == 3 and all(finite_number(c) for c in p) for p in pts)
     ):
         raise SceneDataError(
             "cornerPoints must be 8 finite [x, y, z] points", file=file, scene=scene, object_id=oid,
@@ -65,7 +77,8 @@ def object_from_metadata(raw: Mapping[str, Any], *, scene: str, file: str | Path
     oid = raw.get("objectId")
     if not isinstance(oid, str) or not oid:
         raise SceneDataError(
-            "missing or empty objectId", file=file, scene=scene, object_id=raw.get("name"), field="objectId"
+            "missing or empty objectId", file=file, scene=scene,
+            object_id=raw.get("name") if isinstance(raw.get("name"), str) else None, field="objectId",
         )
 
     def error(message: str, field: str) -> SceneDataError:
@@ -77,7 +90,11 @@ def object_from_metadata(raw: Mapping[str, Any], *, scene: str, file: str | Path
     pos = _vec3(raw, "position", file=file, scene=scene, oid=oid, field_name="position")
     aabb = raw.get("axisAlignedBoundingBox")
     if not isinstance(aabb, Mapping):
-        raise error("missing", "axisAlignedBoundingBox")
+        if "objectBounds" in raw:
+            raise error(
+                "missing: this is AI2-THOR 2.x metadata (objectBounds); supported are dumps whose objects carry "
+                "axisAlignedBoundingBox {center, size} (AI2-THOR 3.x-5.x, see the README)", "axisAlignedBoundingBox")
+        raise error("missing or not a {center, size} object", "axisAlignedBoundingBox")
     center = _vec3(aabb, "center", file=file, scene=scene, oid=oid, field_name="axisAlignedBoundingBox.center")
     size = _vec3(aabb, "size", file=file, scene=scene, oid=oid, field_name="axisAlignedBoundingBox.size")
     if any(s < 0 for s in size):
@@ -112,20 +129,26 @@ def object_from_metadata(raw: Mapping[str, Any], *, scene: str, file: str | Path
 def reachable_array(
     points: Any, *, scene: str, file: str | Path | None = None, field_name: str = "reachablePositions"
 ) -> np.ndarray:
-    """A (N, 2) float64 (x, z) array from an (N, 2) array or a list of {x, y, z}."""
+    """A (N, 2) float64 (x, z) array from an (N, 2) array or a list of {x, y, z}.
+    Anything else (a number, a string, a mapping) raises :class:`SceneDataError`."""
     if points is None:
         return np.zeros((0, 2), dtype=np.float64)
+    if not isinstance(points, (np.ndarray, list, tuple)):
+        raise SceneDataError(
+            f"{type(points).__name__} {_short(points)}, expected a list of {{x, y, z}} points",
+            file=file, scene=scene, field=field_name,
+        )
     if isinstance(points, np.ndarray):
-        arr = np.asarray(points, dtype=np.float64)
-        if arr.ndim != 2 or arr.shape[1] < 2:
+        arr = np.asarray(points)
+        if arr.ndim != 2 or arr.shape[1] < 2 or not np.issubdtype(arr.dtype, np.number):
             raise SceneDataError(
                 f"array of shape {arr.shape}, expected (N, 2)", file=file, scene=scene, field=field_name
             )
-        arr = arr[:, :2]
+        arr = arr[:, :2].astype(np.float64)
     else:
         rows = []
         for i, p in enumerate(points):
-            if not isinstance(p, Mapping) or not _finite(p.get("x")) or not _finite(p.get("z")):
+            if not isinstance(p, Mapping) or not finite_number(p.get("x")) or not finite_number(p.get("z")):
                 raise SceneDataError(
                     f"entry {i} is not a finite {{x, z}} point: {p!r}", file=file, scene=scene, field=field_name
                 )

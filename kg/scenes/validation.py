@@ -1,4 +1,10 @@
-"""The checks a scene must pass before later stages trust it."""
+"""The checks a scene must pass before later stages trust it.
+
+:func:`validate_scene` is what every stage reading ``data/scenes/`` relies on;
+:func:`validate_navigable` adds what sight and navigation need (a Floor, reachable
+cells) and is checked by ``acquire``, so that a scene missing them fails there,
+naming its file, instead of in ``visibility``.
+"""
 from __future__ import annotations
 
 import math
@@ -7,7 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from kg.scenes.model import Scene, SceneDataError
-from kg.vocabulary import ROOM_TYPES, SCENE_SPLITS
+from kg.vocabulary import FLOOR_TYPE, ROOM_TYPES, SCENE_SPLITS
+
+#: Coordinates and sizes beyond this (metres) are no AI2-THOR scene's.
+MAX_COORDINATE = 1000.0
 
 
 def validate_scene(scene: Scene, *, file: str | Path | None = None) -> None:
@@ -40,12 +49,33 @@ def validate_scene(scene: Scene, *, file: str | Path | None = None) -> None:
             for axis, c in zip("xyz", vec):
                 if c is None or not math.isfinite(c):
                     raise error(f"{c!r} is not a finite number", f"{vec_name}.{axis}", o.object_id)
+                if abs(c) > MAX_COORDINATE:
+                    raise error(f"{c!r} is beyond +-{MAX_COORDINATE:g} m, not a scene coordinate",
+                                f"{vec_name}.{axis}", o.object_id)
         if any(s < 0 for s in o.aabb_size):
             raise error(f"negative size {o.aabb_size}", "aabb_size", o.object_id)
-        if o.obb_corners is not None and not all(math.isfinite(c) for p in o.obb_corners for c in p):
-            raise error("non-finite corner", "obb_corners", o.object_id)
+        if o.obb_corners is not None and not all(
+            math.isfinite(c) and abs(c) <= MAX_COORDINATE for p in o.obb_corners for c in p
+        ):
+            raise error(f"a corner is not finite or beyond +-{MAX_COORDINATE:g} m", "obb_corners", o.object_id)
         for p in o.parent_ids:
             if p not in ids:
                 raise error(f"parent id {p!r} is not an object of the scene", "parent_ids", o.object_id)
-    if scene.reachable.size and not np.isfinite(scene.reachable).all():
-        raise error("non-finite reachable cell", "reachable")
+    if scene.reachable.size and not (np.isfinite(scene.reachable).all() and
+                                     (np.abs(scene.reachable) <= MAX_COORDINATE).all()):
+        raise error(f"a reachable cell is not finite or beyond +-{MAX_COORDINATE:g} m", "reachable")
+
+
+def validate_navigable(
+    scene: Scene, *, file: str | Path | None = None, cells_field: str = "reachablePositions"
+) -> None:
+    """Raise :class:`SceneDataError` unless the scene has a ``Floor`` object (sight
+    puts the eye above its box) and at least one reachable cell. ``cells_field``
+    names where the cells were to come from, for the message."""
+    if not any(o.object_type == FLOOR_TYPE for o in scene.objects):
+        raise SceneDataError(
+            f"no object of type {FLOOR_TYPE} (sight and navigation stand on it)", file=file, scene=scene.name,
+            field="objects",
+        )
+    if len(scene.reachable) == 0:
+        raise SceneDataError("no reachable cells", file=file, scene=scene.name, field=cells_field)

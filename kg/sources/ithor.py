@@ -14,12 +14,12 @@ from pathlib import Path
 
 from kg.scenes.mapping import MappingCheck, check_mapping
 from kg.scenes.model import Scene, SceneDataError, sort_scenes
-from kg.scenes.parsing import object_from_metadata, reachable_array
-from kg.sources.wheels import ALFWORLD, PROCTHOR, read_member, read_npy_members
+from kg.scenes.parsing import object_from_metadata
+from kg.sources.layouts import read_layouts
+from kg.sources.wheels import ALFWORLD, PROCTHOR, read_member
 from kg.vocabulary import FLOORPLAN_BASE, ROOM_TYPES, split_for_index
 
 METADATA_MEMBER = "procthor/databases/ai2thor-object-metadata.json"
-LAYOUT_MEMBER = "alfworld/gen/layouts/FloorPlan{n}-layout.npy"
 SOURCE = "ithor"
 WHEELS = (PROCTHOR, ALFWORLD)
 
@@ -36,9 +36,7 @@ def load_ithor(procthor_wheel: Path, alfworld_wheel: Path, *, order: dict[str, l
     """
     meta_file = f"{procthor_wheel.name}!{METADATA_MEMBER}"
     dump = json.loads(read_member(procthor_wheel, METADATA_MEMBER))
-    layouts = read_npy_members(
-        alfworld_wheel, [LAYOUT_MEMBER.format(n=FLOORPLAN_BASE[r] + i) for r in ROOM_TYPES for i in range(1, 31)]
-    )
+    layouts = read_layouts(alfworld_wheel, [FLOORPLAN_BASE[r] + i for r in ROOM_TYPES for i in range(1, 31)])
     scenes: list[Scene] = []
     for key, room in DUMP_KEYS.items():
         entries = dump.get(key)
@@ -53,9 +51,7 @@ def load_ithor(procthor_wheel: Path, alfworld_wheel: Path, *, order: dict[str, l
                     "scene entry is not a list of objects", file=meta_file, scene=name, field=f"{key}[{idx[i - 1]}]"
                 )
             objs = tuple(object_from_metadata(o, scene=name, file=meta_file) for o in raw)
-            member = LAYOUT_MEMBER.format(n=FLOORPLAN_BASE[room] + i)
-            cells = reachable_array(layouts[member], scene=name, file=f"{alfworld_wheel.name}!{member}")
-            scenes.append(Scene(name, room, split_for_index(i), SOURCE, objs, cells))
+            scenes.append(Scene(name, room, split_for_index(i), SOURCE, objs, layouts[FLOORPLAN_BASE[room] + i]))
     return sort_scenes(scenes)
 
 
