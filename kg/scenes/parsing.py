@@ -93,7 +93,9 @@ def object_from_metadata(raw: Mapping[str, Any], *, scene: str, file: str | Path
         if "objectBounds" in raw:
             raise error(
                 "missing: this is AI2-THOR 2.x metadata (objectBounds); supported are dumps whose objects carry "
-                "axisAlignedBoundingBox {center, size} (AI2-THOR 3.x-5.x, see the README)", "axisAlignedBoundingBox")
+                "axisAlignedBoundingBox {center, size} (AI2-THOR 3.x-5.x; README, Supported AI2-THOR metadata)",
+                "axisAlignedBoundingBox",
+            )
         raise error("missing or not a {center, size} object", "axisAlignedBoundingBox")
     center = _vec3(aabb, "center", file=file, scene=scene, oid=oid, field_name="axisAlignedBoundingBox.center")
     size = _vec3(aabb, "size", file=file, scene=scene, oid=oid, field_name="axisAlignedBoundingBox.size")
