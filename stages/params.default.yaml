@@ -21,8 +21,14 @@ data:
   # Only these scenes (a list of names, e.g. [FloorPlan1, FloorPlan26]); null = all.
   # Small subsets make quick end-to-end runs (the e2e tests use one).
   scenes: null
-  # Reachable-cell grid size in metres (procthor rasterisation).
+  # Reachable-cell grid size in metres (procthor rasterisation, derived cells).
   grid_size: 0.25
+  # Reachable cells of metadata_dir scenes: given (the dump's reachablePositions, else the
+  # pinned alfworld layout of an iTHOR FloorPlan, else acquire fails naming the file) |
+  # derive (the same, but an approximation from the object boxes instead of failing) |
+  # derive_all (every scene, any source, derived: to measure the approximation).
+  # README, "Supported AI2-THOR metadata".
+  reachable: given
   # Wheel cache folder (null = $SPATIAL_EMBEDDINGS_CACHE, $XDG_CACHE_HOME/spatial-embeddings/wheels
   # or ~/.cache/spatial-embeddings/wheels).
   cache_dir: null
