@@ -12,11 +12,14 @@ stages:
     - kg/scenes/mapping.py
     - kg/scenes/model.py
     - kg/scenes/parsing.py
+    - kg/scenes/sanity.py
     - kg/scenes/tables.py
     - kg/scenes/validation.py
     - kg/sources/__init__.py
     - kg/sources/base.py
+    - kg/sources/derived_cells.py
     - kg/sources/ithor.py
+    - kg/sources/layouts.py
     - kg/sources/metadata_dir.py
     - kg/sources/procthor.py
     - kg/sources/procthor_geometry.py
@@ -43,6 +46,7 @@ stages:
     - kg/relations/tables.py
     - kg/scenes/__init__.py
     - kg/scenes/model.py
+    - kg/scenes/sanity.py
     - kg/scenes/tables.py
     - kg/scenes/validation.py
     - kg/vocabulary.py
