@@ -124,3 +124,69 @@ def test_dvc_repro_runs_the_engine_and_both_agree_on_staleness(tmp_path: Path):
     assert ours.returncode == 1 and "prepare: stale" in ours.stdout and "dep raw/input.txt changed" in ours.stdout
     theirs = _sh([DVC, "status"], toy).stdout
     assert "prepare:" in theirs and "other:" in theirs
+
+
+def _commit_all(repo: Path, message: str) -> None:
+    _sh(["git", "add", "-A"], repo)
+    _sh(["git", "commit", "-q", "-m", message], repo)
+
+
+def _dvc_project(tmp_path: Path, wheelhouse: Path) -> Path:
+    """A copy of this checkout on the e2e scene subset, as a git + DVC repository whose
+    outputs DVC tracks (data/, artifacts/, reports/ ignored by git, cached by DVC)."""
+    from tests.test_e2e import make_project
+
+    repo = make_project(tmp_path / "repo", wheelhouse)
+    (repo / "benchmarks").exists() and shutil.rmtree(repo / "benchmarks")
+    _sh(["git", "init", "-q"], repo)
+    _sh(["git", "config", "user.email", "t@example.com"], repo)
+    _sh(["git", "config", "user.name", "t"], repo)
+    _sh([DVC, "init", "-q"], repo)
+    _sh([sys.executable, "-m", "pipeline", "dvc"], repo)
+    return repo
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
+def test_remote_round_trip_push_clone_pull_is_fresh_for_both_engines(tmp_path: Path, wheelhouse: Path):
+    repo = _dvc_project(tmp_path, wheelhouse)
+    _sh([DVC, "repro", "-q"], repo)
+    assert _sh([sys.executable, "-m", "pipeline", "status"], repo, check=False).returncode == 0
+    # As a DVC user versions results: both locks in git, the outputs in a remote.
+    _sh(["git", "add", "-f", "pipeline.lock"], repo)
+    _commit_all(repo, "pipeline outputs")
+    remote = tmp_path / "remote"
+    _sh([DVC, "remote", "add", "-d", "local", str(remote)], repo)
+    _commit_all(repo, "remote")
+    _sh([DVC, "push", "-q"], repo)
+    clone = tmp_path / "clone"
+    _sh(["git", "clone", "-q", str(repo), str(clone)], tmp_path)
+    _sh([DVC, "pull", "-q"], clone)
+    assert "up to date" in _sh([DVC, "status"], clone).stdout
+    repro = _sh([DVC, "repro"], clone).stdout
+    assert "Running stage" not in repro  # a no-op
+    status = _sh([sys.executable, "-m", "pipeline", "status"], clone, check=False)
+    assert status.returncode == 0, status.stdout
+    # The store is an output both engines track: an import is a change both see.
+    shutil.copytree(ROOT.parent / "shared" / "data" / "spatialembeddings", tmp_path / "paper")
+    _sh([sys.executable, "-m", "pipeline", "embeddings", "import", "--format", "spatialembeddings-graph",
+         str(tmp_path / "paper"), "--name", "reference-graph"], clone)
+    assert "export" in _sh([DVC, "status"], clone).stdout
+    assert _sh([sys.executable, "-m", "pipeline", "status", "export"], clone, check=False).returncode == 1
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
+def test_dvc_exp_run_with_a_param_keeps_params_yaml_readable(tmp_path: Path, wheelhouse: Path):
+    repo = _dvc_project(tmp_path, wheelhouse)
+    _commit_all(repo, "project")
+    _sh([DVC, "exp", "run", "-q", "-S", "deepwalk.dim=16"], repo)
+    text = (repo / "params.yaml").read_text()
+    assert "dim: 16" in text
+    # DVC writes params.yaml back as YAML 1.2 (a bare `on`); the engine reads it the same way.
+    status = _sh([sys.executable, "-m", "pipeline", "status"], repo, check=False)
+    assert "kg.relations changed" not in status.stdout and status.returncode == 0, status.stdout
+    again = _sh([sys.executable, "-m", "pipeline", "run", "all"], repo)
+    assert "nothing to run" in again.stderr
+    assert _sh([sys.executable, "-m", "pipeline", "params", "kg.relations"], repo).stdout.startswith(
+        "kg.relations:\n- 'on'")
