@@ -137,7 +137,6 @@ def _dvc_project(tmp_path: Path, wheelhouse: Path) -> Path:
     from tests.test_e2e import make_project
 
     repo = make_project(tmp_path / "repo", wheelhouse)
-    (repo / "benchmarks").exists() and shutil.rmtree(repo / "benchmarks")
     _sh(["git", "init", "-q"], repo)
     _sh(["git", "config", "user.email", "t@example.com"], repo)
     _sh(["git", "config", "user.name", "t"], repo)
@@ -148,7 +147,8 @@ def _dvc_project(tmp_path: Path, wheelhouse: Path) -> Path:
 
 @pytest.mark.slow
 @pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
-def test_remote_round_trip_push_clone_pull_is_fresh_for_both_engines(tmp_path: Path, wheelhouse: Path):
+def test_remote_round_trip_push_clone_pull_is_fresh_for_both_engines(tmp_path: Path, wheelhouse: Path,
+                                                                    shared_data: Path):
     repo = _dvc_project(tmp_path, wheelhouse)
     _sh([DVC, "repro", "-q"], repo)
     assert _sh([sys.executable, "-m", "pipeline", "status"], repo, check=False).returncode == 0
@@ -168,9 +168,8 @@ def test_remote_round_trip_push_clone_pull_is_fresh_for_both_engines(tmp_path: P
     status = _sh([sys.executable, "-m", "pipeline", "status"], clone, check=False)
     assert status.returncode == 0, status.stdout
     # The store is an output both engines track: an import is a change both see.
-    shutil.copytree(ROOT.parent / "shared" / "data" / "spatialembeddings", tmp_path / "paper")
     _sh([sys.executable, "-m", "pipeline", "embeddings", "import", "--format", "spatialembeddings-graph",
-         str(tmp_path / "paper"), "--name", "reference-graph"], clone)
+         str(shared_data / "spatialembeddings"), "--name", "reference-graph"], clone)
     assert "export" in _sh([DVC, "status"], clone).stdout
     assert _sh([sys.executable, "-m", "pipeline", "status", "export"], clone, check=False).returncode == 1
 
