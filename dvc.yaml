@@ -135,6 +135,43 @@ stages:
     - seed
     outs:
     - artifacts/models/analogy
+  train_spatial:
+    cmd: pipeline run train_spatial --force --no-upstream
+    desc: Vectors fitted to the object types' distances in the training scenes (geodesic, box gap)
+    deps:
+    - kg/__init__.py
+    - kg/errors.py
+    - kg/files.py
+    - kg/vocabulary.py
+    - models/__init__.py
+    - models/spatial/config.py
+    - models/spatial/fallback.py
+    - models/spatial/fit.py
+    - models/spatial/intrinsic.py
+    - models/spatial/stats.py
+    - models/store/__init__.py
+    - models/store/errors.py
+    - models/store/index.py
+    - models/store/language.py
+    - models/store/names.py
+    - models/store/table.py
+    - models/store/versions.py
+    - models/vectors.py
+    - nav_eval/__init__.py
+    - nav_eval/geodesics.py
+    - nav_eval/grid.py
+    - stages/__init__.py
+    - stages/train_spatial.py
+    - data/scenes
+    - data/kg
+    - artifacts/models/deepwalk/vectors.parquet
+    - artifacts/models/analogy/vectors.parquet
+    params:
+    - spatial
+    - seed
+    - kg.scene_splits
+    outs:
+    - artifacts/models/spatial
   export:
     cmd: pipeline run export --force --no-upstream
     desc: Versioned, append-only embedding tables + language baselines
@@ -159,6 +196,7 @@ stages:
     - kg/data/thor_types.txt
     - artifacts/models/deepwalk
     - artifacts/models/analogy
+    - artifacts/models/spatial
     params:
     - export
     outs:
@@ -241,6 +279,7 @@ stages:
     - data/kg
     - artifacts/models/deepwalk
     - artifacts/models/analogy
+    - artifacts/models/spatial
     params:
     - report
     outs:
@@ -251,6 +290,7 @@ metrics:
 - data/kg/metrics.json
 - artifacts/models/deepwalk/metrics.json
 - artifacts/models/analogy/metrics.json
+- artifacts/models/spatial/metrics.json
 - data/visibility/metrics.json
 - artifacts/nav_eval/summary.json
 plots:

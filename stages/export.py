@@ -13,7 +13,7 @@ from pathlib import Path
 
 from pipeline.stage import StageContext
 
-TRAINED = ("deepwalk", "analogy")
+TRAINED = ("deepwalk", "analogy", "spatial")
 MANIFEST = "artifacts/export_manifest.json"
 STORE = "artifacts/embeddings"
 

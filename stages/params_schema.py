@@ -72,6 +72,18 @@ SCHEMA = Section({
         "filter_splits": List(_LP_SPLIT, unique=True),
         "ties": Choice("mean", "optimistic", "pessimistic"),
     }),
+    "spatial": Section({
+        "dim": Int(min=1, max=4096),
+        "method": Choice("cosine", "glove"),
+        "distance": Choice("geodesic", "gap"),
+        "offset": Float(min=0.0, min_open=True),
+        "x_max": Float(min=0.0, min_open=True),
+        "alpha": Float(min=0.0, min_open=True),
+        "far_distance": Float(min=0.0, min_open=True),
+        "unseen_weight": Float(min=0.0),
+        "exclude_types": List(Str(), unique=True),
+        "max_iter": Int(min=1),
+    }),
     "export": Section({
         "language_baselines": List(Choice("glove50", "minilm"), unique=True),
         "reference_path": _PATH,

@@ -56,9 +56,20 @@ STAGES = [
         description="ANALOGY multi-relational embeddings with filtered link-prediction evaluation",
     ),
     StageSpec(
+        name="train_spatial",
+        entry="stages.train_spatial:run",
+        # The other models' vectors only for the intrinsic check in metrics.json.
+        deps=("data/scenes/", "data/kg/", "artifacts/models/deepwalk/vectors.parquet",
+              "artifacts/models/analogy/vectors.parquet"),
+        outs=("artifacts/models/spatial/",),
+        params=("spatial", "seed", "kg.scene_splits"),
+        metrics=("artifacts/models/spatial/metrics.json",),
+        description="Vectors fitted to the object types' distances in the training scenes (geodesic, box gap)",
+    ),
+    StageSpec(
         name="export",
         entry="stages.export:run",
-        deps=("artifacts/models/deepwalk/", "artifacts/models/analogy/"),
+        deps=("artifacts/models/deepwalk/", "artifacts/models/analogy/", "artifacts/models/spatial/"),
         outs=("artifacts/export_manifest.json",),
         params=("export",),
         path_params=("export.reference_path",),
@@ -90,7 +101,8 @@ STAGES = [
     StageSpec(
         name="report",
         entry="stages.report:run",
-        deps=("artifacts/nav_eval/", "data/kg/", "artifacts/models/deepwalk/", "artifacts/models/analogy/"),
+        deps=("artifacts/nav_eval/", "data/kg/", "artifacts/models/deepwalk/", "artifacts/models/analogy/",
+              "artifacts/models/spatial/"),
         outs=("reports/",),
         params=("report",),
         plots=("reports/sr_spl.png", "reports/spl_by_length.png", "reports/trajectory.png"),

@@ -11,7 +11,7 @@ from pipeline.stage import StageContext
 
 OUT = "reports/"
 #: The trained models whose metrics the report shows (each one a declared dep).
-MODELS = ("deepwalk", "analogy")
+MODELS = ("deepwalk", "analogy", "spatial")
 
 
 def run(ctx: StageContext) -> None:
