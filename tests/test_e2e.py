@@ -89,12 +89,14 @@ def done_project(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], su
 def test_full_run_produces_every_artifact(done_project):
     project, hashes, first = done_project
     assert stages_ran(first) == {"acquire", "extract", "build_kg", "train_deepwalk", "train_analogy",
-                                 "export", "visibility", "nav_eval", "report"}
+                                 "train_spatial", "export", "visibility", "nav_eval", "report"}
     for rel in ("reports/nav_eval.md", "reports/index.html", "artifacts/nav_eval/episodes.parquet",
                 "artifacts/export_manifest.json", "data/visibility/visibility.parquet"):
         assert rel in hashes, rel
     summary = (project / "reports/nav_eval.md").read_text()
-    assert "deepwalk" in summary and "analogy" in summary
+    assert "deepwalk" in summary and "analogy" in summary and "spatial" in summary
+    manifest = json.loads((project / "artifacts/export_manifest.json").read_text())
+    assert {"deepwalk", "analogy", "spatial"} <= {v["model"] for v in manifest["versions"]}
 
 
 def test_second_run_does_nothing_and_status_is_clean(done_project):
@@ -111,11 +113,12 @@ def test_param_changes_rerun_only_what_reads_them(done_project):
     nav = run_pipeline(project, "run", "all", "-P", "nav.step_multiple=4")
     assert stages_ran(nav) == {"nav_eval", "report"}
     walk = run_pipeline(project, "run", "all", "-P", "deepwalk.window=2")
-    # nav.step_multiple is back to its params.yaml value, so nav_eval reruns anyway.
-    assert stages_ran(walk) == {"train_deepwalk", "export", "nav_eval", "report"}
+    # nav.step_multiple is back to its params.yaml value, so nav_eval reruns anyway;
+    # train_spatial scores DeepWalk's vectors in its intrinsic check.
+    assert stages_ran(walk) == {"train_deepwalk", "train_spatial", "export", "nav_eval", "report"}
     assert "train_analogy" not in stages_ran(walk) and "visibility" not in stages_ran(walk)
     back = run_pipeline(project, "run", "all")
-    assert stages_ran(back) == {"train_deepwalk", "export", "nav_eval", "report"}
+    assert stages_ran(back) == {"train_deepwalk", "train_spatial", "export", "nav_eval", "report"}
     # Same params again -> the same artifacts, byte for byte (the store keeps the
     # other deepwalk version too: it is append-only).
     now = artifact_hashes(project)
