@@ -31,9 +31,11 @@ def _thor_rows(imp: ImportedVectors, suffixes: tuple[str, ...] = ("o", "r")) -> 
 
 @pytest.fixture()
 def project(tmp_path: Path, shared_data: Path) -> Path:
-    """A project folder whose trained models are the paper's real vectors renamed to AI2-THOR types."""
+    """A project folder whose trained models are the paper's real vectors renamed to AI2-THOR types
+    (its graph vectors stand in for both deepwalk and spatial)."""
     folder = shared_data / "spatialembeddings"
-    trained = (("deepwalk", read_spatialembeddings_graph(folder)), ("analogy", read_spatialembeddings_robocse(folder)))
+    graph = read_spatialembeddings_graph(folder)
+    trained = (("deepwalk", graph), ("analogy", read_spatialembeddings_robocse(folder)), ("spatial", graph))
     for model, imp in trained:
         ents, vecs = _thor_rows(imp)
         if model == "analogy":  # a different entity set, so the baseline must take the union
@@ -57,9 +59,9 @@ def test_export_writes_versions_and_manifest(project: Path) -> None:
     run(StageContext(root=project, params=params(), code_hash="export-code"))
     manifest_path = project / "artifacts" / "export_manifest.json"
     manifest = json.loads(manifest_path.read_text())
-    assert [v["model"] for v in manifest["versions"]] == ["deepwalk", "analogy", "glove50"]
+    assert [v["model"] for v in manifest["versions"]] == ["deepwalk", "analogy", "spatial", "glove50"]
     store = project / "artifacts" / "embeddings"
-    assert list_models(store) == ["analogy", "deepwalk", "glove50"]
+    assert list_models(store) == ["analogy", "deepwalk", "glove50", "spatial"]
     dw = load_embeddings("deepwalk", root=store)
     an = load_embeddings("analogy", root=store)
     gl = load_embeddings("glove50", root=store)
@@ -115,7 +117,8 @@ def test_reference_vectors_imported(project: Path, shared_data: Path) -> None:
     reference = str(shared_data / "spatialembeddings")
     run(StageContext(root=project, params=params(language_baselines=[], reference_path=reference)))
     manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
-    assert [v["model"] for v in manifest["versions"]] == ["deepwalk", "analogy", "reference-graph", "reference-robocse"]
+    assert [v["model"] for v in manifest["versions"]] == ["deepwalk", "analogy", "spatial", "reference-graph",
+                                                          "reference-robocse"]
     t = load_embeddings("reference-robocse", root=project / "artifacts" / "embeddings")
     assert t.meta.alias is not None and t.meta.alias["rule"] == "max" and sorted(t.resolve("Bed")) == ["bed.l", "bed.o"]
     run(StageContext(root=project, params=params(language_baselines=[], reference_path=str(project / "nowhere"))))
