@@ -21,9 +21,14 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pipeline.stage import StageContext
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+    from models.spatial.stats import SceneDistances
 
 OUT = "artifacts/models/spatial/"
 #: The other trained models scored by the intrinsic check (each one a declared dep).
@@ -32,7 +37,7 @@ COMPARED = ("deepwalk", "analogy")
 CELL_SIZE = 0.25
 
 
-def _scene_distances(ctx: StageContext, exclude: set[str]) -> list[Any]:
+def _scene_distances(ctx: StageContext, exclude: set[str]) -> list[SceneDistances]:
     import numpy as np
     import pandas as pd
 
@@ -66,7 +71,7 @@ def _scene_distances(ctx: StageContext, exclude: set[str]) -> list[Any]:
     return out
 
 
-def _pairs_table(tables: list[dict[str, list]]) -> Any:
+def _pairs_table(tables: list[dict[str, list]]) -> pa.Table:
     import pyarrow as pa
 
     schema = pa.schema([("group", pa.string()), ("type_a", pa.string()), ("type_b", pa.string()),
