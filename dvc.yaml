@@ -148,6 +148,7 @@ stages:
     - kg/files.py
     - kg/vocabulary.py
     - models/__init__.py
+    - models/spatial/__init__.py
     - models/spatial/config.py
     - models/spatial/fallback.py
     - models/spatial/fit.py
