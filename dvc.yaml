@@ -188,7 +188,7 @@ stages:
     - data/visibility
   nav_eval:
     cmd: pipeline run nav_eval --force --no-upstream
-    desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding'
+    desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding, strata, controls, prior_gain'
     deps:
     - kg/__init__.py
     - kg/errors.py
@@ -203,11 +203,15 @@ stages:
     - models/store/versions.py
     - nav_eval/__init__.py
     - nav_eval/agents.py
+    - nav_eval/benchmark.py
+    - nav_eval/controls.py
     - nav_eval/env.py
     - nav_eval/episodes.py
     - nav_eval/evaluate.py
     - nav_eval/grid.py
     - nav_eval/metrics.py
+    - nav_eval/stats.py
+    - nav_eval/strata.py
     - nav_eval/task.py
     - stages/__init__.py
     - stages/nav_eval.py
@@ -217,6 +221,7 @@ stages:
     - data/visibility/visibility.parquet
     - artifacts/export_manifest.json
     - artifacts/embeddings/index.json
+    - data/relations/relations.parquet
     params:
     - nav
     - seed
@@ -224,19 +229,29 @@ stages:
     - artifacts/nav_eval
   report:
     cmd: pipeline run report --force --no-upstream
-    desc: Markdown + HTML report, the paper's Table 1 beside ours
+    desc: 'HTML + Markdown report: prior_gain headline, the paper''s Table 1 beside ours, strata, controls'
     deps:
     - kg/__init__.py
+    - kg/errors.py
     - kg/vocabulary.py
     - nav_eval/__init__.py
+    - nav_eval/agents.py
+    - nav_eval/env.py
+    - nav_eval/episodes.py
+    - nav_eval/grid.py
     - nav_eval/metrics.py
     - nav_eval/report/__init__.py
     - nav_eval/report/document.py
     - nav_eval/report/paper.py
     - nav_eval/report/plots.py
     - nav_eval/report/tables.py
+    - nav_eval/stats.py
+    - nav_eval/strata.py
+    - nav_eval/task.py
     - stages/__init__.py
     - stages/report.py
+    - nav_eval/report/templates/index.html.j2
+    - nav_eval/report/templates/nav_eval.md.j2
     - artifacts/nav_eval
     - data/kg
     - artifacts/models/deepwalk
@@ -252,8 +267,16 @@ metrics:
 - artifacts/models/deepwalk/metrics.json
 - artifacts/models/analogy/metrics.json
 - data/visibility/metrics.json
-- artifacts/nav_eval/summary.json
+- artifacts/nav_eval/metrics.json
 plots:
-- reports/sr_spl.png
-- reports/spl_by_length.png
+- reports/prior_gain.png
+- reports/sr_spl_seed.png
+- reports/sr_spl_objectnav.png
+- reports/spl_by_length_seed.png
+- reports/spl_by_length_objectnav.png
 - reports/trajectory.png
+- reports/kg_neighbourhoods.png
+- reports/plots/prior_gain.csv
+- reports/plots/sr_spl.csv
+- reports/plots/spl_by_length.csv
+- reports/plots/kg_neighbourhoods.csv

@@ -149,9 +149,29 @@ nav:
   models: all                   # all (every model in the store, latest version) or a list
   bootstrap_samples: 1000       # 95% percentile-bootstrap intervals (seeded with `seed`)
   confidence: 0.95
+  # The benchmark (independent episode mode): strata, controls, prior_gain,
+  # scene-clustered statistics. An episode is `hard` when the start scan does not
+  # show the target and l >= hard_min_nodes (seed lengths, A* nodes) or
+  # hard_min_metres (objectnav, or seed under the metric accounting).
+  hard_min_nodes: 10
+  hard_min_metres: 2.5
+  # More start cells per (scene, query type), drawn among its hard cells only, per
+  # protocol (0 = none): the hard stratum then has >= 1,500 episodes on the unseen split.
+  hard_starts_per_pair: 3
+  # cooccurrence-prior control: weight of "in the same training scene" against
+  # "near / on / in each other in a training scene".
+  cooccurrence_room_weight: 0.25
+  permutation_samples: 10000    # sign-flip permutations of the scene-level paired tests
+  power: 0.8                    # the power line: smallest difference detectable at this power
 
 report:
   # Agent whose example trajectory is drawn (null = the first embedding by name).
   example_agent: null
   # Protocol of the Table-1 layout printed first (the paper's is seed).
   main_protocol: seed
+  # The headline table: prior_gain per embedding in this protocol and stratum.
+  headline_protocol: objectnav
+  headline_stratum: hard
+  # "What the models learned": these query types' KG neighbourhoods beside each
+  # model's 5 most similar types.
+  kg_queries: [CreditCard, Toilet, Knife]

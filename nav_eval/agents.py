@@ -211,6 +211,23 @@ def score_ranks(scores: np.ndarray) -> list[int]:
     return np.unique(keys, return_inverse=True)[1].reshape(-1).tolist() if len(keys) else []
 
 
+def rank_chooser(ranks: list[int], task: Task) -> Choose:
+    """The candidate of the best (lowest) rank; ties by geodesic distance to the
+    candidate's sub-goal cell, then objectId (objects are sorted by id)."""
+    rank_of = ranks.__getitem__
+    dist = task.grid.dist_view
+    goals = task.subgoal_cells
+
+    def best_ranked(candidates: list[int], cell: int) -> int:
+        best = min(map(rank_of, candidates))
+        ties = [j for j in candidates if ranks[j] == best]
+        if len(ties) == 1:
+            return ties[0]
+        return min(ties, key=lambda j: (dist[cell, goals[j]], j))
+
+    return best_ranked
+
+
 # -- agents -------------------------------------------------------------------------
 class Agent(Protocol):
     @property
@@ -239,20 +256,7 @@ class SimilarityAgent:
         return got[1]
 
     def chooser(self, env: SceneEnv, task: Task) -> Choose:
-        ranks = self.ranks(env, task.query)
-        rank_of = ranks.__getitem__
-        dist = task.grid.dist_view
-        goals = task.subgoal_cells
-
-        def most_similar(candidates: list[int], cell: int) -> int:
-            best = min(map(rank_of, candidates))
-            ties = [j for j in candidates if ranks[j] == best]
-            if len(ties) == 1:
-                return ties[0]
-            # geodesic distance, then objectId (objects are sorted by id)
-            return min(ties, key=lambda j: (dist[cell, goals[j]], j))
-
-        return most_similar
+        return rank_chooser(self.ranks(env, task.query), task)
 
     def run(self, env: SceneEnv, task: Task, draw: int, record: bool = False) -> EpisodeResult:  # noqa: ARG002
         return run_episode(env, task, self.chooser(env, task), self.policy, record)

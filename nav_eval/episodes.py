@@ -12,6 +12,13 @@
 - ``chained``: the paper's code, which never reset the agent: per scene and start
   draw k, the query types are played in list order, each starting where the
   previous one ended (the first at start draw k).
+- The *hard supplement* (:func:`make_hard_episodes`, independent mode only): per
+  protocol and (scene, query type), ``hard_starts_per_pair`` more start cells drawn
+  without replacement among the eligible cells of the ``hard`` stratum
+  (:mod:`nav_eval.strata`) that no base draw took, from a generator seeded with
+  (seed, scene, query, "hard", protocol). Their draw indices follow the base
+  draws', so (scene, query, draw) still names one episode; they are played by
+  every agent under that protocol only (``episode_set`` ``hard_extra``).
 """
 from __future__ import annotations
 
@@ -26,6 +33,7 @@ from kg.errors import InputError
 from kg.vocabulary import SCENE_SPLITS
 from nav_eval.agents import Agent, EpisodeResult
 from nav_eval.env import SceneEnv
+from nav_eval.strata import StrataConfig, start_strata
 from nav_eval.task import Task, TaskConfig, make_task
 
 if TYPE_CHECKING:
@@ -34,6 +42,9 @@ if TYPE_CHECKING:
 #: ``nav.split`` -> the scene splits evaluated (``unseen``: the scenes no embedding was trained on).
 EVALUATED_SPLITS: dict[str, tuple[str, ...]] = {"unseen": SCENE_SPLITS[1:], "all": SCENE_SPLITS}
 EPISODE_MODES = ("independent", "chained")
+#: ``episode_set`` of the base draws and of the hard supplement.
+BASE_SET = "base"
+HARD_EXTRA_SET = "hard_extra"
 
 
 def stable_seed(*parts: str) -> list[int]:
@@ -47,7 +58,8 @@ class EpisodeSpec:
     room_type: str
     query: str
     start: int
-    draw: int  # index of the start draw (0..K-1)
+    draw: int  # index of the start draw (0..K-1 base, K.. the hard supplement)
+    episode_set: str = BASE_SET
 
 
 def _scene_splits(split: str) -> tuple[str, ...]:
@@ -98,6 +110,41 @@ def make_episodes(envs: Iterable[SceneEnv], queries: Sequence[str], starts_per_p
     return out
 
 
+def draw_hard_starts(env: SceneEnv, query: str, k: int, seed: int, task: TaskConfig, strata: StrataConfig,
+                     exclude: Iterable[int] = ()) -> list[int]:
+    """Up to ``k`` start cells of the ``hard`` stratum under ``task``, none of ``exclude``."""
+    cells = eligible_starts(env, query)
+    cells = cells[~np.isin(cells, np.fromiter(exclude, dtype=np.int64))]
+    if k <= 0 or len(cells) == 0:
+        return []
+    st = start_strata(env, query, cells, task, strata)
+    hard = cells[st.stratum == "hard"]
+    if len(hard) == 0:
+        return []
+    rng = np.random.default_rng([int(seed), *stable_seed(env.scene, query, "hard", task.protocol)])
+    pick = rng.choice(len(hard), size=min(k, len(hard)), replace=False)
+    return [int(hard[i]) for i in pick]
+
+
+def make_hard_episodes(envs: Iterable[SceneEnv], base: Sequence[EpisodeSpec], k: int, seed: int,
+                       task: TaskConfig, strata: StrataConfig) -> list[EpisodeSpec]:
+    """The hard supplement of ``base`` under one protocol (see the module docstring),
+    in the order of ``base``'s (scene, query) pairs."""
+    if k <= 0:
+        return []
+    by_scene = {e.scene: e for e in envs}
+    pairs: dict[tuple[str, str], list[EpisodeSpec]] = {}
+    for spec in base:
+        pairs.setdefault((spec.scene, spec.query), []).append(spec)
+    out = []
+    for (scene, query), specs in pairs.items():
+        first = max(s.draw for s in specs) + 1
+        starts = draw_hard_starts(by_scene[scene], query, k, seed, task, strata, (s.start for s in specs))
+        out += [EpisodeSpec(scene, specs[0].room_type, query, s, first + i, HARD_EXTRA_SET)
+                for i, s in enumerate(starts)]
+    return out
+
+
 class EpisodeRecord(NamedTuple):
     """One played episode: the row of ``episodes.parquet`` (a typed, immutable
     tuple: a table of them transposes cheaply)."""
@@ -115,12 +162,13 @@ class EpisodeRecord(NamedTuple):
     steps: int
     reason: str
     final_cell: int
+    episode_set: str
 
 
 def _record(spec: EpisodeSpec, start: int, agent: str, protocol: str, r: EpisodeResult) -> EpisodeRecord:
     return EpisodeRecord(
         spec.scene, spec.room_type, spec.query, int(start), spec.draw, agent, protocol,
-        bool(r.success), float(r.p), float(r.l), int(r.steps), r.reason, int(r.final_cell),
+        bool(r.success), float(r.p), float(r.l), int(r.steps), r.reason, int(r.final_cell), spec.episode_set,
     )
 
 

@@ -1,14 +1,24 @@
-"""The whole evaluation: every agent (embedding or baseline) × protocol on the same
-episodes, the per-episode table, the summary, the coverage table and example
-trajectories. Pure library code: the stage only reads tables and writes results.
+"""The whole evaluation: every agent (embedding, baseline or control) × protocol on
+the same episodes, the per-episode table, the summary (the paper-layout part and
+the benchmark part), the coverage table, example trajectories and each model's
+nearest types. Pure library code: the stage only reads tables and writes results.
+
+- The paper-layout summary (``summary["protocols"]``, :func:`nav_eval.metrics.summarize`)
+  holds exactly what it always did: the embeddings and ``nav.baselines`` on the base
+  episodes.
+- The benchmark (``summary["benchmark"]``, :mod:`nav_eval.benchmark`), in the
+  ``independent`` episode mode only (``chained`` episodes differ between agents,
+  so nothing is paired): the controls of :mod:`nav_eval.controls`, the strata of
+  :mod:`nav_eval.strata` with the hard supplement, prior_gain and scene-clustered
+  statistics.
 """
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import pyarrow as pa
@@ -23,20 +33,37 @@ from nav_eval.agents import (
     SimilarityAgent,
     baseline_agent,
 )
+from nav_eval.benchmark import BenchmarkConfig, Roles, benchmark_summary, headline_metrics
+from nav_eval.controls import (
+    COOCCURRENCE_PRIOR,
+    CooccurrencePrior,
+    InvertedScorer,
+    SceneOraclePriorAgent,
+    cooccurrence_prior,
+    inverted_name,
+)
 from nav_eval.env import SceneEnv
 from nav_eval.episodes import (
+    BASE_SET,
     EPISODE_MODES,
     EVALUATED_SPLITS,
     EpisodeRecord,
     EpisodeSpec,
     make_episodes,
+    make_hard_episodes,
     play,
     select_scenes,
 )
 from nav_eval.metrics import COVERAGE_SCHEMA, episodes_table, summarize
-from nav_eval.task import TASK_TYPES, SeedTask, Task, TaskConfig
+from nav_eval.strata import StrataConfig, start_strata
+from nav_eval.task import TASK_TYPES, Task, TaskConfig, make_task
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 log = logging.getLogger(__name__)
+#: nearest types per model and query in ``similar.json``.
+SIMILAR_K = 5
 
 
 class Embedding(Protocol):
@@ -64,6 +91,16 @@ class NavConfig:
     baselines: tuple[str, ...] = ("random", "oracle")
     bootstrap_samples: int = 1000
     confidence: float = 0.95
+    #: the ``hard`` stratum: l of at least this many A* nodes (seed lengths) / metres
+    hard_min_nodes: float = 10.0
+    hard_min_metres: float = 2.5
+    #: the hard supplement: more start cells per (scene, query type), among hard ones
+    hard_starts_per_pair: int = 3
+    cooccurrence_room_weight: float = 0.25
+    #: sign-flip permutations of the scene-level paired tests
+    permutation_samples: int = 10000
+    #: the power line: power of the smallest detectable difference
+    power: float = 0.8
     seed: int = 33
 
     def __post_init__(self) -> None:
@@ -75,7 +112,16 @@ class NavConfig:
         unknown = [b for b in self.baselines if b not in BASELINES]
         if unknown:
             raise InputError(f"nav.baselines: unknown baseline(s) {unknown}; known: {BASELINES}")
+        checks: tuple[tuple[str, float, bool], ...] = (
+            ("hard_starts_per_pair", self.hard_starts_per_pair, self.hard_starts_per_pair >= 0),
+            ("permutation_samples", self.permutation_samples, self.permutation_samples >= 1),
+            ("power", self.power, 0.0 < self.power < 1.0),
+            ("cooccurrence_room_weight", self.cooccurrence_room_weight, self.cooccurrence_room_weight >= 0))
+        for name, number, ok in checks:
+            if not ok:
+                raise InputError(f"nav.{name}: invalid value {number!r}")
         self.policy()
+        self.strata()
         for protocol in self.protocols:
             self.task(protocol)
 
@@ -100,6 +146,13 @@ class NavConfig:
         return TaskConfig(protocol, self.accounting, float(self.success_distance), float(self.seed_success_sq_distance),
                           bool(self.objectnav_auto_stop))
 
+    def strata(self) -> StrataConfig:
+        return StrataConfig(float(self.hard_min_nodes), float(self.hard_min_metres))
+
+    def benchmark(self) -> BenchmarkConfig:
+        return BenchmarkConfig(int(self.bootstrap_samples), float(self.confidence), int(self.permutation_samples),
+                               float(self.power), int(self.seed))
+
     def unit(self, protocol: str, cell_size: float = 0.25) -> float:
         """Length of one node-step in the protocol's unit (for the l buckets)."""
         return TASK_TYPES[protocol].length_unit(self.accounting, cell_size)
@@ -112,6 +165,10 @@ class NavResult:
     coverage: pa.Table
     examples: dict[str, dict[str, Any]]
     specs: list[EpisodeSpec] = field(default_factory=list)
+    #: metrics.json: the headline numbers (:func:`nav_eval.benchmark.headline_metrics`)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    #: similar.json: per model (and the cooccurrence prior), each query type's nearest types
+    similar: dict[str, Any] = field(default_factory=dict)
 
 
 def coverage_table(embeddings: Mapping[str, Embedding], envs: list[SceneEnv], specs: list[EpisodeSpec]) -> pa.Table:
@@ -135,41 +192,97 @@ def coverage_table(embeddings: Mapping[str, Embedding], envs: list[SceneEnv], sp
     return pa.table({f.name: c for f, c in zip(COVERAGE_SCHEMA, cols)}, schema=COVERAGE_SCHEMA)
 
 
-def _example(envs: dict[str, SceneEnv], specs: list[EpisodeSpec], agent: SimilarityAgent, config: NavConfig,
-             limit: int = 1500) -> dict[str, Any] | None:
-    """One successful seed-protocol episode with at least 3 sub-goals, replayed with
-    its trajectory recorded: the most efficient (highest SPL term) among the first
-    ``limit`` episodes, ties to the first."""
-    tc = config.task("seed")
-    best = None
-    for spec in specs[:limit]:
-        env = envs[spec.scene]
-        task = SeedTask.make(env, spec.query, spec.start, tc)
-        r = agent.run(env, task, spec.draw, record=True)
-        if r.success and r.steps >= 3:
-            eff = r.l / max(r.p, r.l)
-            if best is None or eff > best[3]:
-                best = (spec, task, r, eff)
-    if best is None:
-        return None
-    spec, task, r, _ = best
-    env = envs[spec.scene]
+def _distinct_subgoals(trajectory: list[tuple[int, int]]) -> int:
+    return len({j for _, j in trajectory})
+
+
+def _example(envs: dict[str, SceneEnv], df: pd.DataFrame, agent: Agent, config: NavConfig,
+             min_subgoals: int = 3, max_steps: int = 8, tries: int = 40) -> dict[str, Any] | None:
+    """A typical successful episode with several sub-goals, replayed with its
+    trajectory recorded: from the ``hard`` stratum of ``objectnav`` (else of the
+    first protocol; else any stratum), among those with 3..``max_steps`` moves, the
+    one whose SPL term is closest to their median (then table order) whose replay
+    shows at least ``min_subgoals`` distinct sub-goals."""
+    protocol = "objectnav" if "objectnav" in config.protocols else config.protocols[0]
+    tc = config.task(protocol)
+    mine = df[(df["embedding"] == agent.name) & (df["protocol"] == protocol) & df["success"]
+              & (df["steps"] >= min_subgoals) & (df["steps"] <= max_steps)]
+    for pool in (mine[mine["stratum"] == "hard"], mine):
+        if len(pool) == 0:
+            continue
+        gap = (pool["spl"] - float(pool["spl"].median())).abs()
+        order = pool.assign(_gap=gap.round(12), _row=np.arange(len(pool))).sort_values(["_gap", "_row"],
+                                                                                       kind="stable")
+        for row in order.head(tries).itertuples(index=False):
+            env = envs[str(row.scene)]
+            task = make_task(env, str(row.query), int(row.start), tc)
+            r = agent.run(env, task, int(row.draw), record=True)
+            if r.success and _distinct_subgoals(r.trajectory) >= min_subgoals:
+                return _example_json(env, task, r, agent.name, row)
+    return None
+
+
+def _example_json(env: SceneEnv, task: Task, r: Any, agent: str, row: Any) -> dict[str, Any]:
+    targets = env.type_indices(task.query)
+    final = env.cells[r.final_cell]
+    nearest = int(targets[np.argmin(((env.objects.xz[targets] - final) ** 2).sum(axis=1))]) if len(targets) else -1
+    target = int(getattr(task, "target", -1))
+    if target < 0:
+        target = nearest
+    mask = getattr(task, "success_mask", None)
     return {
-        "agent": agent.name, "scene": spec.scene, "room_type": spec.room_type, "query": spec.query,
-        "start": spec.start, "p": r.p, "l": r.l, "success": r.success,
+        "agent": agent, "protocol": task.protocol, "stratum": str(row.stratum), "episode_set": str(row.episode_set),
+        "scene": env.scene, "room_type": env.room_type, "query": task.query, "start": task.start,
+        "draw": int(row.draw), "p": r.p, "l": r.l, "success": r.success,
+        "unit": "metres" if task.grid.accounting == "metric" else "nodes",
         "cells_xz": env.cells.round(4).tolist(),
         "path": [int(c) for c in r.cells],
         "subgoals": [{"from_cell": int(c), "object_id": env.objects.ids[j], "object_type": env.objects.types[j],
                       "xz": env.objects.xz[j].round(4).tolist()} for c, j in r.trajectory],
         "objects": [{"object_id": o, "object_type": t, "xz": xz.round(4).tolist()}
                     for o, t, xz in zip(env.objects.ids, env.objects.types, env.objects.xz)],
-        "target_xz": env.objects.xz[task.target].round(4).tolist() if task.target >= 0 else None,
+        "target_xz": env.objects.xz[target].round(4).tolist() if target >= 0 else None,
+        "targets_xz": [env.objects.xz[int(m)].round(4).tolist() for m in targets],
+        "success_cells": [int(c) for c in np.nonzero(mask)[0]] if mask is not None else [],
     }
 
 
-def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], config: NavConfig) -> NavResult:
+def most_similar_types(score: Any, query: str, candidates: Sequence[str], k: int = SIMILAR_K,
+                       ) -> list[tuple[str, float]]:
+    """The ``k`` candidates most similar to ``query`` (ties by name); names a model
+    lacks are left out, and a query it lacks gives []."""
+    names = sorted(set(candidates) - {query})
+    try:
+        sims = np.asarray(score(query, names), dtype=np.float64)
+    except KeyError:
+        return []
+    ok = [i for i in range(len(names)) if math.isfinite(sims[i])]
+    ok.sort(key=lambda i: (-sims[i], names[i]))
+    return [(names[i], round(float(sims[i]), 6)) for i in ok[:k]]
+
+
+def _strata_column(envs: dict[str, SceneEnv], records: list[EpisodeRecord], config: NavConfig) -> list[str]:
+    """The stratum of every record's (protocol, scene, query, start)."""
+    wanted: dict[tuple[str, str, str], set[int]] = {}
+    for r in records:
+        wanted.setdefault((r.protocol, r.scene, r.query), set()).add(r.start)
+    strata = config.strata()
+    lookup: dict[tuple[str, str, str, int], str] = {}
+    for (protocol, scene, query), starts in wanted.items():
+        cells = np.asarray(sorted(starts), dtype=np.int64)
+        st = start_strata(envs[scene], query, cells, config.task(protocol), strata)
+        for c, name in zip(cells.tolist(), st.stratum.tolist()):
+            lookup[(protocol, scene, query, c)] = name
+    return [lookup[(r.protocol, r.scene, r.query, r.start)] for r in records]
+
+
+def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], config: NavConfig,
+             relations: pd.DataFrame | None = None) -> NavResult:
     """Play every agent on every protocol: one :class:`SimilarityAgent` per
-    embedding (by name), then the baselines of ``config.baselines``."""
+    embedding (by name) and the baselines of ``config.baselines``; in the
+    independent mode also the controls (``relations``: the rows of
+    relations.parquet, for the cooccurrence prior; without them that control is
+    left out) on the base episodes and the hard supplement."""
     envs = select_scenes(all_envs, config.split)
     by_name = {e.scene: e for e in envs}
     specs = make_episodes(envs, vocabulary.query_types(), config.starts_per_pair, config.seed)
@@ -177,26 +290,74 @@ def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], conf
     policy = config.policy()
     similarity = [SimilarityAgent(name, EmbeddingScorer(embeddings[name].similarity_to_many), policy)
                   for name in sorted(embeddings)]
-    agents: list[Agent] = [*similarity, *(baseline_agent(b, config.seed, policy) for b in config.baselines)]
+    bench = config.episode_mode == "independent"
+    baselines = list(config.baselines) + ([b for b in BASELINES if b not in config.baselines] if bench else [])
+    controls: list[Agent] = []
+    prior: CooccurrencePrior | None = None
+    if bench:
+        controls += [SimilarityAgent(inverted_name(a.name), InvertedScorer(a.scorer), policy) for a in similarity]
+        controls.append(SceneOraclePriorAgent(policy))
+        if relations is not None:
+            prior = cooccurrence_prior(relations, config.cooccurrence_room_weight)
+            controls.append(SimilarityAgent(COOCCURRENCE_PRIOR, EmbeddingScorer(prior.similarity_to_many), policy))
+    agents: list[Agent] = [*similarity, *(baseline_agent(b, config.seed, policy) for b in baselines), *controls]
+    names = [a.name for a in agents]
+    clash = sorted({n for n in names if names.count(n) > 1})
+    if clash:
+        raise InputError(f"nav.models: agent name(s) {clash} would be played twice (a model named like a control?)")
     records: list[EpisodeRecord] = []
     tasks: dict[tuple[str, str, int, TaskConfig], Task] = {}
+    extra_counts = {}
     for protocol in config.protocols:
         tc = config.task(protocol)
+        extra = make_hard_episodes(envs, specs, config.hard_starts_per_pair, config.seed, tc, config.strata()) \
+            if bench else []
+        extra_counts[protocol] = len(extra)
         for agent in agents:
-            records.extend(play(by_name, specs, agent, tc, config.episode_mode, tasks))
-    table = episodes_table(records)
+            records.extend(play(by_name, specs + extra, agent, tc, config.episode_mode, tasks))
+    log.info("nav_eval: hard supplement %s episodes per agent", extra_counts)
+    table = episodes_table(records, _strata_column(by_name, records, config))
     df = table.to_pandas()
+    paper_agents = [a.name for a in similarity] + list(config.baselines)
+    paper = df[(df["episode_set"] == BASE_SET) & df["embedding"].isin(paper_agents)]
     units = {p: config.unit(p) for p in config.protocols}
-    summary = summarize(df, units, config.bootstrap_samples, config.confidence, config.seed)
+    summary = summarize(paper.drop(columns=["episode_set", "stratum"]), units, config.bootstrap_samples,
+                        config.confidence, config.seed)
     summary["config"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()}
     summary["episodes_per_agent_protocol"] = len(specs)
     summary["scenes"] = len(envs)
+    metrics: dict[str, Any] = {}
+    if bench:
+        roles = Roles(tuple(a.name for a in similarity), {a.name: inverted_name(a.name) for a in similarity},
+                      cooccurrence=COOCCURRENCE_PRIOR if prior is not None else None)
+        strata_definition = {
+            "hard_min_nodes": config.hard_min_nodes, "hard_min_metres": config.hard_min_metres,
+            "hard_starts_per_pair": config.hard_starts_per_pair, "starts_per_pair": config.starts_per_pair,
+            "visible_area_threshold": config.visible_area_threshold,
+        }
+        summary["benchmark"] = benchmark_summary(
+            df, roles, {p: "nodes" if units[p] == 1.0 else "metres" for p in config.protocols},
+            config.benchmark(), strata_definition)
+        metrics = headline_metrics(summary["benchmark"])
+    else:
+        summary["benchmark"] = {"skipped": "nav.episode_mode is chained: the episodes differ between agents, "
+                                           "so strata, controls and paired statistics are not computed"}
     examples = {}
     for agent in similarity:
-        ex = _example(by_name, specs, agent, config)
+        ex = _example(by_name, df, agent, config)
         if ex is not None:
             examples[agent.name] = ex
-    return NavResult(table, _clean(summary), coverage_table(embeddings, envs, specs), examples, specs)
+    candidates = sorted(set(vocabulary.query_types()))
+    played = sorted({s.query for s in specs})
+    similar: dict[str, Any] = {"k": SIMILAR_K, "candidates": "the paper's query types", "models": {}}
+    for name in sorted(embeddings):
+        similar["models"][name] = {q: most_similar_types(embeddings[name].similarity_to_many, q, candidates)
+                                   for q in played}
+    if prior is not None:
+        similar["models"][COOCCURRENCE_PRIOR] = {q: most_similar_types(prior.similarity_to_many, q, candidates)
+                                                 for q in played}
+    return NavResult(table, _clean(summary), coverage_table(embeddings, envs, specs), examples, specs,
+                     _clean(metrics), _clean(similar))
 
 
 def _clean(obj: Any) -> Any:

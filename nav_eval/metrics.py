@@ -15,7 +15,7 @@ from __future__ import annotations
 import ast
 import math
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -251,7 +251,11 @@ EPISODE_SCHEMA = pa.schema([
     ("draw", pa.int32()), ("embedding", pa.string()), ("protocol", pa.string()), ("success", pa.bool_()),
     ("p", pa.float64()), ("l", pa.float64()), ("steps", pa.int32()), ("reason", pa.string()),
     ("final_cell", pa.int32()), ("spl", pa.float64()),
+    # ``base`` (the paper-layout tables) or ``hard_extra`` (the hard supplement); nav_eval.strata's stratum
+    ("episode_set", pa.string()), ("stratum", pa.string()),
 ])
+#: the columns an episode record carries (the rest are derived: spl, stratum).
+RECORD_COLUMNS = tuple(f.name for f in EPISODE_SCHEMA if f.name not in ("spl", "stratum"))
 
 COVERAGE_SCHEMA = pa.schema([
     ("embedding", pa.string()), ("name", pa.string()), ("role", pa.string()), ("present", pa.bool_()),
@@ -259,15 +263,19 @@ COVERAGE_SCHEMA = pa.schema([
 ])
 
 
-def episodes_table(rows: Iterable[Any]) -> pa.Table:
+def episodes_table(rows: Iterable[Any], strata: Sequence[str] | None = None) -> pa.Table:
     """The per-episode table of records (``EpisodeRecord`` tuples, or objects with
-    those attributes); ``spl`` is the SPL metric emitted per episode."""
+    those attributes); ``spl`` is the SPL metric emitted per episode, ``strata`` the
+    stratum of each record ("" when not given)."""
     records = list(rows)
-    names = [f.name for f in EPISODE_SCHEMA if f.name != "spl"]
+    names = list(RECORD_COLUMNS)
     if records and isinstance(records[0], tuple) and list(getattr(records[0], "_fields", ())) == names:
         cols = dict(zip(names, (list(c) for c in zip(*records))))
     else:
         cols = {n: [getattr(r, n) for r in records] for n in names}
     cols["spl"] = spl_terms(np.asarray(cols["success"], dtype=bool), np.asarray(cols["p"], dtype=np.float64),
                             np.asarray(cols["l"], dtype=np.float64)).tolist()
-    return pa.table(cols, schema=EPISODE_SCHEMA)
+    cols["stratum"] = list(strata) if strata is not None else [""] * len(records)
+    if len(cols["stratum"]) != len(records):
+        raise ValueError(f"{len(cols['stratum'])} strata for {len(records)} episode records")
+    return pa.table({f.name: cols[f.name] for f in EPISODE_SCHEMA}, schema=EPISODE_SCHEMA)

@@ -1,10 +1,12 @@
 """Stage `nav_eval`: Algorithm 1 on the cached sight, every embedding + baselines.
 
-Thin glue: reads the scene tables, the visibility table and the embedding store
+Thin glue: reads the scene tables, the visibility table, the relations (the
+training scenes' rows make the cooccurrence-prior control) and the embedding store
 (the versions named by the export manifest, the latest version of every other
 model, or the list in ``nav.models``), calls
 :func:`nav_eval.evaluate.evaluate`, writes ``artifacts/nav_eval/``:
-``episodes.parquet``, ``summary.json``, ``coverage.parquet``, ``examples.json``.
+``episodes.parquet``, ``summary.json``, ``metrics.json`` (the headline numbers),
+``coverage.parquet``, ``examples.json``, ``similar.json``.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from pipeline.stage import StageContext
 
 OUT = "artifacts/nav_eval/"
 STORE = "artifacts/embeddings"
+RELATIONS = "data/relations/relations.parquet"
 
 
 def run(ctx: StageContext) -> None:
@@ -56,6 +59,7 @@ def run(ctx: StageContext) -> None:
                              f"(sight.scenes); nothing to evaluate")
     envs = build_scene_envs(scenes, objects, reachable, visibility, vocabulary.query_types(),
                             config.visible_area_threshold, scene_names=names)
+    relations = pd.read_parquet(ctx.dep(RELATIONS), columns=["head", "relation", "tail", "scene", "split"])
 
     root = ctx.dep(STORE)
     wanted = ctx.param("nav.models", "all")
@@ -69,7 +73,7 @@ def run(ctx: StageContext) -> None:
     embeddings = {name: load_embeddings(name, exported.get(name, "latest"), root=root) for name in sorted(models)}
     ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
 
-    result = evaluate(envs, embeddings, config)
+    result = evaluate(envs, embeddings, config, relations)
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
 
     out = ctx.out(OUT)
@@ -77,3 +81,5 @@ def run(ctx: StageContext) -> None:
     pq.write_table(result.coverage, out / "coverage.parquet")
     (out / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     (out / "examples.json").write_text(json.dumps(result.examples, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    (out / "similar.json").write_text(json.dumps(result.similar, indent=1, sort_keys=True) + "\n", encoding="utf-8")

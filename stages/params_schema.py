@@ -105,9 +105,18 @@ SCHEMA = Section({
         "models": OneOf(Choice("all"), List(Str(), min_len=1, unique=True)),
         "bootstrap_samples": Int(min=1),
         "confidence": Float(min=0.0, min_open=True, max=0.999),
+        "hard_min_nodes": Float(min=0.0, min_open=True),
+        "hard_min_metres": Float(min=0.0, min_open=True),
+        "hard_starts_per_pair": Int(min=0),
+        "cooccurrence_room_weight": Float(min=0.0),
+        "permutation_samples": Int(min=1),
+        "power": Float(min=0.0, min_open=True, max=0.999),
     }),
     "report": Section({
         "example_agent": Str(nullable=True),
         "main_protocol": Choice("seed", "objectnav"),
+        "headline_protocol": Choice("seed", "objectnav"),
+        "headline_stratum": Choice("all", "trivial", "medium", "hard"),
+        "kg_queries": List(Str(), unique=True),
     }),
 })

@@ -1,17 +1,25 @@
-"""Stage `report`: reports/nav_eval.md + reports/index.html + PNG plots.
+"""Stage `report`: reports/index.html + reports/nav_eval.md (Jinja2 templates), PNG
+plots and their data (reports/plots/*.csv).
 
-Thin glue over :mod:`nav_eval.report.document`: reads artifacts/nav_eval/ (summary, episodes,
-examples, coverage), the trained models' metrics.json and the KG's.
+Thin glue over :mod:`nav_eval.report.document`: reads artifacts/nav_eval/ (summary,
+episodes, examples, coverage, similar types), the trained models' metrics.json, the
+KG's metrics.json and triples (the "what the models learned" picture).
 """
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import Any
 
 from pipeline.stage import StageContext
 
 OUT = "reports/"
 #: The trained models whose metrics the report shows (each one a declared dep).
 MODELS = ("deepwalk", "analogy")
+
+
+def _json(path: Path) -> Any:
+    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
 
 
 def run(ctx: StageContext) -> None:
@@ -22,8 +30,8 @@ def run(ctx: StageContext) -> None:
     nav = ctx.dep("artifacts/nav_eval")
     summary = json.loads((nav / "summary.json").read_text(encoding="utf-8"))
     episodes = pd.read_parquet(nav / "episodes.parquet")
-    examples_path = nav / "examples.json"
-    examples = json.loads(examples_path.read_text(encoding="utf-8")) if examples_path.is_file() else {}
+    examples = _json(nav / "examples.json")
+    similar = _json(nav / "similar.json")
     cov_path = nav / "coverage.parquet"
     coverage = pd.read_parquet(cov_path) if cov_path.is_file() else None
     models = {}
@@ -31,12 +39,17 @@ def run(ctx: StageContext) -> None:
         metrics = ctx.dep(f"artifacts/models/{name}/") / "metrics.json"
         if metrics.is_file():
             models[name] = json.loads(metrics.read_text(encoding="utf-8"))
-    kg_metrics = ctx.dep("data/kg/metrics.json")
-    if kg_metrics.is_file():
-        models["kg"] = json.loads(kg_metrics.read_text(encoding="utf-8"))
+    kg = ctx.dep("data/kg/")
+    if (kg / "metrics.json").is_file():
+        models["kg"] = json.loads((kg / "metrics.json").read_text(encoding="utf-8"))
+    triples = pd.read_parquet(kg / "triples.parquet") if (kg / "triples.parquet").is_file() else None
     out = ctx.out(OUT)
     md, page = build_report(summary, episodes, examples, models, out,
                             main_protocol=ctx.param("report.main_protocol", "seed"),
-                            example_agent=ctx.param("report.example_agent", None), coverage=coverage)
+                            example_agent=ctx.param("report.example_agent", None), coverage=coverage,
+                            similar=similar, triples=triples,
+                            headline_protocol=ctx.param("report.headline_protocol", "objectnav"),
+                            headline_stratum=ctx.param("report.headline_stratum", "hard"),
+                            kg_queries=tuple(ctx.param("report.kg_queries", ("CreditCard", "Toilet", "Knife")) or ()))
     (out / "nav_eval.md").write_text(md, encoding="utf-8")
     (out / "index.html").write_text(page, encoding="utf-8")

@@ -75,7 +75,9 @@ def test_episodes_are_paired_and_deterministic(tables: Tables, store: Path) -> N
     per_agent = {k: g[keys].reset_index(drop=True) for k, g in df[df.protocol == "seed"].groupby("embedding")}
     first = next(iter(per_agent.values()))
     assert all(g.equals(first) for g in per_agent.values())  # identical episodes for every agent
-    assert len(per_agent) == 4 and {"random", "oracle"} <= set(per_agent)
+    # without relations there is no cooccurrence-prior; the other controls always play
+    assert set(per_agent) == {"reference-graph", "reference-robocse", "random", "oracle", "scene-oracle-prior",
+                              "inverted-reference-graph", "inverted-reference-robocse"}
     seed = df[df.protocol == "seed"]
     orc = seed[seed.embedding == "oracle"]
     assert orc.success.all() and np.allclose(orc.p, orc.l)
@@ -98,9 +100,11 @@ def test_chained_mode_starts_where_the_last_ended(tables: Tables, store: Path) -
 
 
 @pytest.mark.slow
-def test_stage_writes_the_contract(tmp_path: Path, ithor_scenes: Path, tables: Tables, store: Path) -> None:
+def test_stage_writes_the_contract(tmp_path: Path, ithor_scenes: Path, ithor_relations: Path, tables: Tables,
+                                   store: Path) -> None:
     scenes, objects, reachable, vis = tables
     shutil.copytree(ithor_scenes, tmp_path / "data" / "scenes")
+    shutil.copytree(ithor_relations, tmp_path / "data" / "relations")
     (tmp_path / "data" / "visibility").mkdir(parents=True)
     vis.to_parquet(tmp_path / "data" / "visibility" / "visibility.parquet")
     shutil.copytree(store, tmp_path / "artifacts" / "embeddings")
@@ -114,9 +118,9 @@ def test_stage_writes_the_contract(tmp_path: Path, ithor_scenes: Path, tables: T
     out = tmp_path / "artifacts" / "nav_eval"
     ep = pq.read_table(out / "episodes.parquet")
     assert ep.schema.names == ["scene", "room_type", "query", "start", "draw", "embedding", "protocol",
-                               "success", "p", "l", "steps", "reason", "final_cell", "spl"]
+                               "success", "p", "l", "steps", "reason", "final_cell", "spl", "episode_set", "stratum"]
     df = ep.to_pandas()
-    g = df[(df.embedding == "reference-graph") & (df.protocol == "seed")]
+    g = df[(df.embedding == "reference-graph") & (df.protocol == "seed") & (df.episode_set == "base")]
     assert g.spl.mean() == pytest.approx(json.loads((out / "summary.json").read_text())
                                          ["protocols"]["seed"]["agents"]["reference-graph"]["overall"]["SPL"])
     unseen = set(split_scene_names(scenes, "unseen"))
@@ -135,4 +139,28 @@ def test_stage_writes_the_contract(tmp_path: Path, ithor_scenes: Path, tables: T
     missing = cov[(cov.embedding == "reference-graph") & ~cov.present]
     assert len(missing) > 0 and set(cov.role) == {"query", "candidate"}
     ex = json.loads((out / "examples.json").read_text())
-    assert ex["reference-graph"]["success"] and len(ex["reference-graph"]["subgoals"]) >= 3
+    assert ex["reference-graph"]["success"] and len({s["object_id"] for s in ex["reference-graph"]["subgoals"]}) >= 3
+    assert ex["reference-graph"]["protocol"] == "objectnav" and ex["reference-graph"]["stratum"] == "hard"
+    # the benchmark: every control on the same episodes, strata, prior_gain, clustered statistics
+    bench = summary["benchmark"]
+    controls = {"inverted-reference-graph", "inverted-reference-robocse", "scene-oracle-prior", "cooccurrence-prior",
+                "random", "oracle"}
+    assert set(df.embedding) == {"reference-graph", "reference-robocse"} | controls
+    hard = bench["protocols"]["objectnav"]["sets"]["hard"]
+    assert hard["episodes"] == bench["protocols"]["objectnav"]["strata_counts"]["hard_total"] > 0
+    assert set(hard["agents"]) == set(df.embedding)
+    assert hard["agents"]["random"]["prior_gain"] == 0 and hard["agents"]["scene-oracle-prior"]["prior_gain"] == 1
+    g = hard["agents"]["reference-graph"]
+    assert g["prior_gain_ci"][0] <= g["prior_gain"] <= g["prior_gain_ci"][1]
+    assert g["SPL_ci"][1] - g["SPL_ci"][0] > g["SPL_ci_episodes"][1] - g["SPL_ci_episodes"][0]  # clustered is wider
+    kinds = {(c["a"], c["b"]): c for c in hard["comparisons"]}
+    inv = kinds[("reference-graph", "inverted-reference-graph")]
+    assert 0 < inv["sign_flip_p"] <= 1 and inv["min_detectable_diff"] > 0 and inv["scenes"] == hard["scenes"]
+    on = df[df.protocol == "objectnav"]
+    assert set(on[on.episode_set == "hard_extra"].stratum) == {"hard"}
+    assert (on[on.stratum == "unreachable"].reason == "no_success_cell").all()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["protocol"] == "objectnav" and metrics["episodes"] == hard["episodes"]
+    assert set(metrics["prior_gain"]) == {"reference-graph", "reference-robocse", "cooccurrence-prior"}
+    similar = json.loads((out / "similar.json").read_text())
+    assert len(similar["models"]["reference-graph"]["CreditCard"]) == 5

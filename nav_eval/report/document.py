@@ -1,22 +1,168 @@
-"""The report document: Markdown and HTML from the evaluation's results, with the
-plots written beside them. Deterministic output: no timestamps, sorted keys, PNGs
-without the software tag.
+"""The report document: HTML and Markdown rendered by Jinja2 templates
+(``templates/index.html.j2``, ``templates/nav_eval.md.j2``) from one list of
+sections, with the plots and their data (CSV under ``plots/``) written beside them.
+Deterministic output: no timestamps, sorted keys, PNGs without the software tag.
 
-Inputs are plain Python objects (summary dict, episodes DataFrame, examples dict,
-per-model metrics dicts); :func:`build_report` returns the Markdown and HTML text and
-writes the plots into a folder.
+Order of the page: the benchmark's headline (prior_gain per embedding on the
+headline stratum and protocol, with scene-clustered intervals, and what the
+numbers say), the paper-layout Table 1 (unchanged), the strata, the controls,
+the figures (both protocols), what the models learned, the model metrics, the
+coverage, and an appendix of per-episode statistics.
 """
 from __future__ import annotations
 
 import html
-from collections.abc import Mapping
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from nav_eval.report.plots import plot_spl_by_length, plot_sr_spl, plot_trajectory
-from nav_eval.report.tables import Table, model_metrics_table, paired_table, table1
+from nav_eval.report.plots import (
+    plot_kg_neighbourhoods,
+    plot_prior_gain,
+    plot_spl_by_length,
+    plot_sr_spl,
+    plot_trajectory,
+    write_csv,
+)
+from nav_eval.report.tables import (
+    Table,
+    benchmark_set,
+    comparisons_table,
+    controls_table,
+    episode_ci_table,
+    fmt,
+    headline_table,
+    model_metrics_tables,
+    p_text,
+    paired_table,
+    strata_counts_table,
+    strata_table,
+    table1,
+    unreachable_table,
+)
+
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+HTML_TEMPLATE = "index.html.j2"
+MARKDOWN_TEMPLATE = "nav_eval.md.j2"
+TITLE = "Spatial-semantic embeddings: navigation report"
+_CODE = re.compile(r"`([^`]+)`")
+
+
+@dataclass
+class Block:
+    kind: str  # p | table | figure
+    text: str = ""
+    table: Table | None = None
+    src: str = ""
+    caption: str = ""
+
+
+@dataclass
+class Section:
+    title: str
+    id: str
+    blocks: list[Block] = field(default_factory=list)
+
+    def p(self, text: str) -> None:
+        self.blocks.append(Block("p", text=text))
+
+    def table(self, t: Table) -> None:
+        self.blocks.append(Block("table", table=t))
+
+    def figure(self, src: str, caption: str) -> None:
+        self.blocks.append(Block("figure", src=src, caption=caption))
+
+
+def inline_html(text: Any) -> str:
+    """Escaped text with `code` spans as <code> elements."""
+    return _CODE.sub(r"<code>\1</code>", html.escape(str(text)))
+
+
+def _render(template: str, **context: Any) -> str:
+    import jinja2
+
+    env = jinja2.Environment(autoescape=False, keep_trailing_newline=True, undefined=jinja2.StrictUndefined)
+    env.filters["inline"] = inline_html
+    return env.from_string((TEMPLATES / template).read_text(encoding="utf-8")).render(**context)
+
+
+def verdict(summary: Mapping[str, Any], protocol: str, stratum: str) -> list[str]:
+    """What the headline numbers say, in plain sentences (scene-clustered statistics)."""
+    bench = summary["benchmark"]
+    s = benchmark_set(summary, protocol, stratum)
+    if not s or not s.get("agents"):
+        return [f"No `{stratum}` episodes under `{protocol}`."]
+    roles = bench["roles"]
+    alpha = 1.0 - bench["confidence"]
+    agents = s["agents"]
+    comps = {(c["a"], c["b"]): c for c in s["comparisons"]}
+
+    def gain(a: str) -> str:
+        v = agents[a]
+        return f"{fmt(v['prior_gain'])} [{fmt(v['prior_gain_ci'][0])}, {fmt(v['prior_gain_ci'][1])}]"
+
+    def test(c: Mapping[str, Any]) -> str:
+        p = p_text(c["sign_flip_p"])
+        return (f"ΔSPL {fmt(c['SPL_diff'])} [{fmt(c['SPL_diff_ci'][0])}, {fmt(c['SPL_diff_ci'][1])}], "
+                f"sign-flip p {p.replace('<', '< ') if p.startswith('<') else '= ' + p}")
+
+    out = []
+    emb = [e for e in roles["embeddings"] if e in agents and agents[e]["prior_gain"] is not None]
+    if emb:
+        best = max(emb, key=lambda e: (agents[e]["prior_gain"], e))
+        out.append(f"On the `{stratum}` episodes under `{protocol}` ({s['episodes']} episodes in {s['scenes']} "
+                   f"scenes) the highest prior_gain among the embeddings is `{best}`'s, {gain(best)}; "
+                   f"the privileged prior reaches SPL {fmt(agents[roles['scene_oracle_prior']]['SPL'])} and a random "
+                   f"sub-goal {fmt(agents[roles['random']]['SPL'])}.")
+    inv = []
+    for e in roles["embeddings"]:
+        c = comps.get((e, roles["inverted"].get(e, "")))
+        if c is None:
+            continue
+        if c["SPL_diff"] > 0 and c["sign_flip_p"] < alpha:
+            inv.append(f"`{e}` is significantly above its inversion ({test(c)})")
+        else:
+            inv.append(f"`{e}` is NOT significantly above its inversion ({test(c)}): on this evidence its "
+                       f"similarities carry no spatial signal the protocol can see")
+    if inv:
+        out.append("Inverted control: " + "; ".join(inv) + ".")
+    co = roles.get("cooccurrence_prior")
+    if co and co in agents:
+        above: list[str] = []
+        below: list[str] = []
+        tied: list[str] = []
+        for e in roles["embeddings"]:
+            c = comps.get((e, co))
+            if c is None:
+                continue
+            if c["sign_flip_p"] < alpha:
+                (above if c["SPL_diff"] > 0 else below).append(f"`{e}` ({test(c)})")
+            else:
+                tied.append(f"`{e}` ({test(c)})")
+        line = f"The cooccurrence prior (training-scene counts, no embedding) has prior_gain {gain(co)}."
+        if below and not above and not tied:
+            line += " It beats every embedding significantly: " + "; ".join(below) + "."
+        else:
+            if below:
+                line += " Significantly below it: " + "; ".join(below) + "."
+            if tied:
+                higher = [e for e in roles["embeddings"] if (e, co) in comps and comps[(e, co)]["SPL_diff"] < 0]
+                line += " Not significantly different: " + "; ".join(tied) + "."
+                if len(higher) == len(emb) and emb:
+                    line += " Its SPL is above every embedding's, though not significantly for all of them."
+            if above:
+                line += " Significantly above it: " + "; ".join(above) + "."
+        out.append(line)
+    mdes = [c["min_detectable_diff"] for c in s["comparisons"] if c.get("min_detectable_diff") is not None]
+    if mdes:
+        out.append(f"Power: with {s['scenes']} scenes these paired tests detect a per-scene mean ΔSPL of "
+                   f"{fmt(min(mdes))}–{fmt(max(mdes))} at {int(round(100 * bench['power']))}% power "
+                   f"(α = {alpha:.2f}); smaller true differences can go unseen.")
+    return out
 
 
 def build_report(
@@ -28,64 +174,134 @@ def build_report(
     main_protocol: str = "seed",
     example_agent: str | None = None,
     coverage: pd.DataFrame | None = None,
+    similar: Mapping[str, Any] | None = None,
+    triples: pd.DataFrame | None = None,
+    headline_protocol: str = "objectnav",
+    headline_stratum: str = "hard",
+    kg_queries: Sequence[str] = ("CreditCard", "Toilet", "Knife"),
 ) -> tuple[str, str]:
-    """Write the plots into ``out_dir``; return (markdown, html)."""
+    """Write the plots (PNG) and their data (``plots/*.csv``) into ``out_dir``;
+    return (markdown, html)."""
     out_dir = Path(out_dir)
+    plot_dir = out_dir / "plots"
+    plot_dir.mkdir(parents=True, exist_ok=True)
     protocols = list(summary["protocols"])
     main = main_protocol if main_protocol in protocols else protocols[0]
-    unit = 1.0 if summary["protocols"][main].get("unit") == "nodes" else 0.25
-    plot_sr_spl(summary, main, out_dir / "sr_spl.png")
-    plot_spl_by_length(episodes, main, out_dir / "spl_by_length.png", unit)
+    ordered = [main, *[q for q in protocols if q != main]]
+    bench = summary.get("benchmark") or {}
+    has_bench = bool(bench.get("protocols"))
+    head_p = headline_protocol if headline_protocol in bench.get("protocols", {}) else (
+        sorted(bench["protocols"])[0] if has_bench else headline_protocol)
+    figures: list[tuple[str, str]] = []
+
+    sr_rows: list[dict[str, Any]] = []
+    for p in ordered:
+        sr_rows += plot_sr_spl(summary, p, out_dir / f"sr_spl_{p}.png")
+        figures.append((f"sr_spl_{p}.png", f"SR and SPL per room type and agent (`{p}`, base episodes)"))
+    write_csv(sr_rows, plot_dir / "sr_spl.csv")
+    length_rows: list[dict[str, Any]] = []
+    curve_agents = None
+    if has_bench:
+        r = bench["roles"]
+        curve_agents = [*r["embeddings"], *([r["cooccurrence_prior"]] if r.get("cooccurrence_prior") else []),
+                        r["random"], r["scene_oracle_prior"]]
+    for p in ordered:
+        unit = 1.0 if summary["protocols"][p].get("unit") == "nodes" else 0.25
+        length_rows += plot_spl_by_length(episodes, p, out_dir / f"spl_by_length_{p}.png", unit, curve_agents,
+                                          seed=int(summary.get("config", {}).get("seed", 33)))
+        figures.append((f"spl_by_length_{p}.png", f"SPL against shortest-path length (`{p}`; base episodes "
+                                                  f"less the unreachable ones; bands: scene-clustered 95% CI)"))
+    write_csv(length_rows, plot_dir / "spl_by_length.csv")
+    if has_bench:
+        write_csv(plot_prior_gain(summary, out_dir / "prior_gain.png"), plot_dir / "prior_gain.csv")
     ex_name = example_agent if example_agent in examples else (sorted(examples)[0] if examples else None)
     if ex_name is not None:
         plot_trajectory(examples[ex_name], out_dir / "trajectory.png")
+        ex = examples[ex_name]
+        figures.append(("trajectory.png", f"Example trajectory: `{ex_name}` on a `{ex.get('stratum', '')}` "
+                                          f"`{ex.get('protocol', '')}` episode, sub-goals numbered in order"))
+    learned = False
+    if similar and triples is not None and len(triples):
+        kg_rows = plot_kg_neighbourhoods(triples, similar, list(kg_queries), out_dir / "kg_neighbourhoods.png")
+        write_csv(kg_rows, plot_dir / "kg_neighbourhoods.csv")
+        learned = bool(kg_rows)
 
     cfg = summary.get("config", {})
-    intro = (f"Object-goal navigation with Algorithm 1 on cached sight: {summary.get('scenes')} scenes "
-             f"(split `{cfg.get('split')}`), {summary.get('episodes_per_agent_protocol')} episodes per agent and "
-             f"protocol (episode mode `{cfg.get('episode_mode')}`, {cfg.get('starts_per_pair')} start cells per "
-             f"scene and query type, seed {cfg.get('seed')}), move mode `{cfg.get('move_mode')}`, "
-             f"STEP_MULTIPLE {cfg.get('step_multiple')}, VISIBLE_AREA_THRESHOLD {cfg.get('visible_area_threshold')}.")
-    sections: list[tuple[str, list[str | Table]]] = [("Navigation evaluation", [intro])]
-    for p in [main, *[q for q in protocols if q != main]]:
-        sections.append((f"Table 1 layout — protocol `{p}`", [table1(summary, p)]))
-    sections.append(("Paired tests", [paired_table(summary)]))
+    intro = Section("Navigation evaluation", "setup")
+    intro.p(f"Object-goal navigation with Algorithm 1 on cached sight: {summary.get('scenes')} scenes "
+            f"(split `{cfg.get('split')}`), {summary.get('episodes_per_agent_protocol')} base episodes per agent "
+            f"and protocol (episode mode `{cfg.get('episode_mode')}`, {cfg.get('starts_per_pair')} start cells per "
+            f"scene and query type, seed {cfg.get('seed')}), move mode `{cfg.get('move_mode')}`, "
+            f"STEP_MULTIPLE {cfg.get('step_multiple')}, VISIBLE_AREA_THRESHOLD {cfg.get('visible_area_threshold')}.")
+    sections = [intro]
+
+    head = Section("Headline: which embedding gives the best spatial prior?", "headline-section")
+    if has_bench:
+        for line in verdict(summary, head_p, headline_stratum):
+            head.p(line)
+        head.table(headline_table(summary, head_p, headline_stratum))
+        head.table(comparisons_table(summary, head_p, headline_stratum, "headline-comparisons"))
+        head.figure("prior_gain.png", "prior_gain per agent, protocol and stratum (scene-clustered 95% CI; "
+                                      "hatched: inverted controls)")
+    else:
+        head.p(f"No benchmark: {bench.get('skipped', 'the summary has no benchmark section')}.")
+    sections.append(head)
+
+    for p in ordered:
+        sec = Section(f"Table 1 layout — protocol `{p}`", f"table1-{p}")
+        sec.table(table1(summary, p))
+        sections.append(sec)
+
+    if has_bench:
+        st = Section("Strata", "strata")
+        st.p(bench["statistics_note"])
+        st.table(strata_counts_table(summary))
+        for p in bench["protocols"]:
+            st.table(strata_table(summary, p))
+        for p in bench["protocols"]:
+            for name in ("hard", "all"):
+                if (p, name) != (head_p, headline_stratum):
+                    st.table(comparisons_table(summary, p, name))
+        sections.append(st)
+        ctl = Section("Controls", "controls")
+        ctl.table(controls_table(summary, headline_stratum))
+        ctl.table(unreachable_table(summary))
+        sections.append(ctl)
+
+    figs = Section("Figures", "figures")
+    for src, cap in figures:
+        if (out_dir / src).is_file():
+            figs.figure(src, cap)
+    sections.append(figs)
+    if learned:
+        lw = Section("What the models learned", "learned")
+        lw.p("For a few query types: their neighbourhood in the knowledge graph of the training scenes (edges "
+             "coloured by relation, width by the number of scenes supporting them), and beside it each model's "
+             "5 most similar types among the query types (filled bars: the type is also a KG neighbour).")
+        lw.figure("kg_neighbourhoods.png", "KG neighbourhoods and each model's top-5 most similar types")
+        sections.append(lw)
+    tables = model_metrics_tables(model_metrics) if model_metrics else []
+    if tables:
+        mm = Section("Model metrics", "model-metrics")
+        for t in tables:
+            mm.table(t)
+        sections.append(mm)
     if coverage is not None and len(coverage):
         miss = coverage[~coverage["present"]]
         rows = [[e, r, str(len(g)), ", ".join(sorted(g["name"])[:12]) + (" …" if len(g) > 12 else "")]
                 for (e, r), g in miss.groupby(["embedding", "role"], sort=True)]
-        sections.append(("Coverage", [Table(["embedding", "role", "missing names", "names"], rows,
-                                            "Names an embedding lacks rank last as sub-goals.")]))
-    if model_metrics:
-        sections.append(("Model metrics", [model_metrics_table(model_metrics)]))
-    figs = [("sr_spl.png", f"SR and SPL per room type and agent ({main})"),
-            ("spl_by_length.png", "SPL against shortest-path length"),
-            ("trajectory.png", "Example trajectory with the sub-goals chosen")]
-    figs = [f for f in figs if (out_dir / f[0]).is_file()]
+        cov = Section("Coverage", "coverage")
+        cov.table(Table(["embedding", "role", "missing names", "names"], rows,
+                        "Names an embedding lacks rank last as sub-goals."))
+        sections.append(cov)
+    app = Section("Appendix: per-episode statistics", "appendix")
+    app.p("Everything above is scene-clustered. The numbers below treat every episode as independent, as the "
+          "paper-layout tables' intervals do: they are too narrow and are kept for comparison only.")
+    app.table(paired_table(summary))
+    if has_bench:
+        app.table(episode_ci_table(summary, head_p, headline_stratum))
+    sections.append(app)
 
-    md = []
-    body = []
-    for title, parts in sections:
-        md.append(f"## {title}\n")
-        body.append(f"<h2>{html.escape(title)}</h2>")
-        for part in parts:
-            if isinstance(part, Table):
-                md.append(part.markdown())
-                body.append(part.html())
-            else:
-                md.append(part + "\n")
-                body.append(f"<p>{html.escape(part)}</p>")
-    md.append("## Figures\n")
-    body.append("<h2>Figures</h2>")
-    for f, cap in figs:
-        md.append(f"![{cap}]({f})\n")
-        body.append(f'<figure><img src="{f}" alt="{html.escape(cap)}">'
-                    f'<figcaption>{html.escape(cap)}</figcaption></figure>')
-    markdown = "# Spatial-semantic embeddings: navigation report\n\n" + "\n".join(md)
-    style = ("body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;font-size:12px;"
-             "margin:8px 0}td,th{border:1px solid #ccc;padding:2px 6px}caption{text-align:left;font-size:12px}"
-             "img{max-width:100%}")
-    page = ("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>Navigation report</title>"
-            f"<style>{style}</style></head><body><h1>Spatial-semantic embeddings: navigation report</h1>\n"
-            + "\n".join(body) + "\n</body></html>\n")
+    markdown = _render(MARKDOWN_TEMPLATE, title=TITLE, sections=sections)
+    page = _render(HTML_TEMPLATE, title=TITLE, sections=sections)
     return markdown, page

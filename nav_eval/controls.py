@@ -1,0 +1,183 @@
+"""The benchmark's controls: what a sub-goal prior must beat, and what it could reach.
+
+All of them choose sub-goals inside Algorithm 1 (:func:`nav_eval.agents.run_episode`)
+on the same episodes as the embeddings, so every comparison is paired:
+
+- ``random`` (:class:`nav_eval.agents.RandomAgent`): a uniformly random candidate;
+  the floor.
+- ``inverted-<model>`` (:class:`InvertedScorer`): the same embedding, least similar
+  first (a name the embedding lacks still ranks last). An embedding that does not
+  beat its inversion carries no spatial signal.
+- ``scene-oracle-prior`` (:class:`SceneOraclePriorAgent`), privileged: among the
+  visible candidates, the one whose nearest instance of the query type is
+  geodesically closest (from the candidate's sub-goal cell to the instance's cell,
+  in the task's grid). The ceiling of any sub-goal chooser under Algorithm 1.
+- ``cooccurrence-prior`` (:class:`CooccurrencePrior`), not privileged and no
+  embedding at all: from the relations of the *training* scenes only,
+  score(o | q) = (L(q, o) + w·C(q, o) + 1) / ((1 + w)·n(q) + 2), where n(q) counts
+  the training scenes holding type q, C(q, o) those holding both q and o, and
+  L(q, o) those where an o is ``near`` a q, holds it or is held by it (``on``/``in``,
+  either direction); w = ``nav.cooccurrence_room_weight``, the +1/+2 a Laplace
+  smoothing (a pair never seen scores the same as an unknown one).
+- ``oracle`` (:class:`nav_eval.agents.OracleAgent`): the shortest path; the
+  protocol's ceiling.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from kg.errors import InputError
+from kg.vocabulary import ROOM_TYPES
+from nav_eval.agents import (
+    EpisodeResult,
+    PolicyConfig,
+    SubgoalScorer,
+    rank_chooser,
+    run_episode,
+    score_ranks,
+)
+from nav_eval.env import SceneEnv
+from nav_eval.task import Task
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+RANDOM = "random"
+ORACLE = "oracle"
+SCENE_ORACLE_PRIOR = "scene-oracle-prior"
+COOCCURRENCE_PRIOR = "cooccurrence-prior"
+INVERTED_PREFIX = "inverted-"
+#: relations that put two object types next to each other (``in_room`` is a room's).
+LINK_RELATIONS = ("near", "on", "in")
+TRAINING_SPLITS = ("train",)
+
+
+def inverted_name(model: str) -> str:
+    return f"{INVERTED_PREFIX}{model}"
+
+
+@dataclass
+class InvertedScorer:
+    """Another scorer's scores negated: least similar first; a missing name (nan) stays last."""
+
+    base: SubgoalScorer
+
+    def object_scores(self, env: SceneEnv, query: str) -> np.ndarray:
+        return -np.asarray(self.base.object_scores(env, query), dtype=np.float64)
+
+
+@dataclass
+class SceneOraclePriorAgent:
+    """Algorithm 1 with a privileged prior: the candidate nearest (geodesic) to an
+    instance of the query type."""
+
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    name: str = SCENE_ORACLE_PRIOR
+    _ranks: dict[tuple[str, str, str, int], tuple[SceneEnv, list[int]]] = field(default_factory=dict)
+
+    def distances(self, env: SceneEnv, task: Task) -> np.ndarray:
+        """(M,) geodesic from every object's sub-goal cell to the nearest instance of the
+        query type (the instances in the start's component; all of them when none is)."""
+        grid = task.grid
+        goals = np.asarray(task.subgoal_cells, dtype=np.int64)
+        targets = env.type_indices(task.query)
+        comp = grid.component[task.start]
+        inside = targets[grid.component[env.obj_cell[targets]] == comp]
+        cells = goals[inside if len(inside) else targets]
+        if len(cells) == 0 or len(goals) == 0:
+            return np.full(len(goals), np.inf)
+        return grid.dist[np.ix_(goals, cells)].min(axis=1)
+
+    def ranks(self, env: SceneEnv, task: Task) -> list[int]:
+        key = (env.scene, task.query, task.grid.accounting, int(task.grid.component[task.start]))
+        got = self._ranks.get(key)
+        if got is None or got[0] is not env:
+            got = self._ranks[key] = (env, score_ranks(-self.distances(env, task)))
+        return got[1]
+
+    def run(self, env: SceneEnv, task: Task, draw: int, record: bool = False) -> EpisodeResult:  # noqa: ARG002
+        if task.invalid:
+            return run_episode(env, task, lambda c, _cell: c[0], self.policy, record)
+        return run_episode(env, task, rank_chooser(self.ranks(env, task), task), self.policy, record)
+
+
+@dataclass(frozen=True)
+class CooccurrencePrior:
+    """Scene-count statistics of the training relations (see the module docstring)."""
+
+    types: tuple[str, ...]
+    scenes: int  # training scenes counted
+    present: np.ndarray  # (T,) n(q)
+    together: np.ndarray  # (T, T) C(q, o)
+    linked: np.ndarray  # (T, T) L(q, o), symmetric
+    room_weight: float = 0.25
+    _index: dict[str, int] = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._index.update({t: i for i, t in enumerate(self.types)})
+
+    def similarity_to_many(self, query: str, names: Sequence[str]) -> np.ndarray:
+        """score(o | query) for each name (the Laplace-smoothed value for unknown names)."""
+        w = self.room_weight
+        q = self._index.get(query)
+        n = float(self.present[q]) if q is not None else 0.0
+        out = np.empty(len(names))
+        for k, name in enumerate(names):
+            o = self._index.get(name)
+            lc = 0.0 if q is None or o is None else float(self.linked[q, o]) + w * float(self.together[q, o])
+            out[k] = (lc + 1.0) / ((1.0 + w) * n + 2.0)
+        return out
+
+    def has(self, name: str) -> bool:
+        return name in self._index
+
+    def most_similar(self, query: str, candidates: Iterable[str], k: int = 5) -> list[tuple[str, float]]:
+        names = sorted(set(candidates) - {query})
+        scores = self.similarity_to_many(query, names)
+        order = sorted(range(len(names)), key=lambda i: (-scores[i], names[i]))[:k]
+        return [(names[i], float(scores[i])) for i in order]
+
+
+def cooccurrence_prior(relations: pd.DataFrame, room_weight: float = 0.25,
+                       splits: Sequence[str] = TRAINING_SPLITS,
+                       source: str = "data/relations/relations.parquet") -> CooccurrencePrior:
+    """The prior from the rows of relations.parquet (docs/CONTRACTS.md) of the scenes
+    whose ``split`` is in ``splits``; every other row is ignored."""
+    missing = {"head", "relation", "tail", "scene", "split"} - set(relations.columns)
+    if missing:
+        raise InputError(f"{source}: missing column(s) {sorted(missing)}")
+    if not room_weight >= 0:
+        raise InputError(f"nav.cooccurrence_room_weight must be >= 0, got {room_weight!r}")
+    rows = relations[relations["split"].isin(list(splits))]
+    if len(rows) == 0:
+        raise InputError(f"{source}: no relation of a scene of split(s) {list(splits)}: the cooccurrence-prior "
+                         "control needs the training scenes' relations")
+    rooms = set(ROOM_TYPES)
+    heads = rows["head"].astype(str).to_numpy()
+    tails = rows["tail"].astype(str).to_numpy()
+    rel = rows["relation"].astype(str).to_numpy()
+    scene = rows["scene"].astype(str).to_numpy()
+    objects = sorted({*heads, *(t for t in tails if t not in rooms)} - rooms)
+    index = {t: i for i, t in enumerate(objects)}
+    scene_names = sorted(set(scene))
+    s_index = {s: i for i, s in enumerate(scene_names)}
+    presence = np.zeros((len(scene_names), len(objects)), dtype=np.float64)
+    for h, t, sc in zip(heads, tails, scene):
+        presence[s_index[sc], index[h]] = 1.0
+        if t not in rooms:
+            presence[s_index[sc], index[t]] = 1.0
+    together = presence.T @ presence
+    link = np.zeros((len(scene_names), len(objects), len(objects)), dtype=bool)
+    for h, r, t, sc in zip(heads, rel, tails, scene):
+        if r in LINK_RELATIONS and t not in rooms:
+            a, b = index[h], index[t]
+            link[s_index[sc], a, b] = link[s_index[sc], b, a] = True
+    linked = link.sum(axis=0).astype(np.float64)
+    np.fill_diagonal(together, 0.0)
+    np.fill_diagonal(linked, 0.0)
+    return CooccurrencePrior(tuple(objects), len(scene_names), presence.sum(axis=0), together, linked,
+                             float(room_weight))

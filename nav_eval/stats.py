@@ -1,0 +1,187 @@
+"""Scene-clustered statistics: episodes of one scene are not independent.
+
+Episodes cluster in scenes (the same layout, the same objects, the same few
+query types), so intervals and tests that treat every episode as independent are
+too narrow. Here the scene is the unit:
+
+- :class:`SceneBootstrap`: the cluster bootstrap. Each replicate draws the scenes
+  with replacement (multinomial scene weights) and keeps every episode of a drawn
+  scene; a replicate's mean is the episode-weighted mean of its draws. One set of
+  draws serves every agent evaluated on the same episodes, so differences and
+  ratios (``prior_gain``) are resampled jointly (paired).
+- :func:`sign_flip_p`: a paired permutation test on per-scene mean differences
+  (each scene's sign flipped at random; exact enumeration for at most
+  ``EXACT_SIGN_FLIP_SCENES`` scenes), and :func:`wilcoxon_p` the Wilcoxon
+  signed-rank test on the same per-scene means.
+- :func:`min_detectable_difference`: the power line. With S scenes whose mean
+  differences have standard deviation sd, the smallest true mean difference a
+  two-sided test at level alpha detects with the given power:
+  (t[S-1, 1-alpha/2] + t[S-1, power]) · sd / sqrt(S).
+- :func:`episode_normal_ci`: the per-episode (independent-episodes) interval, kept
+  for the appendix and for the design effect (how much wider the clustered one is).
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: scenes up to which the sign-flip test enumerates all 2^S sign patterns.
+EXACT_SIGN_FLIP_SCENES = 16
+
+
+def prior_gain(spl_agent: float, spl_random: float, spl_ceiling: float) -> float:
+    """(SPL_agent - SPL_random) / (SPL_ceiling - SPL_random): 0 = no better than
+    random, 1 = as good as the privileged prior (nan when the ceiling equals random)."""
+    den = spl_ceiling - spl_random
+    return (spl_agent - spl_random) / den if den != 0 else float("nan")
+
+
+@dataclass
+class SceneBootstrap:
+    """Cluster-bootstrap replicates over the scenes of one set of episodes.
+
+    ``scenes`` labels each episode; ``samples`` replicates are drawn at
+    construction from ``rng`` (so every statistic computed from this object uses
+    the same draws)."""
+
+    scenes: Sequence[str]
+    samples: int
+    rng: np.random.Generator
+    confidence: float = 0.95
+    codes: np.ndarray = field(init=False)
+    names: list[str] = field(init=False)
+    counts: np.ndarray = field(init=False)
+    weights: np.ndarray = field(init=False)  # (samples, S) multinomial scene counts
+
+    def __post_init__(self) -> None:
+        labels = np.asarray(list(self.scenes), dtype=object)
+        uniq, codes = np.unique(labels.astype(str), return_inverse=True) if len(labels) else (np.array([]), labels)
+        self.names = [str(n) for n in uniq]
+        self.codes = np.asarray(codes, dtype=np.int64).reshape(-1)
+        s = len(self.names)
+        self.counts = np.bincount(self.codes, minlength=s).astype(np.float64)
+        self.weights = (self.rng.multinomial(s, np.full(s, 1.0 / s), size=self.samples).astype(np.float64)
+                        if s else np.zeros((self.samples, 0)))
+
+    @property
+    def n_scenes(self) -> int:
+        return len(self.names)
+
+    def sums(self, values: np.ndarray) -> np.ndarray:
+        """(S,) per-scene sums of per-episode values."""
+        return np.bincount(self.codes, weights=np.asarray(values, dtype=np.float64), minlength=self.n_scenes)
+
+    def scene_means(self, values: np.ndarray) -> np.ndarray:
+        """(S,) per-scene means."""
+        return self.sums(values) / np.maximum(self.counts, 1.0)
+
+    def replicate_means(self, values: np.ndarray) -> np.ndarray:
+        """(samples,) episode-weighted means of the replicates."""
+        return (self.weights @ self.sums(values)) / (self.weights @ self.counts)
+
+    def _interval(self, reps: np.ndarray) -> list[float | None]:
+        reps = reps[np.isfinite(reps)]
+        if self.n_scenes < 2 or len(reps) == 0:
+            return [None, None]
+        alpha = (1.0 - self.confidence) / 2.0
+        lo, hi = np.quantile(reps, [alpha, 1.0 - alpha])
+        return [float(lo), float(hi)]
+
+    def mean_ci(self, values: np.ndarray) -> list[float | None]:
+        """Percentile interval of the mean (None, None with fewer than 2 scenes)."""
+        return self._interval(self.replicate_means(values))
+
+    def ratio_ci(self, numerator: np.ndarray, denominator: np.ndarray) -> list[float | None]:
+        """Percentile interval of sum(numerator) / sum(denominator) (both per episode)."""
+        num = self.weights @ self.sums(numerator)
+        den = self.weights @ self.sums(denominator)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self._interval(num / den)
+
+
+def sign_flip_p(diffs: np.ndarray, samples: int, rng: np.random.Generator) -> float:
+    """Two-sided p-value of the paired sign-flip test of mean(diffs) = 0 (diffs: one
+    value per scene). Exact for at most EXACT_SIGN_FLIP_SCENES values; else Monte
+    Carlo with ``samples`` flips, counted with the observed one ((1 + k) / (1 + B))."""
+    d = np.asarray(diffs, dtype=np.float64)
+    n = len(d)
+    if n == 0 or np.allclose(d, 0.0):
+        return 1.0
+    observed = abs(d.mean())
+    tol = 1e-12 * max(1.0, float(np.abs(d).max()))
+    if n <= EXACT_SIGN_FLIP_SCENES:
+        signs = np.asarray(list(itertools.product((1.0, -1.0), repeat=n)))
+        return float(np.mean(np.abs(signs @ d) / n >= observed - tol))
+    hits = 0
+    for a in range(0, samples, 4096):
+        b = min(samples, a + 4096)
+        signs = rng.integers(0, 2, size=(b - a, n)).astype(np.float64) * 2.0 - 1.0
+        hits += int(np.count_nonzero(np.abs(signs @ d) / n >= observed - tol))
+    return (1.0 + hits) / (1.0 + samples)
+
+
+def wilcoxon_p(diffs: np.ndarray) -> float:
+    """Two-sided Wilcoxon signed-rank p-value of per-scene differences (scipy: exact
+    for small samples without ties, else the normal approximation; zero
+    differences split between the signs)."""
+    from scipy.stats import wilcoxon
+
+    d = np.asarray(diffs, dtype=np.float64)
+    if len(d) == 0 or np.allclose(d, 0.0):
+        return 1.0
+    p = float(wilcoxon(d, zero_method="zsplit").pvalue)
+    return p if math.isfinite(p) else 1.0
+
+
+def min_detectable_difference(diffs: np.ndarray, alpha: float = 0.05, power: float = 0.8) -> float:
+    """The power line: the smallest mean difference (per-scene means) that a two-sided
+    level-``alpha`` test on these many scenes detects with probability ``power``,
+    from the observed spread of the per-scene differences (nan below 2 scenes)."""
+    from scipy.stats import t
+
+    d = np.asarray(diffs, dtype=np.float64)
+    n = len(d)
+    if n < 2:
+        return float("nan")
+    sd = float(d.std(ddof=1))
+    return float((t.ppf(1.0 - alpha / 2.0, n - 1) + t.ppf(power, n - 1)) * sd / math.sqrt(n))
+
+
+def episode_normal_ci(values: np.ndarray, confidence: float = 0.95) -> list[float | None]:
+    """Normal-approximation interval of the mean treating every episode as independent."""
+    from scipy.stats import norm
+
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) < 2:
+        return [None, None]
+    half = float(norm.ppf(0.5 + confidence / 2.0)) * float(v.std(ddof=1)) / math.sqrt(len(v))
+    m = float(v.mean())
+    return [m - half, m + half]
+
+
+def paired_scene_test(bootstrap: SceneBootstrap, a: np.ndarray, b: np.ndarray, permutation_samples: int,
+                      rng: np.random.Generator, power: float = 0.8) -> dict[str, object]:
+    """Agent a against agent b on the same episodes (per-episode values in the order
+    of ``bootstrap.scenes``): the mean difference with its scene-clustered interval,
+    the sign-flip and Wilcoxon p-values on per-scene mean differences, the power
+    line, and the per-episode interval for the appendix."""
+    diff = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    per_scene = bootstrap.scene_means(diff)
+    alpha = 1.0 - bootstrap.confidence
+    return {
+        "episodes": int(len(diff)),
+        "scenes": bootstrap.n_scenes,
+        "SPL_diff": float(diff.mean()) if len(diff) else float("nan"),
+        "SPL_diff_ci": bootstrap.mean_ci(diff),
+        "scene_mean_diff": float(per_scene.mean()) if len(per_scene) else float("nan"),
+        "scenes_a_better": int((per_scene > 1e-12).sum()),
+        "scenes_b_better": int((per_scene < -1e-12).sum()),
+        "sign_flip_p": sign_flip_p(per_scene, permutation_samples, rng),
+        "wilcoxon_scene_p": wilcoxon_p(per_scene),
+        "min_detectable_diff": min_detectable_difference(per_scene, alpha, power),
+        "SPL_diff_ci_episodes": episode_normal_ci(diff, bootstrap.confidence),
+    }

@@ -1,0 +1,82 @@
+"""Scene-clustered statistics on synthetic two-level data with a known truth."""
+import numpy as np
+import pytest
+
+from nav_eval.stats import (
+    SceneBootstrap,
+    episode_normal_ci,
+    min_detectable_difference,
+    prior_gain,
+    sign_flip_p,
+    wilcoxon_p,
+)
+
+
+def two_level(rng: np.random.Generator, scenes: int = 40, mu: float = 0.5, between_sd: float = 0.12,
+              within_sd: float = 0.3) -> tuple[np.ndarray, list[str]]:
+    """Episodes y = mu + u_scene + e, u ~ N(0, between_sd^2), e ~ N(0, within_sd^2),
+    with 30..200 episodes per scene (unequal clusters, as the real scenes)."""
+    sizes = rng.integers(30, 200, size=scenes)
+    u = rng.normal(0.0, between_sd, size=scenes)
+    values = np.concatenate([mu + u[s] + rng.normal(0.0, within_sd, size=n) for s, n in enumerate(sizes)])
+    labels = [f"S{s:02d}" for s, n in enumerate(sizes) for _ in range(n)]
+    return values, labels
+
+
+def test_clustered_bootstrap_covers_the_truth_at_the_nominal_rate() -> None:
+    reps, hit, hit_iid = 300, 0, 0
+    for seed in range(reps):
+        rng = np.random.default_rng(seed)
+        y, scenes = two_level(rng)
+        lo, hi = SceneBootstrap(scenes, 1000, rng, 0.95).mean_ci(y)
+        elo, ehi = episode_normal_ci(y, 0.95)
+        assert lo is not None and hi is not None and elo is not None and ehi is not None
+        hit += lo <= 0.5 <= hi
+        hit_iid += elo <= 0.5 <= ehi
+    # 95% nominal; the percentile cluster bootstrap with 40 scenes runs a little under
+    # (by about sqrt((S-1)/S) in width); the binomial sd of 300 repeats is 0.013
+    assert 0.90 <= hit / reps <= 0.985
+    # the per-episode interval ignores the between-scene variance and badly under-covers
+    assert hit_iid / reps < 0.6
+
+
+def test_bootstrap_is_seeded_and_paired() -> None:
+    y, scenes = two_level(np.random.default_rng(1))
+    a = SceneBootstrap(scenes, 500, np.random.default_rng(7))
+    b = SceneBootstrap(scenes, 500, np.random.default_rng(7))
+    assert a.mean_ci(y) == b.mean_ci(y) and a.n_scenes == 40
+    assert a.replicate_means(y).shape == (500,)
+    # a ratio of sums resampled jointly: (y - 0) / (2y - 0) is exactly 1/2 in every replicate
+    assert a.ratio_ci(y, 2 * y) == pytest.approx([0.5, 0.5])
+    assert SceneBootstrap(["only"] * 5, 100, np.random.default_rng(0)).mean_ci(np.ones(5)) == [None, None]
+
+
+def test_sign_flip_and_wilcoxon_on_scene_means() -> None:
+    rng = np.random.default_rng(3)
+    # exact enumeration for few scenes: 8 positive differences of 8 -> p = 2 / 256
+    assert sign_flip_p(np.full(8, 0.1), 1000, rng) == pytest.approx(2 / 256)
+    assert sign_flip_p(np.zeros(30), 1000, rng) == 1.0
+    # under the null the Monte-Carlo test rejects at about its level
+    rejections = sum(sign_flip_p(rng.normal(0, 1, 40), 999, rng) < 0.05 for _ in range(300))
+    assert 0.02 <= rejections / 300 <= 0.09
+    assert wilcoxon_p(rng.normal(0.5, 1, 40)) < 0.05 and wilcoxon_p(np.zeros(10)) == 1.0
+
+
+def test_power_line_is_the_difference_found_80_percent_of_the_time() -> None:
+    rng = np.random.default_rng(5)
+    sd, scenes = 0.1, 33
+    mde = min_detectable_difference(rng.normal(0.0, sd, scenes))  # from one sample's spread
+    # the same formula with the true sd: the detection rate at that difference is ~80%
+    from scipy.stats import t
+
+    true_mde = (t.ppf(0.975, scenes - 1) + t.ppf(0.8, scenes - 1)) * sd / np.sqrt(scenes)
+    assert mde == pytest.approx(true_mde, rel=0.35)
+    found = sum(sign_flip_p(rng.normal(true_mde, sd, scenes), 999, rng) < 0.05 for _ in range(300))
+    assert 0.72 <= found / 300 <= 0.88
+    assert np.isnan(min_detectable_difference(np.array([0.1])))
+
+
+def test_prior_gain() -> None:
+    assert prior_gain(0.6, 0.4, 0.8) == pytest.approx(0.5)
+    assert prior_gain(0.4, 0.4, 0.8) == 0.0 and prior_gain(0.8, 0.4, 0.8) == 1.0
+    assert np.isnan(prior_gain(0.5, 0.4, 0.4))
