@@ -249,6 +249,9 @@ def build_report(
 
     for p in ordered:
         sec = Section(f"Table 1 layout — protocol `{p}`", f"table1-{p}")
+        sec.p("The paper's layout on the base episodes, as reproduced since the start. Its intervals are "
+              "per-episode bootstrap intervals (episodes treated as independent); the benchmark sections above and "
+              "below use scene-clustered ones.")
         sec.table(table1(summary, p))
         sections.append(sec)
 
