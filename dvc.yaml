@@ -12,11 +12,14 @@ stages:
     - kg/scenes/mapping.py
     - kg/scenes/model.py
     - kg/scenes/parsing.py
+    - kg/scenes/sanity.py
     - kg/scenes/tables.py
     - kg/scenes/validation.py
     - kg/sources/__init__.py
     - kg/sources/base.py
+    - kg/sources/derived_cells.py
     - kg/sources/ithor.py
+    - kg/sources/layouts.py
     - kg/sources/metadata_dir.py
     - kg/sources/procthor.py
     - kg/sources/procthor_geometry.py
@@ -43,6 +46,7 @@ stages:
     - kg/relations/tables.py
     - kg/scenes/__init__.py
     - kg/scenes/model.py
+    - kg/scenes/sanity.py
     - kg/scenes/tables.py
     - kg/scenes/validation.py
     - kg/vocabulary.py
@@ -135,6 +139,46 @@ stages:
     - seed
     outs:
     - artifacts/models/analogy
+  train_spatial:
+    cmd: pipeline run train_spatial --force --no-upstream
+    desc: Vectors fitted to the object types' distances in the training scenes (geodesic, box gap)
+    deps:
+    - kg/__init__.py
+    - kg/errors.py
+    - kg/files.py
+    - kg/vocabulary.py
+    - models/__init__.py
+    - models/spatial/__init__.py
+    - models/spatial/config.py
+    - models/spatial/fallback.py
+    - models/spatial/fit.py
+    - models/spatial/intrinsic.py
+    - models/spatial/stats.py
+    - models/store/__init__.py
+    - models/store/errors.py
+    - models/store/index.py
+    - models/store/integrity.py
+    - models/store/language.py
+    - models/store/names.py
+    - models/store/parquet.py
+    - models/store/table.py
+    - models/store/versions.py
+    - models/vectors.py
+    - nav_eval/__init__.py
+    - nav_eval/geodesics.py
+    - nav_eval/grid.py
+    - stages/__init__.py
+    - stages/train_spatial.py
+    - data/scenes
+    - data/kg
+    - artifacts/models/deepwalk/vectors.parquet
+    - artifacts/models/analogy/vectors.parquet
+    params:
+    - spatial
+    - seed
+    - kg.scene_splits
+    outs:
+    - artifacts/models/spatial
   export:
     cmd: pipeline run export --force --no-upstream
     desc: Versioned, append-only embedding tables + language baselines
@@ -161,6 +205,7 @@ stages:
     - kg/data/thor_types.txt
     - artifacts/models/deepwalk
     - artifacts/models/analogy
+    - artifacts/models/spatial
     params:
     - export
     outs:
@@ -192,7 +237,7 @@ stages:
     - data/visibility
   nav_eval:
     cmd: pipeline run nav_eval --force --no-upstream
-    desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding'
+    desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding, strata, controls, prior_gain'
     deps:
     - kg/__init__.py
     - kg/errors.py
@@ -209,11 +254,15 @@ stages:
     - models/store/versions.py
     - nav_eval/__init__.py
     - nav_eval/agents.py
+    - nav_eval/benchmark.py
+    - nav_eval/controls.py
     - nav_eval/env.py
     - nav_eval/episodes.py
     - nav_eval/evaluate.py
     - nav_eval/grid.py
     - nav_eval/metrics.py
+    - nav_eval/stats.py
+    - nav_eval/strata.py
     - nav_eval/task.py
     - stages/__init__.py
     - stages/nav_eval.py
@@ -222,6 +271,7 @@ stages:
     - data/scenes
     - data/visibility/visibility.parquet
     - artifacts/embeddings
+    - data/relations/relations.parquet
     params:
     - nav
     - seed
@@ -229,23 +279,34 @@ stages:
     - artifacts/nav_eval
   report:
     cmd: pipeline run report --force --no-upstream
-    desc: Markdown + HTML report, the paper's Table 1 beside ours
+    desc: 'HTML + Markdown report: prior_gain headline, the paper''s Table 1 beside ours, strata, controls'
     deps:
     - kg/__init__.py
+    - kg/errors.py
     - kg/vocabulary.py
     - nav_eval/__init__.py
+    - nav_eval/agents.py
+    - nav_eval/env.py
+    - nav_eval/episodes.py
+    - nav_eval/grid.py
     - nav_eval/metrics.py
     - nav_eval/report/__init__.py
     - nav_eval/report/document.py
     - nav_eval/report/paper.py
     - nav_eval/report/plots.py
     - nav_eval/report/tables.py
+    - nav_eval/stats.py
+    - nav_eval/strata.py
+    - nav_eval/task.py
     - stages/__init__.py
     - stages/report.py
+    - nav_eval/report/templates/index.html.j2
+    - nav_eval/report/templates/nav_eval.md.j2
     - artifacts/nav_eval
     - data/kg
     - artifacts/models/deepwalk
     - artifacts/models/analogy
+    - artifacts/models/spatial
     params:
     - report
     outs:
@@ -256,9 +317,18 @@ metrics:
 - data/kg/metrics.json
 - artifacts/models/deepwalk/metrics.json
 - artifacts/models/analogy/metrics.json
+- artifacts/models/spatial/metrics.json
 - data/visibility/metrics.json
-- artifacts/nav_eval/summary.json
+- artifacts/nav_eval/metrics.json
 plots:
-- reports/sr_spl.png
-- reports/spl_by_length.png
+- reports/prior_gain.png
+- reports/sr_spl_seed.png
+- reports/sr_spl_objectnav.png
+- reports/spl_by_length_seed.png
+- reports/spl_by_length_objectnav.png
 - reports/trajectory.png
+- reports/kg_neighbourhoods.png
+- reports/plots/prior_gain.csv
+- reports/plots/sr_spl.csv
+- reports/plots/spl_by_length.csv
+- reports/plots/kg_neighbourhoods.csv

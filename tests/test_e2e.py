@@ -87,12 +87,14 @@ def done_project(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], su
 def test_full_run_produces_every_artifact(done_project):
     project, hashes, first = done_project
     assert stages_ran(first) == {"acquire", "extract", "build_kg", "train_deepwalk", "train_analogy",
-                                 "export", "visibility", "nav_eval", "report"}
+                                 "train_spatial", "export", "visibility", "nav_eval", "report"}
     for rel in ("reports/nav_eval.md", "reports/index.html", "artifacts/nav_eval/episodes.parquet",
                 "artifacts/export_manifest.json", "data/visibility/visibility.parquet"):
         assert rel in hashes, rel
     summary = (project / "reports/nav_eval.md").read_text()
-    assert "deepwalk" in summary and "analogy" in summary
+    assert "deepwalk" in summary and "analogy" in summary and "spatial" in summary
+    manifest = json.loads((project / "artifacts/export_manifest.json").read_text())
+    assert {"deepwalk", "analogy", "spatial"} <= {v["model"] for v in manifest["versions"]}
 
 
 def test_second_run_does_nothing_and_status_is_clean(done_project):
@@ -109,19 +111,23 @@ def test_param_changes_rerun_only_what_reads_them(done_project):
     nav = run_pipeline(project, "run", "all", "-P", "nav.step_multiple=4")
     assert stages_ran(nav) == {"nav_eval", "report"}
     walk = run_pipeline(project, "run", "all", "-P", "deepwalk.window=2")
-    # nav.step_multiple is back to its params.yaml value, so nav_eval reruns anyway.
-    assert stages_ran(walk) == {"train_deepwalk", "export", "nav_eval", "report"}
+    # nav.step_multiple is back to its params.yaml value, so nav_eval reruns anyway;
+    # train_spatial scores DeepWalk's vectors in its intrinsic check.
+    assert stages_ran(walk) == {"train_deepwalk", "train_spatial", "export", "nav_eval", "report"}
     assert "train_analogy" not in stages_ran(walk) and "visibility" not in stages_ran(walk)
     back = run_pipeline(project, "run", "all")
-    assert stages_ran(back) == {"train_deepwalk", "export", "nav_eval", "report"}
+    assert stages_ran(back) == {"train_deepwalk", "train_spatial", "export", "nav_eval", "report"}
     # Same params again -> the same artifacts, byte for byte (the store keeps the
-    # other deepwalk version too, and its index lists it: the store is append-only).
+    # window=2 versions too, new files its index lists: the store is append-only).
     now = artifact_hashes(project)
-    assert [k for k in differing(hashes, now) if not k.startswith("artifacts/embeddings/deepwalk/")] == [
-        "artifacts/embeddings/index.json"]
+    extra = [k for k in now if k not in hashes]
+    assert extra and all(k.startswith(("artifacts/embeddings/deepwalk/", "artifacts/embeddings/spatial/"))
+                         for k in extra)
+    assert [k for k in differing(hashes, now) if k not in extra] == ["artifacts/embeddings/index.json"]
     index = json.loads((project / "artifacts/embeddings/index.json").read_text())
-    assert len(index["models"]["deepwalk"]) == 2 and index["current"]["deepwalk"] == \
-        json.loads((project / "artifacts/export_manifest.json").read_text())["versions"][0]["version"]
+    manifest = json.loads((project / "artifacts/export_manifest.json").read_text())
+    assert len(index["models"]["deepwalk"]) == 2
+    assert {v["model"]: v["version"] for v in manifest["versions"]} == index["current"]
 
 
 def test_truncated_output_is_detected_and_rebuilt(done_project):
@@ -134,8 +140,8 @@ def test_truncated_output_is_detected_and_rebuilt(done_project):
     assert "visibility" in status.stdout and "data/visibility" in status.stdout
     rerun = run_pipeline(project, "run", "all")
     assert "visibility" in stages_ran(rerun)
-    rebuilt = artifact_hashes(project)["data/visibility/visibility.parquet"]
-    assert rebuilt == hashes["data/visibility/visibility.parquet"]
+    sight = "data/visibility/visibility.parquet"
+    assert artifact_hashes(project)[sight] == hashes[sight]
 
 
 def test_bad_scene_file_fails_clearly_and_loses_nothing(done_project, tmp_path):

@@ -19,13 +19,9 @@ from pipeline.lock import read_lock
 from pipeline.project import load_project
 from pipeline.status import compute_status
 from pipeline.testing import write_toy_project
+from tests.support.engine import clean_env
 
 ALL = ["prepare", "split", "count", "other", "report", "summary"]
-
-
-@pytest.fixture
-def toy(tmp_path: Path) -> Path:
-    return write_toy_project(tmp_path / "toy")
 
 
 def actions(report) -> dict[str, str]:
@@ -51,12 +47,6 @@ def snapshot(root: Path, skip_state: bool = False) -> dict[str, bytes]:
 
 def outputs(root: Path) -> dict[str, bytes]:
     return {k: v for k, v in snapshot(root).items() if k.split("/")[0] in ("data", "reports", "summary.txt")}
-
-
-def toy_env(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("TOY_")}
-    env.update(extra)
-    return env
 
 
 def test_first_run_runs_everything_then_skips_fresh_stages(toy: Path):
@@ -165,7 +155,8 @@ def test_dry_run_changes_nothing(toy: Path):
 def test_selection_upstream_downstream_and_force(toy: Path):
     run(load_project(toy))
     project = load_project(toy)
-    assert actions(run(project, RunOptions(targets=("count",)))) == {"prepare": "fresh", "split": "fresh", "count": "fresh"}
+    fresh = {"prepare": "fresh", "split": "fresh", "count": "fresh"}
+    assert actions(run(project, RunOptions(targets=("count",)))) == fresh
     forced = run(project, RunOptions(targets=("count",), force=True))
     assert actions(forced) == {"prepare": "fresh", "split": "fresh", "count": "ran"}
     down = run(project, RunOptions(targets=("split",), force=True, downstream=True))
@@ -238,7 +229,8 @@ def test_undeclared_param_or_output_is_refused(toy: Path):
     (toy / "toystages" / "other.py").write_text(body.replace('ctx.out("data/other.txt")', 'ctx.out("data/sneaky.txt")'))
     report = run(load_project(toy), RunOptions(targets=("other",)))
     assert "not among its declared outs" in report.results[0].error
-    (toy / "toystages" / "other.py").write_text(body.replace("out.write_text(", "ctx.param('b.offset'); out.write_text("))
+    sneaky = body.replace("out.write_text(", "ctx.param('b.offset'); out.write_text(")
+    (toy / "toystages" / "other.py").write_text(sneaky)
     for mod in [m for m in sys.modules if m.startswith("toystages")]:
         del sys.modules[mod]  # in-process the old module would still be imported
     report = run(load_project(toy), RunOptions(targets=("other",)))
@@ -258,7 +250,7 @@ def test_bad_override_and_missing_declared_param_are_clear_errors(toy: Path):
 def _start_sleeper(toy: Path, stage: str, seconds: str = "60", *args: str) -> tuple[subprocess.Popen, Path]:
     marker = toy.parent / f"started-{stage}"
     marker.unlink(missing_ok=True)
-    env = toy_env(TOY_SLEEP=stage, TOY_MARKER=str(marker), TOY_SLEEP_SECONDS=seconds)
+    env = clean_env(TOY_SLEEP=stage, TOY_MARKER=str(marker), TOY_SLEEP_SECONDS=seconds)
     proc = subprocess.Popen([sys.executable, "-m", "pipeline", "-q", "run", *args], cwd=toy, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 30

@@ -18,7 +18,7 @@ from models.store.index import FAULT_POINTS, read_index
 from models.store.integrity import scan_store
 from tests.support.store_project import STORE, make_store_project, own_reasons, pipeline, run_export, tree_hashes
 
-PIPELINE_MODELS = ("deepwalk", "analogy")
+PIPELINE_MODELS = ("deepwalk", "analogy", "spatial")
 
 
 @pytest.fixture(scope="module")

@@ -189,7 +189,7 @@ def test_export_keeps_imports_and_a_rerun_writes_the_same_bytes(project: Path, s
     after_import = tree_hashes(store)
     export(project)
     assert tree_hashes(store) == after_import  # the import survives; nothing rewritten
-    assert set(read_index(store).models) == {"analogy", "deepwalk", "reference-graph"}
+    assert set(read_index(store).models) == {"analogy", "deepwalk", "reference-graph", "spatial"}
 
 
 def test_export_repairs_what_it_made(project: Path) -> None:

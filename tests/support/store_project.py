@@ -50,14 +50,15 @@ def thor_rows(entities: list[str], vectors: np.ndarray, suffixes: tuple[str, ...
 
 
 def write_trained(project: Path, shared_data: Path) -> None:
-    """artifacts/models/{deepwalk,analogy}/vectors.parquet from the paper's vectors."""
+    """artifacts/models/{deepwalk,analogy,spatial}/vectors.parquet from the paper's vectors
+    (its graph vectors stand in for deepwalk and spatial)."""
     from models.store.formats import read_spatialembeddings_graph, read_spatialembeddings_robocse
     from models.store.names import kind_of
     from models.vectors import EntityVectors, write_vectors
 
     folder = shared_data / "spatialembeddings"
-    for model, imp in (("deepwalk", read_spatialembeddings_graph(folder)),
-                       ("analogy", read_spatialembeddings_robocse(folder))):
+    graph = read_spatialembeddings_graph(folder)
+    for model, imp in (("deepwalk", graph), ("analogy", read_spatialembeddings_robocse(folder)), ("spatial", graph)):
         names, vecs = thor_rows(imp.entities, imp.vectors)
         if model == "analogy":
             names, vecs = names[:-5], vecs[:-5]
