@@ -123,7 +123,7 @@ def navigation(wheelhouse: Path, work: Path) -> dict[str, dict[str, object]]:
         t0 = time.perf_counter()
         _pipeline(project, "run", "export", "visibility")
         out[label] = _nav_eval(project)
-        cells = json.loads((project / "data/scenes/metrics.json").read_text())["reachable_cells"]
+        cells = json.loads((project / "data/scenes/summary.json").read_text())["reachable_cells"]
         print(f"  {label}: {cells} cells, pipeline + nav_eval {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 

@@ -22,6 +22,15 @@ def _json(path: Path) -> Any:
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
 
 
+def _figures(folder: Path) -> dict[str, Any] | None:
+    """A stage's full figures: its summary.json, else its (headline) metrics.json."""
+    for name in ("summary.json", "metrics.json"):
+        if (folder / name).is_file():
+            figures: dict[str, Any] = json.loads((folder / name).read_text(encoding="utf-8"))
+            return figures
+    return None
+
+
 def run(ctx: StageContext) -> None:
     import pandas as pd
 
@@ -36,12 +45,12 @@ def run(ctx: StageContext) -> None:
     coverage = pd.read_parquet(cov_path) if cov_path.is_file() else None
     models = {}
     for name in sorted(MODELS):
-        metrics = ctx.dep(f"artifacts/models/{name}/") / "metrics.json"
-        if metrics.is_file():
-            models[name] = json.loads(metrics.read_text(encoding="utf-8"))
+        figures = _figures(ctx.dep(f"artifacts/models/{name}/"))
+        if figures is not None:
+            models[name] = figures
     kg = ctx.dep("data/kg/")
-    if (kg / "metrics.json").is_file():
-        models["kg"] = json.loads((kg / "metrics.json").read_text(encoding="utf-8"))
+    if (kg_figures := _figures(kg)) is not None:
+        models["kg"] = kg_figures
     triples = pd.read_parquet(kg / "triples.parquet") if (kg / "triples.parquet").is_file() else None
     out = ctx.out(OUT)
     md, page = build_report(summary, episodes, examples, models, out,

@@ -3,7 +3,8 @@
 Reads ``data/kg/openke/`` (train/valid/test) and ``data/kg/nodes.parquet`` (kinds),
 trains on train with early stopping on filtered valid MRR, and writes
 ``artifacts/models/analogy/vectors.parquet`` (each entity's full d-dim row: real
-part, then complex part) and ``metrics.json`` (filtered valid/test MRR, Hits@k).
+part, then complex part), ``summary.json`` (filtered valid/test MRR, Hits@k, per relation) and its
+headline ``metrics.json``.
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from typing import Any
 from pipeline.stage import StageContext
 
 OUT = "artifacts/models/analogy/"
-#: The figures recorded with the vectors (metrics.json has them all).
+#: The figures recorded with the vectors and in metrics.json (summary.json has them all).
 HEADLINE = ("mrr", "hits@1", "hits@3", "hits@10")
 
 
@@ -85,4 +86,7 @@ def run(ctx: StageContext) -> None:
         },
     )
     write_vectors(out / "vectors.parquet", vectors)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    headline = {"dim": config.dim, "best_epoch": exp.result.best_epoch, "epochs_run": exp.result.epochs_run,
+                **{f"{split}_{k}": metrics[split].get(k) for split in ("valid", "test") for k in HEADLINE}}
+    (out / "metrics.json").write_text(json.dumps(headline, indent=2, sort_keys=True) + "\n", encoding="utf-8")

@@ -64,6 +64,10 @@ def run(ctx: StageContext) -> None:
         metadata={"model": "deepwalk", "params": cfg.to_dict(), "metrics": metrics,
                   "input_hash": content_hash(ctx.dep("data/kg")), "code_hash": ctx.code_hash},
     ))
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    headline = {"dim": cfg.dim, "nodes": g.num_nodes, "walks": int(len(walks)),
+                "receptacle_hit_rate": check.get("hit_rate"), "receptacle_chance": check.get("chance"),
+                "receptacle_random_vectors": check.get("random_vectors", {}).get("mean")}
+    (out / "metrics.json").write_text(json.dumps(headline, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     ctx.log.info("train_deepwalk: receptacle top-%d hit rate %s (random vectors %s)",
                  check["k"], check.get("hit_rate"), check.get("random_vectors", {}).get("mean"))

@@ -68,10 +68,10 @@ def test_pipeline_end_to_end_on_raw_files(dumps: Path, wheelhouse: Path, tmp_pat
                               "wheelhouse": str(wheelhouse)}, nav={"split": "all"})
     proc = run_subprocess(project, "run", "all")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    scenes = json.loads((project / "data/scenes/metrics.json").read_text())
+    scenes = json.loads((project / "data/scenes/summary.json").read_text())
     assert scenes["reachable_origin"]["scenes"] == {s: "alfworld layout" for s in SUBSET}
     assert any(b["object_id"] == WINDOW[1] for b in scenes["box_outliers"]["objects"])
-    rel = json.loads((project / "data/relations/metrics.json").read_text())
+    rel = json.loads((project / "data/relations/summary.json").read_text())
     got = {(f["scene"], f["child_type"], f["parent_type"]) for f in rel["parent_links"]["fixes"]}
     assert {k for k in INVERTED if k[0] in SUBSET} <= got
     episodes = pq.read_table(project / "artifacts/nav_eval/episodes.parquet").to_pandas()
@@ -94,6 +94,6 @@ def test_renamed_file_fails_clearly_then_passes_with_derive(dumps: Path, wheelho
     assert not (project / "data").exists() and not (project / "pipeline.lock").exists()
     code, out = run_in_process(project, "run", "extract", "-P", "data.reachable=derive")
     assert code == 0, out
-    metrics = json.loads((project / "data/scenes/metrics.json").read_text())
+    metrics = json.loads((project / "data/scenes/summary.json").read_text())
     assert metrics["reachable_origin"]["scenes"] == {"my_kitchen": "derived"}
     assert metrics["per_room_type"]["Kitchen"]["reachable_cells"] > 50

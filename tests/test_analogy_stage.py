@@ -59,7 +59,7 @@ def test_stage_writes_vectors_and_metrics(kg_root: Path) -> None:
     assert np.isfinite(ev.vectors).all() and ev.vectors.std() > 0
     assert ev.metadata["model"] == "analogy" and ev.metadata["params"]["dim"] == 16
     assert ev.metadata["code_hash"] == "train-analogy-code"  # the engine's hash of the stage's code
-    m = json.loads((out / "metrics.json").read_text())
+    m = json.loads((out / "summary.json").read_text())
     for split in ("valid", "test"):
         assert 0 < m[split]["mrr"] <= 1 and m[split]["hits@1"] <= m[split]["hits@3"] <= m[split]["hits@10"] <= 1
         assert m[split]["per_relation"]

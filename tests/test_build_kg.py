@@ -36,8 +36,9 @@ def test_stage_from_relations(tmp_path: Path) -> None:
     write_relations(tmp_path, table)
     run(StageContext(root=tmp_path, params=params()))
     out = tmp_path / "data/kg"
-    for name in ("nodes.parquet", "triples.parquet", "kg.graphml", "metrics.json", "openke/entity2id.txt",
-                 "openke/relation2id.txt", "openke/train2id.txt", "openke/valid2id.txt", "openke/test2id.txt"):
+    for name in ("nodes.parquet", "triples.parquet", "kg.graphml", "metrics.json", "summary.json",
+                 "openke/entity2id.txt", "openke/relation2id.txt", "openke/train2id.txt", "openke/valid2id.txt",
+                 "openke/test2id.txt"):
         assert (out / name).exists(), name
     kg = load_kg(out)
     nodes = pd.read_parquet(out / "nodes.parquet")
@@ -47,7 +48,7 @@ def test_stage_from_relations(tmp_path: Path) -> None:
     assert list(triples.columns) == ["head", "relation", "tail", "weight", "support", "p_tail", "split"]
     # only the five train scenes: no triple has support above 5
     assert triples["support"].max() <= 5
-    m = json.loads((out / "metrics.json").read_text())
+    m = json.loads((out / "summary.json").read_text())
     assert m["scenes_used"] == 5 and m["nodes"]["by_kind"]["room"] == 1
     first = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     run(StageContext(root=tmp_path, params=params()))
@@ -90,7 +91,7 @@ def test_stage_on_real_ithor_relations(tmp_path: Path, ithor_relations: Path) ->
     (tmp_path / "data/relations").symlink_to(ithor_relations)
     run(StageContext(root=tmp_path, params=params()))
     kg = load_kg(tmp_path / "data/kg")
-    m = json.loads((tmp_path / "data/kg/metrics.json").read_text())
+    m = json.loads((tmp_path / "data/kg/summary.json").read_text())
     assert m["scenes_used"] == 80  # 4 room types x 20 train scenes
     assert set(kg.relations) == {"on", "in", "near", "in_room"}
     assert m["nodes"]["by_kind"]["room"] == 4

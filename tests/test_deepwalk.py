@@ -157,6 +157,7 @@ def test_fresh_processes_with_different_hash_seeds_give_identical_bytes(tmp_path
     a, b = outs
     assert (a / "vectors.parquet").read_bytes() == (b / "vectors.parquet").read_bytes()
     assert (a / "metrics.json").read_bytes() == (b / "metrics.json").read_bytes()
+    assert (a / "summary.json").read_bytes() == (b / "summary.json").read_bytes()
     ev = read_vectors(a / "vectors.parquet")
     assert ev.dim == 25 and ev.metadata["model"] == "deepwalk" and ev.metadata["params"]["num_walks"] == 50
     assert dict(zip(ev.entities, ev.kinds))["Bathroom"] == "room"
@@ -190,7 +191,7 @@ def test_real_ithor_kg_deepwalk(tmp_path: Path, ithor_relations: Path, ithor_sce
     ev = read_vectors(out / "vectors.parquet")
     nodes = pd.read_parquet(tmp_path / "data/kg/nodes.parquet")
     assert ev.entities == nodes["entity"].tolist() and ev.dim == 25
-    m = json.loads((out / "metrics.json").read_text())
+    m = json.loads((out / "summary.json").read_text())
     check = m["intrinsic_receptacle_top_k"]
     assert check["queries"] >= 15 and 0.0 <= check["hit_rate"] <= 1.0
     assert {"CreditCard", "Pencil", "Egg"} <= set(check["hits"])

@@ -42,7 +42,7 @@ def test_extract_small_scene_and_determinism(tmp_path: Path) -> None:
     assert ("Mug", "on", "DiningTable", "FloorPlan1") in rows
     assert ("DiningTable", "on", "Floor", "FloorPlan2") in rows
     assert json.loads((out / "invalid_scenes.json").read_text()) == []
-    m = json.loads((out / "metrics.json").read_text())
+    m = json.loads((out / "summary.json").read_text())
     assert m["scenes"] == 2 and m["relations"]["on"]["instances"] == 4
     first = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.iterdir()}
     run(StageContext(root=tmp_path, params=PARAMS))
@@ -107,7 +107,7 @@ def test_ithor_relations(ithor_scenes: Path, ithor_relations: Path) -> None:
     assert all(fwd.get((t, h, s)) == c for (h, t, s), c in fwd.items())
     # splits and room types copied from the scenes table
     assert set(zip(df.scene, df.room_type, df.split)) <= {(s.name, s.room_type, s.split) for s in scenes}
-    m = json.loads((ithor_relations / "metrics.json").read_text())
+    m = json.loads((ithor_relations / "summary.json").read_text())
     assert m["scenes"] == 120 and m["objects"] == 5670
     assert {k: v["rows"] for k, v in m["relations"].items()} == df.relation.value_counts().to_dict()
     assert json.loads((ithor_relations / "invalid_scenes.json").read_text()) == []

@@ -130,7 +130,7 @@ def test_no_cells_fails_naming_both_ways_out_and_derive_passes(tmp_path: Path) -
     assert "GetReachablePositions" in msg and "-P data.reachable=derive" in msg
     assert not (tmp_path / "a" / "data").exists()
     _acquire(tmp_path / "b", dumps, reachable="derive")
-    metrics = json.loads((tmp_path / "b" / "data" / "scenes" / "metrics.json").read_text())
+    metrics = json.loads((tmp_path / "b" / "data" / "scenes" / "summary.json").read_text())
     assert metrics["reachable_origin"]["scenes"] == {"my_kitchen": "derived"}
     assert metrics["reachable_cells"] > 20
 

@@ -125,7 +125,7 @@ def test_write_load_roundtrip_and_determinism(small_table: pd.DataFrame, tmp_pat
     kg = kg_from_relations(small_table, KGConfig(valid_fraction=0.2, test_fraction=0.2))
     metrics = write_kg(tmp_path / "a", kg)
     write_kg(tmp_path / "b", kg_from_relations(small_table, KGConfig(valid_fraction=0.2, test_fraction=0.2)))
-    files = ("nodes.parquet", "triples.parquet", "kg.graphml", "metrics.json", "openke/train2id.txt",
+    files = ("nodes.parquet", "triples.parquet", "kg.graphml", "metrics.json", "summary.json", "openke/train2id.txt",
              "openke/gt2id.txt")
     for name in files:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name

@@ -93,7 +93,7 @@ def test_tables_sorted_and_round_trip_and_deterministic(tmp_path: Path) -> None:
     ]
     write_scenes(scenes, tmp_path / "a")
     write_scenes(list(reversed(scenes)), tmp_path / "b")
-    for f in ("scenes.parquet", "objects.parquet", "reachable.parquet", "metrics.json"):
+    for f in ("scenes.parquet", "objects.parquet", "reachable.parquet", "metrics.json", "summary.json"):
         digests = [hashlib.sha256((tmp_path / d / f).read_bytes()).digest() for d in ("a", "b")]
         assert digests[0] == digests[1]
     back = load_scenes(tmp_path / "a")

@@ -1,5 +1,6 @@
 """The KG's files: the relation table it is built from, and the ``data/kg/`` folder
-(``nodes.parquet``, ``triples.parquet``, ``kg.graphml``, ``openke/``, ``metrics.json``)
+(``nodes.parquet``, ``triples.parquet``, ``kg.graphml``, ``openke/``, ``summary.json`` and
+its headline ``metrics.json``)
 that :func:`write_kg` writes and :func:`load_kg` reads back."""
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from kg.graph.config import KGInputError
-from kg.graph.metrics import kg_metrics
+from kg.graph.metrics import kg_headline, kg_metrics
 from kg.graph.model import KnowledgeGraph
 from kg.openke import write_openke
 from kg.vocabulary import LP_SPLITS, SCENE_SPLITS
@@ -87,7 +88,9 @@ def write_kg(folder: Path, kg: KnowledgeGraph) -> dict[str, Any]:
     splits["gt"] = kg.triples  # every triple: the filter set of filtered ranking
     write_openke(folder / "openke", list(kg.entities), list(kg.relations), splits)
     metrics = kg_metrics(kg)
-    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    (folder / "summary.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    (folder / "metrics.json").write_text(json.dumps(kg_headline(metrics), indent=2, sort_keys=True) + "\n",
+                                         encoding="utf-8")
     return metrics
 
 

@@ -1,4 +1,4 @@
-"""The KG's ``metrics.json``: node, edge and degree counts."""
+"""The KG's ``summary.json`` (node, edge and degree counts) and its headline ``metrics.json``."""
 from __future__ import annotations
 
 from typing import Any
@@ -54,3 +54,12 @@ def kg_metrics(kg: KnowledgeGraph) -> dict[str, Any]:
             "top": [[kg.entities[i], int(deg[i])] for i in top.tolist()],
         },
     }
+
+
+def kg_headline(summary: dict[str, Any]) -> dict[str, Any]:
+    """The numbers of summary.json worth a column in ``dvc metrics show``."""
+    edges, nodes = summary.get("edges", {}), summary.get("nodes", {})
+    out: dict[str, Any] = {"nodes": nodes.get("total"), "triples": edges.get("total")}
+    out.update({f"{split}_triples": n for split, n in edges.get("by_split", {}).items()})
+    out["mean_degree"] = summary.get("degree", {}).get("mean")
+    return out

@@ -10,7 +10,7 @@ link is **flipped** when the reverse passes the strict test :func:`rests_on_or_i
 else **dropped** (36 DiningTables of the iTHOR dump list a Chair beside them).
 Cycles (two objects listing each other, longer rings) are broken by the same strict
 test. Every flip and drop is a :class:`LinkFix`, listed with its reason in
-``data/relations/metrics.json``. A ``Floor`` is never on/in anything. Of the links
+``data/relations/summary.json``. A ``Floor`` is never on/in anything. Of the links
 left, the direct parent is the *innermost*: the candidate that has the most other
 candidates among its own (transitive) parents (Tomato on Plate on CounterTop ->
 Plate; Spatula in Pot on StoveBurner -> Pot); ties go to the smaller box volume,

@@ -2,7 +2,7 @@
 its rows, its metrics, and writing the folder deterministically."""
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,9 @@ RELATIONS_SCHEMA = pa.schema(
 
 RELATIONS_FILE = "relations.parquet"
 INVALID_FILE = "invalid_scenes.json"
+#: The few headline numbers (DVC's metric) and the full account.
 METRICS_FILE = "metrics.json"
+SUMMARY_FILE = "summary.json"
 
 
 def relations_table(results: Iterable[SceneRelations]) -> pa.Table:
@@ -83,9 +85,22 @@ def relation_metrics(
 
 
 def write_relations(result: ExtractResult, folder: Path) -> None:
-    """``relations.parquet``, ``invalid_scenes.json`` (``[]`` if none) and ``metrics.json``."""
+    """``relations.parquet``, ``invalid_scenes.json`` (``[]`` if none), ``summary.json``
+    (every count and list) and ``metrics.json`` (its headline numbers)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     write_table(result.table, folder / RELATIONS_FILE)
     write_json([i.to_json() for i in result.invalid], folder / INVALID_FILE)
-    write_json(result.metrics, folder / METRICS_FILE)
+    write_json(result.metrics, folder / SUMMARY_FILE)
+    write_json(relation_headline(result.metrics), folder / METRICS_FILE)
+
+
+def relation_headline(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The numbers of summary.json worth a column in ``dvc metrics show``."""
+    out: dict[str, Any] = {k: summary[k] for k in ("scenes", "invalid_scenes", "rows") if k in summary}
+    for relation, counts in summary.get("relations", {}).items():
+        out[f"{relation}_instances"] = counts.get("instances")
+    for k in ("flipped_parent_links", "dropped_parent_links"):
+        if k in summary:
+            out[k] = summary[k]
+    return out

@@ -31,7 +31,7 @@ class MappingCheck:
         return self.objects > 0 and self.fraction >= self.min_fraction
 
     def metrics(self) -> dict[str, Any]:
-        """The check as recorded in ``data/scenes/metrics.json``."""
+        """The check as recorded in ``data/scenes/summary.json``."""
         return {
             "pickupable_objects": self.objects, "within_radius": self.near, "radius_m": self.radius,
             "fraction": round(self.fraction, 6), "min_fraction": self.min_fraction,

@@ -14,7 +14,7 @@ everything around it. The rule, over all scenes acquired together:
 * or when it is larger than its room: wider in x or z than the scene's Floor box
   by more than :data:`ROOM_MARGIN` (0.1 m).
 
-Outliers are reported in ``data/scenes/metrics.json`` (acquire), left out of ``near``
+Outliers are reported in ``data/scenes/summary.json`` (acquire), left out of ``near``
 (extract) and of the obstacles of derived reachable cells; sight keeps them (a wrong
 box still hides and shows what it covers). The Floor itself is never an outlier.
 On the 120 iTHOR scenes of the procthor wheel the rule flags 13 boxes, on the 60
@@ -92,7 +92,7 @@ def box_outliers(scenes: Sequence[Scene]) -> list[BoxOutlier]:
 
 
 def outlier_metrics(outliers: Sequence[BoxOutlier]) -> dict[str, Any]:
-    """The ``box_outliers`` entry of ``data/scenes/metrics.json``."""
+    """The ``box_outliers`` entry of ``data/scenes/summary.json``."""
     return {
         "rule": f"height or size.x+size.z > {FACTOR:g} x the type's median and > median + {SLACK:g} m, "
                 f"or wider than the Floor box + {ROOM_MARGIN:g} m",

@@ -51,7 +51,9 @@ REACHABLE_SCHEMA = pa.schema([("scene", pa.string()), ("x", pa.float64()), ("z",
 SCENES_FILE = "scenes.parquet"
 OBJECTS_FILE = "objects.parquet"
 REACHABLE_FILE = "reachable.parquet"
+#: The few headline numbers (DVC's metric) and the full account.
 METRICS_FILE = "metrics.json"
+SUMMARY_FILE = "summary.json"
 
 
 def _objects_table(scenes: Sequence[Scene]) -> pa.Table:
@@ -143,7 +145,8 @@ def scene_metrics(scenes: Sequence[Scene]) -> dict[str, Any]:
 
 
 def write_scenes(scenes: Sequence[Scene], folder: Path, metrics: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Write scenes/objects/reachable Parquet + metrics.json into ``folder``.
+    """Write scenes/objects/reachable Parquet, summary.json (the counts, checks and
+    lists) and metrics.json (their headline numbers) into ``folder``.
 
     All tables are built in memory first, so a bad scene raises before any file is
     written. ``metrics`` adds to (or overrides) the counts of :func:`scene_metrics`.
@@ -158,8 +161,23 @@ def write_scenes(scenes: Sequence[Scene], folder: Path, metrics: Mapping[str, An
     write_table(st, folder / SCENES_FILE)
     write_table(ot, folder / OBJECTS_FILE)
     write_table(rt, folder / REACHABLE_FILE)
-    write_json(m, folder / METRICS_FILE)
+    write_json(m, folder / SUMMARY_FILE)
+    write_json(scene_headline(m), folder / METRICS_FILE)
     return m
+
+
+def scene_headline(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The numbers of summary.json worth a column in ``dvc metrics show``."""
+    keys = ("scenes", "objects", "types", "reachable_cells")
+    out: dict[str, Any] = {k: summary[k] for k in keys if k in summary}
+    if isinstance(summary.get("mapping_check"), Mapping):
+        out["mapping_check_fraction"] = summary["mapping_check"].get("fraction")
+    if isinstance(summary.get("box_outliers"), Mapping):
+        out["box_outliers"] = summary["box_outliers"].get("count")
+    origins = summary.get("reachable_origin", {})
+    if isinstance(origins, Mapping) and isinstance(origins.get("counts"), Mapping):
+        out["cells_derived_scenes"] = sum(n for k, n in origins["counts"].items() if "derived" in k)
+    return out
 
 
 def _read(folder: Path, name: str, schema: pa.Schema) -> pa.Table:
