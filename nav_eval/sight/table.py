@@ -3,11 +3,14 @@
 Input: the acquire tables (``objects.parquet`` and ``reachable.parquet`` rows as
 pandas frames); output: one row per (scene, cell, view, object) with at least
 one visible pixel, sorted by (scene, cell, view, object_id), plus summaries.
+Scenes are independent: :func:`cast_one` casts one from the :class:`SceneTables`
+every cast shares, and :func:`visibility_table` maps it over the scenes with any
+mapper (this process's threads, or the pipeline's executor: ``ctx.map``).
 """
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,9 +67,68 @@ def never_seen(boxes: SceneBoxes, sight: SceneSight, candidates: np.ndarray) -> 
     return out
 
 
+#: The columns of ``objects.parquet`` a cast reads.
+CAST_COLUMNS = ("object_id", "object_type", "aabb_cx", "aabb_cy", "aabb_cz", "aabb_sx", "aabb_sy", "aabb_sz",
+                "parent_ids", "openable", "is_open", "obb_corners")
+
+
+@dataclass(frozen=True)
+class SceneTables:
+    """The scenes to cast, as every per-scene cast reads them: their rows of
+    ``objects.parquet`` (the columns a cast reads) and their reachable cells (x, z)
+    as Arrow tables, each scene's rows together and in input order (a cell's row
+    within its scene is its cell index), and where each scene's rows are. Built once
+    per table (:func:`scene_tables`) and shared by every cast: an executor on many
+    machines ships it once per machine, and its Arrow buffers are read in place."""
+
+    objects: pa.Table
+    cells: pa.Table
+    #: scene -> (first object row, object rows, first cell row, cell rows)
+    spans: Mapping[str, tuple[int, int, int, int]]
+
+    def scene(self, name: str) -> tuple[pd.DataFrame, np.ndarray]:
+        """One scene's objects (a frame) and cells (n x 2 float64, x and z)."""
+        o0, on, c0, cn = self.spans[name]
+        cells = self.cells.slice(c0, cn)
+        xz = np.column_stack([cells.column("x").to_numpy(), cells.column("z").to_numpy()]).astype(np.float64)
+        return self.objects.slice(o0, on).to_pandas(), xz
+
+
+def scene_tables(objects: pd.DataFrame, reachable: pd.DataFrame, names: Sequence[str]) -> SceneTables:
+    """:class:`SceneTables` of the scenes ``names`` (each must be in both tables)."""
+    obj_rows = objects.groupby("scene", sort=False).indices
+    cell_rows = reachable.groupby("scene", sort=False).indices
+    spans: dict[str, tuple[int, int, int, int]] = {}
+    o = c = 0
+    for n in names:
+        spans[n] = (o, len(obj_rows[n]), c, len(cell_rows[n]))
+        o, c = o + len(obj_rows[n]), c + len(cell_rows[n])
+    empty = np.zeros(0, dtype=np.intp)
+    take_o = np.concatenate([obj_rows[n] for n in names]) if names else empty
+    take_c = np.concatenate([cell_rows[n] for n in names]) if names else empty
+    columns = [col for col in CAST_COLUMNS if col in objects.columns]
+    return SceneTables(
+        objects=pa.Table.from_pandas(objects.iloc[take_o][columns], preserve_index=False),
+        cells=pa.Table.from_pandas(reachable.iloc[take_c][["x", "z"]].astype(np.float64), preserve_index=False),
+        spans=spans,
+    )
+
+
+@dataclass(frozen=True)
+class SceneCast:
+    """What casting one scene gives: its rows of the table (:data:`SCHEMA`, sorted by
+    cell, view, object_id), the pixels outside the render, and why each query-list
+    object no cell sees is never seen."""
+
+    scene: str
+    rows: pa.Table
+    overflow: int
+    never_seen: list[dict[str, Any]]
+
+
 def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: SightParams,
-               query_types: Iterable[str]) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Rows of one scene (sorted by cell, view, object_id) and its facts (overflow, never seen)."""
+               query_types: Iterable[str]) -> SceneCast:
+    """Cast one scene from its objects' rows and its cells (x, z; row = cell index)."""
     objects = objects.sort_values("object_id", kind="stable").reset_index(drop=True)
     boxes = boxes_from_frame(objects, use_obb=params.use_obb)
     cand = candidate_mask(boxes, query_types)
@@ -79,57 +141,70 @@ def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: 
     pixels = sight.visible_pixels()[cell, view, obj]
     ids = np.asarray(boxes.object_id, dtype=object)
     types = np.asarray(boxes.object_type, dtype=object)
-    frame = pd.DataFrame({
-        "scene": np.full(len(cell), scene, dtype=object),
-        "cell": cell.astype(np.int32),
-        "view": view.astype(np.int8),
-        "object_id": ids[obj],
-        "object_type": types[obj],
-        "area_fraction": area.astype(np.float32),
-        "visible_pixels": pixels.astype(np.int32),
-    })
+    rows = pa.Table.from_arrays([
+        pa.array(np.full(len(cell), scene, dtype=object), pa.string()),
+        pa.array(cell.astype(np.int32)),
+        pa.array(view.astype(np.int8)),
+        pa.array(ids[obj], pa.string()),
+        pa.array(types[obj], pa.string()),
+        pa.array(area.astype(np.float32)),
+        pa.array(pixels.astype(np.int32)),
+    ], schema=SCHEMA)
     never = [{"scene": scene, **r} for r in never_seen(boxes, sight, cand)]
-    return frame, {"overflow": sight.overflow, "never_seen": never}
+    return SceneCast(scene=scene, rows=rows, overflow=int(sight.overflow), never_seen=never)
+
+
+def cast_one(scene: str, *, tables: SceneTables, params: SightParams, query_types: Sequence[str]) -> SceneCast:
+    """The per-scene work of the table: a pure function of its arguments (an executor
+    may run it in another process or on another machine)."""
+    objects, cells = tables.scene(scene)
+    return scene_rows(scene, objects, cells, params, query_types)
+
+
+#: ``mapper(fn, items, shared=..., workers=..., progress=...)``: the results of
+#: ``fn(item, **shared)`` in item order (the `visibility` stage passes ``ctx.map``).
+Mapper = Callable[..., list[Any]]
+
+
+def map_here(fn: Callable[..., Any], items: Sequence[Any], *, shared: Mapping[str, Any], workers: int = 1,
+             progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None) -> list[Any]:
+    """The mapper of a plain library call: this process, serially or on ``workers``
+    threads (the kernel releases the GIL); results in item order."""
+    if workers > 1 and len(items) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            in_order = pool.map(lambda item: fn(item, **shared), items)
+            return list(progress(in_order) if progress else in_order)
+    return [fn(item, **shared) for item in (progress(items) if progress else items)]
 
 
 def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParams,
                      query_types: Iterable[str] | None = None,
                      scenes: Iterable[str] | None = None,
                      progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
-                     workers: int = 1) -> tuple[pa.Table, dict[str, Any]]:
+                     workers: int = 1, mapper: Mapper | None = None) -> tuple[pa.Table, dict[str, Any]]:
     """The whole table (scenes in name order) and run facts (views, overflow, never seen).
 
-    ``workers`` > 1 casts scenes on that many threads (the kernel releases the
-    GIL); results are gathered in scene order, so the output does not change."""
-    query = list(query_types) if query_types is not None else list(vocabulary.query_types())
+    Each scene is cast by :func:`cast_one` through ``mapper`` (default
+    :func:`map_here`: ``workers`` > 1 casts scenes on that many threads); the results
+    are gathered in scene order, so the output does not depend on where they ran."""
+    query = tuple(query_types) if query_types is not None else tuple(vocabulary.query_types())
     names = sorted(set(scenes) if scenes is not None else set(reachable["scene"]))
     unknown = sorted(set(names) - set(reachable["scene"]) | set(names) - set(objects["scene"]))
     if unknown:
         raise InputError(f"sight.scenes: scene(s) {unknown} are not in the acquired scenes (data/scenes/)")
-    by_obj = dict(tuple(objects.groupby("scene", sort=False)))
-    by_cell = dict(tuple(reachable.groupby("scene", sort=False)))
-    cells = {n: by_cell[n][["x", "z"]].to_numpy(np.float64) for n in names}  # row order = cell index
-
-    def one(name: str) -> tuple[pd.DataFrame, dict[str, Any]]:
-        return scene_rows(name, by_obj[name], cells[name], params, query)
-
-    results: list[tuple[pd.DataFrame, dict[str, Any]]]
-    if workers > 1:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            in_order = pool.map(one, names)
-            results = list(progress(in_order) if progress else in_order)
-    else:
-        results = [one(n) for n in (progress(names) if progress else names)]
-    frames = [r[0] for r in results]
+    tables = scene_tables(objects, reachable, names)
+    results: list[SceneCast] = (mapper or map_here)(
+        cast_one, names, shared={"tables": tables, "params": params, "query_types": query},
+        workers=workers, progress=progress)
     facts = {
-        "views": int(sum(len(cells[n]) for n in names) * params.camera.views),
-        "overflow_pixels": int(sum(r[1]["overflow"] for r in results)),
-        "never_seen": [row for r in results for row in r[1]["never_seen"]],
+        "views": int(sum(tables.spans[n][3] for n in names) * params.camera.views),
+        "overflow_pixels": int(sum(r.overflow for r in results)),
+        "never_seen": [row for r in results for row in r.never_seen],
         "scenes": names,
     }
-    table = pa.Table.from_pandas(pd.concat(frames, ignore_index=True), schema=SCHEMA, preserve_index=False)
+    table = pa.concat_tables([r.rows for r in results]).combine_chunks() if results else SCHEMA.empty_table()
     # Which scenes were cast, so a reader can tell "nothing visible" from "not rendered".
     table = table.replace_schema_metadata({b"rendered_scenes": json.dumps(names).encode()})
     return table, facts
