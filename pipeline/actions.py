@@ -71,7 +71,7 @@ def do_status(project_dir: Path | None, stages: Sequence[str] = (), overrides: S
 
 def do_run(project_dir: Path | None, stages: Sequence[str] = (), overrides: Sequence[str] = (), *,
            downstream: bool = False, force: bool = False, dry_run: bool = False, no_upstream: bool = False,
-           wait: bool = False, quiet: int = 0) -> int:
+           wait: bool = False, quiet: int = 0, executor: str | None = None, address: str | None = None) -> int:
     """Run the selected stale stages; print the timing table (unless quiet) or the dry-run plan."""
     import signal
 
@@ -88,7 +88,7 @@ def do_run(project_dir: Path | None, stages: Sequence[str] = (), overrides: Sequ
     try:
         project = load_project(project_dir, overrides, use_parse_cache=not dry_run)
         options = RunOptions(targets=tuple(stages), downstream=downstream, force=force, dry_run=dry_run,
-                             upstream=not no_upstream, wait=wait)
+                             upstream=not no_upstream, wait=wait, executor=executor, address=address)
         report = run_engine(project, options)
     except PipelineError as exc:
         return fail(exc)

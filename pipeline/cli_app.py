@@ -155,16 +155,22 @@ def cli(ctx: click.Context, project: Path | None, verbose: int, quiet: int) -> N
 @click.option("--dry-run", "-n", is_flag=True, help="Print what would run and why; change nothing.")
 @click.option("--no-upstream", is_flag=True, help="Do not run stale upstream stages of the named ones.")
 @click.option("--wait", is_flag=True, help="If another run holds the project, wait for it instead of failing.")
+@click.option("--executor", type=click.Choice(["local", "ray"]), default=None,
+              help="Where the stages' per-scene work runs: local (this machine, the default) or ray (a Ray "
+                   "cluster). Default: $PIPELINE_EXECUTOR or local. Never changes an output.")
+@click.option("--address", default=None, metavar="HOST:PORT",
+              help="The Ray cluster's head (implies --executor ray). Default: $PIPELINE_RAY_ADDRESS, or a Ray "
+                   "instance started on this machine for the run.")
 @click.pass_context
 def run(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ...], downstream: bool, force: bool,
-        dry_run: bool, no_upstream: bool, wait: bool) -> None:
+        dry_run: bool, no_upstream: bool, wait: bool, executor: str | None, address: str | None) -> None:
     """Run STAGES (default: all) that are stale, in DAG order, with their stale upstream.
 
     A failed stage skips only the stages below it. Exit status: 0 success, 1 a stage
     failed, 2 bad usage or project, 3 another run holds the project, 130 interrupted.
     """
     sys.exit(do_run(ctx.obj["project"], stages, overrides, downstream=downstream, force=force, dry_run=dry_run,
-                    no_upstream=no_upstream, wait=wait, quiet=ctx.obj["quiet"]))
+                    no_upstream=no_upstream, wait=wait, quiet=ctx.obj["quiet"], executor=executor, address=address))
 
 
 @cli.command()

@@ -10,6 +10,10 @@ outputs and the lock as they were; leftovers under ``.pipeline/tmp`` are cleaned
 (and a half-swapped folder restored) at the start of the next run.
 
 One run at a time per project: ``.pipeline/run.lock`` is held with ``fcntl.flock``.
+
+The run's executor (``RunOptions.executor``; pipeline/executor.py) is where the
+stages' ``ctx.map`` work items run: opened before the first stage, closed after the
+last. It is no input of any stage: the lock does not record it.
 """
 from __future__ import annotations
 
@@ -25,6 +29,7 @@ from typing import Any
 
 from pipeline import audit
 from pipeline.errors import PipelineError, RunLockedError, is_user_error
+from pipeline.executor import Executor, choose_executor, open_executor
 from pipeline.faults import fault_point
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, write_lock
@@ -50,6 +55,11 @@ class RunOptions:
     upstream: bool = True
     #: Wait for a concurrent run instead of failing.
     wait: bool = False
+    #: Where ``ctx.map`` runs work items: "local" or "ray"; None = $PIPELINE_EXECUTOR or local.
+    executor: str | None = None
+    #: The Ray cluster (HOST:PORT) for the ray executor; None = $PIPELINE_RAY_ADDRESS, or
+    #: a Ray instance started on this machine for the run.
+    address: str | None = None
 
 
 @dataclass(frozen=True)
@@ -315,7 +325,8 @@ def open_policy(project: Project, spec: StageSpec, stage_tmp: Path) -> audit.Ope
 
 
 def execute_stage(
-    project: Project, spec: StageSpec, cache: HashCache, lock: dict[str, StageLock]
+    project: Project, spec: StageSpec, cache: HashCache, lock: dict[str, StageLock],
+    executor: Executor | None = None,
 ) -> StageLock:
     """Run one stage atomically; on success update ``lock`` (in memory and on disk)."""
     inputs = current_inputs(project, spec, cache)  # recorded as what the stage saw
@@ -339,6 +350,7 @@ def execute_stage(
         out_paths=out_paths,
         log=logging.getLogger(f"pipeline.stage.{spec.name}"),
         code_hash=inputs.code_hash(),
+        executor=executor,
         stage=spec,
     )
     try:
@@ -404,6 +416,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
     Raises RunLockedError when another run holds the project; returns a report
     otherwise (a failed or interrupted stage is recorded in it, not raised).
     """
+    choice = choose_executor(options.executor, options.address)
     if options.dry_run:
         return dry_run(project, options)
     started = time.perf_counter()
@@ -422,6 +435,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
         plan.seconds = time.perf_counter() - started
         return plan
     with held:
+        executor = open_executor(choice, project.root)
         clean_tmp(project)
         cache = HashCache(project.root, project.state_dir / "state.json")
         lock = read_lock(project.lock_path, project.parse_cache)
@@ -448,7 +462,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                 log.info("running %s (%s)", name, "; ".join(reasons))
                 t0 = time.perf_counter()
                 try:
-                    execute_stage(project, spec, cache, lock)
+                    execute_stage(project, spec, cache, lock, executor)
                 except KeyboardInterrupt:
                     report.results.append(
                         StageResult(name, "interrupted", time.perf_counter() - t0, reasons, "interrupted (Ctrl-C)")
@@ -480,6 +494,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                 report.results.append(StageResult(name, "failed", time.perf_counter() - t0, reasons, error))
                 failed.add(name)
         finally:
+            executor.close()
             cache.save()
             project.save_caches()
     report.seconds = time.perf_counter() - started

@@ -8,15 +8,22 @@ when the stage actually runs.
 The engine hands the stage a :class:`StageContext`: the effective params, the
 project root, and ``ctx.out(path)``, the *temporary* place where a declared
 output must be written. The engine moves the temporary outputs into place only
-after ``run`` returned, so a crash never replaces a good output.
+after ``run`` returned, so a crash never replaces a good output. Independent work
+items (one per scene) go through ``ctx.map(fn, items, shared=...)``, which runs them
+on the run's executor (pipeline/executor.py) and returns the results in item order.
 """
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
+
+if TYPE_CHECKING:
+    from pipeline.executor import Executor
+
+R = TypeVar("R")
 
 
 @dataclass(frozen=True)
@@ -74,6 +81,27 @@ class StageContext:
     #: versions of the third-party packages it imports): the one the lock holds, for
     #: provenance records. None on a hand-built context.
     code_hash: str | None = None
+    #: Where ``map`` runs work items: the run's executor under the engine (local
+    #: threads, or a Ray cluster); None on a hand-built context (this process).
+    executor: Executor | None = None
+
+    def map(self, fn: Callable[..., R], items: Iterable[Any], *, shared: Mapping[str, Any] | None = None,
+            workers: int = 1, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None) -> list[R]:
+        """``[fn(item, **shared) for item in items]``, run on the run's executor.
+
+        ``fn`` is a pure module-level function (an executor may run it in other
+        processes or on other machines, importing it by name); ``items`` are the
+        independent work items (one per scene), ``shared`` the inputs every call
+        reads (sent once per machine, not once per item). The results are in the
+        order of ``items`` whatever the executor; it writes nothing: the stage
+        assembles the results and writes its outs through ``out()``. ``workers``:
+        threads of the local executor (a cluster schedules by its own CPUs);
+        ``progress`` wraps the in-order iterator of results (a progress bar).
+        """
+        from pipeline.executor import LocalExecutor
+
+        executor = self.executor if self.executor is not None else LocalExecutor()
+        return executor.map(fn, list(items), dict(shared or {}), max(int(workers), 1), progress)
 
     def dep(self, rel: str) -> Path:
         """Absolute path of an input (deps are read in place)."""

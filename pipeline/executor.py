@@ -1,0 +1,170 @@
+"""Where a stage's independent work items run: the executors behind ``ctx.map``.
+
+A stage that has many independent pieces of work (one per scene) hands them to
+``ctx.map(fn, items, shared=...)``: ``fn`` is a pure, module-level function called
+as ``fn(item, **shared)`` once per item, ``shared`` holds the inputs every call
+reads (the scene tables), and the results come back as a list in the order of
+``items``, whichever executor ran them and in whatever order they finished. The
+executor never writes an output: the stage assembles the results and writes its
+outs through ``ctx.out`` as always, and the engine installs them atomically.
+
+Two executors:
+
+- ``local`` (the default): this process, serially or on ``workers`` threads (the
+  kernels the stages call release the GIL).
+- ``ray``: tasks on a Ray cluster (pipeline/ray_executor.py): an existing one at
+  ``--address HOST:PORT``, or a Ray instance started on this machine for the run.
+
+Which executor runs a stage is chosen per run (``pipeline run --executor``,
+``PIPELINE_EXECUTOR``, ``PIPELINE_RAY_ADDRESS``), is no param and is not in the lock:
+it never changes a result, so it never makes a stage stale.
+
+This module imports nothing beyond the standard library: the no-op run imports it.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+from pipeline.errors import PipelineError
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+#: Wraps the in-order iterator of results (e.g. a progress bar); must yield them all.
+Progress = Callable[[Iterable[Any]], Iterable[Any]]
+
+EXECUTOR_ENV = "PIPELINE_EXECUTOR"
+ADDRESS_ENV = "PIPELINE_RAY_ADDRESS"
+KINDS = ("local", "ray")
+RAY_INSTALL_HINT = "pip install '.[ray]' (or pip install 'ray>=2.40')"
+
+
+class ExecutorError(PipelineError):
+    """The executor cannot run the work: bad choice, Ray missing, the cluster gone."""
+
+
+class Executor(Protocol):
+    """What ``ctx.map`` runs on."""
+
+    name: str
+
+    def map(self, fn: Callable[..., R], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
+            progress: Progress | None) -> list[R]:
+        """``[fn(item, **shared) for item in items]``, computed wherever the executor runs work."""
+        ...
+
+    def close(self) -> None:
+        """Release what the executor holds (threads, a Ray connection or instance)."""
+        ...
+
+
+@dataclass(frozen=True)
+class ExecutorChoice:
+    """The executor a run uses: ``local``, or ``ray`` at ``address`` (None: a Ray
+    instance started on this machine for the run)."""
+
+    kind: str = "local"
+    address: str | None = None
+
+    def describe(self) -> str:
+        if self.kind != "ray":
+            return self.kind
+        return f"ray at {self.address}" if self.address else "ray (a local instance for this run)"
+
+
+def choose_executor(kind: str | None = None, address: str | None = None,
+                    environ: Mapping[str, str] | None = None) -> ExecutorChoice:
+    """The executor from the command line (``kind``, ``address``; None = not given),
+    falling back on ``PIPELINE_EXECUTOR`` and ``PIPELINE_RAY_ADDRESS``.
+
+    An address given on the command line selects ``ray`` by itself; the address
+    from the environment is used only when the executor is ``ray``."""
+    env = os.environ if environ is None else environ
+    if kind is None and address is not None:
+        kind = "ray"
+    where = "--executor"
+    if kind is None:
+        kind, where = env.get(EXECUTOR_ENV) or "local", EXECUTOR_ENV
+    kind = kind.strip().lower()
+    if kind not in KINDS:
+        raise ExecutorError(f"{where}: unknown executor {kind!r} (choose one of: {', '.join(KINDS)})")
+    if kind == "local":
+        if address is not None:
+            raise ExecutorError(f"--address {address} is for the ray executor, not {where}=local")
+        return ExecutorChoice("local")
+    if address is None:
+        address = env.get(ADDRESS_ENV) or None
+        where = ADDRESS_ENV
+    else:
+        where = "--address"
+    if address is not None:
+        address = check_address(address, where)
+    return ExecutorChoice("ray", address)
+
+
+def check_address(address: str, where: str = "--address") -> str:
+    """``HOST:PORT`` of a Ray cluster's head (its GCS), as ``ray start --head`` prints it."""
+    address = address.strip()
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536 or "/" in address:
+        raise ExecutorError(f"{where}: {address!r} is not a Ray cluster address HOST:PORT (e.g. 10.0.0.5:6379)")
+    return address
+
+
+def open_executor(choice: ExecutorChoice, root: Path) -> Executor:
+    """The executor for ``choice``. Ray is imported and connected only when the first
+    stage maps work, so a run with nothing to map never starts it; but a ray choice
+    without Ray installed fails here, before any stage runs."""
+    if choice.kind == "local":
+        return LocalExecutor()
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:
+        raise ExecutorError(f"--executor ray needs Ray, which is not installed: {RAY_INSTALL_HINT}")
+    from pipeline.ray_executor import RayExecutor
+
+    return RayExecutor(choice.address, root)
+
+
+def function_ref(fn: Callable[..., Any]) -> tuple[str, str]:
+    """(module, qualified name) of a module-level function, the way another process
+    imports it; an error naming the function for a lambda, a closure or a method of
+    an instance (an executor on other machines cannot ship those by name)."""
+    module, qualname = getattr(fn, "__module__", None), getattr(fn, "__qualname__", None)
+    if not module or not qualname or "<" in qualname:
+        raise ExecutorError(
+            f"ctx.map needs a module-level function, not {fn!r}: define it at the top of a module "
+            "and pass the inputs it needs as shared= and items"
+        )
+    target: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        target = getattr(target, part, None)
+    if target is not fn:
+        raise ExecutorError(f"ctx.map: {module}.{qualname} does not name {fn!r}; pass a module-level function")
+    return module, qualname
+
+
+class LocalExecutor:
+    """This process: serially, or on ``workers`` threads; results in item order."""
+
+    name = "local"
+
+    def map(self, fn: Callable[..., R], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
+            progress: Progress | None) -> list[R]:
+        function_ref(fn)  # the same rule as on a cluster, so a stage that runs here runs there
+        kwargs = dict(shared)
+        if workers > 1 and len(items) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                in_order = pool.map(lambda item: fn(item, **kwargs), items)
+                return list(progress(in_order) if progress else in_order)
+        return [fn(item, **kwargs) for item in (progress(items) if progress else items)]
+
+    def close(self) -> None:
+        pass

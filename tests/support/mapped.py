@@ -1,0 +1,16 @@
+"""Module-level functions for ctx.map tests (an executor imports them by name)."""
+from __future__ import annotations
+
+import time
+
+
+def scaled(item: int, *, factor: int, delay: float = 0.0) -> int:
+    """``item * factor``; the first items sleep longest, so that threads finish them last."""
+    time.sleep(delay / (1 + item))
+    return item * factor
+
+
+def fails_on(item: int, *, bad: int) -> int:
+    if item == bad:
+        raise ValueError(f"item {item} is bad")
+    return item

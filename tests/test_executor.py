@@ -1,0 +1,101 @@
+"""ctx.map and the choice of executor, without Ray (tests/test_ray_executor.py runs Ray)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.executor import ExecutorChoice, ExecutorError, LocalExecutor, choose_executor, open_executor
+from pipeline.stage import StageContext
+from tests.support.engine import clean_env
+from tests.support.mapped import fails_on, scaled
+
+
+def context(tmp_path: Path) -> StageContext:
+    return StageContext(tmp_path, {}, {})
+
+
+@pytest.mark.parametrize("workers", [1, 4])
+def test_map_gives_results_in_item_order(tmp_path, workers):
+    items = list(range(8))
+    got = context(tmp_path).map(scaled, items, shared={"factor": 3, "delay": 0.05}, workers=workers)
+    assert got == [3 * i for i in items]
+
+
+def test_map_wraps_progress_and_accepts_any_iterable(tmp_path):
+    seen: list[int] = []
+
+    def progress(results):
+        for r in results:
+            seen.append(r)
+            yield r
+
+    got = context(tmp_path).map(scaled, iter([2, 1]), shared={"factor": 10}, workers=2, progress=progress)
+    assert got == seen == [20, 10]
+
+
+def test_map_raises_the_items_own_error(tmp_path):
+    with pytest.raises(ValueError, match="item 2 is bad"):
+        context(tmp_path).map(fails_on, range(4), shared={"bad": 2}, workers=2)
+
+
+def test_map_wants_a_module_level_function(tmp_path):
+    def inner(item: int) -> int:
+        return item
+
+    for fn in (lambda item: item, inner):
+        with pytest.raises(ExecutorError, match="module-level function"):
+            context(tmp_path).map(fn, [1])
+
+
+def test_choice_defaults_environment_and_command_line():
+    assert choose_executor(environ={}) == ExecutorChoice("local")
+    assert choose_executor(environ={"PIPELINE_EXECUTOR": "ray"}) == ExecutorChoice("ray")
+    env = {"PIPELINE_EXECUTOR": "ray", "PIPELINE_RAY_ADDRESS": "10.0.0.5:6379"}
+    assert choose_executor(environ=env) == ExecutorChoice("ray", "10.0.0.5:6379")
+    assert choose_executor("local", environ=env) == ExecutorChoice("local")  # the command line wins
+    assert choose_executor(address="h:1", environ={}) == ExecutorChoice("ray", "h:1")  # an address means ray
+    assert choose_executor(environ={"PIPELINE_RAY_ADDRESS": "h:1"}) == ExecutorChoice("local")
+
+
+@pytest.mark.parametrize(("kind", "address", "env", "message"), [
+    ("nope", None, {}, "--executor: unknown executor 'nope'"),
+    (None, None, {"PIPELINE_EXECUTOR": "dask"}, "PIPELINE_EXECUTOR: unknown executor 'dask'"),
+    ("local", "h:1", {}, "--address h:1 is for the ray executor"),
+    ("ray", "no-port", {}, "--address: 'no-port' is not a Ray cluster address HOST:PORT"),
+    (None, None, {"PIPELINE_EXECUTOR": "ray", "PIPELINE_RAY_ADDRESS": "h:99999"}, "PIPELINE_RAY_ADDRESS: 'h:99999'"),
+])
+def test_bad_choices_name_what_set_them(kind, address, env, message):
+    with pytest.raises(ExecutorError, match=message.replace("(", r"\(")):
+        choose_executor(kind, address, environ=env)
+
+
+def test_local_is_the_default_executor(tmp_path):
+    assert isinstance(open_executor(ExecutorChoice(), tmp_path), LocalExecutor)
+
+
+def _pipeline_without_ray(project: Path, *args: str, **env: str) -> subprocess.CompletedProcess[str]:
+    # sys.modules["ray"] = None: Python's own way of a package that is not installed.
+    code = "import sys; sys.modules['ray'] = None; from pipeline.cli import main; main(sys.argv[1:])"
+    return subprocess.run([sys.executable, "-c", code, "--project", str(project), *args],
+                          env=clean_env(**env), capture_output=True, text=True, timeout=120)
+
+
+def test_ray_executor_without_ray_says_how_to_install_it(toy: Path):
+    for args, env in ((("run", "--executor", "ray"), {}), (("run",), {"PIPELINE_EXECUTOR": "ray"})):
+        proc = _pipeline_without_ray(toy, *args, **env)
+        assert proc.returncode == 2, proc.stderr
+        assert "needs Ray, which is not installed: pip install '.[ray]'" in proc.stderr
+    assert not (toy / "pipeline.lock").exists()  # refused before any stage ran
+    assert _pipeline_without_ray(toy, "run").returncode == 0  # the default needs no Ray
+
+
+def test_bad_executor_on_the_command_line_and_in_the_environment(toy: Path):
+    base = [sys.executable, "-m", "pipeline", "--project", str(toy), "run"]
+    click = subprocess.run([*base, "--executor", "spark"], env=clean_env(), capture_output=True, text=True,
+                           timeout=60)
+    assert click.returncode == 2 and "spark" in click.stderr
+    fast = subprocess.run(base, env=clean_env(PIPELINE_EXECUTOR="spark"), capture_output=True, text=True, timeout=60)
+    assert fast.returncode == 2 and "PIPELINE_EXECUTOR: unknown executor 'spark'" in fast.stderr
