@@ -1,5 +1,6 @@
 """Stage `visibility`: per (scene, cell, view), every query-list object's visible
-pixels and visible-bbox area fraction (box ray casting, nav_eval.sight)."""
+pixels and visible-bbox area fraction (box ray casting, nav_eval.sight). Scenes are
+cast through ``ctx.map``: on the run's executor (local threads, or a Ray cluster)."""
 from __future__ import annotations
 
 import time
@@ -39,7 +40,7 @@ def run(ctx: StageContext) -> None:
         objects, reachable, params, scenes=only,
         progress=lambda items: tqdm(items, total=len(only or reachable["scene"].unique()), desc="visibility",
                                     unit="scene"),
-        workers=int(ctx.param("sight.workers", 1)),
+        workers=int(ctx.param("sight.workers", 1)), mapper=ctx.map,
     )
     seconds = time.perf_counter() - t0
 
