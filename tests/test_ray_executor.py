@@ -1,0 +1,164 @@
+"""The ray executor on a real two-node Ray cluster on this machine (loopback only).
+
+The cluster (tests/support/ray_cluster.py) runs in a private network namespace with
+only 127.0.0.1; the `pipeline` processes that drive it run there too. On the real
+8-scene iTHOR subset of tests/test_e2e.py: `visibility` on Ray gives the bytes of a
+local run; a Ray worker killed mid-stage is retried and the bytes stay the same; the
+head killed mid-stage fails the stage with the address named, and the previous
+outputs and the lock stay as they were. Skipped without Ray or network namespaces.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray")
+
+from tests.support.engine import clean_env  # noqa: E402
+from tests.support.ray_cluster import LoopbackCluster, LoopbackNet, free_port, namespaces_available  # noqa: E402
+from tests.test_e2e import artifact_hashes, make_project  # noqa: E402
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+
+WHY_NOT = namespaces_available()
+if WHY_NOT:
+    pytest.skip(f"a loopback Ray cluster needs a private network namespace: {WHY_NOT}", allow_module_level=True)
+
+SIGHT = "data/visibility/"
+
+
+def sight_hashes(project: Path) -> dict[str, str]:
+    return {k: v for k, v in artifact_hashes(project).items() if k.startswith(SIGHT)}
+
+
+def pipeline_argv(project: Path, *args: str) -> list[str]:
+    return [sys.executable, "-m", "pipeline", "--project", str(project), *args]
+
+
+def run_in(net: LoopbackNet | LoopbackCluster, project: Path, *args: str, timeout: float = 300,
+           **env: str) -> subprocess.CompletedProcess[str]:
+    """`pipeline ARGS` as a process inside the cluster's namespace."""
+    environ = net.environ(clean_env(XDG_CACHE_HOME=str(project.parent / "cache"), **env))
+    return subprocess.run(net.command(pipeline_argv(project, *args)), env=environ, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def start_in(net: LoopbackCluster, project: Path, *args: str, **env: str) -> subprocess.Popen[str]:
+    environ = net.environ(clean_env(XDG_CACHE_HOME=str(project.parent / "cache"), **env))
+    return subprocess.Popen(net.command(pipeline_argv(project, *args)), env=environ, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def ok(proc: subprocess.CompletedProcess[str]) -> subprocess.CompletedProcess[str]:
+    assert proc.returncode == 0, f"exit {proc.returncode}:\n{proc.stdout}\n{proc.stderr}"
+    return proc
+
+
+def wait_for_task(cluster: LoopbackCluster, proc: subprocess.Popen[str], timeout: float = 120) -> list[int]:
+    """The worker PIDs running a task of this run, as soon as there is one."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        running = cluster.running_tasks()
+        if running:
+            return running
+        assert proc.poll() is None, f"the run ended before any task ran:\n{proc.communicate()[0]}"
+        time.sleep(0.01)
+    raise AssertionError("no task started on the cluster")
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory) -> LoopbackCluster:
+    with LoopbackCluster(tmp_path_factory.mktemp("ray"), nodes=2, cpus=1) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], bytes]:
+    """A project of the 8-scene subset after a local `visibility`: its outputs and lock."""
+    project = make_project(tmp_path_factory.mktemp("ray-e2e") / "p", wheelhouse)
+    ok(subprocess.run(pipeline_argv(project, "run", "visibility"), capture_output=True, text=True, timeout=300,
+                      env=clean_env(XDG_CACHE_HOME=str(project.parent / "cache"))))
+    return project, sight_hashes(project), (project / "pipeline.lock").read_bytes()
+
+
+def test_ray_run_is_byte_identical_to_local_and_keeps_the_lock(cluster, local_run):
+    project, expected, lock = local_run
+    proc = ok(run_in(cluster, project, "run", "visibility", "--force", "--executor", "ray",
+                     "--address", cluster.address))
+    log = proc.stdout + proc.stderr
+    assert f"executor: ray at {cluster.address}, 2 node(s), 2 CPUs" in log
+    assert "ray: 8 tasks of cast_one" in log
+    assert sight_hashes(project) == expected
+    # The executor is no input: the lock is the local run's, and nothing is stale.
+    assert (project / "pipeline.lock").read_bytes() == lock
+    status = run_in(cluster, project, "status", "acquire", "visibility")
+    assert status.returncode == 0 and "everything is fresh" in status.stdout, status.stdout
+    # The environment selects it too (the plain `run` takes the no-click path).
+    env = ok(run_in(cluster, project, "run", "visibility", "--force",
+                    PIPELINE_EXECUTOR="ray", PIPELINE_RAY_ADDRESS=cluster.address))
+    assert f"executor: ray at {cluster.address}" in env.stdout + env.stderr
+    assert sight_hashes(project) == expected
+
+
+def test_worker_killed_mid_stage_is_retried_and_the_bytes_stay(cluster, local_run):
+    project, expected, lock = local_run
+    proc = start_in(cluster, project, "run", "visibility", "--force", "--executor", "ray",
+                    "--address", cluster.address)
+    victim = wait_for_task(cluster, proc)[0]
+    raylets = cluster.raylets()
+    assert any(victim in cluster.net.descendants(r) for r in raylets)  # a worker of this cluster
+    os.kill(victim, 9)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    assert not Path(f"/proc/{victim}").exists()
+    assert sight_hashes(project) == expected
+    assert (project / "pipeline.lock").read_bytes() == lock
+
+
+def test_head_killed_mid_stage_fails_clearly_and_replaces_nothing(tmp_path, local_run):
+    project, expected, lock = local_run
+    with LoopbackCluster(tmp_path / "doomed", nodes=2, cpus=1) as doomed:
+        proc = start_in(doomed, project, "run", "visibility", "--force", "--executor", "ray",
+                        "--address", doomed.address, PIPELINE_RAY_LOST_AFTER_S="5")
+        wait_for_task(doomed, proc)
+        doomed.kill_head()
+        t0 = time.monotonic()
+        out, _ = proc.communicate(timeout=180)
+        waited = time.monotonic() - t0
+    assert proc.returncode == 1, out
+    assert f"the Ray cluster at {doomed.address} went away" in out, out
+    assert "none of its outputs was replaced" in out
+    assert waited < 90, f"the run took {waited:.0f} s to notice"
+    assert sight_hashes(project) == expected
+    assert (project / "pipeline.lock").read_bytes() == lock
+    assert not (project / ".pipeline" / "tmp" / "visibility").exists()
+
+
+def test_local_instance_for_the_run_is_identical_and_stopped_after(tmp_path, local_run):
+    project, expected, lock = local_run
+    net = LoopbackNet(tmp_path / "net")
+    try:
+        proc = ok(run_in(net, project, "run", "visibility", "--force", "--executor", "ray"))
+        assert "executor: ray at 127.0.0.1:" in proc.stdout + proc.stderr
+        assert sight_hashes(project) == expected
+        assert (project / "pipeline.lock").read_bytes() == lock
+        deadline = time.monotonic() + 20
+        while net.processes() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert net.processes() == {}, "the run's Ray instance outlived it"
+    finally:
+        net.close()
+
+
+def test_ray_is_started_only_when_a_stage_maps(toy: Path, tmp_path):
+    """The toy stages never call ctx.map: an unreachable address is never dialled."""
+    dead = f"127.0.0.1:{free_port()}"
+    proc = subprocess.run(pipeline_argv(toy, "run", "--executor", "ray", "--address", dead), env=clean_env(),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "executor: ray" not in proc.stdout + proc.stderr
