@@ -14,3 +14,8 @@ def fails_on(item: int, *, bad: int) -> int:
     if item == bad:
         raise ValueError(f"item {item} is bad")
     return item
+
+
+def noop(item: object, **shared: object) -> object:
+    """Nothing: a task whose cost is all scheduling and transfer (benchmarks/scale_ray.py)."""
+    return item

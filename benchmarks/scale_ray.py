@@ -1,0 +1,182 @@
+"""The `visibility` stage on ProcTHOR houses: the local executor (2 threads) against the
+ray executor on a two-node loopback Ray cluster (1 CPU a node), in one run.
+
+    .venv/bin/python benchmarks/scale_ray.py                  # 600 houses, 3 repeats (~30 min on 2 cores)
+    .venv/bin/python benchmarks/scale_ray.py --houses 100 --repeats 1
+
+The houses are read in place from ../shared/data/procthor_1k/ (`-P data.source=procthor
+-P data.path=...`) into a copy of this checkout in a temporary folder; `acquire` runs
+once, then `pipeline run visibility --force` alternates between the executors, each
+run a fresh process (so each Ray run starts its workers and ships the tables anew).
+The cluster is tests/support/ray_cluster.py's: two `ray start` nodes in a private
+network namespace with only 127.0.0.1, ended through their PIDs.
+
+Printed: per run the stage's seconds and, for Ray, the executor's own figures (tasks,
+work inside the casts, shared-input put and fetch); the medians; ray / local; the
+per-task overhead of Ray ((wall x CPUs - work) / tasks, i.e. scheduling, transfers,
+(de)serialising and the idle tail), and the same for tasks that do nothing (a pure
+scheduling + transfer probe); the machine's load average around each run. Every
+run's outputs must be byte-identical (checked).
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tests.support.ray_cluster import LoopbackCluster, namespaces_available  # noqa: E402
+
+SHARED_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data"))
+STAGE = re.compile(r"^visibility\s+ran\s+([\d.]+)", re.M)
+RAY_LINE = re.compile(r"ray: (\d+) tasks of cast_one in ([\d.]+) s on ([\d.]+) CPUs \(work ([\d.]+) s, shared inputs "
+                      r"put ([\d.]+) s, fetched ([\d.]+) s\); overhead ([\d.]+) ms/task")
+
+PROBE = """
+import json, sys, time
+from pathlib import Path
+import pandas as pd
+from nav_eval.sight.table import scene_tables
+from pipeline.ray_executor import RayExecutor
+from tests.support.mapped import noop
+scenes = Path(sys.argv[2])
+objects = pd.read_parquet(scenes / "objects.parquet")
+reachable = pd.read_parquet(scenes / "reachable.parquet")
+names = sorted(set(reachable["scene"]))
+tables = scene_tables(objects, reachable, names)
+ex = RayExecutor(sys.argv[1], Path(sys.argv[3]))
+out = []
+for _ in range(3):
+    t0 = time.perf_counter()
+    assert ex.map(noop, names, {"tables": tables}, 1, None) == names
+    s = ex.last_map
+    out.append({"wall_s": time.perf_counter() - t0, "tasks": s.tasks, "cpus": s.cpus, "put_s": s.put_s,
+                "fetch_s": s.fetch_s, "overhead_ms": s.overhead_ms_per_task})
+ex.close()
+print(json.dumps(out))
+"""
+
+
+def copy_checkout(dest: Path) -> Path:
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT, check=True,
+                           capture_output=True).stdout.decode().split("\0")
+    for rel in filter(None, files):
+        if (ROOT / rel).is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, dest / rel)
+    (dest / "pipeline.lock").unlink(missing_ok=True)
+    return dest
+
+
+def sight_hash(project: Path) -> str:
+    h = hashlib.sha256()
+    for name in ("visibility.parquet", "metrics.json"):
+        h.update((project / "data" / "visibility" / name).read_bytes())
+    return h.hexdigest()
+
+
+def load() -> float:
+    return os.getloadavg()[0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--houses", type=int, default=600, help="the first N ProcTHOR houses (default 600)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each executor (default 3)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    args = ap.parse_args()
+    why = namespaces_available()
+    if why:
+        sys.exit(f"the loopback cluster needs a network namespace: {why}")
+    source = SHARED_DATA / "procthor_1k"
+    with tempfile.TemporaryDirectory(prefix="scale-ray-") as tmp:
+        work = Path(tmp)
+        project = copy_checkout(work / "project")
+        base = [sys.executable, "-m", "pipeline", "--project", str(project)]
+        params = ["-P", "data.source=procthor", "-P", f"data.path={source}", "-P", f"data.max_houses={args.houses}",
+                  "-P", f"data.wheelhouse={SHARED_DATA / 'wheels'}", "-P", "sight.workers=2"]
+        env = dict(os.environ, XDG_CACHE_HOME=str(work / "cache"))
+        subprocess.run([*base, "run", "acquire", *params], env=env, check=True, capture_output=True, text=True)
+        rows: list[dict] = []
+        hashes = set()
+        with LoopbackCluster(work / "cluster", nodes=2, cpus=1, object_store_mb=500) as cluster:
+            ray_env = cluster.environ(env)
+            for rep in range(args.repeats):
+                for executor in ("local", "ray"):
+                    extra = ["--executor", "ray", "--address", cluster.address] if executor == "ray" else []
+                    argv = [*base, "run", "visibility", "--force", *params, *extra]
+                    before = load()
+                    t0 = time.perf_counter()
+                    proc = subprocess.run(cluster.command(argv) if executor == "ray" else argv,
+                                          env=ray_env if executor == "ray" else env, capture_output=True, text=True)
+                    wall = time.perf_counter() - t0
+                    out = proc.stdout + proc.stderr
+                    if proc.returncode != 0:
+                        sys.exit(f"{executor} run failed:\n{out[-4000:]}")
+                    row = {"repeat": rep, "executor": executor, "stage_s": float(STAGE.search(out).group(1)),
+                           "process_s": wall, "load_before": before, "load_after": load()}
+                    m = RAY_LINE.search(out)
+                    if m:
+                        row.update(tasks=int(m.group(1)), map_s=float(m.group(2)), cpus=float(m.group(3)),
+                                   work_s=float(m.group(4)), put_s=float(m.group(5)), fetch_s=float(m.group(6)),
+                                   overhead_ms=float(m.group(7)))
+                    hashes.add(sight_hash(project))
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
+            probe = subprocess.run(cluster.command([sys.executable, "-c", PROBE, cluster.address,
+                                                    str(project / "data" / "scenes"), str(ROOT)]),
+                                   env=ray_env, capture_output=True, text=True, cwd=ROOT)
+            if probe.returncode != 0:
+                sys.exit(f"probe failed:\n{probe.stderr[-4000:]}")
+            noop = json.loads(probe.stdout.strip().splitlines()[-1])
+    local = [r["stage_s"] for r in rows if r["executor"] == "local"]
+    ray = [r for r in rows if r["executor"] == "ray"]
+    med = statistics.median
+    summary = {
+        "houses": args.houses, "repeats": args.repeats, "cpus": os.cpu_count(),
+        "local_stage_s": med(local), "ray_stage_s": med([r["stage_s"] for r in ray]),
+        "ratio_ray_over_local": med([r["stage_s"] for r in ray]) / med(local),
+        "ray_map_s": med([r["map_s"] for r in ray]), "ray_work_s": med([r["work_s"] for r in ray]),
+        "ray_overhead_ms_per_task": med([r["overhead_ms"] for r in ray]),
+        "ray_put_s": med([r["put_s"] for r in ray]), "ray_fetch_s": med([r["fetch_s"] for r in ray]),
+        "work_s_per_house": med([r["work_s"] for r in ray]) / args.houses,
+        "noop_overhead_ms_per_task_cold": noop[0]["overhead_ms"],
+        "noop_overhead_ms_per_task_warm": med([p["overhead_ms"] for p in noop[1:]]),
+        "noop_put_s": med([p["put_s"] for p in noop]),
+        "load_median": med([r["load_before"] for r in rows] + [r["load_after"] for r in rows]),
+        "load_max": max([r["load_before"] for r in rows] + [r["load_after"] for r in rows]),
+        "outputs_identical": len(hashes) == 1,
+    }
+    print()
+    print(f"visibility, {args.houses} ProcTHOR houses, {args.repeats} runs each, medians "
+          f"(machine: {os.cpu_count()} cores, load average median {summary['load_median']:.2f}, "
+          f"max {summary['load_max']:.2f})")
+    print(f"  local, 2 threads          {summary['local_stage_s']:8.1f} s")
+    print(f"  ray, 2 nodes x 1 CPU      {summary['ray_stage_s']:8.1f} s   ray / local = "
+          f"{summary['ratio_ray_over_local']:.3f}")
+    print(f"  ray map {summary['ray_map_s']:.1f} s, work in the casts {summary['ray_work_s']:.1f} s "
+          f"({1000 * summary['work_s_per_house']:.0f} ms a house), put {summary['ray_put_s']:.2f} s, "
+          f"fetch {summary['ray_fetch_s']:.2f} s")
+    print(f"  per-task overhead: {summary['ray_overhead_ms_per_task']:.1f} ms (the stage's tasks); "
+          f"no-op tasks {summary['noop_overhead_ms_per_task_cold']:.1f} ms cold, "
+          f"{summary['noop_overhead_ms_per_task_warm']:.1f} ms warm")
+    print(f"  outputs byte-identical across all runs: {summary['outputs_identical']}")
+    if args.json:
+        args.json.write_text(json.dumps({"summary": summary, "runs": rows, "noop": noop}, indent=2) + "\n")
+    if not summary["outputs_identical"]:
+        sys.exit("the executors' outputs differ")
+
+
+if __name__ == "__main__":
+    main()
