@@ -217,7 +217,8 @@ class RayExecutor:
     def _in_order(self, refs: list[Any], items: Sequence[Any], what: str,
                   stats: dict[str, float]) -> Iterator[Any]:
         """The results in item order, as soon as each and those before it are done;
-        while none finishes, check that the head still answers."""
+        while none finishes, check that the head still answers. A result's reference
+        is dropped once fetched, so the cluster's object stores do not keep them all."""
         ray = self._ray
         position = {ref: i for i, ref in enumerate(refs)}
         done = [False] * len(refs)
@@ -232,10 +233,11 @@ class RayExecutor:
                 except Exception as exc:
                     raise self._failure(f"lost track of its tasks running {what}", exc) from None
             for ref in ready:
-                done[position[ref]] = True
+                done[position.pop(ref)] = True
             progressed = False
             while nxt < len(refs) and done[nxt]:
                 value, work_s, fetch_s = self._fetch(refs[nxt], items[nxt], what)
+                refs[nxt] = None
                 stats["work"] += work_s
                 stats["fetch"] += fetch_s
                 nxt += 1
@@ -289,6 +291,8 @@ class RayExecutor:
         if self._ray is None or self._broken is not None:
             return
         for ref in refs:
+            if ref is None:  # fetched already
+                continue
             try:
                 self._ray.cancel(ref)
             except Exception:  # already finished, or the cluster is going: nothing to stop

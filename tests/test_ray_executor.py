@@ -9,6 +9,7 @@ outputs and the lock stay as they were. Skipped without Ray or network namespace
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -84,6 +85,41 @@ def local_run(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], bytes
     ok(subprocess.run(pipeline_argv(project, "run", "visibility"), capture_output=True, text=True, timeout=300,
                       env=clean_env(XDG_CACHE_HOME=str(project.parent / "cache"))))
     return project, sight_hashes(project), (project / "pipeline.lock").read_bytes()
+
+
+DRIVER = """
+import json, sys
+from pathlib import Path
+from kg.errors import InputError
+from pipeline.ray_executor import RayExecutor
+from tests.support.mapped import fails_on, refuses, scaled
+ex = RayExecutor(sys.argv[1], Path(sys.argv[2]))
+out = {"order": ex.map(scaled, list(range(12)), {"factor": 2, "delay": 0.3}, 1, lambda it: list(it))}
+try:
+    ex.map(fails_on, [0, 1, 2], {"bad": 1}, 1, None)
+except ValueError as exc:
+    out["bug"] = [type(exc).__name__, "item 1 is bad" in str(exc), "in fails_on" in str(exc)]
+try:
+    ex.map(refuses, [0, 1, 2], {"bad": 2}, 1, None)
+except InputError as exc:
+    out["input"] = [type(exc).__name__, str(exc)]
+out["after"] = ex.map(scaled, [1, 2], {"factor": 5}, 1, None)
+ex.close()
+print(json.dumps(out))
+"""
+
+
+def test_tasks_keep_item_order_and_report_errors_as_a_local_run(cluster):
+    from tests.conftest import ROOT
+
+    proc = subprocess.run(cluster.command([sys.executable, "-c", DRIVER, cluster.address, str(ROOT)]),
+                          env=cluster.environ(clean_env()), capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["order"] == [2 * i for i in range(12)]  # the first items finish last
+    assert out["bug"] == ["RayTaskError(ValueError)", True, True]  # a bug: its remote traceback
+    assert out["input"] == ["InputError", "scene 2: bad input"]  # an input error: itself
+    assert out["after"] == [5, 10]  # a failed map leaves the executor usable
 
 
 def test_ray_run_is_byte_identical_to_local_and_keeps_the_lock(cluster, local_run):

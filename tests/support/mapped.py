@@ -19,3 +19,12 @@ def fails_on(item: int, *, bad: int) -> int:
 def noop(item: object, **shared: object) -> object:
     """Nothing: a task whose cost is all scheduling and transfer (benchmarks/scale_ray.py)."""
     return item
+
+
+def refuses(item: int, *, bad: int) -> int:
+    """An input error (user_error) for item ``bad``: what a stage reports without a traceback."""
+    from kg.errors import InputError
+
+    if item == bad:
+        raise InputError(f"scene {item}: bad input")
+    return item
