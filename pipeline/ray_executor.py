@@ -47,6 +47,8 @@ LOST_AFTER_ENV = "PIPELINE_RAY_LOST_AFTER_S"
 LOST_AFTER_S = 15.0
 #: How often the driver looks at its tasks and, while none finishes, at the head.
 POLL_S = 0.5
+#: How long the head may take to answer before a run gives up connecting (seconds).
+CONNECT_S = 5.0
 
 
 class ClusterLostError(ExecutorError):
@@ -159,6 +161,17 @@ class RayExecutor:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         options: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING}
         t0 = time.perf_counter()
+        if self.address:
+            # ray.init retries an address where nothing answers for minutes: look first.
+            host, _, port = self.address.rpartition(":")
+            while not _reachable(host.strip("[]"), int(port)):
+                if time.perf_counter() - t0 > CONNECT_S:
+                    self._broken = ExecutorError(
+                        f"cannot reach the Ray cluster at {self.address}: nothing answers there (start it with "
+                        f"`ray start --head --port={port}` on {host}, or pass the address it printed)"
+                    )
+                    raise self._broken
+                time.sleep(0.5)
         try:
             if self.address:
                 ray.init(address=self.address, **options)

@@ -191,6 +191,20 @@ def test_local_instance_for_the_run_is_identical_and_stopped_after(tmp_path, loc
         net.close()
 
 
+def test_an_address_where_nothing_answers_fails_the_stage_at_once(local_run):
+    project, expected, lock = local_run
+    dead = f"127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    proc = subprocess.run(pipeline_argv(project, "run", "visibility", "--force", "--address", dead),
+                          env=clean_env(XDG_CACHE_HOME=str(project.parent / "cache")), capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert f"cannot reach the Ray cluster at {dead}: nothing answers there" in proc.stderr
+    assert time.monotonic() - t0 < 60
+    assert sight_hashes(project) == expected
+    assert (project / "pipeline.lock").read_bytes() == lock
+
+
 def test_ray_is_started_only_when_a_stage_maps(toy: Path, tmp_path):
     """The toy stages never call ctx.map: an unreachable address is never dialled."""
     dead = f"127.0.0.1:{free_port()}"
