@@ -1,0 +1,30 @@
+"""Module-level functions for ctx.map tests (an executor imports them by name)."""
+from __future__ import annotations
+
+import time
+
+
+def scaled(item: int, *, factor: int, delay: float = 0.0) -> int:
+    """``item * factor``; the first items sleep longest, so that threads finish them last."""
+    time.sleep(delay / (1 + item))
+    return item * factor
+
+
+def fails_on(item: int, *, bad: int) -> int:
+    if item == bad:
+        raise ValueError(f"item {item} is bad")
+    return item
+
+
+def noop(item: object, **shared: object) -> object:
+    """Nothing: a task whose cost is all scheduling and transfer (benchmarks/scale_ray.py)."""
+    return item
+
+
+def refuses(item: int, *, bad: int) -> int:
+    """An input error (user_error) for item ``bad``: what a stage reports without a traceback."""
+    from kg.errors import InputError
+
+    if item == bad:
+        raise InputError(f"scene {item}: bad input")
+    return item
