@@ -60,7 +60,7 @@ def cold_stage(scenes_dir: Path, overrides: dict, root: Path) -> dict:
         wall = time.perf_counter() - t0
         if proc.returncode:
             raise RuntimeError(proc.stderr[-3000:])
-        metrics = json.loads((root / "data" / "visibility" / "metrics.json").read_text())
+        metrics = json.loads((root / "data" / "visibility" / "summary.json").read_text())
         size = (root / "data" / "visibility" / "visibility.parquet").stat().st_size
     keep = ("scenes", "views", "rows", "seconds", "views_per_s", "render_size", "workers", "overflow_pixels",
             "never_seen_count", "never_seen_reasons")

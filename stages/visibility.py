@@ -61,6 +61,8 @@ def run(ctx: StageContext) -> None:
     }
     # No timings in the file: same scenes -> the same bytes, so a forced rerun keeps
     # nav_eval fresh (the timing is logged, and benchmarks/visibility.py measures it).
-    write_json(metrics, out / "metrics.json")
+    write_json(metrics, out / "summary.json")
+    headline = {k: metrics[k] for k in ("scenes", "views", "rows", "overflow_pixels", "never_seen_count")}
+    write_json(headline, out / "metrics.json")
     ctx.log.info("visibility: %d views in %.1f s (%.0f views/s), %d rows",
                  facts["views"], seconds, facts["views"] / seconds if seconds > 0 else 0, table.num_rows)

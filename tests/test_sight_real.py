@@ -149,8 +149,9 @@ def test_visibility_stage_on_real_scenes(tables: Tables, ithor_scenes: Path, tmp
     objects, reachable, _ = tables
     n_cells = reachable[reachable["scene"].isin(names)].groupby("scene").size()
     assert (df.groupby("scene")["cell"].max() < n_cells).all()
-    metrics = json.loads((out / "metrics.json").read_text())
+    metrics = json.loads((out / "summary.json").read_text())
     assert metrics["views"] == 4 * int(n_cells.sum())
+    assert json.loads((out / "metrics.json").read_text())["views"] == metrics["views"]  # the DVC headline
     assert set(metrics["per_room_type"]) == {"Kitchen", "LivingRoom", "Bedroom", "Bathroom"}
     for room in metrics["per_room_type"].values():
         assert 0 < room["visible_above_threshold"] <= room["seen_any_pixel"] <= room["query_objects"]
