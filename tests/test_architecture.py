@@ -27,11 +27,28 @@ def imports_of(package: str) -> dict[str, set[str]]:
     return out
 
 
+#: Adapter packages: glue like a ``cli`` module. ``models.serve`` is the HTTP service
+#: (`pipeline serve`): it adapts the KG library (kg.graph), the embedding store and the
+#: policy's ranking (nav_eval.agents) to HTTP, as the command modules adapt them to the CLI.
+ADAPTERS = ("models.serve",)
+
+
+def is_glue(module: str) -> bool:
+    return module.rpartition(".")[2] == "cli" or any(module == a or module.startswith(a + ".") for a in ADAPTERS)
+
+
 def offenders(package: str, allowed) -> list[str]:
     """Imports that break the rule. A package's ``cli`` module is command glue (as a
-    stage is): it adapts the libraries to the `pipeline` command and may use them all."""
+    stage is): it adapts the libraries to the `pipeline` command and may use them all;
+    so are the modules of the adapter packages (:data:`ADAPTERS`)."""
     return [f"{mod} imports {target}" for mod, targets in imports_of(package).items()
-            if mod.rpartition(".")[2] != "cli" for target in sorted(targets) if not allowed(target)]
+            if not is_glue(mod) for target in sorted(targets) if not allowed(target)]
+
+
+def test_nothing_but_glue_imports_an_adapter():
+    users = [f"{mod} imports {target}" for package in PACKAGES for mod, targets in imports_of(package).items()
+             if not is_glue(mod) for target in sorted(targets) if is_glue(target) and target.startswith(ADAPTERS)]
+    assert users == []
 
 
 def test_the_engine_imports_nothing_of_the_application():

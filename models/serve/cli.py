@@ -1,0 +1,126 @@
+"""`pipeline serve`: the knowledge graph and the embedding store as a read-only HTTP service.
+
+A click command, loaded by the ``pipeline`` CLI only when invoked; this module
+imports nothing but click and the standard library at first (FastAPI, uvicorn and
+the libraries come in when the command runs), so that ``pipeline --help`` stays light.
+
+What it serves: the project's ``artifacts/embeddings`` and ``data/kg`` (the project
+around the working folder, ``pipeline --project``, or ``--root DIR``); ``--store`` and
+``--kg`` name other folders. It binds 127.0.0.1 unless told otherwise, and a host
+other than a loopback address is refused without ``--token-file`` (a file holding
+the bearer token every request must send).
+"""
+from __future__ import annotations
+
+import importlib.util
+import ipaddress
+import os
+import stat
+import sys
+from pathlib import Path
+from typing import NoReturn
+
+import click
+
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
+#: The packages of the `serve` extra that the command needs.
+NEEDS = ("fastapi", "uvicorn")
+INSTALL_HINT = ("pip install 'spatial-embeddings[serve]' (in a checkout: .venv/bin/pip install -e '.[serve]'; "
+                "`bash scripts/bootstrap.sh test` installs it too)")
+
+
+def _fail(message: str) -> NoReturn:
+    click.echo(f"error: {message}", err=True)
+    sys.exit(2)
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only (127.0.0.0/8, ::1, localhost)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def read_token(path: Path) -> str:
+    """The bearer token in ``path`` (its first line, stripped); usage error when empty or unreadable."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        _fail(f"--token-file {path}: cannot be read ({exc})")
+    lines = text.strip().splitlines()
+    token = lines[0].strip() if lines else ""
+    if len(token) < 16 or any(c.isspace() for c in token):
+        _fail(f"--token-file {path}: the token must be one line of at least 16 characters without spaces")
+    if os.stat(path).st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        click.echo(f"note: --token-file {path} is readable by other users (chmod 600 it)", err=True)
+    return token
+
+
+def _project(ctx: click.Context) -> Path | None:
+    obj = ctx.find_root().obj
+    find_root = obj.get("find_root") if isinstance(obj, dict) else None
+    if find_root is None:
+        return None
+    try:
+        root: Path = find_root()
+        return root
+    except Exception as exc:
+        if getattr(type(exc), "user_error", False):  # no project here: the engine's ProjectError
+            return None
+        raise
+
+
+@click.command("serve")
+@click.option("--host", default=DEFAULT_HOST, show_default=True,
+              help="Address to bind; other than loopback only with --token-file.")
+@click.option("--port", type=click.IntRange(0, 65535), default=DEFAULT_PORT, show_default=True)
+@click.option("--root", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Project folder whose artifacts/embeddings and data/kg are served (default: the project here).")
+@click.option("--store", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Embedding-store folder (default: <root>/artifacts/embeddings).")
+@click.option("--kg", "kg_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="KG folder with nodes.parquet and triples.parquet (default: <root>/data/kg).")
+@click.option("--token-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="File holding the bearer token every request (but /healthz) must send.")
+@click.option("--log-level", type=click.Choice(["critical", "error", "warning", "info", "debug"]),
+              default="info", show_default=True)
+@click.option("--access-log/--no-access-log", default=False, show_default=True, help="Log every request.")
+@click.pass_context
+def serve(ctx: click.Context, host: str, port: int, root: Path | None, store: Path | None, kg_dir: Path | None,
+          token_file: Path | None, log_level: str, access_log: bool) -> None:
+    """Serve the KG and the embedding store, read-only, over HTTP (OpenAPI at /docs).
+
+    \b
+    pipeline serve                       # http://127.0.0.1:8765/docs
+    curl -s localhost:8765/v1/rank -H 'content-type: application/json' \\
+      -d '{"model": "deepwalk", "query": "Apple", "candidates": ["Fridge", "Sofa", "CounterTop"]}'
+    """
+    missing = [m for m in NEEDS if importlib.util.find_spec(m) is None]
+    if missing:
+        _fail(f"`pipeline serve` needs {' and '.join(missing)}, which are not installed: {INSTALL_HINT}")
+    if not is_loopback(host) and token_file is None:
+        _fail(f"--host {host} is reachable from other machines: give --token-file FILE (a bearer token "
+              f"every request must send), or bind {DEFAULT_HOST}")
+    token = read_token(token_file) if token_file is not None else None
+    project = root if root is not None else _project(ctx)
+    if project is None and store is None:
+        _fail("not inside a project (no params.yaml and pyproject.toml here or above): pass --root PROJECT, "
+              "or --store DIR (and --kg DIR)")
+    store_dir = store if store is not None else Path(project or ".") / "artifacts" / "embeddings"
+    kg = kg_dir if kg_dir is not None else (Path(project) / "data" / "kg" if project is not None else None)
+
+    import logging
+
+    import uvicorn
+
+    from models.serve.app import ServeConfig, create_app
+
+    logging.basicConfig(level=log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    app = create_app(ServeConfig(store=store_dir.resolve(), kg=kg.resolve() if kg is not None else None,
+                                 token=token))
+    click.echo(f"serving {store_dir} and {kg or '(no KG)'} on http://{host}:{port} (docs: /docs)", err=True)
+    uvicorn.run(app, host=host, port=port, log_level=log_level, access_log=access_log,
+                loop="auto", http="auto", lifespan="on")
