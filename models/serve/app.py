@@ -134,17 +134,14 @@ Send = Callable[[Message], Awaitable[None]]
 ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 
-class _TooLarge(Exception):
-    pass
-
-
 #: A route the guard answers itself: the request body -> (status, JSON bytes).
 Direct = Callable[[bytes], Awaitable[tuple[int, bytes]]]
 
 
 class Guard:
-    """Bearer-token check and request-body limit in front of the app (plain ASGI), and the
-    hot route: ``POST /v1/rank`` is answered here, by the same function as the app's
+    """Bearer-token check and request-body limit in front of the app (plain ASGI: a body
+    is read here, at most ``max_body`` bytes, then handed on), and the hot route:
+    ``POST /v1/rank`` is answered here, by the same function as the app's
     documented route (:func:`create_app`), without the framework's per-request layers."""
 
     def __init__(self, app: ASGIApp, token: str | None, max_body: int,
@@ -171,8 +168,8 @@ class Guard:
         if length is not None and (not length.isdigit() or int(length) > self.max_body):
             await _reply(send, 413, _too_large(self.max_body))
             return
-        direct = self.direct.get((scope["method"], scope["path"]))
-        if direct is not None:
+        body = b""
+        if scope["method"] not in ("GET", "HEAD"):
             chunks = []
             seen = 0
             while True:
@@ -187,31 +184,23 @@ class Guard:
                 chunks.append(chunk)
                 if not message.get("more_body", False):
                     break
-            status, data = await direct(b"".join(chunks))
+            body = b"".join(chunks)
+        direct = self.direct.get((scope["method"], scope["path"]))
+        if direct is not None:
+            status, data = await direct(body)
             await _reply(send, status, data)
             return
-        seen = 0
-        started = False
+        delivered = False
 
-        async def counted() -> Message:
-            nonlocal seen
-            message = await receive()
-            if message["type"] == "http.request":
-                seen += len(message.get("body", b""))
-                if seen > self.max_body:
-                    raise _TooLarge
-            return message
+        async def replay() -> Message:
+            """The body read above, then what the connection says next (a disconnect)."""
+            nonlocal delivered
+            if not delivered:
+                delivered = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
 
-        async def tracked(message: Message) -> None:
-            nonlocal started
-            started = started or message["type"] == "http.response.start"
-            await send(message)
-
-        try:
-            await self.app(scope, counted, tracked)
-        except _TooLarge:
-            if not started:
-                await _reply(send, 413, _too_large(self.max_body))
+        await self.app(scope, replay, send)
 
 
 def _too_large(limit: int) -> bytes:
@@ -366,14 +355,15 @@ def create_app(config: ServeConfig) -> Any:
         served = store.table(body.model, body.version)
         _check_k(served, body.k)
         _check_kind(served, body.kind)
+        rows = None
         if body.entity is not None:
-            served.resolve(body.entity)
+            rows = served.resolve(body.entity)
             results = [{"rank": n.rank, "name": n.name, "score": n.cosine, "z": n.z}
                        for n in served.table.neighbours(body.entity, body.k, kind=body.kind)]
         else:
             assert body.vector is not None
             results = _nearest_to_vector(served, body.vector, body.k, body.kind)
-        return JSON({"model": served.entry.model, "version": served.version, "entity": body.entity,
+        return JSON({"model": served.entry.model, "version": served.version, "entity": body.entity, "rows": rows,
                      "kind": body.kind, "results": results})
 
     def answer_rank(body: RankRequest) -> dict[str, Any]:
@@ -401,7 +391,7 @@ def create_app(config: ServeConfig) -> Any:
         try:
             body = RankRequest.model_validate_json(raw)
         except ValidationError as exc:
-            errors = exc.errors(include_url=False, include_context=False)
+            errors = exc.errors(include_url=False, include_context=False, include_input=False)
             return 422, dumps({"detail": [{**e, "loc": ["body", *e["loc"]]} for e in errors]})
         try:
             return 200, dumps(answer_rank(body))

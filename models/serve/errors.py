@@ -37,11 +37,12 @@ def close_matches(word: str, choices: Iterable[str], key: Callable[[str], str] =
 
 
 def not_found(code: str, what: str, word: str, choices: Iterable[str], key: Callable[[str], str] = str.casefold,
-              listing: int = 0) -> ServiceError:
-    """A 404 for ``word``, naming up to ``listing`` of the known ``choices`` and the closest ones."""
+              listing: int = 0, where: str = "") -> ServiceError:
+    """A 404 for ``word`` (a ``what`` of ``where``), naming up to ``listing`` of the known
+    ``choices`` and the closest ones."""
     known = sorted(choices)
     hints = close_matches(word, known, key)
-    message = f"no {what} {word!r}"
+    message = f"no {what} {word!r}" + (f" in {where}" if where else "")
     if listing and known:
         shown = ", ".join(known[:listing]) + (", ..." if len(known) > listing else "")
         message += f" (known: {shown})"

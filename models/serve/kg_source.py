@@ -63,17 +63,17 @@ class ServedKG:
         if hits:
             names = [self.kg.entities[h] for h in hits]
             raise ServiceError(404, "ambiguous_entity", f"{name!r} is ambiguous in the KG: {names}", names)
-        raise not_found("unknown_entity", "entity in the KG", name, self.kg.entities, key=name_key)
+        raise not_found("unknown_entity", "entity", name, self.kg.entities, key=name_key, where="the KG")
 
     def relation_index(self, relation: str) -> int:
         if relation in self.kg.relations:
             return self.kg.relations.index(relation)
-        raise not_found("unknown_relation", "relation in the KG", relation, self.kg.relations, listing=20)
+        raise not_found("unknown_relation", "relation", relation, self.kg.relations, listing=20, where="the KG")
 
     def split_index(self, split: str) -> int:
         if split in self.splits:
             return self.splits.index(split)
-        raise not_found("unknown_split", "link-prediction split in the KG", split, self.splits, listing=10)
+        raise not_found("unknown_split", "link-prediction split", split, self.splits, listing=10, where="the KG")
 
     # -- one entity
     def _row(self, i: int, other: str) -> dict[str, Any]:

@@ -108,8 +108,8 @@ class ServedTable:
             hits = [n for n in self.table.names if name_key(n) == name_key(name)]
             if len(hits) > 1:
                 raise ServiceError(404, "ambiguous_entity", str(exc.args[0]), hits) from None
-            raise not_found("unknown_entity", f"entity in {self.entry.ref}", name, self.table.names,
-                            key=name_key) from None
+            raise not_found("unknown_entity", "entity", name, self.table.names, key=name_key,
+                            where=self.entry.ref) from None
 
 
 @dataclass
@@ -162,7 +162,9 @@ class StoreSource:
             return resolve_in(index, model, version, self.root)
         except UnknownVersionError as exc:
             known = [e.version for e in index.models[model]] + list(ALIASES)
-            raise ServiceError(404, "unknown_version", str(exc), close_matches(version or "", known)) from None
+            hints = close_matches(version or "", known)
+            hint = f"; did you mean {' or '.join(repr(h) for h in hints)}?" if hints else ""
+            raise ServiceError(404, "unknown_version", f"{exc}{hint}", hints) from None
 
     # -- tables
     def table(self, model: str, version: str = CURRENT) -> ServedTable:

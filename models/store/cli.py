@@ -178,14 +178,24 @@ def show_cmd(ctx: click.Context, ref: str) -> None:
 @click.option("-k", "k", type=click.IntRange(min=1), default=10, show_default=True)
 @click.option("--kind", default=None, metavar="KIND",
               help="Only candidates of this kind: object, room, location, ... (see `show`: kinds).")
+@click.option("--url", default=None, metavar="URL",
+              help="Ask a running `pipeline serve` (e.g. http://127.0.0.1:8765) instead of reading the store.")
+@click.option("--token-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="With --url: the file holding the service's bearer token.")
 @click.pass_context
-def similar_cmd(ctx: click.Context, ref: str, entity: str, k: int, kind: str | None) -> None:
+def similar_cmd(ctx: click.Context, ref: str, entity: str, k: int, kind: str | None, url: str | None,
+                token_file: Path | None) -> None:
     """The K names most similar to ENTITY: rank, cosine, and z-score.
 
     z = (cosine - mean) / sd over ENTITY's cosines to every other name (of KIND):
     how far a neighbour stands out, which matters where all cosines are close (a
     DeepWalk table's lie between 0.98 and 0.995).
     """
+    if url is not None:
+        _similar_remote(url, token_file, ref, entity, k, kind)
+        return
+    if token_file is not None:
+        _fail("--token-file applies with --url only")
     table = _load(ref, _store(ctx)[0])
     try:
         hits = table.neighbours(entity, k, kind=kind)
@@ -198,6 +208,33 @@ def similar_cmd(ctx: click.Context, ref: str, entity: str, k: int, kind: str | N
     click.echo(f"{'rank':>4}  {'cosine':>7}  {'z':>6}  name")
     for n in hits:
         click.echo(f"{n.rank:>4}  {n.cosine:>7.4f}  {n.z:>+6.2f}  {n.name}")
+
+
+def _similar_remote(url: str, token_file: Path | None, ref: str, entity: str, k: int, kind: str | None) -> None:
+    """`similar` answered by the service at ``url`` (models.serve.client), printed as from the store."""
+    from models.serve.client import EmbeddingClient, ServiceError
+    from models.store.index import parse_ref
+
+    model, version = parse_ref(ref)
+    token = None
+    if token_file is not None:
+        try:
+            token = token_file.read_text(encoding="utf-8").strip().splitlines()[0].strip()
+        except (OSError, UnicodeDecodeError, IndexError) as exc:
+            _fail(f"--token-file {token_file}: cannot be read ({exc})")
+    try:
+        with EmbeddingClient(url, token=token) as client:
+            answer = client.similar(model, entity, k=k, kind=kind, version=version)
+    except (ServiceError, ValueError) as exc:
+        _fail(str(exc))
+    alias = f" ({version})" if version in ("current", "latest") else ""
+    pool = f" of kind {kind!r}" if kind else ""
+    rows = ", ".join(answer.get("rows") or [])
+    click.echo(f"# {answer['model']}@{answer['version']}{alias} from {url}: nearest to {entity!r} ({rows}){pool}; "
+               f"z = (cosine - mean) / sd over its cosines to all other names{pool}")
+    click.echo(f"{'rank':>4}  {'cosine':>7}  {'z':>6}  name")
+    for n in answer["results"]:
+        click.echo(f"{n['rank']:>4}  {n['score']:>7.4f}  {n['z']:>+6.2f}  {n['name']}")
 
 
 @embeddings.command("export")
