@@ -26,7 +26,7 @@ from models.serve.client import EmbeddingClient, ServiceError  # noqa: E402
 from models.serve.rank import rank_candidates  # noqa: E402
 from models.store import load_embeddings  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
-from tests.support.serve import Server, clean_env, start_server  # noqa: E402
+from tests.support.serve import Server, clean_env, make_store, start_server  # noqa: E402
 
 GRAPH, ROBOCSE = "reference-graph", "reference-robocse"
 
@@ -47,15 +47,6 @@ def make_kg(root: Path, relations: Path) -> Path:
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     run(StageContext(root=root, params={"kg": params["kg"], "seed": params["seed"]}))
     return root / "data" / "kg"
-
-
-def make_store(store: Path, shared_data: Path) -> Path:
-    from models.store.formats import import_vectors
-
-    src = shared_data / "spatialembeddings"
-    import_vectors("spatialembeddings-graph", src, GRAPH, root=store)
-    import_vectors("spatialembeddings-robocse", src, ROBOCSE, root=store)
-    return store
 
 
 @pytest.fixture(scope="module")

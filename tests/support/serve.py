@@ -50,11 +50,21 @@ class Server:
                 self.proc.wait(timeout=15)
 
 
+def make_store(store: Path, shared_data: Path) -> Path:
+    """A store of the paper's released vectors (reference-graph, reference-robocse), by the real importer."""
+    from models.store.formats import import_vectors
+
+    src = shared_data / "spatialembeddings"
+    import_vectors("spatialembeddings-graph", src, "reference-graph", root=store)
+    import_vectors("spatialembeddings-robocse", src, "reference-robocse", root=store)
+    return store
+
+
 def start_server(store: Path, kg: Path | None, workdir: Path, *extra: str, timeout: float = 60) -> Server:
     """``python -m pipeline serve --store STORE [--kg KG] EXTRA`` on a free loopback port, once /healthz answers."""
     port = free_port()
-    args = [sys.executable, "-m", "pipeline", "--project", str(ROOT), "serve", "--host", HOST, "--port", str(port), "--store", str(store),
-            "--log-level", "warning", *extra]
+    args = [sys.executable, "-m", "pipeline", "--project", str(ROOT), "serve", "--host", HOST, "--port", str(port),
+            "--store", str(store), "--log-level", "warning", *extra]
     if kg is not None:
         args += ["--kg", str(kg)]
     log = workdir / f"serve-{port}.log"
