@@ -7,17 +7,14 @@ Each scan is one sub-goal choice of :class:`nav_eval.agents.SimilarityAgent` ins
 policy's tie order (geodesic distance to the candidate's sub-goal cell, then objectId)
 and the position the policy chose. Two sets:
 
-- ``tests/data/policy_scans.json.gz``: recorded from a real run (the 120 iTHOR scenes
-  acquired, the visibility stage's cast, 8 unseen scenes, 3 starts per (scene, query
-  type), both protocols, the paper's two released tables), by
-  ``python -m tests.support.policy_scans`` (its docstring);
-- recorded here, now, with today's nav_eval code: the real scenes, the occlusion-free
-  stand-in sight of tests.support.nav_standin.
+- recorded from the real pipeline: the 120 iTHOR scenes acquired, the visibility
+  stage's cast of 8 unseen scenes, 3 starts per (scene, query type), both protocols,
+  the paper's two released tables (``python -m tests.support.policy_scans`` records the
+  same from a project's own outputs);
+- the real scenes with the occlusion-free stand-in sight of tests.support.nav_standin.
 """
 from __future__ import annotations
 
-import gzip
-import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -34,7 +31,22 @@ from tests.conftest import ROOT  # noqa: E402
 from tests.support.policy_scans import record_scans, reference_tables  # noqa: E402
 from tests.support.serve import Server, start_server  # noqa: E402
 
-RECORDED = ROOT / "tests" / "data" / "policy_scans.json.gz"
+
+@pytest.fixture(scope="module")
+def real_sight(tmp_path_factory: pytest.TempPathFactory, ithor_scenes: Path) -> pd.DataFrame:
+    """The visibility stage's real cast of the recorded scenes (its own project folder)."""
+    from pipeline.stage import StageContext
+    from stages.visibility import run
+    from tests.support.policy_scans import RECORDED_SCENES
+
+    root = tmp_path_factory.mktemp("sight")
+    (root / "data").mkdir()
+    (root / "data" / "scenes").symlink_to(ithor_scenes)
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["sight"]["scenes"] = list(RECORDED_SCENES)
+    run(StageContext(root=root, params=params))
+    return pd.read_parquet(root / "data" / "visibility" / "visibility.parquet",
+                           columns=["scene", "cell", "object_id", "area_fraction", "visible_pixels"])
 
 
 @pytest.fixture(scope="module")
@@ -81,16 +93,26 @@ def check(server: Server, scans: list[dict[str, Any]]) -> dict[str, int]:
     return {"scans": len(scans), "tied_at_the_top": tied, "choice_not_nearest": later}
 
 
-def test_rank_replays_the_recorded_scans_of_real_episodes(server: Server, tables: tuple[Path, dict[str, Any]]
-                                                          ) -> None:
-    with gzip.open(RECORDED, "rb") as fh:
-        record = json.loads(fh.read())
+def test_rank_replays_the_scans_of_real_episodes(server: Server, tables: tuple[Path, dict[str, Any]],
+                                                 ithor_scenes: Path, real_sight: pd.DataFrame) -> None:
+    from kg.vocabulary import query_types
+    from nav_eval.env import build_scene_envs
+    from nav_eval.evaluate import NavConfig
+    from tests.support.policy_scans import RECORDED_SCENES
+
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    nav = NavConfig.from_params(params["nav"], params["seed"])
+    envs = build_scene_envs(
+        pd.read_parquet(ithor_scenes / "scenes.parquet"),
+        pd.read_parquet(ithor_scenes / "objects.parquet",
+                        columns=["scene", "object_id", "object_type", "pos_x", "pos_z"]),
+        pd.read_parquet(ithor_scenes / "reachable.parquet"), real_sight, query_types(), nav.visible_area_threshold,
+        scene_names=list(RECORDED_SCENES))
     _, loaded = tables
-    # The same content, imported here as where it was recorded: the same versions.
-    assert record["versions"] == {m: t.version for m, t in loaded.items()}
-    stats = check(server, record["scans"])
-    assert stats["scans"] == len(record["scans"]) > 5000
-    assert {s["protocol"] for s in record["scans"]} == {"seed", "objectnav"}
+    scans = record_scans(envs, loaded, nav, starts_per_pair=3)
+    stats = check(server, scans)
+    assert stats["scans"] == len(scans) > 5000
+    assert {s["protocol"] for s in scans} == {"seed", "objectnav"}
     # Both halves of the rule were exercised: the similarity picked a farther candidate,
     # and the tie order (nearest, then objectId) picked among equals.
     assert stats["choice_not_nearest"] > 1000 and stats["tied_at_the_top"] > 100, stats
