@@ -11,7 +11,7 @@ Recording from a project's real outputs (its acquired scenes and the visibility
 stage's cast), with the paper's vectors imported as in the tests (the same content,
 so the same version ids)::
 
-    .venv/bin/python -m tests.support.policy_scans --root . --out tests/data/policy_scans.json.gz
+    .venv/bin/python -m tests.support.policy_scans --root . --out scans.json.gz
 """
 from __future__ import annotations
 
