@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -76,6 +76,8 @@ class EpisodeResult:
     #: (cell before the move, sub-goal object index) per move; only when recorded.
     trajectory: list[tuple[int, int]] = field(default_factory=list)
     cells: list[int] = field(default_factory=list)
+    #: how the search ended when the task's rules ended it (None: the search failed)
+    finish: Finish | None = None
 
 
 #: ``choose(candidates, cell) -> sub-goal``: an agent's rule for one episode.
@@ -115,9 +117,16 @@ MOVES = {"fraction": move_fraction, "cells": move_cells}
 MOVE_MODES = tuple(MOVES)
 
 
-def run_episode(env: SceneEnv, task: Task, choose: Choose, config: PolicyConfig, record: bool = False) -> EpisodeResult:
+def run_episode(env: SceneEnv, task: Task, choose: Choose, config: PolicyConfig, record: bool = False, *,
+                limit: float | None = None, scanned: list[int] | None = None,
+                visible: Sequence[tuple[int, ...]] | None = None) -> EpisodeResult:
     """Algorithm 1 for one task, the sub-goals picked by ``choose``. ``record``
-    keeps the trajectory (sub-goals and every cell walked)."""
+    keeps the trajectory (sub-goals and every cell walked).
+
+    For the tasks made of several searches (:mod:`nav_eval.multi`,
+    :mod:`nav_eval.sequential`): ``limit`` replaces the path limit
+    ``max_path_factor * l``; ``scanned`` collects the cells where a scan was made;
+    ``visible`` replaces the scan's per-cell object lists (``env.visible``)."""
     l = task.l
     if task.invalid:
         return EpisodeResult(False, 0.0, l, 0, task.invalid, task.start)
@@ -125,10 +134,12 @@ def run_episode(env: SceneEnv, task: Task, choose: Choose, config: PolicyConfig,
     move = MOVES[config.move_mode]
     step_multiple = config.step_multiple
     seed_units = grid.accounting == "seed"
-    limit = config.max_path_factor * l
+    if limit is None:
+        limit = config.max_path_factor * l
     # Plain-Python views of what every iteration looks up.
-    visible = env.visible
-    targets = env.type_set(task.query)
+    if visible is None:
+        visible = env.visible
+    targets = task.target_set(env)
     goals = task.subgoal_cells
     stop_cells = task.stop_cells
     near_cells = task.near_cells
@@ -142,6 +153,8 @@ def run_episode(env: SceneEnv, task: Task, choose: Choose, config: PolicyConfig,
     for _ in range(config.max_iterations):
         if stop_cells is not None and stop_cells[cur]:
             return _ended(task, task.finish_at(cur), p, steps, trajectory, cells, record)
+        if scanned is not None:
+            scanned.append(cur)
         candidates = scan(visible[cur], visited)
         if not candidates:
             return EpisodeResult(False, p, l, steps, "nothing_visible", cur, trajectory, cells)
@@ -170,7 +183,7 @@ def _ended(task: Task, fin: Finish, p: float, steps: int, trajectory: list[tuple
            record: bool) -> EpisodeResult:
     if record and fin.final_cell != cells[-1]:
         cells.extend(int(c) for c in task.grid.path(cells[-1], fin.final_cell)[1:])
-    return EpisodeResult(fin.success, p + fin.cost, task.l, steps, fin.reason, fin.final_cell, trajectory, cells)
+    return EpisodeResult(fin.success, p + fin.cost, task.l, steps, fin.reason, fin.final_cell, trajectory, cells, fin)
 
 
 # -- sub-goal scores ----------------------------------------------------------------

@@ -63,6 +63,11 @@ class Finish:
     final_cell: int
     success: bool
     reason: str
+    #: the query type found, when the task searches several at once ("" otherwise)
+    target: str = ""
+    #: other searched types detected at the same time, with their detected object
+    #: indices (the multi-object agent walks to them later)
+    seen: tuple[tuple[str, tuple[int, ...]], ...] = ()
 
 
 class Task(Protocol):
@@ -100,6 +105,9 @@ class Task(Protocol):
     @property
     def subgoal_cells(self) -> list[int]:
         """Per object, the cell a plan to it ends at: its nearest cell in the start's component."""
+
+    def target_set(self, env: SceneEnv) -> frozenset[int]:
+        """The object indices whose detection in a scan ends the search."""
 
     def finish_at(self, cell: int) -> Finish:
         """The end of the search when ``stop_cells`` or ``near_cells`` fires at ``cell``."""
@@ -151,6 +159,9 @@ class SeedTask:
         """Length of one orthogonal step in this protocol's unit."""
         return 1.0 if accounting == "seed" else cell_size
 
+    def target_set(self, env: SceneEnv) -> frozenset[int]:
+        return env.type_set(self.query)
+
     def finish_at(self, cell: int) -> Finish:
         """Found: the plan from ``cell`` to the target's cell is added."""
         return Finish(self.grid.plan_length(cell, self.target_cell), self.target_cell, True, "success")
@@ -197,6 +208,9 @@ class ObjectNavTask:
     def length_unit(accounting: str, cell_size: float) -> float:  # noqa: ARG004
         """Length of one orthogonal step in this protocol's unit (metres, whatever ``nav.accounting``)."""
         return cell_size
+
+    def target_set(self, env: SceneEnv) -> frozenset[int]:
+        return env.type_set(self.query)
 
     def finish_at(self, cell: int) -> Finish:
         """The agent stops where it stands: a success iff that is a success cell."""
