@@ -64,6 +64,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 #: nearest types per model and query in ``similar.json``.
 SIMILAR_K = 5
+#: keys of params ``nav`` that NavConfig does not hold
+OTHER_KEYS = frozenset({"models", "multi", "sequential"})
 
 
 class Embedding(Protocol):
@@ -128,11 +130,12 @@ class NavConfig:
     @classmethod
     def from_params(cls, nav: Mapping[str, Any], seed: int) -> NavConfig:
         known = {f for f in cls.__dataclass_fields__}
-        # `models` is read by the stage; any other unknown key is a typo that would
+        # `models` is read by the stage, `multi` and `sequential` by
+        # nav_eval.task_eval.TasksConfig; any other unknown key is a typo that would
         # silently leave a setting at its default.
-        unknown = sorted(set(nav) - known - {"models", "seed"})
+        unknown = sorted(set(nav) - known - {"seed", *OTHER_KEYS})
         if unknown:
-            raise InputError(f"params nav: unknown key(s) {unknown}; known: {sorted(known - {'seed'} | {'models'})}")
+            raise InputError(f"params nav: unknown key(s) {unknown}; known: {sorted(known - {'seed'} | OTHER_KEYS)}")
         kw = {k: v for k, v in nav.items() if k in known}
         for k in ("protocols", "baselines"):
             if k in kw:
@@ -356,16 +359,16 @@ def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], conf
     if prior is not None:
         similar["models"][COOCCURRENCE_PRIOR] = {q: most_similar_types(prior.similarity_to_many, q, candidates)
                                                  for q in played}
-    return NavResult(table, _clean(summary), coverage_table(embeddings, envs, specs), examples, specs,
-                     _clean(metrics), _clean(similar))
+    return NavResult(table, json_safe(summary), coverage_table(embeddings, envs, specs), examples, specs,
+                     json_safe(metrics), json_safe(similar))
 
 
-def _clean(obj: Any) -> Any:
+def json_safe(obj: Any) -> Any:
     """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
     if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
+        return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
+        return [json_safe(v) for v in obj]
     if isinstance(obj, (np.floating, float)):
         f = float(obj)
         return f if math.isfinite(f) else None
