@@ -192,6 +192,26 @@ nav:
   cooccurrence_room_weight: 0.25
   permutation_samples: 10000    # sign-flip permutations of the scene-level paired tests
   power: 0.8                    # the power line: smallest difference detectable at this power
+  # Multi-object search (the paper's future work (a)): n target types given at the start,
+  # success when every one is found; l = the exact shortest tour. Agents: every sub-goal
+  # prior (embeddings and controls) x greedy-sequential | joint, and the oracle tour.
+  # Off by default: with it nav_eval takes longer than 60 s on the 120 scenes (README).
+  multi:
+    enabled: false
+    n: [2, 3]                   # numbers of targets (each 1..3)
+    episodes_per_scene: 20      # per scene and n, the same for every agent and protocol
+    joint_score: max            # joint sub-goal score over the remaining targets: max | softmax
+    temperature: 0.1            # softmax only: tau of tau * log sum exp(similarity / tau)
+  # Sequential search (future work (b)): k query types revealed one after another, each
+  # leg starting where the last ended. Agents: every prior x no-memory | memory, the oracle.
+  sequential:
+    enabled: false
+    k: 3                        # legs per sequence
+    episodes_per_scene: 20      # sequences per scene
+    # memory agent: remembered objects (seen in earlier legs) are sub-goal candidates
+    # beside the current view (false: the current view only; a remembered target is
+    # walked to directly either way)
+    remembered_candidates: true
 
 report:
   # Agent whose example trajectory is drawn (null = the first embedding by name).

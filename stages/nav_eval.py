@@ -6,7 +6,10 @@ training scenes' rows make the cooccurrence-prior control) and the embedding sto
 model, or the list in ``nav.models``), calls
 :func:`nav_eval.evaluate.evaluate`, writes ``artifacts/nav_eval/``:
 ``episodes.parquet``, ``summary.json``, ``metrics.json`` (the headline numbers),
-``coverage.parquet``, ``examples.json``, ``similar.json``.
+``coverage.parquet``, ``examples.json``, ``similar.json``; with ``nav.multi.enabled``
+or ``nav.sequential.enabled`` also the multi-object and sequential tasks
+(:func:`nav_eval.task_eval.evaluate_tasks`): ``task_episodes.parquet``,
+``task_summary.json``.
 """
 from __future__ import annotations
 
@@ -29,8 +32,10 @@ def run(ctx: StageContext) -> None:
     from nav_eval.env import build_scene_envs
     from nav_eval.episodes import split_scene_names
     from nav_eval.evaluate import NavConfig, evaluate
+    from nav_eval.task_eval import TasksConfig, evaluate_tasks
 
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
+    tasks = TasksConfig.from_params(ctx.param("nav"))
     scenes_dir = ctx.dep("data/scenes")
     scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
     objects = pd.read_parquet(scenes_dir / "objects.parquet",
@@ -83,3 +88,8 @@ def run(ctx: StageContext) -> None:
     (out / "examples.json").write_text(json.dumps(result.examples, indent=1, sort_keys=True) + "\n", encoding="utf-8")
     (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     (out / "similar.json").write_text(json.dumps(result.similar, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    if tasks.enabled:
+        more = evaluate_tasks(envs, embeddings, config, tasks, relations)
+        pq.write_table(more.episodes, out / "task_episodes.parquet")
+        (out / "task_summary.json").write_text(json.dumps(more.summary, indent=1, sort_keys=True) + "\n",
+                                               encoding="utf-8")

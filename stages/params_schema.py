@@ -124,6 +124,19 @@ SCHEMA = Section({
         "cooccurrence_room_weight": Float(min=0.0),
         "permutation_samples": Int(min=1),
         "power": Float(min=0.0, min_open=True, max=0.999),
+        "multi": Section({
+            "enabled": Bool(),
+            "n": List(Int(min=1, max=3), min_len=1, unique=True),
+            "episodes_per_scene": Int(min=1),
+            "joint_score": Choice("max", "softmax"),
+            "temperature": Float(min=0.0, min_open=True),
+        }),
+        "sequential": Section({
+            "enabled": Bool(),
+            "k": Int(min=1),
+            "episodes_per_scene": Int(min=1),
+            "remembered_candidates": Bool(),
+        }),
     }),
     "report": Section({
         "example_agent": Str(nullable=True),
