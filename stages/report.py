@@ -2,7 +2,8 @@
 plots and their data (reports/plots/*.csv).
 
 Thin glue over :mod:`nav_eval.report.document`: reads artifacts/nav_eval/ (summary,
-episodes, examples, coverage, similar types), the trained models' metrics.json, the
+episodes, examples, coverage, similar types, and the multi-object and sequential
+tasks' summary when nav_eval ran them), the trained models' metrics.json, the
 KG's metrics.json and triples (the "what the models learned" picture).
 """
 from __future__ import annotations
@@ -34,6 +35,7 @@ def run(ctx: StageContext) -> None:
     similar = _json(nav / "similar.json")
     cov_path = nav / "coverage.parquet"
     coverage = pd.read_parquet(cov_path) if cov_path.is_file() else None
+    tasks = _json(nav / "task_summary.json")  # the multi-object and sequential tasks, when run
     models = {}
     for name in sorted(MODELS):
         metrics = ctx.dep(f"artifacts/models/{name}/") / "metrics.json"
@@ -50,6 +52,7 @@ def run(ctx: StageContext) -> None:
                             similar=similar, triples=triples,
                             headline_protocol=ctx.param("report.headline_protocol", "objectnav"),
                             headline_stratum=ctx.param("report.headline_stratum", "hard"),
-                            kg_queries=tuple(ctx.param("report.kg_queries", ("CreditCard", "Toilet", "Knife")) or ()))
+                            kg_queries=tuple(ctx.param("report.kg_queries", ("CreditCard", "Toilet", "Knife")) or ()),
+                            tasks=tasks)
     (out / "nav_eval.md").write_text(md, encoding="utf-8")
     (out / "index.html").write_text(page, encoding="utf-8")

@@ -6,7 +6,8 @@ Deterministic output: no timestamps, sorted keys, PNGs without the software tag.
 Order of the page: the benchmark's headline (prior_gain per embedding on the
 headline stratum and protocol, with scene-clustered intervals, and what the
 numbers say), the paper-layout Table 1 (unchanged), the strata, the controls,
-the figures (both protocols), what the models learned, the model metrics, the
+the multi-object and sequential tasks when they were run, the figures (both
+protocols), what the models learned, the model metrics, the
 coverage, and an appendix of per-episode statistics.
 """
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 
 import pandas as pd
 
+from nav_eval.report import tasks as task_report
 from nav_eval.report.plots import (
     plot_kg_neighbourhoods,
     plot_prior_gain,
@@ -165,6 +167,45 @@ def verdict(summary: Mapping[str, Any], protocol: str, stratum: str) -> list[str
     return out
 
 
+def task_sections(tasks: Mapping[str, Any], out_dir: Path, plot_dir: Path, protocol: str) -> list[Section]:
+    """The multi-object and sequential sections (those in ``tasks``): what the numbers
+    say under ``protocol`` and the other protocols, the tables, one figure each."""
+    out = []
+    if tasks.get("multi"):
+        protocols = list(tasks["multi"]["protocols"])
+        first = protocol if protocol in protocols else protocols[0]
+        sec = Section("Multi-object search: n targets given at the start", "multi")
+        sec.p(task_report.intro_multi(tasks))
+        for p in [first, *(q for q in protocols if q != first)]:
+            for line in task_report.multi_verdict(tasks, p):
+                sec.p(line)
+        sec.p(tasks["statistics_note"])
+        for p in [first, *(q for q in protocols if q != first)]:
+            sec.table(task_report.multi_delta_table(tasks, p))
+        sec.table(task_report.multi_agents_table(tasks, first))
+        write_csv(task_report.plot_spl_by_n(tasks, out_dir / "spl_by_n.png"), plot_dir / "spl_by_n.csv")
+        sec.figure("spl_by_n.png", "SPL against the shortest tour by number of targets: joint (solid) and "
+                                   "greedy-sequential (dashed) per prior (scene-clustered 95% CI)")
+        out.append(sec)
+    if tasks.get("sequential"):
+        protocols = list(tasks["sequential"]["protocols"])
+        first = protocol if protocol in protocols else protocols[0]
+        sec = Section("Sequential search: one query after another, with memory", "sequential")
+        sec.p(task_report.intro_sequential(tasks))
+        for p in [first, *(q for q in protocols if q != first)]:
+            for line in task_report.sequential_verdict(tasks, p):
+                sec.p(line)
+        sec.p(tasks["statistics_note"])
+        for p in [first, *(q for q in protocols if q != first)]:
+            sec.table(task_report.sequential_gain_table(tasks, p))
+        sec.table(task_report.sequential_agents_table(tasks, first))
+        write_csv(task_report.plot_spl_by_leg(tasks, out_dir / "spl_by_leg.png"), plot_dir / "spl_by_leg.csv")
+        sec.figure("spl_by_leg.png", "SPL by leg index: memory (solid) and no-memory (dashed) per prior "
+                                     "(scene-clustered 95% CI)")
+        out.append(sec)
+    return out
+
+
 def build_report(
     summary: Mapping[str, Any],
     episodes: pd.DataFrame,
@@ -179,9 +220,11 @@ def build_report(
     headline_protocol: str = "objectnav",
     headline_stratum: str = "hard",
     kg_queries: Sequence[str] = ("CreditCard", "Toilet", "Knife"),
+    tasks: Mapping[str, Any] | None = None,
 ) -> tuple[str, str]:
     """Write the plots (PNG) and their data (``plots/*.csv``) into ``out_dir``;
-    return (markdown, html)."""
+    return (markdown, html). ``tasks``: ``task_summary.json`` of the multi-object
+    and sequential tasks (a section each after the controls), when they were run."""
     out_dir = Path(out_dir)
     plot_dir = out_dir / "plots"
     plot_dir.mkdir(parents=True, exist_ok=True)
@@ -270,6 +313,8 @@ def build_report(
         ctl.table(controls_table(summary, headline_stratum))
         ctl.table(unreachable_table(summary))
         sections.append(ctl)
+    if tasks:
+        sections += task_sections(tasks, out_dir, plot_dir, head_p)
 
     figs = Section("Figures", "figures")
     for src, cap in figures:
