@@ -123,6 +123,54 @@ def test_report_stage(nav_dir: tuple[Path, dict[str, Any]]) -> None:
                        for p in rep.rglob("*") if p.is_file()}
 
 
+def test_report_gains_a_section_per_task_and_nothing_else_changes(
+        nav_dir: tuple[Path, dict[str, Any]], ithor_scenes: Path, ithor_relations: Path) -> None:
+    from models.store import load_embeddings
+    from nav_eval.task_eval import MultiConfig, SequentialConfig, TasksConfig, evaluate_tasks
+    from stages.report import run
+
+    root, _ = nav_dir
+    run(StageContext(root=root, params=PARAMS))
+    rep = root / "reports"
+    before = {p.relative_to(rep): p.read_bytes() for p in rep.rglob("*") if p.is_file()}
+    embs = {n: load_embeddings(n, root=root / "store") for n in ("reference-graph", "reference-robocse")}
+    scenes = pd.read_parquet(ithor_scenes / "scenes.parquet")
+    objects = pd.read_parquet(ithor_scenes / "objects.parquet")
+    reachable = pd.read_parquet(ithor_scenes / "reachable.parquet")
+    vis = standin_visibility(objects, reachable, query_types())
+    names = ["FloorPlan26", "FloorPlan227", "FloorPlan328", "FloorPlan429", "FloorPlan22", "FloorPlan223"]
+    envs = build_scene_envs(scenes, objects, reachable, vis, query_types(), 0.01, scene_names=names)
+    tasks = evaluate_tasks(envs, embs, NavConfig(split="all", bootstrap_samples=100, permutation_samples=500),
+                           TasksConfig(MultiConfig(True, (2, 3), 5), SequentialConfig(True, 3, 5)),
+                           pd.read_parquet(ithor_relations / "relations.parquet"))
+    summary_path = root / "artifacts" / "nav_eval" / "task_summary.json"
+    summary_path.write_text(json.dumps(tasks.summary, sort_keys=True))
+    try:
+        shutil.rmtree(rep)
+        run(StageContext(root=root, params=PARAMS))
+    finally:
+        summary_path.unlink()
+    after = {p.relative_to(rep): p.read_bytes() for p in rep.rglob("*") if p.is_file()}
+    new = {Path("spl_by_n.png"), Path("spl_by_leg.png"), Path("plots/spl_by_n.csv"), Path("plots/spl_by_leg.csv")}
+    assert set(after) == set(before) | new
+    assert all(after[p] == before[p] for p in before if p.suffix not in (".md", ".html"))
+    md, md0 = after[Path("nav_eval.md")].decode(), before[Path("nav_eval.md")].decode()
+    multi, seq = md.index("## Multi-object search"), md.index("## Sequential search")
+    end = md.index("## Figures")
+    assert md[:multi] + md[end:] == md0  # the task sections are added, nothing else changes
+    tasks_md = md[multi:end]
+    for emb in ("reference-graph", "reference-robocse"):
+        assert f"| {emb} | " in tasks_md[: seq - multi] and f"| {emb} | " in tasks_md[seq - multi:]
+    assert "joint − greedy-sequential" in tasks_md and "memory gain" in tasks_md and "leg 2" in tasks_md
+    assert "![SPL against the shortest tour" in tasks_md and "(spl_by_leg.png)" in tasks_md
+    assert len(pd.read_csv(rep / "plots" / "spl_by_n.csv")) > 0 and len(pd.read_csv(rep / "plots" / "spl_by_leg.csv"))
+    page = after[Path("index.html")].decode()
+    assert '<section id="multi">' in page and '<section id="sequential">' in page
+    assert "nan" not in re.sub(r"<[^>]+>", " ", page).lower().split()
+    shutil.rmtree(rep)
+    run(StageContext(root=root, params=PARAMS))  # leave the fixture's report as the other tests expect it
+
+
 CHECK = """<script>
 window.addEventListener("load", () => {
   const imgs = [...document.images];

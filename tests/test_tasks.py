@@ -101,8 +101,8 @@ def corridor_env() -> SceneEnv:
     behind the sofa (x = -1; the prior's favourite: a detour). Every cell sees the
     chair, the table and the sofa (5%); the apple is seen (2%) from cells 8..19 only."""
     cells = corridor_cells(20)
-    objs = [("Apple|1", "Apple", 4.75, 0.5), ("Chair|1", "Chair", -1.0, 0.0), ("DiningTable|1", "DiningTable", 2.5, 0.6),
-            ("Sofa|1", "Sofa", 0.0, 0.5)]
+    objs = [("Apple|1", "Apple", 4.75, 0.5), ("Chair|1", "Chair", -1.0, 0.0),
+            ("DiningTable|1", "DiningTable", 2.5, 0.6), ("Sofa|1", "Sofa", 0.0, 0.5)]
     rows = []
     for c in range(20):
         rows += [(c, "Chair|1", 0.05, 900), (c, "DiningTable|1", 0.05, 900), (c, "Sofa|1", 0.05, 900)]
@@ -203,7 +203,8 @@ def test_one_target_is_exactly_the_single_object_episode(real: tuple[list[SceneE
     rows = rows[rows["episode_set"] == "base"][COMMON].reset_index(drop=True)
     agents = make_agents(make_priors(embs, nav.seed, relations, nav.cooccurrence_room_weight), TasksConfig(),
                          nav.policy())
-    specs = [TargetsSpec(MULTI, i, s.scene, s.room_type, (s.query,), s.start, s.draw) for i, s in enumerate(single.specs)]
+    specs = [TargetsSpec(MULTI, i, s.scene, s.room_type, (s.query,), s.start, s.draw)
+             for i, s in enumerate(single.specs)]
     by = {e.scene: e for e in envs}
     records = []
     for env in envs:
@@ -275,3 +276,59 @@ def test_target_sets_are_drawn_deterministically_among_types_both_protocols_can_
                 task = MultiObjectTask.make(env, targets, start, TaskConfig(protocol, "seed"))
                 assert not task.invalid and math.isfinite(task.l)
     assert len(set(split.grids["metric"].component.tolist())) > 1
+
+
+def test_stage_with_the_tasks_on_adds_their_files_and_changes_no_single_object_byte(
+        tmp_path: Path, ithor_scenes: Path, ithor_relations: Path, shared_data: Path) -> None:
+    import json
+    import shutil
+
+    import pyarrow.parquet as pq
+    import yaml
+
+    from models.store.formats import import_vectors
+    from pipeline.stage import StageContext
+    from stages.nav_eval import run
+    from tests.conftest import ROOT
+
+    keep = ["FloorPlan21", "FloorPlan226", "FloorPlan327", "FloorPlan428"]  # val / test scenes
+    (tmp_path / "data" / "scenes").mkdir(parents=True)
+    for name in ("scenes", "objects", "reachable"):
+        t = pd.read_parquet(ithor_scenes / f"{name}.parquet")
+        t[t["scene"].isin(keep)].to_parquet(tmp_path / "data" / "scenes" / f"{name}.parquet")
+    objects = pd.read_parquet(tmp_path / "data" / "scenes" / "objects.parquet")
+    reachable = pd.read_parquet(tmp_path / "data" / "scenes" / "reachable.parquet")
+    (tmp_path / "data" / "visibility").mkdir(parents=True)
+    standin_visibility(objects, reachable, query_types()).to_parquet(tmp_path / "data" / "visibility" /
+                                                                      "visibility.parquet")
+    shutil.copytree(ithor_relations, tmp_path / "data" / "relations")
+    store = tmp_path / "artifacts" / "embeddings"
+    import_vectors("spatialembeddings-graph", shared_data / "spatialembeddings", "reference-graph", root=store)
+    (tmp_path / "artifacts" / "export_manifest.json").write_text('{"versions": []}')
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["nav"].update(bootstrap_samples=100, permutation_samples=200)
+    assert params["nav"]["multi"]["enabled"] is False and params["nav"]["sequential"]["enabled"] is False
+    out = tmp_path / "artifacts" / "nav_eval"
+
+    def files() -> dict[str, bytes]:
+        return {p.name: p.read_bytes() for p in out.iterdir()}
+
+    run(StageContext(root=tmp_path, params=params))
+    off = files()
+    assert "task_episodes.parquet" not in off and "task_summary.json" not in off
+    shutil.rmtree(out)
+    params["nav"]["multi"].update(enabled=True, episodes_per_scene=3)
+    params["nav"]["sequential"].update(enabled=True, episodes_per_scene=3)
+    run(StageContext(root=tmp_path, params=params))
+    on = files()
+    assert set(on) == set(off) | {"task_episodes.parquet", "task_summary.json"}
+    assert all(on[name] == off[name] for name in off)  # episodes, summary, metrics, ...: the same bytes
+    ep = pq.read_table(out / "task_episodes.parquet")
+    assert ep.schema.names[:3] == ["episode_type", "episode_id", "leg"]
+    df = ep.to_pandas()
+    assert set(df["episode_type"]) == {MULTI, SEQUENTIAL} and set(df["scene"]) == set(keep)
+    # 4 scenes x (3 per n = 2, 3 + 3 sequences) episodes, every agent, both protocols
+    agents = df.groupby("episode_type")[["embedding", "strategy"]].apply(lambda g: len(g.drop_duplicates()))
+    assert agents[MULTI] == agents[SEQUENTIAL] == 2 * 5 + 1  # (graph, inverted, cooccurrence, random, oracle prior) x 2
+    summary = json.loads((out / "task_summary.json").read_text())
+    assert summary["embeddings"] == ["reference-graph"] and summary["config"]["multi"]["n"] == [2, 3]
