@@ -287,6 +287,8 @@ class MultiObjectTask:
 @dataclass
 class MultiResult(EpisodeResult):
     targets_found: int = 0
+    #: targets walked to from memory (seen earlier), without a search
+    direct: int = 0
 
 
 @dataclass
@@ -313,7 +315,7 @@ class MultiObjectAgent:
         limit = self.policy.max_path_factor * task.l
         remaining = list(task.targets)
         remembered: dict[str, tuple[int, ...]] = {}
-        cur, p, steps, found = task.start, 0.0, 0, 0
+        cur, p, steps, found, direct = task.start, 0.0, 0, 0, 0
         failed = ""
         while remaining:
             active = remaining if joint else remaining[:1]
@@ -328,6 +330,7 @@ class MultiObjectAgent:
                 fin = replace(fin, target=active[k])
                 p += fin.cost
                 cur = fin.final_cell
+                direct += 1
             else:
                 res = run_episode(env, seg, chooser_for(seg, legs), self.policy, limit=limit - p)
                 p += res.p
@@ -348,7 +351,7 @@ class MultiObjectAgent:
                 failed = fin.reason
         n = len(task.targets)
         ok = found == n
-        return MultiResult(ok, p, task.l, steps, "success" if ok else failed, cur, targets_found=found)
+        return MultiResult(ok, p, task.l, steps, "success" if ok else failed, cur, targets_found=found, direct=direct)
 
 
 @dataclass(frozen=True)

@@ -76,10 +76,12 @@ class SequentialTask:
 
 @dataclass
 class SequenceResult:
-    """Per leg: its start cell and its result (the single-object episode's)."""
+    """Per leg: its start cell, its result (the single-object episode's) and whether
+    it was walked to a remembered instance without a search."""
 
     starts: list[int]
     legs: list[EpisodeResult]
+    direct: list[bool] = field(default_factory=list)
 
     @property
     def success(self) -> bool:
@@ -154,11 +156,13 @@ class SequentialAgent:
         cur = task.start
         starts: list[int] = []
         legs: list[EpisodeResult] = []
+        direct: list[bool] = []
         for q in task.queries:
             leg = task.leg(q, cur)
             starts.append(cur)
             known = memory.instances(env, q) if memory is not None and not leg.invalid else []
-            if known and not (leg.stop_cells is not None and leg.stop_cells[cur]):
+            direct.append(bool(known) and not (leg.stop_cells is not None and leg.stop_cells[cur]))
+            if direct[-1]:
                 fin = leg.found_in_scan(env, cur, known)
                 res = EpisodeResult(fin.success, fin.cost, leg.l, 0, fin.reason, fin.final_cell, finish=fin)
             elif memory is None:
@@ -171,7 +175,7 @@ class SequentialAgent:
                 memory.observe(env, scanned)
             legs.append(res)
             cur = res.final_cell
-        return SequenceResult(starts, legs)
+        return SequenceResult(starts, legs, direct)
 
 
 @dataclass(frozen=True)
@@ -194,4 +198,4 @@ class SequentialOracle:
                 res = EpisodeResult(True, leg.l, leg.l, 1, "success", leg.oracle_cell())
             legs.append(res)
             cur = res.final_cell
-        return SequenceResult(starts, legs)
+        return SequenceResult(starts, legs, [False] * len(legs))

@@ -202,6 +202,7 @@ TASK_EPISODE_SCHEMA = pa.schema([
     ("start", pa.int32()),  # the row's start cell (a sequence's leg: where the last leg ended)
     ("draw", pa.int32()), ("embedding", pa.string()), ("strategy", pa.string()), ("protocol", pa.string()),
     ("success", pa.bool_()), ("targets_found", pa.int32()),
+    ("direct", pa.int32()),  # targets walked to from memory (seen before), without a search
     ("p", pa.float64()), ("l", pa.float64()), ("spl", pa.float64()), ("steps", pa.int32()),
     ("reason", pa.string()), ("final_cell", pa.int32()),
 ])
@@ -223,6 +224,7 @@ class TaskRecord(NamedTuple):
     protocol: str
     success: bool
     targets_found: int
+    direct: int
     p: float
     l: float
     steps: int
@@ -243,7 +245,8 @@ def _multi_record(spec: TargetsSpec, agent: MultiObjectAgent | MultiOracle, stra
                   r: MultiResult) -> TaskRecord:
     return TaskRecord(spec.episode_type, spec.episode_id, 0, spec.scene, spec.room_type, ",".join(spec.targets),
                       len(spec.targets), "+".join(spec.targets), spec.start, spec.draw, agent.name, strategy,
-                      protocol, bool(r.success), int(r.targets_found), float(r.p), float(r.l), int(r.steps),
+                      protocol, bool(r.success), int(r.targets_found), int(r.direct), float(r.p), float(r.l),
+                      int(r.steps),
                       r.reason, int(r.final_cell))
 
 
@@ -251,8 +254,9 @@ def _sequence_records(spec: TargetsSpec, agent: SequentialAgent | SequentialOrac
                       r: SequenceResult) -> list[TaskRecord]:
     return [TaskRecord(spec.episode_type, spec.episode_id, i, spec.scene, spec.room_type, ",".join(spec.targets),
                        len(spec.targets), q, int(s), spec.draw, agent.name, strategy, protocol, bool(leg.success),
-                       int(leg.success), float(leg.p), float(leg.l), int(leg.steps), leg.reason, int(leg.final_cell))
-            for i, (q, s, leg) in enumerate(zip(spec.targets, r.starts, r.legs))]
+                       int(leg.success), int(d), float(leg.p), float(leg.l), int(leg.steps), leg.reason,
+                       int(leg.final_cell))
+            for i, (q, s, leg, d) in enumerate(zip(spec.targets, r.starts, r.legs, r.direct))]
 
 
 @dataclass
@@ -394,7 +398,8 @@ def _agent_stats(boot: SceneBootstrap, g: pd.DataFrame, n_targets: np.ndarray | 
     spl = g["spl"].to_numpy(np.float64)
     p = g["p"].to_numpy(np.float64)
     out = {"SR": float(sr.mean()), "SR_ci": boot.mean_ci(sr), "SPL": float(spl.mean()), "SPL_ci": boot.mean_ci(spl),
-           "path_length": float(p.mean()), "path_length_ci": boot.mean_ci(p)}
+           "path_length": float(p.mean()), "path_length_ci": boot.mean_ci(p),
+           "direct": float(g["direct"].to_numpy(np.float64).mean())}
     if n_targets is not None:
         found = g["targets_found"].to_numpy(np.float64) / n_targets
         out.update(targets_found=float(found.mean()), targets_found_ci=boot.mean_ci(found))

@@ -132,7 +132,7 @@ def test_a_memory_agent_that_has_seen_the_next_target_walks_straight_to_it(proto
     start, leg = mem.starts[1], mem.legs[1]
     assert start == mem.legs[0].final_cell and env.visible[start] == (1, 2, 3)  # the apple is not in view
     grid = env.grids[cfg.accounting if protocol == "seed" else "metric"]
-    assert leg.success and leg.steps == 0
+    assert leg.success and leg.steps == 0 and mem.direct == [False, True] and new.direct == [False, False]
     # no search: the path is the geodesic (seed: the plan's nodes) to the apple, and that is l
     assert leg.p == leg.l == grid.plan_length(start, leg.final_cell)
     if protocol == "objectnav":
@@ -149,7 +149,7 @@ def test_joint_agent_walks_to_the_nearest_target_seen_then_to_the_remembered_one
     joint = MultiObjectAgent(prior(), JOINT, PolicyConfig()).run(env, task, 0)
     # the start scan shows both: the apple is nearer, the sofa is remembered and walked to directly
     assert joint.success and joint.targets_found == 2 and joint.steps == 0 and joint.p == pytest.approx(task.l)
-    assert joint.final_cell == 3
+    assert joint.final_cell == 3 and joint.direct == 1
     greedy = MultiObjectAgent(prior(), GREEDY, PolicyConfig()).run(env, task, 0)
     # the given order: the sofa first, then a search for the apple out of sight
     assert greedy.success and greedy.targets_found == 2 and greedy.p > task.l and greedy.steps > 0
@@ -252,6 +252,9 @@ def test_sequential_legs_start_where_the_previous_leg_ended(real: tuple[list[Sce
     assert len(set(per)) == 1 and set(multi["n"]) == {2, 3}
     orc = multi[multi["strategy"] == "oracle"]
     assert orc["success"].all() and np.allclose(orc["p"], orc["l"])
+    # only the joint and memory agents walk to targets from memory
+    assert (multi[multi["strategy"] != JOINT]["direct"] == 0).all()
+    assert (seq[seq["strategy"] != MEMORY]["direct"] == 0).all() and seq[seq["strategy"] == MEMORY]["direct"].any()
     assert (multi["targets_found"] <= multi["n"]).all() and (multi["success"] == (multi["targets_found"]
                                                                                    == multi["n"])).all()
     s = a.summary

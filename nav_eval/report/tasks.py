@@ -253,14 +253,25 @@ def sequential_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
         cs = [c["SPL_diff"] for c in seq["legs"][leg]["gains"] if c["prior"] in embeddings]
         if cs:
             means.append(float(np.mean(cs)))
+    direct = []
+    for leg in legs[1:]:
+        ag = seq["legs"][leg]["agents"]
+        shares = [ag[f"{e}/{MEMORY}"]["direct"] for e in embeddings if f"{e}/{MEMORY}" in ag]
+        if shares:
+            direct.append(f"{float(np.mean(shares)):.2f} at leg {leg}")
+    walked = (" The memory agents walk straight to a remembered instance in a share of the legs of "
+              + ", ".join(direct) + " (the embeddings' mean).") if direct else ""
     if len(means) >= 2:
         if means[-1] > means[0] + 0.01:
-            out.append("The gain grows with the leg index: the more has been seen, the more often the next type "
-                       "was seen already and is walked to directly.")
+            out.append(f"The gain grows with the leg index (mean {means[0]:+.3f} at leg {legs[1]}, {means[-1]:+.3f} "
+                       f"at leg {legs[-1]})." + walked)
         elif means[-1] < means[0] - 0.01:
-            out.append("The gain does not grow with the leg index: it is smaller at the last leg than at leg 1.")
+            out.append(f"The gain does not grow with the leg index: it is smaller at the last leg ({means[-1]:+.3f}) "
+                       f"than at leg {legs[1]} ({means[0]:+.3f})." + walked)
         else:
-            out.append("The gain does not grow with the leg index beyond leg 1 (within ±0.01 SPL).")
+            out.append(f"The gain does not grow with the leg index beyond leg {legs[1]} (within ±0.01 SPL)." + walked)
+    elif walked:
+        out.append(walked.strip())
     gains = {c["prior"]: c for c in seq["legs"][legs[-1]]["gains"]}
     rnd = gains.get("random")
     last = [c["SPL_diff"] for c in seq["legs"][legs[-1]]["gains"] if c["prior"] in embeddings]
