@@ -1,6 +1,9 @@
 """Benchmark of the navigation evaluation: policy episodes/s on cached sight, and
 the whole nav_eval evaluation (every embedding and every control, both protocols,
-the strata with the hard supplement, the scene-clustered statistics) in seconds.
+the strata with the hard supplement, the scene-clustered statistics) in seconds;
+then the multi-object and sequential tasks (``nav.multi``, ``nav.sequential``):
+multi-object episodes/s and sequences/s of every agent on one scene at a time, and
+the tasks' whole evaluation (episodes, agents, statistics) in seconds.
 
 Uses data/scenes/, data/relations/ and data/visibility/visibility.parquet of the
 project when they exist (the real cached sight); otherwise runs the acquire and
@@ -11,7 +14,7 @@ paper's released vectors imported into a temporary store. Prints medians of
 --repeats runs (the machine is shared: single runs are noisy).
 
     .venv/bin/python benchmarks/nav_eval.py [--split unseen|all] [--repeats 5]
-        [--scenes DIR] [--visibility FILE] [--store DIR]
+        [--scenes DIR] [--visibility FILE] [--store DIR] [--only single|tasks]
 """
 from __future__ import annotations
 
@@ -87,14 +90,13 @@ def main() -> None:
     ap.add_argument("--scenes", help="a data/scenes/ folder (default: the project's, if it has all 120 scenes)")
     ap.add_argument("--visibility", help="a visibility.parquet (default: data/visibility/visibility.parquet)")
     ap.add_argument("--store", help="an embedding store root (default: artifacts/embeddings)")
+    ap.add_argument("--only", choices=("single", "tasks"), help="only the single-object part, or only the tasks")
     args = ap.parse_args()
 
     from kg.vocabulary import query_types
-    from nav_eval.agents import EmbeddingScorer, SimilarityAgent
-    from nav_eval.controls import SceneOraclePriorAgent
     from nav_eval.env import build_scene_envs
-    from nav_eval.episodes import make_episodes, make_hard_episodes, play, split_scene_names
-    from nav_eval.evaluate import NavConfig, evaluate
+    from nav_eval.episodes import make_episodes, split_scene_names
+    from nav_eval.evaluate import NavConfig
 
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
@@ -102,45 +104,110 @@ def main() -> None:
         embs = load_embeddings_all(tmp, args.store)
         cfg = NavConfig(split=args.split)
         names = split_scene_names(scenes, args.split)
-        t0 = time.perf_counter()
-        envs = build_scene_envs(scenes, objects, reachable, vis, query_types(), cfg.visible_area_threshold,
-                                scene_names=names)
-        t_env = time.perf_counter() - t0
-        specs = make_episodes(envs, query_types(), cfg.starts_per_pair, cfg.seed)
-        by = {e.scene: e for e in envs}
-        print(f"sight: {sight}")
-        print(f"split {args.split}: {len(envs)} scenes, {len(specs)} base episodes per agent and protocol; "
-              f"embeddings: {', '.join(embs)}; environments built in {t_env:.2f} s")
-        name = sorted(embs)[0]
-        for protocol in cfg.protocols:
-            tc = cfg.task(protocol)
-            played = specs + make_hard_episodes(envs, specs, cfg.hard_starts_per_pair, cfg.seed, tc, cfg.strata())
-            for label, make in (
-                (name, lambda: SimilarityAgent(name, EmbeddingScorer(embs[name].similarity_to_many), cfg.policy())),
-                ("scene-oracle-prior", lambda: SceneOraclePriorAgent(cfg.policy())),
-            ):
-                rates = []
-                for _ in range(args.repeats):
-                    agent = make()
-                    list(play(by, played[:50], agent, tc))  # warm the score cache
-                    t0 = time.perf_counter()
-                    n = sum(1 for _ in play(by, played, agent, tc))
-                    rates.append(n / (time.perf_counter() - t0))
-                print(f"policy loop ({label}, protocol {protocol}, {len(played):,} episodes with the hard "
-                      f"supplement): median {statistics.median(rates):,.0f} episodes/s over {args.repeats} runs "
-                      f"(goal >= 10,000)")
-        totals = []
-        for _ in range(max(1, min(args.repeats, 3))):
-            t0 = time.perf_counter()
-            envs = build_scene_envs(scenes, objects, reachable, vis, query_types(), cfg.visible_area_threshold,
+
+        def envs():
+            return build_scene_envs(scenes, objects, reachable, vis, query_types(), cfg.visible_area_threshold,
                                     scene_names=names)
-            res = evaluate(envs, embs, cfg, relations)
-            totals.append(time.perf_counter() - t0)
-        agents = res.episodes.to_pandas()["embedding"].nunique()
-        print(f"whole evaluation ({agents} agents incl. every control x {len(cfg.protocols)} protocols = "
-              f"{res.episodes.num_rows:,} episodes with strata and the hard supplement; summaries with "
-              f"{cfg.bootstrap_samples} bootstrap samples and {cfg.permutation_samples} sign flips): "
-              f"median {statistics.median(totals):.1f} s over {len(totals)} runs (goal < 60 s)")
+
+        t0 = time.perf_counter()
+        built = envs()
+        t_env = time.perf_counter() - t0
+        specs = make_episodes(built, query_types(), cfg.starts_per_pair, cfg.seed)
+        print(f"sight: {sight}")
+        print(f"split {args.split}: {len(built)} scenes, {len(specs)} base episodes per agent and protocol; "
+              f"embeddings: {', '.join(embs)}; environments built in {t_env:.2f} s")
+        if args.only != "tasks":
+            single_object(args.repeats, cfg, envs, embs, relations)
+        if args.only != "single":
+            tasks(args.repeats, cfg, envs, embs, relations)
+
+
+def single_object(repeats: int, cfg, envs, embs, relations) -> None:
+    from kg.vocabulary import query_types
+    from nav_eval.agents import EmbeddingScorer, SimilarityAgent
+    from nav_eval.controls import SceneOraclePriorAgent
+    from nav_eval.episodes import make_episodes, make_hard_episodes, play
+    from nav_eval.evaluate import evaluate
+
+    built = envs()
+    specs = make_episodes(built, query_types(), cfg.starts_per_pair, cfg.seed)
+    by = {e.scene: e for e in built}
+    name = sorted(embs)[0]
+    for protocol in cfg.protocols:
+        tc = cfg.task(protocol)
+        played = specs + make_hard_episodes(built, specs, cfg.hard_starts_per_pair, cfg.seed, tc, cfg.strata())
+        for label, make in (
+            (name, lambda: SimilarityAgent(name, EmbeddingScorer(embs[name].similarity_to_many), cfg.policy())),
+            ("scene-oracle-prior", lambda: SceneOraclePriorAgent(cfg.policy())),
+        ):
+            rates = []
+            for _ in range(repeats):
+                agent = make()
+                list(play(by, played[:50], agent, tc))  # warm the score cache
+                t0 = time.perf_counter()
+                n = sum(1 for _ in play(by, played, agent, tc))
+                rates.append(n / (time.perf_counter() - t0))
+            print(f"policy loop ({label}, protocol {protocol}, {len(played):,} episodes with the hard "
+                  f"supplement): median {statistics.median(rates):,.0f} episodes/s over {repeats} runs "
+                  f"(goal >= 10,000)")
+    totals = []
+    for _ in range(max(1, min(repeats, 3))):
+        t0 = time.perf_counter()
+        res = evaluate(envs(), embs, cfg, relations)
+        totals.append(time.perf_counter() - t0)
+    agents = res.episodes.to_pandas()["embedding"].nunique()
+    print(f"whole evaluation ({agents} agents incl. every control x {len(cfg.protocols)} protocols = "
+          f"{res.episodes.num_rows:,} episodes with strata and the hard supplement; summaries with "
+          f"{cfg.bootstrap_samples} bootstrap samples and {cfg.permutation_samples} sign flips): "
+          f"median {statistics.median(totals):.1f} s over {len(totals)} runs (goal < 60 s)")
+
+
+def tasks(repeats: int, cfg, envs, embs, relations) -> None:
+    """The multi-object and sequential tasks at their params.yaml defaults, switched on."""
+    from nav_eval.task_eval import (
+        MULTI,
+        SEQUENTIAL,
+        MultiConfig,
+        SequentialConfig,
+        TaskAgents,
+        TasksConfig,
+        evaluate_tasks,
+        make_agents,
+        make_priors,
+        make_target_specs,
+        play_scene,
+    )
+
+    tc = TasksConfig(MultiConfig(enabled=True), SequentialConfig(enabled=True))
+    built = envs()
+    for kind, sizes, per_scene, unit in ((MULTI, tc.multi.n, tc.multi.episodes_per_scene, "multi-object episodes"),
+                                         (SEQUENTIAL, (tc.sequential.k,), tc.sequential.episodes_per_scene,
+                                          f"sequences of {tc.sequential.k} legs")):
+        specs = make_target_specs(built, kind, sizes, per_scene, cfg.seed, cfg.success_distance)
+        by_scene = {e.scene: [s for s in specs if s.scene == e.scene] for e in built}
+        rates = []
+        for _ in range(repeats):
+            # fresh agents every run: their score caches start empty, as in the stage
+            every = make_agents(make_priors(embs, cfg.seed, relations, cfg.cooccurrence_room_weight), tc, cfg.policy())
+            group = TaskAgents(every.multi, []) if kind == MULTI else TaskAgents([], every.sequential)
+            n_agents = len(group.multi) + len(group.sequential)
+            t0 = time.perf_counter()
+            for e in built:
+                play_scene(e, by_scene[e.scene], group, cfg.protocols, cfg.task)
+            rates.append(len(specs) * n_agents * len(cfg.protocols) / (time.perf_counter() - t0))
+        goal = " (goal >= 2,000)" if kind == MULTI else ""
+        print(f"{kind} task, n = {list(sizes)} ({len(specs):,} episodes x {n_agents} agents x {len(cfg.protocols)} "
+              f"protocols = {len(specs) * n_agents * len(cfg.protocols):,}): median "
+              f"{statistics.median(rates):,.0f} {unit}/s over {repeats} runs{goal}")
+    totals = []
+    for _ in range(max(1, min(repeats, 3))):
+        t0 = time.perf_counter()
+        res = evaluate_tasks(envs(), embs, cfg, tc, relations)
+        totals.append(time.perf_counter() - t0)
+    print(f"both tasks' whole evaluation ({res.episodes.num_rows:,} rows of task_episodes.parquet, statistics with "
+          f"{cfg.bootstrap_samples} bootstrap samples and {cfg.permutation_samples} sign flips): median "
+          f"{statistics.median(totals):.1f} s over {len(totals)} runs (added to nav_eval when both are on)")
+
 
 if __name__ == "__main__":
     main()
