@@ -253,9 +253,13 @@ stages:
     - nav_eval/evaluate.py
     - nav_eval/grid.py
     - nav_eval/metrics.py
+    - nav_eval/multi.py
+    - nav_eval/priors.py
+    - nav_eval/sequential.py
     - nav_eval/stats.py
     - nav_eval/strata.py
     - nav_eval/task.py
+    - nav_eval/task_eval.py
     - stages/__init__.py
     - stages/nav_eval.py
     - kg/data/query_types.txt
@@ -288,6 +292,7 @@ stages:
     - nav_eval/report/paper.py
     - nav_eval/report/plots.py
     - nav_eval/report/tables.py
+    - nav_eval/report/tasks.py
     - nav_eval/stats.py
     - nav_eval/strata.py
     - nav_eval/task.py
