@@ -227,7 +227,7 @@ def export_cmd(ctx: click.Context, ref: str, fmt: str, binary: bool, path: Path)
 
 @embeddings.command("import")
 @click.option("--format", "fmt", type=click.Choice(["spatialembeddings-graph", "spatialembeddings-robocse",
-                                                    "word2vec", "fasttext"]), required=True)
+                                                    "word2vec", "fasttext", "store-parquet"]), required=True)
 @click.argument("path", type=click.Path(exists=True, path_type=Path))
 @click.option("--name", required=True, help="Model name in the store (e.g. reference-graph, word2vec).")
 @click.option("--names", "names_from", default=None, metavar="thor|FILE",
@@ -253,7 +253,7 @@ def import_cmd(ctx: click.Context, fmt: str, path: Path, name: str, names_from: 
     names = None
     given = None
     if names_from is not None:
-        if fmt.startswith("spatialembeddings"):
+        if fmt not in ("word2vec", "fasttext"):
             _fail("--names applies to word2vec and fasttext imports only")
         if names_from == "thor":
             from kg.vocabulary import ROOM_TYPES, thor_types

@@ -10,6 +10,12 @@ Formats (``pipeline embeddings import --format ...``):
 - ``word2vec``: a word2vec file, text or binary (detected), via gensim
   ``KeyedVectors.load_word2vec_format``.
 - ``fasttext``: a Facebook fastText ``.bin`` model, via gensim ``load_facebook_vectors``.
+- ``store-parquet``: a table of an embedding store, this project's or another's
+  (``<model>/<version>/embeddings.parquet``; PATH is the file or its version folder):
+  entities, kinds, vectors and alias rule exactly as stored, its content checked
+  against the version id it carries; where it came from (model, version, source,
+  params, hashes, metrics) is kept in the new version's params under ``from``. This
+  is how a model trained in one project is scored in another (benchmarks/transfer.py).
 
 The two spatialembeddings formats name entities RoboCSE-style (``apple.o``,
 ``bed.l``, ``kitchen.r``): they are imported with the RoboCSE alias rule
@@ -42,7 +48,7 @@ _FASTTEXT_MAGIC = 793712314  # first int32 of a fastText .bin
 #: magic, version; dim ws epoch min_count neg word_ngrams loss model bucket minn maxn lr_update_rate t;
 #: vocabulary size, words, labels, tokens, pruned index size (as fastText's args and dictionary write them).
 _FASTTEXT_HEADER = struct.Struct("<2i12id3i2q")
-FORMATS = ("spatialembeddings-graph", "spatialembeddings-robocse", "word2vec", "fasttext")
+FORMATS = ("spatialembeddings-graph", "spatialembeddings-robocse", "word2vec", "fasttext", "store-parquet")
 
 
 class ImportFormatError(InputError):
@@ -269,6 +275,26 @@ def read_fasttext(path: str | Path, names: Sequence[str] | None = None) -> Impor
     return _from_keyed_vectors(kv, "fasttext", path, names, {})
 
 
+def read_store_parquet(path: str | Path) -> ImportedVectors:
+    from models.store.errors import CorruptTableError
+    from models.store.versions import read_table_file, table_version
+
+    file = _locate(Path(path), "embeddings.parquet")
+    try:
+        table = read_table_file(file)
+    except CorruptTableError as exc:
+        raise ImportFormatError(f"not an embedding-store table: {exc}") from None
+    actual = table_version(table)
+    if actual != table.version:
+        raise ImportFormatError(f"{file}: content changed since it was stored as {table.model}@{table.version} "
+                                f"(its content is version {actual})")
+    meta = table.meta
+    source = {"model": meta.model, "version": meta.version, "source": meta.source, "params": meta.params,
+              "input_hash": meta.input_hash, "code_hash": meta.code_hash, "metrics": meta.metrics}
+    return ImportedVectors(table.entities, table.kinds, np.array(table.vectors), meta.alias, content_hash(file),
+                           params={"format": "store-parquet", "from": source})
+
+
 def read_vectors_file(fmt: str, path: str | Path, names: Sequence[str] | None = None) -> ImportedVectors:
     if fmt == "spatialembeddings-graph":
         return read_spatialembeddings_graph(path)
@@ -278,6 +304,8 @@ def read_vectors_file(fmt: str, path: str | Path, names: Sequence[str] | None = 
         return read_word2vec(path, names)
     if fmt == "fasttext":
         return read_fasttext(path, names)
+    if fmt == "store-parquet":
+        return read_store_parquet(path)
     raise InputError(f"unknown import format {fmt!r} (known: {', '.join(FORMATS)})")
 
 
