@@ -125,15 +125,19 @@ def sign_flip_p(diffs: np.ndarray, samples: int, rng: np.random.Generator) -> fl
 
 
 def wilcoxon_p(diffs: np.ndarray) -> float:
-    """Two-sided Wilcoxon signed-rank p-value of per-scene differences (scipy: exact
-    for small samples without ties, else the normal approximation; zero
-    differences split between the signs)."""
+    """Two-sided Wilcoxon signed-rank p-value of per-scene differences: the exact
+    distribution for up to 50 scenes without ties or zeros, else the normal
+    approximation (zero differences split between the signs). scipy's default would
+    run a permutation test on tied small samples, about a second a comparison; the
+    sign-flip test beside it is the exact one."""
     from scipy.stats import wilcoxon
 
     d = np.asarray(diffs, dtype=np.float64)
     if len(d) == 0 or np.allclose(d, 0.0):
         return 1.0
-    p = float(wilcoxon(d, zero_method="zsplit").pvalue)
+    magnitudes = np.abs(d)
+    exact = len(d) <= 50 and not (magnitudes == 0).any() and len(np.unique(magnitudes)) == len(d)
+    p = float(wilcoxon(d, zero_method="zsplit", method="exact" if exact else "asymptotic").pvalue)
     return p if math.isfinite(p) else 1.0
 
 

@@ -195,10 +195,11 @@ class EmbeddingTable:
         """Resolvable names, one per group: for alias tables ``Bed`` for (``bed.o``, ``bed.l``), else the entities."""
         return list(self._groups().names)
 
-    def _resolve(self, name: str) -> np.ndarray:
-        """Row indices of a name (several for an alias group)."""
+    def _lookup(self, name: str) -> np.ndarray | None:
+        """Row indices of a name (several for an alias group); None when it is not in
+        the table or is ambiguous. Cheap: the hot path of scoring many names."""
         if not isinstance(name, str):
-            raise KeyError(f"entity name must be a string, got {name!r}")
+            return None
         groups = self._groups()
         g = groups.of_name.get(name)
         if g is not None:
@@ -207,8 +208,17 @@ class EmbeddingTable:
         if i is not None:
             return np.array([i], dtype=np.intp)
         hits = groups.keys.get(name_key(name), [])
-        if len(hits) == 1:
-            return groups.rows[hits[0]]
+        return groups.rows[hits[0]] if len(hits) == 1 else None
+
+    def _resolve(self, name: str) -> np.ndarray:
+        """Row indices of a name; KeyError saying why (with a did-you-mean) when none."""
+        rows = self._lookup(name)
+        if rows is not None:
+            return rows
+        if not isinstance(name, str):
+            raise KeyError(f"entity name must be a string, got {name!r}")
+        groups = self._groups()
+        hits = groups.keys.get(name_key(name), [])
         if len(hits) > 1:
             raise KeyError(f"{name!r} is ambiguous in {self.model}@{self.version}: {[groups.names[h] for h in hits]}")
         hint = suggest(name, list(groups.names), key=name_key)
@@ -219,11 +229,7 @@ class EmbeddingTable:
         return [self._entities[i] for i in self._resolve(name)]
 
     def has(self, name: str) -> bool:
-        try:
-            self._resolve(name)
-        except KeyError:
-            return False
-        return True
+        return self._lookup(name) is not None
 
     def __contains__(self, name: object) -> bool:
         return isinstance(name, str) and self.has(name)
@@ -257,11 +263,9 @@ class EmbeddingTable:
         cands = list(candidates)
         out = np.full(len(cands), np.nan, dtype=np.float64)
         for j, c in enumerate(cands):
-            try:
-                rows = self._resolve(c)
-            except KeyError:
-                continue
-            out[j] = float((self._unit[rows] @ qu.T).max())
+            rows = self._lookup(c)
+            if rows is not None:
+                out[j] = float((self._unit[rows] @ qu.T).max())
         return out
 
     def _group_similarities(self, name: str, kind: str | None) -> np.ndarray:
