@@ -8,11 +8,13 @@ import copy
 import difflib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pipeline.errors import ParamsError
 from pipeline.parsecache import NO_CACHE, ParseCache
-from pipeline.schema import Section, same_kind, validate
+
+if TYPE_CHECKING:
+    from pipeline.schema import Section
 
 _MISSING = object()
 
@@ -120,6 +122,8 @@ def apply_overrides(
             close = difflib.get_close_matches(parts[-1], [str(k) for k in node], n=2, cutoff=0.6)
             hint = f" (did you mean {' or '.join(repr('.'.join([*parts[:-1], c])) for c in close)}?)" if close else ""
             raise ParamsError(f"-P {key}: {source} has no key {key!r}{hint}")
+        from pipeline.schema import same_kind  # (here: a no-op run without overrides never needs it)
+
         if check_kinds and not same_kind(node[parts[-1]], value):
             raise ParamsError(
                 f"-P {key}={format_value(value)}: {source} has {format_value(node[parts[-1]])} there; "
@@ -195,6 +199,8 @@ def check_params(
 ) -> None:
     """Raise one ParamsError listing every violation of ``schema``, each attributed to
     the ``-P`` override that set it or to the params file."""
+    from pipeline.schema import validate
+
     errors = validate(params, schema)
     if not errors:
         return

@@ -26,7 +26,6 @@ from pipeline.dag import Dag, build_dag
 from pipeline.errors import ProjectError
 from pipeline.params import apply_overrides, check_params, load_params, stage_param_values
 from pipeline.parsecache import NO_CACHE, ParseCache
-from pipeline.schema import Section
 from pipeline.stage import StageSpec
 
 PARAMS_FILE = "params.yaml"
@@ -216,6 +215,8 @@ def load_project(
     if config.get("params-schema"):
         ref = str(config["params-schema"])
         schema = import_ref(ref, root, f"{root / 'pyproject.toml'} [tool.pipeline] params-schema")
+        from pipeline.schema import Section
+
         if not isinstance(schema, Section):
             raise ProjectError(f"{ref} must be a pipeline.schema.Section, got {type(schema).__name__}")
         check_params(params, schema, overrides, source=str(root / PARAMS_FILE))
