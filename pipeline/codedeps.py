@@ -35,7 +35,7 @@ from pathlib import Path
 from pipeline.hashing import RACY_NS, load_cache_file, save_cache_file
 
 #: Bump when what the parser extracts changes: older caches are then ignored.
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 ENGINE_PACKAGE = "pipeline"
 _IMPORT_FUNCS = {"import_module", "__import__"}
 
@@ -88,6 +88,14 @@ def module_imports(tree: ast.AST, module: str, is_package: bool) -> list[str]:
     return found
 
 
+def _folder_mtime(folder: str) -> int:
+    """A folder's mtime_ns, or -1 when there is none (a candidate package that does not exist)."""
+    try:
+        return os.stat(folder).st_mtime_ns
+    except OSError:
+        return -1
+
+
 class CodeIndex:
     """Closures of modules of the project at ``root``; parse results cached by stat."""
 
@@ -100,7 +108,16 @@ class CodeIndex:
         self._bases: dict[str, Path | None] = {}
         self._resolved: dict[str, tuple[str, Path, bool] | None] = {}
         self._closures: dict[str, Closure] = {}
-        self._entries = load_cache_file(cache_file, CACHE_VERSION).get("files", {})
+        self._parsed: dict[str, list[str]] = {}
+        self._listings: dict[str, frozenset[str]] = {}
+        #: the folders the current closure walk listed (its memo depends on them).
+        self._walk_dirs: set[str] = set()
+        #: file -> hash, once per process (code does not change while a command runs).
+        self.file_hashes: dict[str, str | None] = {}
+        cached = load_cache_file(cache_file, CACHE_VERSION)
+        self._entries = cached.get("files", {})
+        memo = cached.get("closures", {})
+        self._closure_memo: dict[str, object] = memo if isinstance(memo, dict) else {}
 
     # -- locating modules ----------------------------------------------------------
     def _base(self, top: str) -> Path | None:
@@ -128,13 +145,28 @@ class CodeIndex:
         base = self._base(parts[0])
         found: tuple[str, Path, bool] | None = None
         if base is not None:
-            folder = base.joinpath(*parts)
-            if (folder / "__init__.py").is_file():
-                found = ("/".join(parts) + "/__init__.py", folder / "__init__.py", True)
-            elif folder.with_suffix(".py").is_file():
-                found = ("/".join(parts) + ".py", folder.with_suffix(".py"), False)
+            parent = os.path.join(str(base), *parts[:-1])
+            names = self._listing(parent)
+            rel = "/".join(parts)
+            if parts[-1] in names and "__init__.py" in self._listing(os.path.join(parent, parts[-1])):
+                found = (rel + "/__init__.py", Path(parent, parts[-1], "__init__.py"), True)
+            elif parts[-1] + ".py" in names:
+                found = (rel + ".py", Path(parent, parts[-1] + ".py"), False)
         self._resolved[module] = found
         return found
+
+    def _listing(self, folder: str) -> frozenset[str]:
+        """The names in a folder, read once per process (one scandir instead of a stat
+        per candidate module)."""
+        self._walk_dirs.add(folder)
+        names = self._listings.get(folder)
+        if names is None:
+            try:
+                names = frozenset(os.listdir(folder))
+            except OSError:
+                names = frozenset()
+            self._listings[folder] = names
+        return names
 
     def data_file(self, rel: str) -> Path:
         """Where a declared data file (``kg/data/types.txt``) is: in the root or its installed package."""
@@ -147,6 +179,14 @@ class CodeIndex:
 
     # -- parsing -------------------------------------------------------------------
     def _imports_of(self, module: str, path: Path, is_package: bool) -> list[str]:
+        key = str(path)
+        if key in self._parsed:  # stat each file once per process, not once per stage
+            return self._parsed[key]
+        found = self._imports_from_disk(module, path, is_package)
+        self._parsed[key] = found
+        return found
+
+    def _imports_from_disk(self, module: str, path: Path, is_package: bool) -> list[str]:
         key = str(path)
         st = path.stat()
         signature = [st.st_size, st.st_mtime_ns, st.st_ino]
@@ -169,6 +209,11 @@ class CodeIndex:
         """The own files and third-party modules that importing ``module`` can reach."""
         if module in self._closures:
             return self._closures[module]
+        remembered = self._remembered(module)
+        if remembered is not None:
+            self._closures[module] = remembered
+            return remembered
+        self._walk_dirs = set()
         files: dict[str, str] = {}
         external: set[str] = set()
         seen: set[str] = set()
@@ -196,7 +241,40 @@ class CodeIndex:
             stack.extend(self._imports_of(name, path, is_package))
         result = Closure(files=tuple(sorted(files.items())), external=tuple(sorted(external)))
         self._closures[module] = result
+        self._remember(module, result, sorted(self._walk_dirs))
         return result
+
+    # -- whole closures, remembered by the stat of every file and folder they read ----
+    def _remembered(self, module: str) -> Closure | None:
+        entry = self._closure_memo.get(module)
+        if not isinstance(entry, dict):
+            return None
+        try:
+            for _key, path, *signature in entry["files"]:
+                st = os.stat(path)
+                if [st.st_size, st.st_mtime_ns, st.st_ino] != signature:
+                    return None
+            for folder, mtime in entry["dirs"]:  # a module added or removed changes what resolves
+                if _folder_mtime(folder) != mtime:
+                    return None
+            return Closure(files=tuple((k, p) for k, p, *_ in entry["files"]), external=tuple(entry["external"]))
+        except (OSError, ValueError, TypeError, KeyError):
+            return None
+
+    def _remember(self, module: str, closure: Closure, folders: list[str]) -> None:
+        now = time.time_ns()
+        try:
+            files = []
+            for key, path in closure.files:
+                st = os.stat(path)
+                if now - st.st_mtime_ns < RACY_NS:
+                    return  # just written: walk again next time
+                files.append([key, path, st.st_size, st.st_mtime_ns, st.st_ino])
+            dirs = [[folder, _folder_mtime(folder)] for folder in folders]
+        except OSError:
+            return
+        self._closure_memo[module] = {"files": files, "external": list(closure.external), "dirs": dirs}
+        self._dirty = True
 
     def save(self) -> None:
         """Persist the parse cache; a read-only or full disk only costs the next run a re-parse."""
@@ -204,7 +282,7 @@ class CodeIndex:
             return
         self._dirty = False
         live = {k: v for k, v in self._entries.items() if os.path.exists(k)}
-        save_cache_file(self.cache_file, {"version": CACHE_VERSION, "files": live})
+        save_cache_file(self.cache_file, {"version": CACHE_VERSION, "files": live, "closures": self._closure_memo})
 
 
 class PackageVersions:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import stat
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -33,7 +34,7 @@ _SKIP_SUFFIXES = (".pyc",)
 STATE_VERSION = 1
 
 
-def md5_file(path: Path) -> str:
+def md5_file(path: Path | str) -> str:
     digest = hashlib.md5(usedforsecurity=False)
     with open(path, "rb") as fh:
         while chunk := fh.read(_CHUNK):
@@ -41,22 +42,22 @@ def md5_file(path: Path) -> str:
     return digest.hexdigest()
 
 
-def iter_files(folder: Path) -> Iterator[tuple[str, os.stat_result, Path]]:
+def iter_files(folder: Path | str) -> Iterator[tuple[str, os.stat_result, str]]:
     """(posix relative path, stat, absolute path) of every file under ``folder``, sorted."""
-    entries: list[tuple[str, os.stat_result, Path]] = []
+    entries: list[tuple[str, os.stat_result, str]] = []
 
-    def walk(current: Path, prefix: str) -> None:
+    def walk(current: Path | str, prefix: str) -> None:
         with os.scandir(current) as it:
             for entry in it:
                 if entry.is_dir():
                     if entry.name not in _SKIP_DIRS:
-                        walk(Path(entry.path), prefix + entry.name + "/")
+                        walk(entry.path, prefix + entry.name + "/")
                 elif not entry.name.endswith(_SKIP_SUFFIXES):
                     try:
                         st = entry.stat()
                     except FileNotFoundError:  # a dangling link
                         continue
-                    entries.append((prefix + entry.name, st, Path(entry.path)))
+                    entries.append((prefix + entry.name, st, entry.path))
 
     walk(folder, "")
     entries.sort(key=lambda e: e[0])
@@ -93,7 +94,7 @@ class HashCache:
         cached = self._entries.get(rel)
         return cached is not None and tuple(cached[:3]) == (st.st_size, st.st_mtime_ns, st.st_ino)
 
-    def _file_hash(self, rel: str, path: Path, st: os.stat_result) -> str:
+    def _file_hash(self, rel: str, path: Path | str, st: os.stat_result) -> str:
         key = (st.st_size, st.st_mtime_ns, st.st_ino)
         cached = self._entries.get(rel)
         if cached is not None and tuple(cached[:3]) == key:
@@ -130,6 +131,17 @@ class HashCache:
         if rel.endswith("/"):
             return None  # declared a folder, found a file: treated as missing
         return self._file_hash(rel, path, st)
+
+    def hash_file(self, key: str, path: str) -> str | None:
+        """The hash of one regular file at absolute ``path``, cached under ``key``; None
+        when it is missing or not a file. (The code path of `status`: one stat.)"""
+        try:
+            st = os.stat(path)
+        except OSError:
+            return None
+        if not stat.S_ISREG(st.st_mode):
+            return None
+        return self._file_hash(key, path, st)
 
     def hash_tree(self, rel: str) -> dict[str, str | None]:
         """Per-file hashes of ``rel``: ``{rel: md5}`` for a file, one entry per file

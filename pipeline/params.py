@@ -5,7 +5,6 @@ Pure functions over nested dicts; only :func:`load_params` touches the disk.
 from __future__ import annotations
 
 import copy
-import difflib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -119,6 +118,8 @@ def apply_overrides(
                 raise ParamsError(f"-P {key}: {source} has no section {'.'.join(parts[: i + 1])!r}")
             node = child
         if parts[-1] not in node:
+            import difflib  # only for the error message
+
             close = difflib.get_close_matches(parts[-1], [str(k) for k in node], n=2, cutoff=0.6)
             hint = f" (did you mean {' or '.join(repr('.'.join([*parts[:-1], c])) for c in close)}?)" if close else ""
             raise ParamsError(f"-P {key}: {source} has no key {key!r}{hint}")

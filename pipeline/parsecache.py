@@ -37,6 +37,13 @@ def _strict_equal(a: Any, b: Any) -> bool:
     return bool(a == b or (a != a and b != b))  # NaN
 
 
+def _signatures(files: list[Path]) -> list[list[int]] | None:
+    try:
+        return [[st.st_size, st.st_mtime_ns, st.st_ino] for st in (f.stat() for f in files)]
+    except OSError:
+        return None
+
+
 class ParseCache:
     """``load(path, parse)``: ``parse(text)`` of the file, from the cache when unchanged."""
 
@@ -58,6 +65,22 @@ class ParseCache:
             self._entries[key] = {"stat": signature, "data": value}
             self._dirty = True
         return value
+
+    def checked(self, what: str, files: list[Path]) -> bool:
+        """Whether ``what`` (e.g. "params valid against the schema") was recorded as
+        true for exactly these files' current (size, mtime_ns, inode)."""
+        entry = self._entries.get(f"check:{what}")
+        return entry is not None and entry.get("stat") == _signatures(files)
+
+    def record_check(self, what: str, files: list[Path]) -> None:
+        """Remember that ``what`` holds for these files as they are now (unless one was
+        written within the racy window: then it is simply checked again next time)."""
+        signatures = _signatures(files)
+        now = time.time_ns()
+        if self.file is None or signatures is None or any(now - s[1] < RACY_NS for s in signatures):
+            return
+        self._entries[f"check:{what}"] = {"stat": signatures, "data": None}
+        self._dirty = True
 
     def save(self) -> None:
         if not self._dirty or self.file is None:

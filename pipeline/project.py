@@ -149,6 +149,17 @@ def engine_config(root: Path, cache: ParseCache = NO_CACHE) -> dict[str, Any]:
     return dict(config)
 
 
+def _schema_files(root: Path, config: dict[str, Any]) -> list[Path]:
+    """params.yaml, the schema's module and the schema language: what a schema check
+    depends on (empty when the module is not a file in the root: always checked)."""
+    module = str(config["params-schema"]).partition(":")[0]
+    path = root.joinpath(*module.split("."))
+    source = path.with_suffix(".py") if path.with_suffix(".py").is_file() else path / "__init__.py"
+    if not source.is_file():
+        return []
+    return [root / PARAMS_FILE, source, Path(__file__).with_name("schema.py")]
+
+
 def own_packages(config: dict[str, Any]) -> tuple[str, ...] | None:
     packages = config.get("packages")
     return tuple(packages) if packages else None
@@ -212,7 +223,10 @@ def load_project(
     dag = build_dag(stages)
     params = apply_overrides(load_params(root / PARAMS_FILE, cache), overrides, source=str(root / PARAMS_FILE),
                              check_kinds=not config.get("params-schema"))
-    if config.get("params-schema"):
+    schema_files = _schema_files(root, config) if config.get("params-schema") else []
+    if schema_files and not overrides and cache.checked("params-schema", schema_files):
+        pass  # this params.yaml was checked against this schema before: nothing to import
+    elif config.get("params-schema"):
         ref = str(config["params-schema"])
         schema = import_ref(ref, root, f"{root / 'pyproject.toml'} [tool.pipeline] params-schema")
         from pipeline.schema import Section
@@ -220,6 +234,8 @@ def load_project(
         if not isinstance(schema, Section):
             raise ProjectError(f"{ref} must be a pipeline.schema.Section, got {type(schema).__name__}")
         check_params(params, schema, overrides, source=str(root / PARAMS_FILE))
+        if schema_files and not overrides:
+            cache.record_check("params-schema", schema_files)
     for spec in stages:  # a declared param missing from params.yaml is a load-time error
         stage_param_values(params, spec.params, spec.name, source=str(root / PARAMS_FILE))
     from pipeline.logs import SHOWN_LOGGERS

@@ -25,15 +25,20 @@ class StageStatus:
 
 def _cache_key(project: Project, path: str) -> str:
     """A file's HashCache key: relative inside the root, absolute for installed code."""
-    rel = os.path.relpath(path, project.root)
-    return path if rel.startswith("..") else rel
+    root = str(project.root) + os.sep
+    return path[len(root):] if path.startswith(root) else path
 
 
 def current_code(project: Project, spec: StageSpec, cache: HashCache) -> tuple[dict[str, str | None], dict[str, str]]:
     """The stage's code as it is now: file -> hash (its entry's import closure, the
     declared extra code and data files) and third-party distribution -> version."""
     closure = project.code.closure(spec.entry.partition(":")[0])
-    code: dict[str, str | None] = {key: cache.hash_path(_cache_key(project, path)) for key, path in closure.files}
+    hashes = project.code.file_hashes
+    code: dict[str, str | None] = {}
+    for key, path in closure.files:
+        if path not in hashes:
+            hashes[path] = cache.hash_file(_cache_key(project, path), path)
+        code[key] = hashes[path]
     for path in spec.code:
         code.update(cache.hash_tree(path))
     for rel in spec.data:

@@ -77,3 +77,37 @@ def test_a_bad_override_fails_before_any_stage_runs(tmp_path: Path):
     assert proc.returncode == 2
     assert proc.stderr.strip() == "error: -P nav.step_multiple=0: nav.step_multiple: expected an integer >= 1, got 0"
     assert "Traceback" not in proc.stderr and "running" not in proc.stderr
+
+
+def test_a_remembered_check_is_redone_when_params_or_schema_change(tmp_path: Path):
+    import os
+    import time
+
+    from tests.support.engine import pipeline_process
+
+    project = tmp_path / "p"
+    (project / "sch").mkdir(parents=True)
+    (project / "sch" / "__init__.py").write_text("")
+    (project / "sch" / "schema.py").write_text(
+        "from pipeline.schema import Int, Section\nSCHEMA = Section({'n': Int(min=1)})\n")
+    (project / "sch" / "registry.py").write_text("STAGES = []\n")
+    (project / "pyproject.toml").write_text(
+        '[project]\nname = "p"\nversion = "0"\n[tool.pipeline]\nstages = "sch.registry:STAGES"\n'
+        'params-schema = "sch.schema:SCHEMA"\n')
+    (project / "params.yaml").write_text("n: 3\n")
+    old = time.time() - 30
+    for path in project.rglob("*"):
+        os.utime(path, (old, old))
+    assert pipeline_process(project, "status").returncode == 0
+    assert pipeline_process(project, "status").returncode == 0  # now from the remembered check
+    (project / "params.yaml").write_text("n: 0\n")
+    refused = pipeline_process(project, "status")
+    assert refused.returncode == 2 and "n: expected an integer >= 1, got 0" in refused.stderr
+    (project / "params.yaml").write_text("n: 5\n")
+    for path in project.rglob("*"):
+        os.utime(path, (old + 5, old + 5))  # older than the racy window, newer than before
+    assert pipeline_process(project, "status").returncode == 0
+    (project / "sch" / "schema.py").write_text(
+        "from pipeline.schema import Int, Section\nSCHEMA = Section({'n': Int(min=10)})\n")
+    refused = pipeline_process(project, "status")
+    assert refused.returncode == 2 and "n: expected an integer >= 10, got 5" in refused.stderr
