@@ -95,6 +95,9 @@ def test_full_run_produces_every_artifact(done_project):
     assert "deepwalk" in summary and "analogy" in summary and "spatial" in summary
     manifest = json.loads((project / "artifacts/export_manifest.json").read_text())
     assert {"deepwalk", "analogy", "spatial"} <= {v["model"] for v in manifest["versions"]}
+    # Not a terminal: no progress bar ("\r" redraws) and no third-party INFO lines in the log.
+    log = first.stdout + first.stderr
+    assert "\r" not in log and "epoch/s" not in log and "gensim" not in log.lower(), log[:2000]
 
 
 def test_second_run_does_nothing_and_status_is_clean(done_project):

@@ -318,7 +318,9 @@ def _train(data: TripleSplits, config: TrainConfig, valid_split: str | None, che
     train_s = eval_s = 0.0
     seen = 0
     last_mrr = float("nan")
-    bar = tqdm(range(1, config.epochs + 1), desc="analogy", unit="epoch", disable=not progress, leave=False)
+    # No explicit disable=False: the CLI's policy (a terminal, not -q: TQDM_DISABLE) decides.
+    bar = tqdm(range(1, config.epochs + 1), desc="analogy", unit="epoch", leave=False,
+               **({} if progress else {"disable": True}))
     epoch = 0
     for epoch in bar:
         t0 = time.perf_counter()
