@@ -247,7 +247,8 @@ class CodeIndex:
     # -- whole closures, remembered by the stat of every file and folder they read ----
     def _remembered(self, module: str) -> Closure | None:
         entry = self._closure_memo.get(module)
-        if not isinstance(entry, dict):
+        # A state folder copied with its project must not vouch for the original's files.
+        if not isinstance(entry, dict) or entry.get("root") != str(self.root):
             return None
         try:
             for _key, path, *signature in entry["files"]:
@@ -273,7 +274,8 @@ class CodeIndex:
             dirs = [[folder, _folder_mtime(folder)] for folder in folders]
         except OSError:
             return
-        self._closure_memo[module] = {"files": files, "external": list(closure.external), "dirs": dirs}
+        self._closure_memo[module] = {"root": str(self.root), "files": files, "external": list(closure.external),
+                                      "dirs": dirs}
         self._dirty = True
 
     def save(self) -> None:

@@ -161,3 +161,15 @@ def test_package_versions_cache_follows_installs(tmp_path: Path, monkeypatch):
     time.sleep(0.01)
     _fake_distribution(site, "2.1")
     assert PackageVersions(cache).versions(("fakemod",)) == {"fakedist": "2.1"}
+
+
+def test_a_copied_state_folder_does_not_vouch_for_the_originals_code(tmp_path: Path):
+    import shutil
+
+    toy = write_toy_project(tmp_path / "toy")
+    _age(*toy.rglob("*.py"))
+    run(load_project(toy, use_parse_cache=True))
+    copy = tmp_path / "copy"
+    shutil.copytree(toy, copy)  # .pipeline/ (its remembered closures) comes along
+    closure = load_project(copy, use_parse_cache=True).code.closure("toystages.count")
+    assert all(path.startswith(str(copy)) for _, path in closure.files)

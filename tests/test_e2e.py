@@ -22,25 +22,13 @@ import pytest
 import yaml
 
 from tests.conftest import ROOT
+from tests.support.project import copy_checkout
 
 pytestmark = pytest.mark.slow
 
 PIPELINE = Path(sys.executable).with_name("pipeline")
 SUBSET = ["FloorPlan1", "FloorPlan26", "FloorPlan201", "FloorPlan227",
           "FloorPlan301", "FloorPlan328", "FloorPlan401", "FloorPlan429"]
-
-
-def copy_checkout(dest: Path) -> Path:
-    files = subprocess.run(
-        ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT, check=True, capture_output=True
-    ).stdout.decode().split("\0")
-    for rel in filter(None, files):
-        src = ROOT / rel
-        if src.is_file():
-            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dest / rel)
-    (dest / "pipeline.lock").unlink(missing_ok=True)
-    return dest
 
 
 def make_project(dest: Path, wheelhouse: Path) -> Path:

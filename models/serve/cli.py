@@ -22,6 +22,8 @@ from typing import NoReturn
 
 import click
 
+from models.store.cli import project_root
+
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 #: The packages of the `serve` extra that the command needs.
 NEEDS = ("fastapi", "uvicorn")
@@ -59,20 +61,6 @@ def read_token(path: Path) -> str:
     return token
 
 
-def _project(ctx: click.Context) -> Path | None:
-    obj = ctx.find_root().obj
-    find_root = obj.get("find_root") if isinstance(obj, dict) else None
-    if find_root is None:
-        return None
-    try:
-        root: Path = find_root()
-        return root
-    except Exception as exc:
-        if getattr(type(exc), "user_error", False):  # no project here: the engine's ProjectError
-            return None
-        raise
-
-
 @click.command("serve")
 @click.option("--host", default=DEFAULT_HOST, show_default=True,
               help="Address to bind; other than loopback only with --token-file.")
@@ -105,7 +93,7 @@ def serve(ctx: click.Context, host: str, port: int, root: Path | None, store: Pa
         _fail(f"--host {host} is reachable from other machines: give --token-file FILE (a bearer token "
               f"every request must send), or bind {DEFAULT_HOST}")
     token = read_token(token_file) if token_file is not None else None
-    project = root if root is not None else _project(ctx)
+    project = root if root is not None else project_root(ctx)
     if project is None and store is None:
         _fail("not inside a project (no params.yaml and pyproject.toml here or above): pass --root PROJECT, "
               "or --store DIR (and --kg DIR)")

@@ -53,7 +53,7 @@ def _errors() -> tuple[type[BaseException], ...]:
     return InputError, KeyError, FileNotFoundError
 
 
-def _project(ctx: click.Context) -> Path | None:
+def project_root(ctx: click.Context) -> Path | None:
     """The project around the command (``pipeline --project`` or the working folder), if any."""
     obj = ctx.find_root().obj
     find_root = obj.get("find_root") if isinstance(obj, dict) else None
@@ -75,7 +75,7 @@ def _same(a: str | Path, b: str | Path) -> bool:
 def _store(ctx: click.Context) -> tuple[Path, Path | None]:
     """(the store root, the project whose store it is, if it is one)."""
     explicit: Path | None = ctx.obj.get("root") if isinstance(ctx.obj, dict) else None
-    project = _project(ctx)
+    project = project_root(ctx)
     env = os.environ.get(ROOT_ENV)
     if explicit is not None:
         owner = project if project is not None and _same(explicit, project / STORE) else None

@@ -17,6 +17,8 @@ PIPELINE = Path(sys.executable).with_name("pipeline")
 
 
 def copy_checkout(dest: Path) -> Path:
+    """The tracked and untracked-but-not-ignored files of this checkout (what a clone
+    holds), without pipeline.lock."""
     files = subprocess.run(
         ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT, check=True, capture_output=True
     ).stdout.decode().split("\0")

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,22 +14,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from tests.support.project import copy_checkout
+
 ROOT = Path(__file__).resolve().parents[2]
 STORE = Path("artifacts") / "embeddings"
-
-
-def copy_checkout(dest: Path) -> Path:
-    """The tracked and untracked-but-not-ignored files of this checkout (what a clone holds)."""
-    files = subprocess.run(
-        ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT, check=True, capture_output=True
-    ).stdout.decode().split("\0")
-    for rel in filter(None, files):
-        src = ROOT / rel
-        if src.is_file():
-            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dest / rel)
-    (dest / "pipeline.lock").unlink(missing_ok=True)
-    return dest
 
 
 def thor_rows(entities: list[str], vectors: np.ndarray, suffixes: tuple[str, ...] = ("o", "r")
