@@ -11,7 +11,10 @@ outs through ``ctx.out`` as always, and the engine installs them atomically.
 Two executors:
 
 - ``local`` (the default): this process, serially or on ``workers`` threads (the
-  kernels the stages call release the GIL).
+  kernels the stages call release the GIL); or, when the stage asks for
+  ``processes=True`` (pure-Python work, which threads would run one at a time under
+  the GIL), on a pool of ``workers`` processes of this machine, each given
+  ``shared`` once.
 - ``ray``: tasks on a Ray cluster (pipeline/ray_executor.py): an existing one at
   ``--address HOST:PORT``, or a Ray instance started on this machine for the run.
 
@@ -25,6 +28,8 @@ from __future__ import annotations
 
 import importlib
 import os
+import pickle
+import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,8 +59,9 @@ class Executor(Protocol):
     name: str
 
     def map(self, fn: Callable[..., R], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
-            progress: Progress | None) -> list[R]:
-        """``[fn(item, **shared) for item in items]``, computed wherever the executor runs work."""
+            progress: Progress | None, processes: bool = False) -> list[R]:
+        """``[fn(item, **shared) for item in items]``, computed wherever the executor runs work
+        (``processes``: the stage's work holds the GIL, so local workers must be processes)."""
         ...
 
     def close(self) -> None:
@@ -150,15 +156,18 @@ def function_ref(fn: Callable[..., Any]) -> tuple[str, str]:
 
 
 class LocalExecutor:
-    """This process: serially, or on ``workers`` threads; results in item order."""
+    """This process: serially, or on ``workers`` threads; with ``processes=True`` on a
+    pool of ``workers`` processes (:func:`map_processes`). Results in item order."""
 
     name = "local"
 
     def map(self, fn: Callable[..., R], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
-            progress: Progress | None) -> list[R]:
-        function_ref(fn)  # the same rule as on a cluster, so a stage that runs here runs there
+            progress: Progress | None, processes: bool = False) -> list[R]:
+        module, qualname = function_ref(fn)  # the same rule as on a cluster, so a stage that runs here runs there
         kwargs = dict(shared)
         if workers > 1 and len(items) > 1:
+            if processes:
+                return map_processes(module, qualname, items, kwargs, workers, progress)
             from concurrent.futures import ThreadPoolExecutor
 
             with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -168,3 +177,72 @@ class LocalExecutor:
 
     def close(self) -> None:
         pass
+
+
+# --------------------------------------------------------------------------- the local process pool
+
+def start_method() -> str:
+    """How the pool starts its processes: a fresh interpreter each (forked from a clean
+    server process where the platform has one), never a fork of the driver, whose
+    threads (Arrow's pools, a progress bar, the engine's watchers) a fork would copy
+    mid-flight."""
+    import multiprocessing
+
+    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+
+
+#: The pool process's function and shared inputs, set once by :func:`_start_worker`.
+_worker: dict[str, Any] = {}
+
+
+def _start_worker(path: list[str], module: str, qualname: str, shared: bytes) -> None:
+    """A pool process's start: the driver's import path first (so it imports the same
+    code), the function by name, and the shared inputs unpickled once for all its items."""
+    sys.path[:] = path + [p for p in sys.path if p not in path]
+    target: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        target = getattr(target, part)
+    _worker["fn"] = target
+    _worker["shared"] = pickle.loads(shared)
+
+
+def _run_in_worker(item: Any) -> Any:
+    return _worker["fn"](item, **_worker["shared"])
+
+
+def map_processes(module: str, qualname: str, items: Sequence[Any], shared: Mapping[str, Any], workers: int,
+                  progress: Progress | None) -> list[Any]:
+    """``module.qualname(item, **shared)`` for every item on ``workers`` processes of this
+    machine, results in item order.
+
+    ``shared`` is pickled once here and sent once to each process (its initializer
+    unpickles it), not once per item; an item and its result travel per task. The
+    function is pure, so where an item ran never changes its result. An exception
+    raised by the function reaches the caller as itself; a process that dies (killed,
+    out of memory) fails the map with an :class:`ExecutorError`, and the items not
+    started are cancelled."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    try:
+        payload = pickle.dumps(dict(shared), protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as exc:
+        raise ExecutorError(f"ctx.map(processes=True) of {module}.{qualname}: the shared inputs cannot be sent to "
+                            f"other processes: {type(exc).__name__}: {exc}") from None
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(items)),
+                               mp_context=multiprocessing.get_context(start_method()),
+                               initializer=_start_worker, initargs=(list(sys.path), module, qualname, payload))
+    try:
+        in_order = pool.map(_run_in_worker, items)
+        results = list(progress(in_order) if progress else in_order)
+    except BrokenProcessPool as exc:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise ExecutorError(f"a process of the local pool died (or could not start) while running "
+                            f"{module}.{qualname} ({exc}); "
+                            "the stage failed and none of its outputs was replaced") from None
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return results

@@ -86,7 +86,8 @@ class StageContext:
     executor: Executor | None = None
 
     def map(self, fn: Callable[..., R], items: Iterable[Any], *, shared: Mapping[str, Any] | None = None,
-            workers: int = 1, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None) -> list[R]:
+            workers: int = 1, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+            processes: bool = False) -> list[R]:
         """``[fn(item, **shared) for item in items]``, run on the run's executor.
 
         ``fn`` is a pure module-level function (an executor may run it in other
@@ -95,13 +96,15 @@ class StageContext:
         reads (sent once per machine, not once per item). The results are in the
         order of ``items`` whatever the executor; it writes nothing: the stage
         assembles the results and writes its outs through ``out()``. ``workers``:
-        threads of the local executor (a cluster schedules by its own CPUs);
+        threads of the local executor (a cluster schedules by its own CPUs), or its
+        processes with ``processes=True`` (for pure-Python work, which threads would
+        run one at a time under the GIL; ``shared`` is then sent once per process);
         ``progress`` wraps the in-order iterator of results (a progress bar).
         """
         from pipeline.executor import LocalExecutor
 
         executor = self.executor if self.executor is not None else LocalExecutor()
-        return executor.map(fn, list(items), dict(shared or {}), max(int(workers), 1), progress)
+        return executor.map(fn, list(items), dict(shared or {}), max(int(workers), 1), progress, processes=processes)
 
     def dep(self, rel: str) -> Path:
         """Absolute path of an input (deps are read in place)."""

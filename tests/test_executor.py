@@ -1,16 +1,18 @@
 """ctx.map and the choice of executor, without Ray (tests/test_ray_executor.py runs Ray)."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from kg.errors import InputError
 from pipeline.executor import ExecutorChoice, ExecutorError, LocalExecutor, choose_executor, open_executor
 from pipeline.stage import StageContext
 from tests.support.engine import clean_env
-from tests.support.mapped import fails_on, scaled
+from tests.support.mapped import Counted, dies_on, fails_on, refuses, scaled, where
 
 
 def context(tmp_path: Path) -> StageContext:
@@ -48,6 +50,38 @@ def test_map_wants_a_module_level_function(tmp_path):
     for fn in (lambda item: item, inner):
         with pytest.raises(ExecutorError, match="module-level function"):
             context(tmp_path).map(fn, [1])
+
+
+def test_processes_keep_item_order_and_get_the_shared_inputs_once_each(tmp_path):
+    got = context(tmp_path).map(where, range(12), shared={"box": Counted(3)}, workers=2, processes=True)
+    assert [value for value, _, _ in got] == [3 * i for i in range(12)]
+    pids = {pid for _, pid, _ in got}
+    assert os.getpid() not in pids and 1 <= len(pids) <= 2  # other processes, at most `workers` of them
+    assert {loads for _, _, loads in got} == {1}  # unpickled once per process, not once per item
+
+
+def test_one_worker_or_one_item_runs_here_even_with_processes(tmp_path):
+    for items, workers in (([1, 2], 1), ([5], 4)):
+        got = context(tmp_path).map(where, items, shared={"box": Counted(2)}, workers=workers, processes=True)
+        assert [v for v, _, _ in got] == [2 * i for i in items] and {p for _, p, _ in got} == {os.getpid()}
+
+
+def test_process_errors_reach_the_stage_as_themselves(tmp_path):
+    with pytest.raises(ValueError, match="item 2 is bad"):
+        context(tmp_path).map(fails_on, range(4), shared={"bad": 2}, workers=2, processes=True)
+    with pytest.raises(InputError, match="scene 1: bad input"):
+        context(tmp_path).map(refuses, range(4), shared={"bad": 1}, workers=2, processes=True)
+
+
+def test_a_process_killed_mid_map_fails_it_clearly(tmp_path):
+    with pytest.raises(ExecutorError, match="a process of the local pool died .* tests.support.mapped.dies_on"):
+        context(tmp_path).map(dies_on, range(6), shared={"bad": 3}, workers=2, processes=True)
+    assert context(tmp_path).map(dies_on, range(3), shared={"bad": -1}, workers=2, processes=True) == [0, 1, 2]
+
+
+def test_unpicklable_shared_inputs_are_named(tmp_path):
+    with pytest.raises(ExecutorError, match="the shared inputs cannot be sent to other processes"):
+        context(tmp_path).map(scaled, [1, 2], shared={"factor": lambda: 1}, workers=2, processes=True)
 
 
 def test_choice_defaults_environment_and_command_line():

@@ -28,3 +28,37 @@ def refuses(item: int, *, bad: int) -> int:
     if item == bad:
         raise InputError(f"scene {item}: bad input")
     return item
+
+
+class Counted:
+    """A shared input that counts, per process, how often it was unpickled."""
+
+    loads = 0
+
+    def __init__(self, value: int) -> None:
+        self.value = value
+
+    def __reduce__(self) -> tuple[object, tuple[int]]:
+        return _unpickle_counted, (self.value,)
+
+
+def _unpickle_counted(value: int) -> Counted:
+    Counted.loads += 1
+    return Counted(value)
+
+
+def where(item: int, *, box: Counted) -> tuple[int, int, int]:
+    """``item * box.value``, the process that computed it, and how often that process unpickled ``box``."""
+    import os
+
+    return item * box.value, os.getpid(), Counted.loads
+
+
+def dies_on(item: int, *, bad: int) -> int:
+    """Kills its own process on item ``bad`` (a worker lost mid-map)."""
+    import os
+    import signal
+
+    if item == bad:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return item
