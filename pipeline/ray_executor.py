@@ -197,9 +197,9 @@ class RayExecutor:
         return ray
 
     def map(self, fn: Callable[..., Any], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
-            progress: Progress | None) -> list[Any]:
+            progress: Progress | None, processes: bool = False) -> list[Any]:
         module, qualname = function_ref(fn)
-        del workers  # the cluster schedules by its own CPUs
+        del workers, processes  # the cluster schedules by its own CPUs; every task runs in a worker process
         ray = self._connect()
         if not items:
             return []
@@ -301,14 +301,21 @@ class RayExecutor:
         return ExecutorError(f"the Ray cluster at {self.where} {doing}: {type(exc).__name__}: {first}")
 
     def _cancel(self, refs: list[Any]) -> None:
+        """Stop the tasks still to run. Only those not finished: Ray 2.61 can crash the
+        driver when a cancel races with a task's completion (its RAY_CHECK "Tried to
+        complete task that was not pending", ray-project/ray#54846), which a finished
+        task's cancel invites."""
         if self._ray is None or self._broken is not None:
             return
-        for ref in refs:
-            if ref is None:  # fetched already
-                continue
+        left = [ref for ref in refs if ref is not None]  # None: fetched already
+        try:
+            _, left = self._ray.wait(left, num_returns=len(left), timeout=0, fetch_local=False) if left else ([], [])
+        except Exception:  # the cluster is going: nothing to stop
+            return
+        for ref in left:
             try:
                 self._ray.cancel(ref)
-            except Exception:  # already finished, or the cluster is going: nothing to stop
+            except Exception:  # finished meanwhile, or the cluster is going: nothing to stop
                 pass
 
     def _disconnect(self) -> None:
