@@ -260,9 +260,11 @@ stages:
     - nav_eval/episodes.py
     - nav_eval/evaluate.py
     - nav_eval/grid.py
+    - nav_eval/mapping.py
     - nav_eval/metrics.py
     - nav_eval/multi.py
     - nav_eval/priors.py
+    - nav_eval/scene_eval.py
     - nav_eval/sequential.py
     - nav_eval/stats.py
     - nav_eval/strata.py

@@ -192,6 +192,9 @@ nav:
   cooccurrence_room_weight: 0.25
   permutation_samples: 10000    # sign-flip permutations of the scene-level paired tests
   power: 0.8                    # the power line: smallest difference detectable at this power
+  # Processes playing scenes in parallel (the local executor; a Ray cluster schedules by its
+  # own CPUs). At most 2 here; the outputs are the same for any value.
+  workers: 2
   # Multi-object search (the paper's future work (a)): n target types given at the start,
   # success when every one is found; l = the exact shortest tour. Agents: every sub-goal
   # prior (embeddings and controls) x greedy-sequential | joint, and the oracle tour.

@@ -217,6 +217,56 @@ class EmbeddingScorer:
         return self.type_scores(query, list(env.objects.types))
 
 
+@dataclass(frozen=True, eq=False)
+class SimilarityMatrix:
+    """An embedding (or a control's prior) reduced to what the policy reads of it: the
+    similarity of each query type to each candidate type, computed once
+    (:meth:`of`) and handed to every scene's work as a numpy array, so a process or a
+    machine that plays a scene needs neither the table nor its name resolution.
+
+    Its ``similarity_to_many`` gives the values the source gave (each value is the
+    source's own, looked up; the sources score every name on its own), and raises
+    KeyError for a query the source lacked, as the source does."""
+
+    queries: tuple[str, ...]
+    names: tuple[str, ...]
+    #: (len(queries), len(names)) float64; a row per query the source has
+    values: np.ndarray
+    known: tuple[bool, ...]
+    _row: dict[str, int] = field(default_factory=dict, compare=False, repr=False)
+    _col: dict[str, int] = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._row.update({q: i for i, q in enumerate(self.queries) if self.known[i]})
+        self._col.update({n: j for j, n in enumerate(self.names)})
+
+    @classmethod
+    def of(cls, similarity_to_many: Callable[[str, list[str]], np.ndarray], queries: Sequence[str],
+           names: Sequence[str]) -> SimilarityMatrix:
+        qs, cols = tuple(queries), list(names)
+        values = np.full((len(qs), len(cols)), np.nan, dtype=np.float64)
+        known = []
+        for i, q in enumerate(qs):
+            try:
+                values[i] = np.asarray(similarity_to_many(q, cols), dtype=np.float64)
+            except KeyError:
+                known.append(False)
+                continue
+            known.append(True)
+        values.setflags(write=False)
+        return cls(qs, tuple(cols), values, tuple(known))
+
+    def similarity_to_many(self, query: str, names: Sequence[str]) -> np.ndarray:
+        row = self._row.get(query)
+        if row is None:
+            raise KeyError(f"{query!r} is not a query of this similarity matrix")
+        try:
+            cols = [self._col[n] for n in names]
+        except KeyError as exc:
+            raise ValueError(f"type {exc.args[0]!r} was not among the candidates the matrix was computed for") from None
+        return np.asarray(self.values[row, cols], dtype=np.float64)
+
+
 def score_ranks(scores: np.ndarray) -> list[int]:
     """Rank of each object's score: 0 = most similar, equal scores share a rank, a
     missing name (nan) ranks after every present one."""

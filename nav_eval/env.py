@@ -7,11 +7,12 @@ query is a lookup in arrays precomputed per scene.
 """
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+import pyarrow as pa
 
 from kg.errors import InputError
 from nav_eval.grid import ACCOUNTINGS, Grid, build_grid
@@ -232,3 +233,152 @@ def build_scene_envs(
             )
         )
     return envs
+
+
+class SceneSource(Protocol):
+    """Where the per-scene evaluation gets its environments: the scenes in order
+    (``(scene, room_type, split)``), the types their objects may have, and each
+    scene's :class:`SceneEnv`."""
+
+    @property
+    def scenes(self) -> tuple[tuple[str, str, str], ...]: ...
+
+    @property
+    def object_types(self) -> frozenset[str]: ...
+
+    def env(self, name: str) -> SceneEnv: ...
+
+
+@dataclass(frozen=True)
+class BuiltEnvs:
+    """Environments already built (a library caller's list), as a :class:`SceneSource`."""
+
+    envs: tuple[SceneEnv, ...]
+
+    @property
+    def scenes(self) -> tuple[tuple[str, str, str], ...]:
+        return tuple((e.scene, e.room_type, e.split) for e in self.envs)
+
+    @property
+    def object_types(self) -> frozenset[str]:
+        return frozenset(t for e in self.envs for t in e.objects.types)
+
+    def env(self, name: str) -> SceneEnv:
+        for e in self.envs:
+            if e.scene == name:
+                return e
+        raise KeyError(f"no environment of scene {name!r}")
+
+
+#: The columns of each table a :class:`NavTables` holds (besides ``scene``).
+NAV_OBJECT_COLUMNS = ("object_id", "object_type", "pos_x", "pos_z")
+NAV_CELL_COLUMNS = ("x", "z")
+NAV_SIGHT_COLUMNS = ("cell", "object_id", "area_fraction", "visible_pixels")
+
+
+@dataclass(frozen=True)
+class NavTables:
+    """The scenes to evaluate as the per-scene work reads them: their rows of
+    objects.parquet, reachable.parquet and the visibility table as Arrow tables, each
+    scene's rows together and in input order, and where each scene's rows are. Built
+    once (:func:`nav_tables`) and shared by every scene's work: an executor on many
+    machines ships it once per machine (its Arrow buffers are read in place), and
+    :meth:`env` builds a scene's :class:`SceneEnv` exactly as :func:`build_scene_envs`
+    does."""
+
+    scenes: tuple[tuple[str, str, str], ...]
+    objects: pa.Table
+    cells: pa.Table
+    sight: pa.Table
+    #: scene -> (first row, rows) in objects, cells and sight
+    spans: Mapping[str, tuple[int, int, int, int, int, int]]
+    query_types: frozenset[str]
+    visible_area_threshold: float
+    cell_size: float = 0.25
+
+    @property
+    def object_types(self) -> frozenset[str]:
+        """An environment keeps the objects of the query types only."""
+        return self.query_types
+
+    def env(self, name: str) -> SceneEnv:
+        o0, on, c0, cn, v0, vn = self.spans[name]
+        room_type, split = next((r, s) for n, r, s in self.scenes if n == name)
+        o = self.objects.slice(o0, on)
+        c = self.cells.slice(c0, cn)
+        v = self.sight.slice(v0, vn)
+        return build_scene_env(
+            scene=name, room_type=room_type, split=split,
+            cells=np.column_stack([_floats(c, "x"), _floats(c, "z")]).reshape(-1, 2),
+            object_ids=[str(x) for x in o.column("object_id").to_pylist()],
+            object_types=[str(x) for x in o.column("object_type").to_pylist()],
+            object_xz=np.column_stack([_floats(o, "pos_x"), _floats(o, "pos_z")]).reshape(-1, 2),
+            vis_cell=v.column("cell").to_numpy(),
+            vis_object_id=[str(x) for x in v.column("object_id").to_pylist()],
+            vis_area=v.column("area_fraction").to_numpy(),
+            vis_pixels=v.column("visible_pixels").to_numpy(),
+            query_types=self.query_types,
+            visible_area_threshold=self.visible_area_threshold,
+            cell_size=self.cell_size,
+        )
+
+
+def _floats(table: pa.Table, column: str) -> np.ndarray:
+    return np.asarray(table.column(column).to_numpy(), dtype=np.float64)
+
+
+def _grouped(table: pa.Table, names: list[str], columns: Iterable[str]) -> tuple[pa.Table, np.ndarray, np.ndarray]:
+    """The rows of the scenes ``names`` (in that order; each scene's rows in input
+    order), the given columns; and per name its first row and its number of rows."""
+    import pyarrow.compute as pc
+
+    code = pc.index_in(table.column("scene"), value_set=pa.array(names, pa.string())).fill_null(-1)
+    codes = np.asarray(code.to_numpy(), dtype=np.int64)
+    keep = np.flatnonzero(codes >= 0)
+    order = keep[np.argsort(codes[keep], kind="stable")]
+    counts = np.bincount(codes[keep], minlength=len(names)).astype(np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if len(names) else counts
+    rows = table.select(list(columns)).take(pa.array(order, pa.int64())).combine_chunks()
+    return rows, starts, counts
+
+
+def nav_tables(
+    scenes: pa.Table,
+    objects: pa.Table,
+    reachable: pa.Table,
+    visibility: pa.Table,
+    query_types: Iterable[str],
+    visible_area_threshold: float,
+    scene_names: list[str] | None = None,
+    cell_size: float = 0.25,
+) -> NavTables:
+    """:class:`NavTables` of the given scenes (default: every scene, table order) from
+    the rows of scenes, objects, reachable and visibility.parquet (docs/CONTRACTS.md,
+    as Arrow tables); a scene without objects or reachable cells is left out, as
+    :func:`build_scene_envs` leaves it out."""
+    import pyarrow.compute as pc
+
+    all_names = [str(n) for n in scenes.column("scene").to_pylist()]
+    meta = dict(zip(all_names, zip((str(r) for r in scenes.column("room_type").to_pylist()),
+                                   (str(s) for s in scenes.column("split").to_pylist()))))
+    names = all_names if scene_names is None else list(scene_names)
+    unknown = [n for n in names if n not in meta]
+    if unknown:
+        raise InputError(f"data/scenes/scenes.parquet: no row of scene(s) {unknown}")
+    objs, o_start, o_count = _grouped(objects, names, NAV_OBJECT_COLUMNS)
+    cells, c_start, c_count = _grouped(reachable, names, NAV_CELL_COLUMNS)
+    sight, v_start, v_count = _grouped(visibility, names, NAV_SIGHT_COLUMNS)
+    # A scene has tens of objects and thousands of rows: its ids as a dictionary ship
+    # as small integers (the same strings when read).
+    ids = sight.schema.get_field_index("object_id")
+    sight = sight.set_column(ids, "object_id", pc.dictionary_encode(sight.column(ids))).combine_chunks()
+    kept = [i for i in range(len(names)) if o_count[i] > 0 and c_count[i] > 0]
+    return NavTables(
+        scenes=tuple((names[i], *meta[names[i]]) for i in kept),
+        objects=objs, cells=cells, sight=sight,
+        spans={names[i]: (int(o_start[i]), int(o_count[i]), int(c_start[i]), int(c_count[i]), int(v_start[i]),
+                          int(v_count[i])) for i in kept},
+        query_types=frozenset(query_types),
+        visible_area_threshold=float(visible_area_threshold),
+        cell_size=float(cell_size),
+    )

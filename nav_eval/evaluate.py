@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -31,6 +31,7 @@ from nav_eval.agents import (
     EmbeddingScorer,
     PolicyConfig,
     SimilarityAgent,
+    SimilarityMatrix,
     baseline_agent,
 )
 from nav_eval.benchmark import BenchmarkConfig, Roles, benchmark_summary, headline_metrics
@@ -42,7 +43,7 @@ from nav_eval.controls import (
     cooccurrence_prior,
     inverted_name,
 )
-from nav_eval.env import SceneEnv
+from nav_eval.env import BuiltEnvs, SceneEnv, SceneSource
 from nav_eval.episodes import (
     BASE_SET,
     EPISODE_MODES,
@@ -52,9 +53,9 @@ from nav_eval.episodes import (
     make_episodes,
     make_hard_episodes,
     play,
-    select_scenes,
 )
-from nav_eval.metrics import COVERAGE_SCHEMA, episodes_table, summarize
+from nav_eval.mapping import Mapper, Progress, map_here
+from nav_eval.metrics import COVERAGE_SCHEMA, EPISODE_SCHEMA, episodes_table, summarize
 from nav_eval.strata import StrataConfig, start_strata
 from nav_eval.task import TASK_TYPES, Task, TaskConfig, make_task
 
@@ -64,8 +65,9 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 #: nearest types per model and query in ``similar.json``.
 SIMILAR_K = 5
-#: keys of params ``nav`` that NavConfig does not hold
-OTHER_KEYS = frozenset({"models", "multi", "sequential"})
+#: keys of params ``nav`` that NavConfig does not hold (``workers``: the stage's processes,
+#: which change no result)
+OTHER_KEYS = frozenset({"models", "multi", "sequential", "workers"})
 
 
 class Embedding(Protocol):
@@ -174,17 +176,28 @@ class NavResult:
     similar: dict[str, Any] = field(default_factory=dict)
 
 
-def coverage_table(embeddings: Mapping[str, Embedding], envs: list[SceneEnv], specs: list[EpisodeSpec]) -> pa.Table:
+def seen_types(env: SceneEnv) -> tuple[str, ...]:
+    """The scene's object types visible above the threshold from some cell (ascending object index)."""
+    seen: list[int] = np.unique([j for row in env.visible for j in row]).tolist() if env.visible else []
+    return tuple(env.objects.types[int(j)] for j in seen)
+
+
+def coverage_table(embeddings: Mapping[str, Embedding], envs: Iterable[SceneEnv], specs: list[EpisodeSpec]) -> pa.Table:
     """Per embedding, every query type played and every candidate type seen (above
     the threshold from some cell): whether the embedding has the name."""
+    return coverage_of(embeddings, {env.scene: seen_types(env) for env in envs}, specs)
+
+
+def coverage_of(embeddings: Mapping[str, Embedding], seen: Mapping[str, Sequence[str]],
+                specs: list[EpisodeSpec]) -> pa.Table:
+    """:func:`coverage_table` from each scene's :func:`seen_types`."""
     q_scenes: dict[str, set[str]] = {}
     for s in specs:
         q_scenes.setdefault(s.query, set()).add(s.scene)
     c_scenes: dict[str, set[str]] = {}
-    for env in envs:
-        seen: list[int] = np.unique([j for row in env.visible for j in row]).tolist() if env.visible else []
-        for j in seen:
-            c_scenes.setdefault(env.objects.types[int(j)], set()).add(env.scene)
+    for scene, types in seen.items():
+        for t in types:
+            c_scenes.setdefault(t, set()).add(scene)
     rows: list[tuple[str, str, str, bool, int]] = []
     for name in sorted(embeddings):
         has = embeddings[name].has
@@ -199,7 +212,7 @@ def _distinct_subgoals(trajectory: list[tuple[int, int]]) -> int:
     return len({j for _, j in trajectory})
 
 
-def _example(envs: dict[str, SceneEnv], df: pd.DataFrame, agent: Agent, config: NavConfig,
+def _example(envs: Mapping[str, SceneEnv], df: pd.DataFrame, agent: Agent, config: NavConfig,
              min_subgoals: int = 3, max_steps: int = 8, tries: int = 40) -> dict[str, Any] | None:
     """A typical successful episode with several sub-goals, replayed with its
     trajectory recorded: from the ``hard`` stratum of ``objectnav`` (else of the
@@ -279,47 +292,216 @@ def _strata_column(envs: dict[str, SceneEnv], records: list[EpisodeRecord], conf
     return [lookup[(r.protocol, r.scene, r.query, r.start)] for r in records]
 
 
-def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], config: NavConfig,
-             relations: pd.DataFrame | None = None) -> NavResult:
+# -- one scene's episodes ----------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class SinglePlan:
+    """What every scene's single-object work reads besides the scene itself: the
+    config, the query types, and each sub-goal prior's similarities (numpy, computed
+    once on the driver: :class:`nav_eval.agents.SimilarityMatrix`)."""
+
+    config: NavConfig
+    queries: tuple[str, ...]
+    #: every embedding's, by name
+    models: Mapping[str, SimilarityMatrix]
+    #: the cooccurrence-prior control's (independent mode, with relations), else None
+    prior: SimilarityMatrix | None = None
+
+
+@dataclass(frozen=True)
+class SingleAgents:
+    """Every agent of the single-object evaluation, in table order."""
+
+    similarity: list[SimilarityAgent]
+    all: list[Agent]
+
+
+def single_agents(plan: SinglePlan) -> SingleAgents:
+    """One :class:`SimilarityAgent` per embedding (by name), the baselines of
+    ``config.baselines``; in the independent mode also every other baseline and the
+    controls (each embedding inverted, the scene-oracle prior, the cooccurrence prior)."""
+    config = plan.config
+    policy = config.policy()
+    similarity = [SimilarityAgent(name, EmbeddingScorer(plan.models[name].similarity_to_many), policy)
+                  for name in sorted(plan.models)]
+    bench = config.episode_mode == "independent"
+    baselines = list(config.baselines) + ([b for b in BASELINES if b not in config.baselines] if bench else [])
+    controls: list[Agent] = []
+    if bench:
+        controls += [SimilarityAgent(inverted_name(a.name), InvertedScorer(a.scorer), policy) for a in similarity]
+        controls.append(SceneOraclePriorAgent(policy))
+        if plan.prior is not None:
+            controls.append(SimilarityAgent(COOCCURRENCE_PRIOR, EmbeddingScorer(plan.prior.similarity_to_many),
+                                            policy))
+    return SingleAgents(similarity, [*similarity, *(baseline_agent(b, config.seed, policy) for b in baselines),
+                                     *controls])
+
+
+@dataclass(frozen=True)
+class SceneEpisodes:
+    """One scene's single-object work (:func:`play_single_scene`): its base episodes,
+    its rows of the episode table (strata included) in blocks of (protocol, agent,
+    episode set: base, then the hard supplement), each block's number of rows, the
+    hard supplement's size per protocol, and the types it shows (for the coverage)."""
+
+    scene: str
+    specs: tuple[EpisodeSpec, ...]
+    rows: pa.Table
+    blocks: tuple[int, ...]
+    hard_extra: Mapping[str, int]
+    seen: tuple[str, ...]
+
+
+def play_single_scene(env: SceneEnv, plan: SinglePlan) -> SceneEpisodes:
+    """Every agent on one scene's episodes under every protocol: a pure function of
+    the environment and the plan (an executor may run it in another process or on
+    another machine). The scene's episodes, hard supplement and strata are those
+    the whole evaluation draws for it: each is seeded by (seed, scene, ...) alone."""
+    config = plan.config
+    envs = {env.scene: env}
+    agents = single_agents(plan).all
+    specs = make_episodes([env], plan.queries, config.starts_per_pair, config.seed)
+    bench = config.episode_mode == "independent"
+    records: list[EpisodeRecord] = []
+    blocks: list[int] = []
+    tasks: dict[tuple[str, str, int, TaskConfig], Task] = {}
+    extra_counts: dict[str, int] = {}
+    for protocol in config.protocols:
+        tc = config.task(protocol)
+        extra = make_hard_episodes([env], specs, config.hard_starts_per_pair, config.seed, tc, config.strata()) \
+            if bench else []
+        extra_counts[protocol] = len(extra)
+        for agent in agents:
+            for group in (specs, extra):
+                before = len(records)
+                records.extend(play(envs, group, agent, tc, config.episode_mode, tasks))
+                blocks.append(len(records) - before)
+    rows = episodes_table(records, _strata_column(envs, records, config))
+    return SceneEpisodes(env.scene, tuple(specs), rows, tuple(blocks), extra_counts, seen_types(env))
+
+
+def single_scene(scene: str, *, scenes: SceneSource, plan: SinglePlan) -> SceneEpisodes:
+    """:func:`play_single_scene` of the scene named (the function :func:`evaluate` maps)."""
+    return play_single_scene(scenes.env(scene), plan)
+
+
+def episodes_in_order(results: Sequence[SceneEpisodes]) -> pa.Table:
+    """The episode table of every scene's rows: protocol, agent, episode set, then
+    scene order (the order of one loop over the agents playing every scene)."""
+    if not results:
+        return EPISODE_SCHEMA.empty_table()
+    counts = np.asarray([r.blocks for r in results], dtype=np.int64)  # (scenes, blocks)
+    if counts.ndim != 2 or (counts.sum(axis=1) != [r.rows.num_rows for r in results]).any():
+        raise ValueError("nav_eval: the scenes' episode blocks do not match their rows")
+    scene_start = np.concatenate([[0], np.cumsum(counts.sum(axis=1))[:-1]])
+    block_start = scene_start[:, None] + np.concatenate([np.zeros((len(results), 1), np.int64),
+                                                         np.cumsum(counts, axis=1)[:, :-1]], axis=1)
+    take = [np.arange(block_start[i, k], block_start[i, k] + counts[i, k], dtype=np.int64)
+            for k in range(counts.shape[1]) for i in range(len(results))]
+    table = pa.concat_tables([r.rows for r in results])
+    return table.take(pa.array(np.concatenate(take) if take else np.zeros(0, np.int64))).combine_chunks()
+
+
+# -- the whole evaluation ------------------------------------------------------------------
+def scene_source(envs: Sequence[SceneEnv] | SceneSource) -> SceneSource:
+    """A list of environments as a :class:`nav_eval.env.SceneSource` (a source as itself)."""
+    if isinstance(envs, Sequence):
+        return BuiltEnvs(tuple(envs))
+    return envs
+
+
+def split_scenes(source: SceneSource, split: str) -> list[str]:
+    """The source's scenes of the evaluated split ``nav.split``, in order."""
+    keep = EVALUATED_SPLITS[split]
+    return [name for name, _, s in source.scenes if s in keep]
+
+
+def candidate_types(source: SceneSource, queries: Sequence[str]) -> list[str]:
+    """Every type a scene's objects may have (the source's) and every query type:
+    the columns of the similarity matrices."""
+    return sorted(set(queries) | source.object_types)
+
+
+def similarity_matrices(embeddings: Mapping[str, Embedding], queries: Sequence[str], names: Sequence[str],
+                        ) -> dict[str, SimilarityMatrix]:
+    return {name: SimilarityMatrix.of(embeddings[name].similarity_to_many, queries, names)
+            for name in sorted(embeddings)}
+
+
+def single_plan(config: NavConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
+                prior: SimilarityMatrix | None) -> SinglePlan:
+    """The plan of the single-object work; the cooccurrence prior only where the
+    benchmark plays it (the independent mode)."""
+    plan = SinglePlan(config, tuple(queries), dict(models),
+                      prior if config.episode_mode == "independent" else None)
+    names = [a.name for a in single_agents(plan).all]
+    clash = sorted({n for n in names if names.count(n) > 1})
+    if clash:
+        raise InputError(f"nav.models: agent name(s) {clash} would be played twice (a model named like a control?)")
+    return plan
+
+
+class LazyEnvs(dict[str, SceneEnv]):
+    """The source's environments, each built on first use (the examples replay a few)."""
+
+    def __init__(self, source: SceneSource) -> None:
+        super().__init__()
+        self.source = source
+
+    def __missing__(self, name: str) -> SceneEnv:
+        env = self[name] = self.source.env(name)
+        return env
+
+
+def evaluate(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str, Embedding], config: NavConfig,
+             relations: pd.DataFrame | None = None, *, mapper: Mapper | None = None, workers: int = 1,
+             processes: bool = False, progress: Progress | None = None) -> NavResult:
     """Play every agent on every protocol: one :class:`SimilarityAgent` per
     embedding (by name) and the baselines of ``config.baselines``; in the
     independent mode also the controls (``relations``: the rows of
     relations.parquet, for the cooccurrence prior; without them that control is
-    left out) on the base episodes and the hard supplement."""
-    envs = select_scenes(all_envs, config.split)
-    by_name = {e.scene: e for e in envs}
-    specs = make_episodes(envs, vocabulary.query_types(), config.starts_per_pair, config.seed)
-    log.info("nav_eval: %d scenes, %d episodes per agent and protocol", len(envs), len(specs))
-    policy = config.policy()
-    similarity = [SimilarityAgent(name, EmbeddingScorer(embeddings[name].similarity_to_many), policy)
-                  for name in sorted(embeddings)]
+    left out) on the base episodes and the hard supplement.
+
+    ``all_envs``: the environments, or a :class:`nav_eval.env.SceneSource` (the
+    stage's :class:`nav_eval.env.NavTables`). Each scene is played by
+    :func:`play_single_scene` through ``mapper`` (default :func:`nav_eval.mapping.map_here`;
+    ``workers``, ``processes`` and ``progress`` are handed to it); the statistics are
+    computed here from the gathered rows, so the result does not depend on where
+    the scenes ran."""
+    source = scene_source(all_envs)
+    queries = tuple(vocabulary.query_types())
+    matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
+    prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) \
+        if relations is not None and config.episode_mode == "independent" else None
+    plan = single_plan(config, matrices, queries, prior_matrix(prior, queries, source))
+    names = split_scenes(source, config.split)
+    results: list[SceneEpisodes] = (mapper or map_here)(
+        single_scene, names, shared={"scenes": source, "plan": plan}, workers=workers, progress=progress,
+        processes=processes)
+    return assemble_single(results, plan, embeddings, LazyEnvs(source), prior is not None)
+
+
+def prior_matrix(prior: CooccurrencePrior | None, queries: Sequence[str],
+                 source: SceneSource) -> SimilarityMatrix | None:
+    """The cooccurrence prior's :class:`nav_eval.agents.SimilarityMatrix` (None without one)."""
+    if prior is None:
+        return None
+    return SimilarityMatrix.of(prior.similarity_to_many, queries, candidate_types(source, queries))
+
+
+def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddings: Mapping[str, Embedding],
+                    envs: Mapping[str, SceneEnv], with_prior: bool) -> NavResult:
+    """The :class:`NavResult` of every scene's :class:`SceneEpisodes` (in scene order):
+    the episode table, the summaries with their seeded statistics, the coverage, the
+    examples (replayed on ``envs``) and each model's nearest types."""
+    config = plan.config
+    agents = single_agents(plan)
+    similarity = agents.similarity
+    specs = [s for r in results for s in r.specs]
+    log.info("nav_eval: %d scenes, %d episodes per agent and protocol", len(results), len(specs))
+    log.info("nav_eval: hard supplement %s episodes per agent",
+             {p: sum(r.hard_extra[p] for r in results) for p in config.protocols})
     bench = config.episode_mode == "independent"
-    baselines = list(config.baselines) + ([b for b in BASELINES if b not in config.baselines] if bench else [])
-    controls: list[Agent] = []
-    prior: CooccurrencePrior | None = None
-    if bench:
-        controls += [SimilarityAgent(inverted_name(a.name), InvertedScorer(a.scorer), policy) for a in similarity]
-        controls.append(SceneOraclePriorAgent(policy))
-        if relations is not None:
-            prior = cooccurrence_prior(relations, config.cooccurrence_room_weight)
-            controls.append(SimilarityAgent(COOCCURRENCE_PRIOR, EmbeddingScorer(prior.similarity_to_many), policy))
-    agents: list[Agent] = [*similarity, *(baseline_agent(b, config.seed, policy) for b in baselines), *controls]
-    names = [a.name for a in agents]
-    clash = sorted({n for n in names if names.count(n) > 1})
-    if clash:
-        raise InputError(f"nav.models: agent name(s) {clash} would be played twice (a model named like a control?)")
-    records: list[EpisodeRecord] = []
-    tasks: dict[tuple[str, str, int, TaskConfig], Task] = {}
-    extra_counts = {}
-    for protocol in config.protocols:
-        tc = config.task(protocol)
-        extra = make_hard_episodes(envs, specs, config.hard_starts_per_pair, config.seed, tc, config.strata()) \
-            if bench else []
-        extra_counts[protocol] = len(extra)
-        for agent in agents:
-            records.extend(play(by_name, specs + extra, agent, tc, config.episode_mode, tasks))
-    log.info("nav_eval: hard supplement %s episodes per agent", extra_counts)
-    table = episodes_table(records, _strata_column(by_name, records, config))
+    table = episodes_in_order(results)
     df = table.to_pandas()
     paper_agents = [a.name for a in similarity] + list(config.baselines)
     paper = df[(df["episode_set"] == BASE_SET) & df["embedding"].isin(paper_agents)]
@@ -328,11 +510,11 @@ def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], conf
                         config.confidence, config.seed)
     summary["config"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()}
     summary["episodes_per_agent_protocol"] = len(specs)
-    summary["scenes"] = len(envs)
+    summary["scenes"] = len(results)
     metrics: dict[str, Any] = {}
     if bench:
         roles = Roles(tuple(a.name for a in similarity), {a.name: inverted_name(a.name) for a in similarity},
-                      cooccurrence=COOCCURRENCE_PRIOR if prior is not None else None)
+                      cooccurrence=COOCCURRENCE_PRIOR if with_prior else None)
         strata_definition = {
             "hard_min_nodes": config.hard_min_nodes, "hard_min_metres": config.hard_min_metres,
             "hard_starts_per_pair": config.hard_starts_per_pair, "starts_per_pair": config.starts_per_pair,
@@ -347,20 +529,20 @@ def evaluate(all_envs: list[SceneEnv], embeddings: Mapping[str, Embedding], conf
                                            "so strata, controls and paired statistics are not computed"}
     examples = {}
     for agent in similarity:
-        ex = _example(by_name, df, agent, config)
+        ex = _example(envs, df, agent, config)
         if ex is not None:
             examples[agent.name] = ex
     candidates = sorted(set(vocabulary.query_types()))
     played = sorted({s.query for s in specs})
     similar: dict[str, Any] = {"k": SIMILAR_K, "candidates": "the paper's query types", "models": {}}
-    for name in sorted(embeddings):
-        similar["models"][name] = {q: most_similar_types(embeddings[name].similarity_to_many, q, candidates)
+    for name in sorted(plan.models):
+        similar["models"][name] = {q: most_similar_types(plan.models[name].similarity_to_many, q, candidates)
                                    for q in played}
-    if prior is not None:
-        similar["models"][COOCCURRENCE_PRIOR] = {q: most_similar_types(prior.similarity_to_many, q, candidates)
+    if with_prior and plan.prior is not None:
+        similar["models"][COOCCURRENCE_PRIOR] = {q: most_similar_types(plan.prior.similarity_to_many, q, candidates)
                                                  for q in played}
-    return NavResult(table, json_safe(summary), coverage_table(embeddings, envs, specs), examples, specs,
-                     json_safe(metrics), json_safe(similar))
+    coverage = coverage_of(embeddings, {r.scene: r.seen for r in results}, specs)
+    return NavResult(table, json_safe(summary), coverage, examples, specs, json_safe(metrics), json_safe(similar))
 
 
 def json_safe(obj: Any) -> Any:

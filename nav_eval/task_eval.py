@@ -20,7 +20,10 @@ multi-object episode (``leg`` 0) and one per leg of a sequence (``leg`` 0..k−1
 ``episode_type`` ``multi`` or ``sequential``, ``episode_id`` shared by every agent
 and protocol. Rows by scene, protocol, episode, agent, leg: each scene's rows are
 a pure function of (its environment, its episodes, the agents, the config)
-(:func:`play_scene`).
+(:func:`play_scene`; :func:`play_task_scene` draws a scene's episodes and plays
+them, the work an executor runs per scene). ``episode_id`` numbers each type's
+episodes in scene order: a scene's work numbers its own from 0 and the driver
+shifts them by the episodes of the scenes before it.
 
 Statistics (:func:`multi_summary`, :func:`sequential_summary`): scene-clustered
 bootstrap intervals and paired tests (:mod:`nav_eval.stats`), as the benchmark's.
@@ -28,7 +31,7 @@ bootstrap intervals and paired tests (:mod:`nav_eval.stats`), as the benchmark's
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -38,7 +41,7 @@ import pyarrow as pa
 
 from kg import vocabulary
 from kg.errors import InputError
-from nav_eval.agents import EmbeddingScorer
+from nav_eval.agents import EmbeddingScorer, SimilarityMatrix
 from nav_eval.benchmark import BenchmarkConfig
 from nav_eval.controls import (
     COOCCURRENCE_PRIOR,
@@ -46,9 +49,18 @@ from nav_eval.controls import (
     cooccurrence_prior,
     inverted_name,
 )
-from nav_eval.env import SceneEnv
-from nav_eval.episodes import select_scenes, stable_seed
-from nav_eval.evaluate import NavConfig, json_safe
+from nav_eval.env import SceneEnv, SceneSource
+from nav_eval.episodes import stable_seed
+from nav_eval.evaluate import (
+    NavConfig,
+    candidate_types,
+    json_safe,
+    prior_matrix,
+    scene_source,
+    similarity_matrices,
+    split_scenes,
+)
+from nav_eval.mapping import Mapper, Progress, map_here
 from nav_eval.metrics import EXCLUDED_REASONS, spl_terms
 from nav_eval.multi import GREEDY, JOINT, MultiObjectAgent, MultiObjectTask, MultiOracle, MultiResult, SegmentCache
 from nav_eval.priors import JOINT_SCORES, Prior, RandomPrior, SceneOraclePrior, SimilarityPrior
@@ -293,12 +305,20 @@ def make_priors(embeddings: Mapping[str, Any], seed: int, relations: pd.DataFram
                 cooccurrence_room_weight: float, joint: str = "max", temperature: float = 0.1) -> list[Prior]:
     """The sub-goal priors, in report order: each embedding (by name), their
     inversions, the cooccurrence prior (with ``relations``), random, scene-oracle-prior."""
-    scorers = {n: EmbeddingScorer(embeddings[n].similarity_to_many) for n in sorted(embeddings)}
+    co = cooccurrence_prior(relations, cooccurrence_room_weight).similarity_to_many if relations is not None else None
+    return priors_of({n: embeddings[n].similarity_to_many for n in embeddings}, co, seed, joint, temperature)
+
+
+def priors_of(similarities: Mapping[str, Callable[[str, list[str]], np.ndarray]],
+              cooccurrence: Callable[[str, list[str]], np.ndarray] | None, seed: int, joint: str = "max",
+              temperature: float = 0.1) -> list[Prior]:
+    """:func:`make_priors` from each embedding's ``similarity_to_many`` (by name) and the
+    cooccurrence prior's (None: left out)."""
+    scorers = {n: EmbeddingScorer(similarities[n]) for n in sorted(similarities)}
     priors: list[Prior] = [SimilarityPrior(n, s, joint, temperature) for n, s in scorers.items()]
     priors += [SimilarityPrior(inverted_name(n), InvertedScorer(s), joint, temperature) for n, s in scorers.items()]
-    if relations is not None:
-        co = cooccurrence_prior(relations, cooccurrence_room_weight)
-        priors.append(SimilarityPrior(COOCCURRENCE_PRIOR, EmbeddingScorer(co.similarity_to_many), joint, temperature))
+    if cooccurrence is not None:
+        priors.append(SimilarityPrior(COOCCURRENCE_PRIOR, EmbeddingScorer(cooccurrence), joint, temperature))
     priors += [RandomPrior(seed), SceneOraclePrior()]
     return priors
 
@@ -322,39 +342,115 @@ class TaskResult:
     summary: dict[str, Any]
 
 
-def evaluate_tasks(all_envs: list[SceneEnv], embeddings: Mapping[str, Any], nav: NavConfig, config: TasksConfig,
-                   relations: pd.DataFrame | None = None) -> TaskResult:
-    """Both tasks (those enabled) on the scenes of ``nav.split`` (``nav``: the
-    :class:`nav_eval.evaluate.NavConfig` of the single-object evaluation, whose
-    policy, protocols, seed and statistics settings they share)."""
-    envs = select_scenes(all_envs, nav.split)
-    policy = nav.policy()
-    priors = make_priors(embeddings, nav.seed, relations, nav.cooccurrence_room_weight, config.multi.joint_score,
-                         config.multi.temperature)
-    agents = make_agents(priors, config, policy)
+# -- one scene's episodes ----------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class TaskPlan:
+    """What every scene's task work reads besides the scene itself: the configs, the
+    query types and each prior's similarities (numpy, computed once on the driver)."""
+
+    nav: NavConfig
+    config: TasksConfig
+    queries: tuple[str, ...]
+    models: Mapping[str, SimilarityMatrix]
+    #: the cooccurrence prior's (with relations), else None
+    prior: SimilarityMatrix | None = None
+
+    def priors(self) -> list[Prior]:
+        return priors_of({n: m.similarity_to_many for n, m in self.models.items()},
+                         self.prior.similarity_to_many if self.prior is not None else None, self.nav.seed,
+                         self.config.multi.joint_score, self.config.multi.temperature)
+
+
+@dataclass(frozen=True)
+class SceneTasks:
+    """One scene's task work (:func:`play_task_scene`): its rows of the task table
+    (``episode_id`` numbered from 0 per type within the scene) and its numbers of
+    multi-object episodes and sequences."""
+
+    rows: pa.Table
+    multi: int
+    sequential: int
+
+
+def play_task_scene(env: SceneEnv, plan: TaskPlan) -> SceneTasks:
+    """One scene's episodes of the enabled tasks, drawn and played by every agent
+    under every protocol: a pure function of the environment and the plan."""
+    nav, config = plan.nav, plan.config
     success_distance = float(nav.success_distance)
     specs: list[TargetsSpec] = []
     if config.multi.enabled:
-        specs += make_target_specs(envs, MULTI, config.multi.n, config.multi.episodes_per_scene, nav.seed,
-                                   success_distance)
+        specs += make_target_specs([env], MULTI, config.multi.n, config.multi.episodes_per_scene, nav.seed,
+                                   success_distance, plan.queries)
+    n_multi = len(specs)
     if config.sequential.enabled:
-        specs += make_target_specs(envs, SEQUENTIAL, (config.sequential.k,), config.sequential.episodes_per_scene,
-                                   nav.seed, success_distance)
-    by_scene: dict[str, list[TargetsSpec]] = {}
-    for s in specs:
-        by_scene.setdefault(s.scene, []).append(s)
-    records: list[TaskRecord] = []
-    for env in envs:
-        records += play_scene(env, by_scene.get(env.scene, []), agents, nav.protocols, nav.task)
-    table = task_table(records)
+        specs += make_target_specs([env], SEQUENTIAL, (config.sequential.k,), config.sequential.episodes_per_scene,
+                                   nav.seed, success_distance, plan.queries)
+    agents = make_agents(plan.priors(), config, nav.policy())
+    records = play_scene(env, specs, agents, nav.protocols, nav.task)
+    return SceneTasks(task_table(records), n_multi, len(specs) - n_multi)
+
+
+def tasks_scene(scene: str, *, scenes: SceneSource, plan: TaskPlan) -> SceneTasks:
+    """:func:`play_task_scene` of the scene named (the function :func:`evaluate_tasks` maps)."""
+    return play_task_scene(scenes.env(scene), plan)
+
+
+def tasks_in_order(results: Sequence[SceneTasks]) -> pa.Table:
+    """The task table of every scene's rows, in scene order, each type's
+    ``episode_id`` shifted by the episodes of that type in the scenes before."""
+    tables = []
+    field_index = TASK_EPISODE_SCHEMA.get_field_index("episode_id")
+    multi = sequential = 0
+    for r in results:
+        t = r.rows
+        if t.num_rows:
+            kind = np.asarray(t.column("episode_type").to_numpy(zero_copy_only=False))
+            ids = t.column("episode_id").to_numpy() + np.where(kind == MULTI, multi, sequential)
+            t = t.set_column(field_index, TASK_EPISODE_SCHEMA.field(field_index), pa.array(ids, pa.int32()))
+        tables.append(t)
+        multi += r.multi
+        sequential += r.sequential
+    return pa.concat_tables(tables).combine_chunks() if tables else task_table([])
+
+
+def task_plan(nav: NavConfig, config: TasksConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
+              prior: SimilarityMatrix | None) -> TaskPlan:
+    return TaskPlan(nav, config, tuple(queries), dict(models), prior)
+
+
+def evaluate_tasks(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str, Any], nav: NavConfig,
+                   config: TasksConfig, relations: pd.DataFrame | None = None, *, mapper: Mapper | None = None,
+                   workers: int = 1, processes: bool = False, progress: Progress | None = None) -> TaskResult:
+    """Both tasks (those enabled) on the scenes of ``nav.split`` (``nav``: the
+    :class:`nav_eval.evaluate.NavConfig` of the single-object evaluation, whose
+    policy, protocols, seed and statistics settings they share). Each scene is
+    played by :func:`play_task_scene` through ``mapper`` (default
+    :func:`nav_eval.mapping.map_here`); the statistics are computed here."""
+    source = scene_source(all_envs)
+    queries = tuple(vocabulary.query_types())
+    matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
+    prior = cooccurrence_prior(relations, nav.cooccurrence_room_weight) if relations is not None else None
+    plan = task_plan(nav, config, matrices, queries, prior_matrix(prior, queries, source))
+    names = split_scenes(source, nav.split)
+    results: list[SceneTasks] = (mapper or map_here)(
+        tasks_scene, names, shared={"scenes": source, "plan": plan}, workers=workers, progress=progress,
+        processes=processes)
+    return assemble_tasks(results, plan)
+
+
+def assemble_tasks(results: Sequence[SceneTasks], plan: TaskPlan) -> TaskResult:
+    """The :class:`TaskResult` of every scene's :class:`SceneTasks` (in scene order):
+    the task table and its scene-clustered statistics."""
+    nav, config = plan.nav, plan.config
+    table = tasks_in_order(results)
     log.info("nav_eval tasks: %d multi-object episodes, %d sequences per agent and protocol",
-             sum(s.episode_type == MULTI for s in specs), sum(s.episode_type == SEQUENTIAL for s in specs))
+             sum(r.multi for r in results), sum(r.sequential for r in results))
     df = table.to_pandas()
     bench = nav.benchmark()
-    names = [p.name for p in priors]
+    names = [p.name for p in plan.priors()]
     units = {p: "nodes" if nav.unit(p) == 1.0 else "metres" for p in nav.protocols}
-    summary: dict[str, Any] = {"config": config.as_dict(), "priors": names, "embeddings": sorted(embeddings),
-                               "scenes": len(envs),
+    summary: dict[str, Any] = {"config": config.as_dict(), "priors": names, "embeddings": sorted(plan.models),
+                               "scenes": len(results),
                                "statistics_note": TASK_STATISTICS_NOTE, "confidence": bench.confidence,
                                "bootstrap_samples": bench.samples, "permutation_samples": bench.permutation_samples}
     if config.multi.enabled:

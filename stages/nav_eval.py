@@ -3,12 +3,13 @@
 Thin glue: reads the scene tables, the visibility table, the relations (the
 training scenes' rows make the cooccurrence-prior control) and the embedding store
 (the `current` version of every model, or of those in ``nav.models``), calls
-:func:`nav_eval.evaluate.evaluate`, writes ``artifacts/nav_eval/``:
+:func:`nav_eval.scene_eval.evaluate_all` with ``ctx.map`` (the scenes on the run's
+executor: ``nav.workers`` local processes, or a Ray cluster), writes
+``artifacts/nav_eval/``:
 ``episodes.parquet``, ``summary.json``, ``metrics.json`` (the headline numbers),
 ``coverage.parquet``, ``examples.json``, ``similar.json``; with ``nav.multi.enabled``
 or ``nav.sequential.enabled`` also the multi-object and sequential tasks
-(:func:`nav_eval.task_eval.evaluate_tasks`): ``task_episodes.parquet``,
-``task_summary.json``.
+(:mod:`nav_eval.task_eval`): ``task_episodes.parquet``, ``task_summary.json``.
 """
 from __future__ import annotations
 
@@ -22,35 +23,34 @@ RELATIONS = "data/relations/relations.parquet"
 
 
 def run(ctx: StageContext) -> None:
-    import pandas as pd
     import pyarrow.parquet as pq
+    from tqdm import tqdm
 
     from kg import vocabulary
     from kg.errors import InputError
     from models.store import list_models, load_embeddings
-    from nav_eval.env import build_scene_envs
+    from nav_eval.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
     from nav_eval.episodes import split_scene_names
-    from nav_eval.evaluate import NavConfig, evaluate
-    from nav_eval.task_eval import TasksConfig, evaluate_tasks
+    from nav_eval.evaluate import NavConfig
+    from nav_eval.scene_eval import evaluate_all
+    from nav_eval.task_eval import TasksConfig
 
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
     tasks = TasksConfig.from_params(ctx.param("nav"))
     scenes_dir = ctx.dep("data/scenes")
-    scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
-    objects = pd.read_parquet(scenes_dir / "objects.parquet",
-                              columns=["scene", "object_id", "object_type", "pos_x", "pos_z"])
-    reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
-    visibility = pd.read_parquet(
-        ctx.dep("data/visibility/visibility.parquet"),
-        columns=["scene", "cell", "object_id", "area_fraction", "visible_pixels"],
-    )
-    names = split_scene_names(scenes, config.split)
+    scenes = pq.read_table(scenes_dir / "scenes.parquet")
+    objects = pq.read_table(scenes_dir / "objects.parquet", columns=["scene", *NAV_OBJECT_COLUMNS])
+    reachable = pq.read_table(scenes_dir / "reachable.parquet", columns=["scene", *NAV_CELL_COLUMNS])
+    sight_path = ctx.dep("data/visibility/visibility.parquet")
+    visibility = pq.read_table(sight_path, columns=["scene", *NAV_SIGHT_COLUMNS])
+    names = split_scene_names(scenes.select(["scene", "split"]).to_pandas(), config.split)
     if not names:
         raise InputError(f"nav_eval: the acquired scenes have no scene of nav.split {config.split!r} "
-                         f"(their splits: {sorted(set(scenes['split']))}); try -P nav.split=all")
+                         f"(their splits: {sorted(set(scenes.column('split').to_pylist()))}); "
+                         "try -P nav.split=all")
     # Scenes the visibility stage did not cast (sight.scenes) would play as "nothing
     # visible" and drag SR down silently: leave them out, and say so.
-    meta = pq.read_schema(ctx.dep("data/visibility/visibility.parquet")).metadata or {}
+    meta = pq.read_schema(sight_path).metadata or {}
     if b"rendered_scenes" in meta:
         rendered = set(json.loads(meta[b"rendered_scenes"]))
         dropped = [n for n in names if n not in rendered]
@@ -61,9 +61,9 @@ def run(ctx: StageContext) -> None:
         if not names:
             raise InputError(f"nav_eval: no scene of split {config.split!r} was rendered by the visibility stage "
                              f"(sight.scenes); nothing to evaluate")
-    envs = build_scene_envs(scenes, objects, reachable, visibility, vocabulary.query_types(),
-                            config.visible_area_threshold, scene_names=names)
-    relations = pd.read_parquet(ctx.dep(RELATIONS), columns=["head", "relation", "tail", "scene", "split"])
+    tables = nav_tables(scenes, objects, reachable, visibility, vocabulary.query_types(),
+                        config.visible_area_threshold, scene_names=names)
+    relations = pq.read_table(ctx.dep(RELATIONS), columns=["head", "relation", "tail", "scene", "split"]).to_pandas()
 
     root = ctx.dep(STORE)
     wanted = ctx.param("nav.models", "all")
@@ -74,7 +74,12 @@ def run(ctx: StageContext) -> None:
     embeddings = {name: load_embeddings(name, "current", root=root) for name in sorted(models)}
     ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
 
-    result = evaluate(envs, embeddings, config, relations)
+    # The policy loop is pure Python: local workers are processes (threads would take
+    # turns under the GIL); the outputs are the same for any number of them.
+    result, more = evaluate_all(
+        tables, embeddings, config, tasks, relations, mapper=ctx.map, workers=int(ctx.param("nav.workers", 1)),
+        processes=True,
+        progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"))
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
 
     out = ctx.out(OUT)
@@ -84,8 +89,7 @@ def run(ctx: StageContext) -> None:
     (out / "examples.json").write_text(json.dumps(result.examples, indent=1, sort_keys=True) + "\n", encoding="utf-8")
     (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     (out / "similar.json").write_text(json.dumps(result.similar, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-    if tasks.enabled:
-        more = evaluate_tasks(envs, embeddings, config, tasks, relations)
+    if more is not None:
         pq.write_table(more.episodes, out / "task_episodes.parquet")
         (out / "task_summary.json").write_text(json.dumps(more.summary, indent=1, sort_keys=True) + "\n",
                                                encoding="utf-8")

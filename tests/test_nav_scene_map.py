@@ -1,0 +1,164 @@
+"""nav_eval one scene at a time (nav_eval.scene_eval): the per-scene work, mapped
+serially, on threads or on the pipeline's local process pool, gives exactly what the
+loop over every agent and every scene gives (the evaluation before it was split by
+scene), and the Arrow scene tables build the environments build_scene_envs builds.
+
+Real iTHOR scenes (one a split grid) with the occlusion-free stand-in sight, the
+paper's released vectors and the real relations. The stage on Ray and on processes is
+tests/test_ray_executor.py's.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pytest
+
+from kg.vocabulary import query_types
+from nav_eval.env import SceneEnv, build_scene_envs, nav_tables
+from nav_eval.episodes import make_episodes, make_hard_episodes, play
+from nav_eval.evaluate import (
+    NavConfig,
+    _strata_column,
+    evaluate,
+    prior_matrix,
+    similarity_matrices,
+    single_agents,
+    single_plan,
+)
+from nav_eval.controls import cooccurrence_prior
+from nav_eval.metrics import episodes_table
+from nav_eval.scene_eval import evaluate_all
+from nav_eval.task_eval import (
+    MULTI,
+    SEQUENTIAL,
+    MultiConfig,
+    SequentialConfig,
+    TasksConfig,
+    evaluate_tasks,
+    make_agents,
+    make_priors,
+    make_target_specs,
+    play_scene,
+    task_table,
+)
+from pipeline.executor import LocalExecutor
+from tests.support.nav_standin import standin_visibility
+
+SCENES = ["FloorPlan21", "FloorPlan226", "FloorPlan204", "FloorPlan327", "FloorPlan428"]  # 204: a split grid
+TASKS = TasksConfig(MultiConfig(True, (2, 3), 3), SequentialConfig(True, 3, 3))
+
+
+@pytest.fixture(scope="module")
+def real(ithor_scenes: Path, ithor_relations: Path, shared_data: Path, tmp_path_factory: pytest.TempPathFactory,
+         ) -> dict[str, Any]:
+    from models.store import load_embeddings
+    from models.store.formats import import_vectors
+
+    root = tmp_path_factory.mktemp("scene-map-store")
+    src = shared_data / "spatialembeddings"
+    import_vectors("spatialembeddings-graph", src, "reference-graph", root=root)
+    import_vectors("spatialembeddings-robocse", src, "reference-robocse", root=root)
+    frames = {n: pd.read_parquet(ithor_scenes / f"{n}.parquet") for n in ("scenes", "objects", "reachable")}
+    vis = standin_visibility(frames["objects"], frames["reachable"], query_types())
+    envs = build_scene_envs(frames["scenes"], frames["objects"], frames["reachable"], vis, query_types(), 0.01,
+                            scene_names=SCENES)
+    arrow = {n: pa.Table.from_pandas(f, preserve_index=False) for n, f in frames.items()}
+    tables = nav_tables(arrow["scenes"], arrow["objects"], arrow["reachable"],
+                        pa.Table.from_pandas(vis, preserve_index=False), query_types(), 0.01, scene_names=SCENES)
+    return {"envs": envs, "tables": tables, "relations": pd.read_parquet(ithor_relations / "relations.parquet"),
+            "embs": {n: load_embeddings(n, root=root) for n in ("reference-graph", "reference-robocse")}}
+
+
+def _processes(fn, items, *, shared, workers=1, progress=None, processes=False):  # noqa: ANN001, ANN202
+    return LocalExecutor().map(fn, items, shared, workers, progress, processes=processes)
+
+
+def test_scene_tables_build_the_same_environments(real: dict[str, Any]) -> None:
+    tables = real["tables"]
+    assert [name for name, _, _ in tables.scenes] == SCENES
+    for env in real["envs"]:
+        got: SceneEnv = tables.env(env.scene)
+        assert (got.scene, got.room_type, got.split) == (env.scene, env.room_type, env.split)
+        assert got.objects.ids == env.objects.ids and got.objects.types == env.objects.types
+        for name in ("cells", "area", "seen_px", "obj_dist2", "obj_cell"):
+            a, b = getattr(got, name), getattr(env, name)
+            assert a.dtype == b.dtype and np.array_equal(a, b), name
+        assert np.array_equal(got.objects.xz, env.objects.xz) and got.visible == env.visible
+        for acc, grid in env.grids.items():
+            assert np.array_equal(got.grids[acc].dist, grid.dist) and np.array_equal(got.grids[acc].component,
+                                                                                     grid.component)
+
+
+def _loop_over_agents(envs: list[SceneEnv], embs: dict, nav: NavConfig, relations: pd.DataFrame) -> pa.Table:
+    """The single-object episode table as one loop over the agents playing every scene."""
+    queries = tuple(query_types())
+    names = sorted(set(queries))
+    prior = cooccurrence_prior(relations, nav.cooccurrence_room_weight) if nav.episode_mode == "independent" else None
+    plan = single_plan(nav, similarity_matrices(embs, queries, names), queries,
+                       prior_matrix(prior, queries, real_source(envs)))
+    by_name = {e.scene: e for e in envs}
+    specs = make_episodes(envs, queries, nav.starts_per_pair, nav.seed)
+    records: list[Any] = []
+    tasks: dict = {}
+    for protocol in nav.protocols:
+        tc = nav.task(protocol)
+        extra = make_hard_episodes(envs, specs, nav.hard_starts_per_pair, nav.seed, tc, nav.strata()) \
+            if nav.episode_mode == "independent" else []
+        for agent in single_agents(plan).all:
+            records.extend(play(by_name, specs + extra, agent, tc, nav.episode_mode, tasks))
+    return episodes_table(records, _strata_column(by_name, records, nav))
+
+
+def real_source(envs: list[SceneEnv]) -> Any:
+    from nav_eval.env import BuiltEnvs
+
+    return BuiltEnvs(tuple(envs))
+
+
+@pytest.mark.parametrize("mode", ["independent", "chained"])
+def test_scene_by_scene_is_the_loop_over_every_agent_and_scene(real: dict[str, Any], mode: str) -> None:
+    nav = NavConfig(split="all", episode_mode=mode, bootstrap_samples=30, permutation_samples=30)
+    expected = _loop_over_agents(real["envs"], real["embs"], nav, real["relations"])
+    got = evaluate(real["envs"], real["embs"], nav, real["relations"])
+    assert got.episodes.equals(expected)
+    assert got.episodes.num_rows > 0 and got.summary["scenes"] == len(SCENES)
+
+
+def test_task_scenes_are_the_loop_over_every_scene(real: dict[str, Any]) -> None:
+    envs, embs, relations = real["envs"], real["embs"], real["relations"]
+    nav = NavConfig(split="all", bootstrap_samples=30, permutation_samples=30)
+    specs = make_target_specs(envs, MULTI, TASKS.multi.n, TASKS.multi.episodes_per_scene, nav.seed,
+                              nav.success_distance)
+    specs += make_target_specs(envs, SEQUENTIAL, (TASKS.sequential.k,), TASKS.sequential.episodes_per_scene, nav.seed,
+                               nav.success_distance)
+    agents = make_agents(make_priors(embs, nav.seed, relations, nav.cooccurrence_room_weight), TASKS, nav.policy())
+    records = []
+    for env in envs:
+        records += play_scene(env, [s for s in specs if s.scene == env.scene], agents, nav.protocols, nav.task)
+    got = evaluate_tasks(envs, embs, nav, TASKS, relations)
+    assert got.episodes.equals(task_table(records))
+    ids = got.episodes.to_pandas().groupby("episode_type")["episode_id"].agg(["min", "max", "nunique"])
+    assert ids.loc[MULTI, "min"] == 0 and ids.loc[MULTI, "max"] + 1 == ids.loc[MULTI, "nunique"]  # numbered across scenes
+
+
+@pytest.mark.parametrize("how", ["here", "threads", "processes"])
+def test_one_pass_gives_both_evaluations_on_any_mapper(real: dict[str, Any], how: str) -> None:
+    embs, relations = real["embs"], real["relations"]
+    nav = NavConfig(split="all", bootstrap_samples=40, permutation_samples=40)
+    single = evaluate(real["envs"], embs, nav, relations)
+    tasks = evaluate_tasks(real["envs"], embs, nav, TASKS, relations)
+    mapper = None if how == "here" else _processes
+    a, b = evaluate_all(real["tables"], embs, nav, TASKS, relations, mapper=mapper, workers=2,
+                        processes=how == "processes")
+    assert b is not None
+    assert a.episodes.equals(single.episodes) and a.coverage.equals(single.coverage)
+    assert (a.summary, a.metrics, a.examples, a.similar) == (single.summary, single.metrics, single.examples,
+                                                             single.similar)
+    assert a.specs == single.specs
+    assert b.episodes.equals(tasks.episodes) and b.summary == tasks.summary
+    none, off = evaluate_all(real["tables"], embs, nav, TasksConfig(), relations)
+    assert off is None and none.episodes.equals(single.episodes)
