@@ -18,6 +18,7 @@ import pyarrow as pa
 import pytest
 
 from kg.vocabulary import query_types
+from nav_eval.controls import cooccurrence_prior
 from nav_eval.env import SceneEnv, build_scene_envs, nav_tables
 from nav_eval.episodes import make_episodes, make_hard_episodes, play
 from nav_eval.evaluate import (
@@ -29,7 +30,6 @@ from nav_eval.evaluate import (
     single_agents,
     single_plan,
 )
-from nav_eval.controls import cooccurrence_prior
 from nav_eval.metrics import episodes_table
 from nav_eval.scene_eval import evaluate_all
 from nav_eval.task_eval import (
@@ -113,6 +113,12 @@ def _loop_over_agents(envs: list[SceneEnv], embs: dict, nav: NavConfig, relation
     return episodes_table(records, _strata_column(by_name, records, nav))
 
 
+def _same(a: pa.Table, b: pa.Table) -> bool:
+    """Same schema and values, a nan equal to a nan in the same cell (Arrow's equals
+    says nan != nan; an unreachable episode's l is nan)."""
+    return a.schema.equals(b.schema) and a.num_rows == b.num_rows and a.to_pandas().equals(b.to_pandas())
+
+
 def real_source(envs: list[SceneEnv]) -> Any:
     from nav_eval.env import BuiltEnvs
 
@@ -124,7 +130,7 @@ def test_scene_by_scene_is_the_loop_over_every_agent_and_scene(real: dict[str, A
     nav = NavConfig(split="all", episode_mode=mode, bootstrap_samples=30, permutation_samples=30)
     expected = _loop_over_agents(real["envs"], real["embs"], nav, real["relations"])
     got = evaluate(real["envs"], real["embs"], nav, real["relations"])
-    assert got.episodes.equals(expected)
+    assert _same(got.episodes, expected)
     assert got.episodes.num_rows > 0 and got.summary["scenes"] == len(SCENES)
 
 
@@ -140,9 +146,10 @@ def test_task_scenes_are_the_loop_over_every_scene(real: dict[str, Any]) -> None
     for env in envs:
         records += play_scene(env, [s for s in specs if s.scene == env.scene], agents, nav.protocols, nav.task)
     got = evaluate_tasks(envs, embs, nav, TASKS, relations)
-    assert got.episodes.equals(task_table(records))
+    assert _same(got.episodes, task_table(records))
     ids = got.episodes.to_pandas().groupby("episode_type")["episode_id"].agg(["min", "max", "nunique"])
-    assert ids.loc[MULTI, "min"] == 0 and ids.loc[MULTI, "max"] + 1 == ids.loc[MULTI, "nunique"]  # numbered across scenes
+    # numbered across scenes
+    assert ids.loc[MULTI, "min"] == 0 and ids.loc[MULTI, "max"] + 1 == ids.loc[MULTI, "nunique"]
 
 
 @pytest.mark.parametrize("how", ["here", "threads", "processes"])
@@ -155,10 +162,10 @@ def test_one_pass_gives_both_evaluations_on_any_mapper(real: dict[str, Any], how
     a, b = evaluate_all(real["tables"], embs, nav, TASKS, relations, mapper=mapper, workers=2,
                         processes=how == "processes")
     assert b is not None
-    assert a.episodes.equals(single.episodes) and a.coverage.equals(single.coverage)
+    assert _same(a.episodes, single.episodes) and _same(a.coverage, single.coverage)
     assert (a.summary, a.metrics, a.examples, a.similar) == (single.summary, single.metrics, single.examples,
                                                              single.similar)
     assert a.specs == single.specs
-    assert b.episodes.equals(tasks.episodes) and b.summary == tasks.summary
+    assert _same(b.episodes, tasks.episodes) and b.summary == tasks.summary
     none, off = evaluate_all(real["tables"], embs, nav, TasksConfig(), relations)
-    assert off is None and none.episodes.equals(single.episodes)
+    assert off is None and _same(none.episodes, single.episodes)
