@@ -198,9 +198,9 @@ nav:
   # Multi-object search (the paper's future work (a)): n target types given at the start,
   # success when every one is found; l = the exact shortest tour. Agents: every sub-goal
   # prior (embeddings and controls) x greedy-sequential | joint, and the oracle tour.
-  # Off by default: with it nav_eval takes longer than 60 s on the 120 scenes (README).
+  # On by default: with both tasks nav_eval stays under a minute on the 120 scenes (README).
   multi:
-    enabled: false
+    enabled: true
     n: [2, 3]                   # numbers of targets (each 1..3)
     episodes_per_scene: 20      # per scene and n, the same for every agent and protocol
     joint_score: max            # joint sub-goal score over the remaining targets: max | softmax
@@ -208,7 +208,7 @@ nav:
   # Sequential search (future work (b)): k query types revealed one after another, each
   # leg starting where the last ended. Agents: every prior x no-memory | memory, the oracle.
   sequential:
-    enabled: false
+    enabled: true
     k: 3                        # legs per sequence
     episodes_per_scene: 20      # sequences per scene
     # memory agent: remembered objects (seen in earlier legs) are sub-goal candidates

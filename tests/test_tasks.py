@@ -310,7 +310,8 @@ def test_stage_with_the_tasks_on_adds_their_files_and_changes_no_single_object_b
     (tmp_path / "artifacts" / "export_manifest.json").write_text('{"versions": []}')
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["nav"].update(bootstrap_samples=100, permutation_samples=200)
-    assert params["nav"]["multi"]["enabled"] is False and params["nav"]["sequential"]["enabled"] is False
+    assert params["nav"]["multi"]["enabled"] is True and params["nav"]["sequential"]["enabled"] is True  # run all's
+    params["nav"]["multi"]["enabled"] = params["nav"]["sequential"]["enabled"] = False
     out = tmp_path / "artifacts" / "nav_eval"
 
     def files() -> dict[str, bytes]:
