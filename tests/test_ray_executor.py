@@ -2,10 +2,11 @@
 
 The cluster (tests/support/ray_cluster.py) runs in a private network namespace with
 only 127.0.0.1; the `pipeline` processes that drive it run there too. On the real
-8-scene iTHOR subset of tests/test_e2e.py: `visibility` on Ray gives the bytes of a
-local run; a Ray worker killed mid-stage is retried and the bytes stay the same; the
-head killed mid-stage fails the stage with the address named, and the previous
-outputs and the lock stay as they were. Skipped without Ray or network namespaces.
+8-scene iTHOR subset of tests/test_e2e.py: `visibility` and `nav_eval` on Ray give
+the bytes of a local run (nav_eval's on the local process pool); a Ray worker killed
+mid-stage is retried and the bytes stay the same; the head killed mid-stage fails the
+stage with the address named, and the previous outputs and the lock stay as they were.
+Skipped without Ray or network namespaces.
 """
 from __future__ import annotations
 
@@ -30,11 +31,12 @@ WHY_NOT = namespaces_available()
 if WHY_NOT:
     pytest.skip(f"a loopback Ray cluster needs a private network namespace: {WHY_NOT}", allow_module_level=True)
 
-SIGHT = "data/visibility/"
+MAPPED = ("data/visibility/", "artifacts/nav_eval/")
 
 
 def sight_hashes(project: Path) -> dict[str, str]:
-    return {k: v for k, v in artifact_hashes(project).items() if k.startswith(SIGHT)}
+    """The outputs of the stages that map their scenes."""
+    return {k: v for k, v in artifact_hashes(project).items() if k.startswith(MAPPED)}
 
 
 def pipeline_argv(project: Path, *args: str) -> list[str]:
@@ -80,9 +82,10 @@ def cluster(tmp_path_factory) -> LoopbackCluster:
 
 @pytest.fixture(scope="module")
 def local_run(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], bytes]:
-    """A project of the 8-scene subset after a local `visibility`: its outputs and lock."""
+    """A project of the 8-scene subset after a local `nav_eval` (and its upstream): its
+    outputs and lock."""
     project = make_project(tmp_path_factory.mktemp("ray-e2e") / "p", wheelhouse)
-    ok(subprocess.run(pipeline_argv(project, "run", "visibility"), capture_output=True, text=True, timeout=300,
+    ok(subprocess.run(pipeline_argv(project, "run", "nav_eval"), capture_output=True, text=True, timeout=300,
                       env=clean_env(XDG_CACHE_HOME=str(project.parent / "cache"))))
     return project, sight_hashes(project), (project / "pipeline.lock").read_bytes()
 
@@ -124,11 +127,13 @@ def test_tasks_keep_item_order_and_report_errors_as_a_local_run(cluster):
 
 def test_ray_run_is_byte_identical_to_local_and_keeps_the_lock(cluster, local_run):
     project, expected, lock = local_run
-    proc = ok(run_in(cluster, project, "run", "visibility", "--force", "--executor", "ray",
+    proc = ok(run_in(cluster, project, "run", "visibility", "nav_eval", "--force", "--executor", "ray",
                      "--address", cluster.address))
     log = proc.stdout + proc.stderr
     assert f"executor: ray at {cluster.address}, 2 node(s), 2 CPUs" in log
     assert "ray: 8 tasks of cast_one" in log
+    assert "ray: 4 tasks of evaluate_scene" in log  # the subset's scenes of nav.split
+    assert any(k.endswith("task_episodes.parquet") for k in expected)  # the tasks played too
     assert sight_hashes(project) == expected
     # The executor is no input: the lock is the local run's, and nothing is stale.
     assert (project / "pipeline.lock").read_bytes() == lock
