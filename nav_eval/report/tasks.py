@@ -179,46 +179,57 @@ def _figure_priors(tasks: Mapping[str, Any]) -> list[str]:
     return [*tasks.get("embeddings", []), *(c for c in FIGURE_CONTROLS if c in tasks["priors"])]
 
 
-def plot_spl_by_n(tasks: Mapping[str, Any], path: Path) -> list[dict[str, Any]]:
-    """SPL (tour) against the number of targets, joint (solid) and greedy-sequential
-    (dashed) per prior, one panel per protocol, scene-clustered 95% intervals."""
+def _plot_spl_against(tasks: Mapping[str, Any], task: str, axis: str, groups_key: str,
+                      strategies: tuple[str, str], tick: str, ylabel: str, title: str,
+                      path: Path) -> list[dict[str, Any]]:
+    """SPL against ``axis`` (``n`` or ``leg``: the summary's ``task`` groups under
+    ``groups_key`` per protocol), the first strategy solid and the second dashed per
+    prior, one panel per protocol, scene-clustered 95% intervals; the plotted points."""
     from nav_eval.report.plots import _plt, _save
 
     plt = _plt()
-    protocols = list(tasks["multi"]["protocols"])
-    sizes = list(tasks["multi"]["sizes"])
+    protocols = list(tasks[task]["protocols"])
+    values = list(tasks[task][{"n": "sizes", "leg": "legs"}[axis]])
     fig, axes = plt.subplots(1, len(protocols), figsize=(5.4 * len(protocols), 3.8), squeeze=False)
     cmap = plt.get_cmap("tab10")
     data = []
     priors = _figure_priors(tasks)
+    solid, dashed = strategies
     for ax, protocol in zip(axes[0], protocols):
-        groups = tasks["multi"]["protocols"][protocol]["n"]
+        groups = tasks[task]["protocols"][protocol][groups_key]
         for i, prior in enumerate(priors):
-            for strategy, style, shift in ((JOINT, "-", 0.04), (GREEDY, "--", -0.04)):
+            for strategy, style, shift in ((solid, "-", 0.04), (dashed, "--", -0.04)):
                 key = f"{prior}/{strategy}"
                 xs, ys, lo, hi = [], [], [], []
-                for n in sizes:
-                    v = groups[str(n)]["agents"].get(key)
+                for x in values:
+                    v = groups[str(x)]["agents"].get(key)
                     if v is None:
                         continue
                     ci = v.get("SPL_ci") or [None, None]
-                    xs.append(n + shift + (i - len(priors) / 2) * 0.012)
+                    xs.append(x + shift + (i - len(priors) / 2) * 0.012)
                     ys.append(v["SPL"])
                     lo.append(0.0 if ci[0] is None else v["SPL"] - ci[0])
                     hi.append(0.0 if ci[1] is None else ci[1] - v["SPL"])
-                    data.append({"protocol": protocol, "n": n, "prior": prior, "strategy": strategy,
-                                 "SPL": v["SPL"], "lo": ci[0], "hi": ci[1], "episodes": groups[str(n)]["episodes"]})
+                    data.append({"protocol": protocol, axis: x, "prior": prior, "strategy": strategy,
+                                 "SPL": v["SPL"], "lo": ci[0], "hi": ci[1], "episodes": groups[str(x)]["episodes"]})
                 if xs:
                     ax.errorbar(xs, ys, yerr=[lo, hi], fmt=style, marker="o", ms=3, capsize=2, lw=1.1,
                                 color=cmap(i % 10), label=f"{prior} ({strategy})")
-        ax.set_xticks(sizes, [f"n = {n}" for n in sizes])
+        ax.set_xticks(values, [tick.format(x) for x in values])
         ax.set_ylim(0, 1.0)
-        ax.set_ylabel("SPL against the shortest tour")
-        ax.set_title(f"Multi-object search, {protocol} (bars: scene-clustered 95% CI)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{title}, {protocol} (bars: scene-clustered 95% CI)")
     axes[0][-1].legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     _save(fig, path)
     plt.close(fig)
     return data
+
+
+def plot_spl_by_n(tasks: Mapping[str, Any], path: Path) -> list[dict[str, Any]]:
+    """SPL (tour) against the number of targets, joint (solid) and greedy-sequential
+    (dashed) per prior, one panel per protocol, scene-clustered 95% intervals."""
+    return _plot_spl_against(tasks, "multi", "n", "n", (JOINT, GREEDY), "n = {}",
+                             "SPL against the shortest tour", "Multi-object search", path)
 
 
 # -- sequential ---------------------------------------------------------------------------
@@ -329,43 +340,9 @@ def sequential_agents_table(tasks: Mapping[str, Any], protocol: str) -> Table:
 def plot_spl_by_leg(tasks: Mapping[str, Any], path: Path) -> list[dict[str, Any]]:
     """SPL against the leg index, memory (solid) and no-memory (dashed) per prior,
     one panel per protocol, scene-clustered 95% intervals."""
-    from nav_eval.report.plots import _plt, _save
+    return _plot_spl_against(tasks, "sequential", "leg", "legs", (MEMORY, NO_MEMORY), "leg {}",
+                             "SPL of the leg (l from the leg's start)", "Sequential search", path)
 
-    plt = _plt()
-    protocols = list(tasks["sequential"]["protocols"])
-    legs = list(tasks["sequential"]["legs"])
-    fig, axes = plt.subplots(1, len(protocols), figsize=(5.4 * len(protocols), 3.8), squeeze=False)
-    cmap = plt.get_cmap("tab10")
-    data = []
-    priors = _figure_priors(tasks)
-    for ax, protocol in zip(axes[0], protocols):
-        per = tasks["sequential"]["protocols"][protocol]["legs"]
-        for i, prior in enumerate(priors):
-            for strategy, style, shift in ((MEMORY, "-", 0.04), (NO_MEMORY, "--", -0.04)):
-                key = f"{prior}/{strategy}"
-                xs, ys, lo, hi = [], [], [], []
-                for leg in legs:
-                    v = per[str(leg)]["agents"].get(key)
-                    if v is None:
-                        continue
-                    ci = v.get("SPL_ci") or [None, None]
-                    xs.append(leg + shift + (i - len(priors) / 2) * 0.012)
-                    ys.append(v["SPL"])
-                    lo.append(0.0 if ci[0] is None else v["SPL"] - ci[0])
-                    hi.append(0.0 if ci[1] is None else ci[1] - v["SPL"])
-                    data.append({"protocol": protocol, "leg": leg, "prior": prior, "strategy": strategy,
-                                 "SPL": v["SPL"], "lo": ci[0], "hi": ci[1], "episodes": per[str(leg)]["episodes"]})
-                if xs:
-                    ax.errorbar(xs, ys, yerr=[lo, hi], fmt=style, marker="o", ms=3, capsize=2, lw=1.1,
-                                color=cmap(i % 10), label=f"{prior} ({strategy})")
-        ax.set_xticks(legs, [f"leg {leg}" for leg in legs])
-        ax.set_ylim(0, 1.0)
-        ax.set_ylabel("SPL of the leg (l from the leg's start)")
-        ax.set_title(f"Sequential search, {protocol} (bars: scene-clustered 95% CI)")
-    axes[0][-1].legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    _save(fig, path)
-    plt.close(fig)
-    return data
 
 
 MULTI_INTRO = (
