@@ -31,9 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PIPELINE = ROOT / ".venv" / "bin" / "pipeline"
 SHARED_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data"))
 ARTIFACT_DIRS = ("data", "artifacts", "reports")
-# The store index records each version's creation time: the one file that is
-# meant to differ between two runs (the versions it lists must not).
-TIME_STAMPED = {"artifacts/embeddings/index.json"}
 LONG_STAGES = ("train_deepwalk", "train_analogy", "visibility", "nav_eval")
 
 
@@ -80,7 +77,7 @@ def store_versions(project: Path) -> dict[str, list[str]]:
 
 
 def compare(a: dict[str, str], b: dict[str, str]) -> list[str]:
-    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in TIME_STAMPED)
+    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
 
 
 def stage_seconds(output: str) -> dict[str, float]:
@@ -145,7 +142,7 @@ def cmd_determinism(_args) -> None:
         for path in differ:
             print(f"  DIFFERS: {path}")
         print(f"store versions identical: {versions[0] == versions[1]} ({versions[0]})")
-        print(f"excluded as time-stamped by design: {sorted(TIME_STAMPED)}")
+        print("no file is left out of the comparison (the store orders versions by sequence number, not time)")
 
 
 def _run_until_killed(project: Path, stage: str, env: dict[str, str], delay: float) -> bool:
