@@ -3,7 +3,10 @@ the whole nav_eval evaluation (every embedding and every control, both protocols
 the strata with the hard supplement, the scene-clustered statistics) in seconds;
 then the multi-object and sequential tasks (``nav.multi``, ``nav.sequential``):
 multi-object episodes/s and sequences/s of every agent on one scene at a time, and
-the tasks' whole evaluation (episodes, agents, statistics) in seconds.
+the tasks' whole evaluation (episodes, agents, statistics) in seconds; last, the
+stage's whole work as the stage does it (``nav_eval.scene_eval.evaluate_all`` from the
+Arrow tables, single-object and both tasks in one pass over the scenes, statistics
+included) on 1 and on 2 local worker processes, the outputs compared.
 
 Uses data/scenes/, data/relations/ and data/visibility/visibility.parquet of the
 project when they exist (the real cached sight); otherwise runs the acquire and
@@ -14,7 +17,7 @@ paper's released vectors imported into a temporary store. Prints medians of
 --repeats runs (the machine is shared: single runs are noisy).
 
     .venv/bin/python benchmarks/nav_eval.py [--split unseen|all] [--repeats 5]
-        [--scenes DIR] [--visibility FILE] [--store DIR] [--only single|tasks]
+        [--scenes DIR] [--visibility FILE] [--store DIR] [--only single|tasks|stage]
 """
 from __future__ import annotations
 
@@ -90,7 +93,8 @@ def main() -> None:
     ap.add_argument("--scenes", help="a data/scenes/ folder (default: the project's, if it has all 120 scenes)")
     ap.add_argument("--visibility", help="a visibility.parquet (default: data/visibility/visibility.parquet)")
     ap.add_argument("--store", help="an embedding store root (default: artifacts/embeddings)")
-    ap.add_argument("--only", choices=("single", "tasks"), help="only the single-object part, or only the tasks")
+    ap.add_argument("--only", choices=("single", "tasks", "stage"),
+                    help="only the single-object part, only the tasks, or only the stage's whole work")
     args = ap.parse_args()
 
     from kg.vocabulary import query_types
@@ -116,10 +120,52 @@ def main() -> None:
         print(f"sight: {sight}")
         print(f"split {args.split}: {len(built)} scenes, {len(specs)} base episodes per agent and protocol; "
               f"embeddings: {', '.join(embs)}; environments built in {t_env:.2f} s")
-        if args.only != "tasks":
+        if args.only in (None, "single"):
             single_object(args.repeats, cfg, envs, embs, relations)
-        if args.only != "single":
+        if args.only in (None, "tasks"):
             tasks(args.repeats, cfg, envs, embs, relations)
+        if args.only in (None, "stage"):
+            stage_work(args.repeats, cfg, (scenes, objects, reachable, vis), names, embs, relations)
+
+
+def stage_work(repeats: int, cfg, frames, names, embs, relations) -> None:
+    """The stage's evaluation with both tasks, on the local executor's process pool."""
+    import pyarrow as pa
+    import yaml
+
+    from kg.vocabulary import query_types
+    from nav_eval.env import nav_tables
+    from nav_eval.scene_eval import evaluate_all
+    from nav_eval.task_eval import TasksConfig
+    from pipeline.executor import LocalExecutor
+
+    arrow = [pa.Table.from_pandas(f, preserve_index=False) for f in frames]
+    tables = nav_tables(*arrow, query_types(), cfg.visible_area_threshold, scene_names=names)
+    tc = TasksConfig.from_params(yaml.safe_load((ROOT / "params.yaml").read_text())["nav"])
+    executor = LocalExecutor()
+
+    def mapper(fn, items, *, shared, workers=1, progress=None, processes=False):
+        return executor.map(fn, items, shared, workers, progress, processes=processes)
+
+    outputs = {}
+    for workers in (1, 2):
+        totals = []
+        for _ in range(max(1, min(repeats, 3))):
+            t0 = time.perf_counter()
+            single, more = evaluate_all(tables, embs, cfg, tc, relations, mapper=mapper, workers=workers,
+                                        processes=True)
+            totals.append(time.perf_counter() - t0)
+        outputs[workers] = (single.episodes.to_pandas(), more.episodes.to_pandas() if more else None,
+                            single.summary, more.summary if more else None)
+        rows = single.episodes.num_rows + (more.episodes.num_rows if more else 0)
+        print(f"the stage's whole evaluation, tasks {'on' if tc.enabled else 'off'} ({len(tables.scenes)} scenes, "
+              f"{rows:,} rows), {workers} worker process(es): median {statistics.median(totals):.1f} s over "
+              f"{len(totals)} runs (goal < 60 s)")
+    (a1, b1, s1, t1), (a2, b2, s2, t2) = outputs[1], outputs[2]
+    same = a1.equals(a2) and (b1 is None or b1.equals(b2)) and s1 == s2 and t1 == t2
+    print(f"  1 and 2 workers give the same episodes and summaries: {same}")
+    if not same:
+        sys.exit("the worker counts' outputs differ")
 
 
 def single_object(repeats: int, cfg, envs, embs, relations) -> None:
