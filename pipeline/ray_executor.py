@@ -176,8 +176,7 @@ class RayExecutor:
             if self.address:
                 ray.init(address=self.address, **options)
             else:
-                # A throwaway instance for this run: its servers listen on loopback only.
-                ray.init(address="local", include_dashboard=False, _node_ip_address="127.0.0.1", **options)
+                ray.init(address="local", include_dashboard=False, **options)
         except Exception as exc:
             self._broken = ExecutorError(
                 f"cannot connect to the Ray cluster at {self.address or 'a new local instance'}: "
