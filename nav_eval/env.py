@@ -197,42 +197,17 @@ def build_scene_envs(
     cell_size: float = 0.25,
 ) -> list[SceneEnv]:
     """Environments of the given scenes (default: every scene, table order) from the
-    rows of scenes, objects, reachable and visibility.parquet (docs/CONTRACTS.md);
-    a scene without objects or reachable cells is left out."""
-    qset = frozenset(query_types)
-    names = list(scenes["scene"]) if scene_names is None else scene_names
-    meta = scenes.set_index("scene")
-    obj_groups = {k: g for k, g in objects.groupby("scene", sort=False)}
-    cell_groups = {k: g for k, g in reachable.groupby("scene", sort=False)}
-    vis_groups = {k: g for k, g in visibility.groupby("scene", sort=False)}
-    envs = []
-    for name in names:
-        o = obj_groups.get(name)
-        c = cell_groups.get(name)
-        if c is None or o is None:
-            continue
-        v = vis_groups.get(name)
-        if v is None:
-            v = visibility.iloc[:0]
-        envs.append(
-            build_scene_env(
-                scene=name,
-                room_type=str(meta.loc[name, "room_type"]),
-                split=str(meta.loc[name, "split"]),
-                cells=c[["x", "z"]].to_numpy(np.float64),
-                object_ids=o["object_id"].astype(str).tolist(),
-                object_types=o["object_type"].astype(str).tolist(),
-                object_xz=o[["pos_x", "pos_z"]].to_numpy(np.float64),
-                vis_cell=v["cell"].to_numpy(),
-                vis_object_id=v["object_id"].astype(str).to_numpy(),
-                vis_area=v["area_fraction"].to_numpy(),
-                vis_pixels=v["visible_pixels"].to_numpy(),
-                query_types=qset,
-                visible_area_threshold=visible_area_threshold,
-                cell_size=cell_size,
-            )
-        )
-    return envs
+    rows of scenes, objects, reachable and visibility.parquet (docs/CONTRACTS.md, as
+    pandas frames); a scene without objects or reachable cells is left out. The
+    frames go through :func:`nav_tables`, the stage's path, so both build the same
+    environments."""
+    def arrow(frame: pd.DataFrame, columns: Iterable[str]) -> pa.Table:
+        return pa.Table.from_pandas(frame[["scene", *columns]], preserve_index=False)
+
+    tables = nav_tables(arrow(scenes, ("room_type", "split")), arrow(objects, NAV_OBJECT_COLUMNS),
+                        arrow(reachable, NAV_CELL_COLUMNS), arrow(visibility, NAV_SIGHT_COLUMNS), query_types,
+                        visible_area_threshold, scene_names=scene_names, cell_size=cell_size)
+    return [tables.env(name) for name, _, _ in tables.scenes]
 
 
 class SceneSource(Protocol):
