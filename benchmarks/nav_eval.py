@@ -128,6 +128,16 @@ def main() -> None:
             stage_work(args.repeats, cfg, (scenes, objects, reachable, vis), names, embs, relations)
 
 
+def timed(repeats: int, run):
+    """``run()`` up to 3 times (at most ``repeats``): each run's seconds, and the last result."""
+    totals = []
+    for _ in range(max(1, min(repeats, 3))):
+        t0 = time.perf_counter()
+        result = run()
+        totals.append(time.perf_counter() - t0)
+    return totals, result
+
+
 def stage_work(repeats: int, cfg, frames, names, embs, relations) -> None:
     """The stage's evaluation with both tasks, on the local executor's process pool."""
     import pyarrow as pa
@@ -149,12 +159,8 @@ def stage_work(repeats: int, cfg, frames, names, embs, relations) -> None:
 
     outputs = {}
     for workers in (1, 2):
-        totals = []
-        for _ in range(max(1, min(repeats, 3))):
-            t0 = time.perf_counter()
-            single, more = evaluate_all(tables, embs, cfg, tc, relations, mapper=mapper, workers=workers,
-                                        processes=True)
-            totals.append(time.perf_counter() - t0)
+        totals, (single, more) = timed(repeats, lambda w=workers: evaluate_all(
+            tables, embs, cfg, tc, relations, mapper=mapper, workers=w, processes=True))
         outputs[workers] = (single.episodes.to_pandas(), more.episodes.to_pandas() if more else None,
                             single.summary, more.summary if more else None)
         rows = single.episodes.num_rows + (more.episodes.num_rows if more else 0)
@@ -196,11 +202,7 @@ def single_object(repeats: int, cfg, envs, embs, relations) -> None:
             print(f"policy loop ({label}, protocol {protocol}, {len(played):,} episodes with the hard "
                   f"supplement): median {statistics.median(rates):,.0f} episodes/s over {repeats} runs "
                   f"(goal >= 10,000)")
-    totals = []
-    for _ in range(max(1, min(repeats, 3))):
-        t0 = time.perf_counter()
-        res = evaluate(envs(), embs, cfg, relations)
-        totals.append(time.perf_counter() - t0)
+    totals, res = timed(repeats, lambda: evaluate(envs(), embs, cfg, relations))
     agents = res.episodes.to_pandas()["embedding"].nunique()
     print(f"whole evaluation ({agents} agents incl. every control x {len(cfg.protocols)} protocols = "
           f"{res.episodes.num_rows:,} episodes with strata and the hard supplement; summaries with "
@@ -245,11 +247,7 @@ def tasks(repeats: int, cfg, envs, embs, relations) -> None:
         print(f"{kind} task, n = {list(sizes)} ({len(specs):,} episodes x {n_agents} agents x {len(cfg.protocols)} "
               f"protocols = {len(specs) * n_agents * len(cfg.protocols):,}): median "
               f"{statistics.median(rates):,.0f} {unit}/s over {repeats} runs{goal}")
-    totals = []
-    for _ in range(max(1, min(repeats, 3))):
-        t0 = time.perf_counter()
-        res = evaluate_tasks(envs(), embs, cfg, tc, relations)
-        totals.append(time.perf_counter() - t0)
+    totals, res = timed(repeats, lambda: evaluate_tasks(envs(), embs, cfg, tc, relations))
     print(f"both tasks' whole evaluation ({res.episodes.num_rows:,} rows of task_episodes.parquet, statistics with "
           f"{cfg.bootstrap_samples} bootstrap samples and {cfg.permutation_samples} sign flips): median "
           f"{statistics.median(totals):.1f} s over {len(totals)} runs (added to nav_eval when both are on)")

@@ -92,67 +92,63 @@ def payloads(model: str, names: list[str], queries: list[str], n: int, seed: int
                        ).encode() for i in range(n)]
 
 
+async def _drive(post, bodies: list[bytes], total: int, concurrency: int, seconds: float
+                 ) -> tuple[list[float], int, float]:
+    """``concurrency`` workers sending ``bodies`` in turn through ``post(body) -> ok``
+    until ``total`` requests or ``seconds``: each request's latency, the errors, the wall time."""
+    latencies: list[float] = []
+    errors = 0
+    sent = 0
+    start = time.perf_counter()
+    deadline = start + seconds
+
+    async def worker() -> None:
+        nonlocal sent, errors
+        while sent < total and time.perf_counter() < deadline:
+            body = bodies[sent % len(bodies)]
+            sent += 1
+            t0 = time.perf_counter()
+            ok = await post(body)
+            latencies.append(time.perf_counter() - t0)
+            errors += not ok
+
+    await asyncio.gather(*(worker() for _ in range(concurrency)))
+    return latencies, errors, time.perf_counter() - start
+
+
+HEADERS = {"content-type": "application/json"}
+
+
 async def _load_aiohttp(url: str, bodies: list[bytes], total: int, concurrency: int, seconds: float
                         ) -> tuple[list[float], int, float]:
     import aiohttp
 
-    latencies: list[float] = []
-    errors = 0
-    sent = 0
-    headers = {"content-type": "application/json"}
-    connector = aiohttp.TCPConnector(limit=concurrency)
-    async with aiohttp.ClientSession(connector=connector) as session:
-        start = time.perf_counter()
-        deadline = start + seconds
+    async with aiohttp.ClientSession(connector=aiohttp.TCPConnector(limit=concurrency)) as session:
+        async def post(body: bytes) -> bool:
+            try:
+                async with session.post(url, data=body, headers=HEADERS) as r:
+                    await r.read()
+                    return r.status == 200
+            except aiohttp.ClientError:
+                return False
 
-        async def worker() -> None:
-            nonlocal sent, errors
-            while sent < total and time.perf_counter() < deadline:
-                body = bodies[sent % len(bodies)]
-                sent += 1
-                t0 = time.perf_counter()
-                try:
-                    async with session.post(url, data=body, headers=headers) as r:
-                        await r.read()
-                        ok = r.status == 200
-                except aiohttp.ClientError:
-                    ok = False
-                latencies.append(time.perf_counter() - t0)
-                errors += not ok
-
-        await asyncio.gather(*(worker() for _ in range(concurrency)))
-        return latencies, errors, time.perf_counter() - start
+        return await _drive(post, bodies, total, concurrency, seconds)
 
 
 async def _load_httpx(url: str, bodies: list[bytes], total: int, concurrency: int, seconds: float
                       ) -> tuple[list[float], int, float]:
     import httpx
 
-    latencies: list[float] = []
-    errors = 0
-    sent = 0
-    headers = {"content-type": "application/json"}
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
     async with httpx.AsyncClient(limits=limits, timeout=10) as client:
-        start = time.perf_counter()
-        deadline = start + seconds
+        async def post(body: bytes) -> bool:
+            try:
+                r = await client.post(url, content=body, headers=HEADERS)
+                return r.status_code == 200
+            except httpx.HTTPError:
+                return False
 
-        async def worker() -> None:
-            nonlocal sent, errors
-            while sent < total and time.perf_counter() < deadline:
-                body = bodies[sent % len(bodies)]
-                sent += 1
-                t0 = time.perf_counter()
-                try:
-                    r = await client.post(url, content=body, headers=headers)
-                    ok = r.status_code == 200
-                except httpx.HTTPError:
-                    ok = False
-                latencies.append(time.perf_counter() - t0)
-                errors += not ok
-
-        await asyncio.gather(*(worker() for _ in range(concurrency)))
-        return latencies, errors, time.perf_counter() - start
+        return await _drive(post, bodies, total, concurrency, seconds)
 
 
 def load(client: str, url: str, bodies: list[bytes], total: int, concurrency: int, seconds: float

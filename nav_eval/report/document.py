@@ -170,38 +170,34 @@ def verdict(summary: Mapping[str, Any], protocol: str, stratum: str) -> list[str
 def task_sections(tasks: Mapping[str, Any], out_dir: Path, plot_dir: Path, protocol: str) -> list[Section]:
     """The multi-object and sequential sections (those in ``tasks``): what the numbers
     say under ``protocol`` and the other protocols, the tables, one figure each."""
+    r = task_report
+    kinds = (
+        ("multi", "Multi-object search: n targets given at the start", r.intro_multi, r.multi_verdict,
+         r.multi_delta_table, r.multi_agents_table, r.plot_spl_by_n, "spl_by_n",
+         "SPL against the shortest tour by number of targets: joint (solid) and greedy-sequential (dashed) per "
+         "prior (scene-clustered 95% CI)"),
+        ("sequential", "Sequential search: one query after another, with memory", r.intro_sequential,
+         r.sequential_verdict, r.sequential_gain_table, r.sequential_agents_table, r.plot_spl_by_leg, "spl_by_leg",
+         "SPL by leg index: memory (solid) and no-memory (dashed) per prior (scene-clustered 95% CI)"),
+    )
     out = []
-    if tasks.get("multi"):
-        protocols = list(tasks["multi"]["protocols"])
+    for key, title, intro, verdict, delta_table, agents_table, plot, figure, caption in kinds:
+        if not tasks.get(key):
+            continue
+        protocols = list(tasks[key]["protocols"])
         first = protocol if protocol in protocols else protocols[0]
-        sec = Section("Multi-object search: n targets given at the start", "multi")
-        sec.p(task_report.intro_multi(tasks))
-        for p in [first, *(q for q in protocols if q != first)]:
-            for line in task_report.multi_verdict(tasks, p):
+        ordered = [first, *(q for q in protocols if q != first)]
+        sec = Section(title, key)
+        sec.p(intro(tasks))
+        for p in ordered:
+            for line in verdict(tasks, p):
                 sec.p(line)
         sec.p(tasks["statistics_note"])
-        for p in [first, *(q for q in protocols if q != first)]:
-            sec.table(task_report.multi_delta_table(tasks, p))
-        sec.table(task_report.multi_agents_table(tasks, first))
-        write_csv(task_report.plot_spl_by_n(tasks, out_dir / "spl_by_n.png"), plot_dir / "spl_by_n.csv")
-        sec.figure("spl_by_n.png", "SPL against the shortest tour by number of targets: joint (solid) and "
-                                   "greedy-sequential (dashed) per prior (scene-clustered 95% CI)")
-        out.append(sec)
-    if tasks.get("sequential"):
-        protocols = list(tasks["sequential"]["protocols"])
-        first = protocol if protocol in protocols else protocols[0]
-        sec = Section("Sequential search: one query after another, with memory", "sequential")
-        sec.p(task_report.intro_sequential(tasks))
-        for p in [first, *(q for q in protocols if q != first)]:
-            for line in task_report.sequential_verdict(tasks, p):
-                sec.p(line)
-        sec.p(tasks["statistics_note"])
-        for p in [first, *(q for q in protocols if q != first)]:
-            sec.table(task_report.sequential_gain_table(tasks, p))
-        sec.table(task_report.sequential_agents_table(tasks, first))
-        write_csv(task_report.plot_spl_by_leg(tasks, out_dir / "spl_by_leg.png"), plot_dir / "spl_by_leg.csv")
-        sec.figure("spl_by_leg.png", "SPL by leg index: memory (solid) and no-memory (dashed) per prior "
-                                     "(scene-clustered 95% CI)")
+        for p in ordered:
+            sec.table(delta_table(tasks, p))
+        sec.table(agents_table(tasks, first))
+        write_csv(plot(tasks, out_dir / f"{figure}.png"), plot_dir / f"{figure}.csv")
+        sec.figure(f"{figure}.png", caption)
         out.append(sec)
     return out
 
