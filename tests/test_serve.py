@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
 
 pytest.importorskip("fastapi")
 pytest.importorskip("uvicorn")
@@ -26,7 +25,8 @@ from models.serve.client import EmbeddingClient, ServiceError  # noqa: E402
 from models.serve.rank import rank_candidates  # noqa: E402
 from models.store import load_embeddings  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
-from tests.support.serve import Server, clean_env, make_store, start_server  # noqa: E402
+from tests.support.serve import Server, clean_env, make_kg, make_store, start_server  # noqa: E402
+from tests.support.serve_contract import Contract  # noqa: E402
 
 GRAPH, ROBOCSE = "reference-graph", "reference-robocse"
 
@@ -36,17 +36,6 @@ class Data:
     root: Path
     store: Path
     kg: Path
-
-
-def make_kg(root: Path, relations: Path) -> Path:
-    """data/kg/ under ``root`` by the real build_kg stage, on params.yaml's kg section."""
-    from pipeline.stage import StageContext
-    from stages.build_kg import run
-
-    shutil.copytree(relations, root / "data" / "relations")
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    run(StageContext(root=root, params={"kg": params["kg"], "seed": params["seed"]}))
-    return root / "data" / "kg"
 
 
 @pytest.fixture(scope="module")
@@ -62,9 +51,17 @@ def server(data: Data) -> Iterator[Server]:
     s.stop()
 
 
+@pytest.fixture(scope="module")
+def contract(data: Data) -> Contract:
+    from models.serve.app import ServeConfig, create_app
+
+    return Contract.of(create_app(ServeConfig(store=data.store, kg=data.kg)))
+
+
 @pytest.fixture
-def http(server: Server) -> Iterator[httpx.Client]:
-    with server.client() as c:
+def http(server: Server, contract: Contract) -> Iterator[httpx.Client]:
+    """A client whose every answer is checked against the OpenAPI document (status declared, body of its model)."""
+    with server.client(event_hooks={"response": [contract.check]}) as c:
         yield c
 
 
@@ -77,8 +74,38 @@ def test_health_readiness_and_openapi(http: httpx.Client, data: Data) -> None:
     assert set(spec["paths"]) >= {"/v1/models", "/v1/models/{model}/{version}/entities/{entity}", "/v1/similar",
                                   "/v1/rank", "/v1/kg/entities/{entity}", "/v1/kg/triples", "/healthz", "/readyz"}
     assert "RankRequest" in spec["components"]["schemas"]
+    error = "#/components/schemas/ErrorBody"
+    declared = {(path, method): op["responses"] for path, ops in spec["paths"].items() for method, op in ops.items()}
+    for (path, method), responses in declared.items():
+        assert "application/json" in responses["200"]["content"], (path, method)
+        assert responses["200"]["content"]["application/json"]["schema"], (path, method)  # a typed answer
+        for status, answer in responses.items():
+            if status.startswith(("4", "5")) and path != "/readyz":
+                assert answer["content"]["application/json"]["schema"] == {"$ref": error}, (path, status)
+    # the statuses each route can answer, every one declared
+    want = {("/v1/models/{model}/{version}/entities/{entity}", "get"): {"200", "304", "400", "401", "404", "422",
+                                                                         "503"},
+            ("/v1/similar", "post"): {"200", "400", "401", "404", "413", "422", "503"},
+            ("/v1/rank", "post"): {"200", "400", "401", "404", "413", "422", "503"},
+            ("/v1/kg/triples", "get"): {"200", "400", "401", "404", "410", "422", "503"},
+            ("/v1/kg/entities/{entity}", "get"): {"200", "400", "401", "404", "422", "503"},
+            ("/v1/models", "get"): {"200", "400", "401", "503"}, ("/readyz", "get"): {"200", "400", "401", "503"}}
+    for key, statuses in want.items():
+        assert set(declared[key]) == statuses, key
+    assert "HTTPValidationError" not in spec["components"]["schemas"]  # one error shape, not FastAPI's too
+    rank_answers = spec["paths"]["/v1/rank"]["post"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert {r["$ref"].rsplit("/", 1)[1] for r in rank_answers["anyOf"]} == {"RankAnswer", "RankBatchAnswer"}
+    # Swagger UI from the service itself: every script and stylesheet the page loads is local and answers
     docs = http.get("/docs")
     assert docs.status_code == 200 and "swagger" in docs.text.lower()
+    import re
+
+    assets = re.findall(r"""(?:src|href)=["']([^"']+)["']""", docs.text)
+    assert any(a.endswith(".js") for a in assets) and any(a.endswith(".css") for a in assets)
+    for asset in assets:
+        assert asset.startswith("/"), f"/docs loads {asset} from elsewhere"
+        assert http.get(asset).status_code == 200, asset
+    assert "cdn" not in docs.text.lower()
 
 
 def test_models_lists_versions_current_latest_and_provenance(http: httpx.Client, data: Data) -> None:
@@ -127,8 +154,8 @@ def test_one_vector_with_etag_and_cache_headers(http: httpx.Client, data: Data) 
     ("/v1/models/%2E%2E/%2E%2E/entities/index.json", "unknown_model", None),
     (f"/v1/models/{GRAPH}/%2E%2E/entities/index.json", "unknown_version", None),
     (f"/v1/models/{GRAPH}/current/entities/%2E%2E", "unknown_entity", None),
-    ("/v1/models/..%2F..%2Fetc/current/entities/passwd", None, None),  # a slash: no route at all
-    (f"/v1/models/{GRAPH}/current/entities/..%2F..%2Findex.json", None, None),
+    ("/v1/models/..%2F..%2Fetc/current/entities/passwd", "not_found", None),  # a slash: no route at all
+    (f"/v1/models/{GRAPH}/current/entities/..%2F..%2Findex.json", "not_found", None),
 ])
 def test_unknown_names_are_404_with_did_you_mean(http: httpx.Client, path: str, code: str | None,
                                                  hint: str | None) -> None:
@@ -188,7 +215,7 @@ def test_rank_is_the_policy_rule(http: httpx.Client, data: Data) -> None:
     want = rank_candidates(table, "Apple", cands)
     assert body["version"] == table.version and body["choice"] == want.choice == want.order[0]
     assert [x["index"] for x in body["ranked"]] == want.order
-    assert [x["rank"] for x in body["ranked"]] == [want.ranks[i] for i in want.order]
+    assert [x["rank"] for x in body["ranked"]] == [want.ranks[i] + 1 for i in want.order]  # 1-based on the wire
     sims = table.similarity_to_many("Apple", cands)
     for x in body["ranked"]:
         assert x["candidate"] == cands[x["index"]]
@@ -213,7 +240,7 @@ def test_rank_batch_unknown_query_and_limits(http: httpx.Client, data: Data) -> 
     tie = http.post("/v1/rank", json={"model": GRAPH, "query": "Aple", "candidates": ["Bed", "Sofa", "Bed"],
                                       "unknown_query": "tie"}).json()
     assert tie["query_known"] is False and tie["choice"] == 0
-    assert [x["rank"] for x in tie["ranked"]] == [0, 0, 0] and [x["index"] for x in tie["ranked"]] == [0, 1, 2]
+    assert [x["rank"] for x in tie["ranked"]] == [1, 1, 1] and [x["index"] for x in tie["ranked"]] == [0, 1, 2]
     assert http.post("/v1/rank", json={"model": GRAPH, "query": "Apple", "candidates": []}).json()["choice"] is None
     too_many = http.post("/v1/rank", json={"model": GRAPH, "query": "Apple", "candidates": ["Bed"] * 1025})
     assert too_many.status_code == 422
@@ -231,7 +258,8 @@ def test_bad_json_is_422_and_big_bodies_413(http: httpx.Client, path: str) -> No
     for raw in (b'{"model": "x"', b"[1, 2]", b"not json", b""):
         r = http.post(path, content=raw, headers={"content-type": "application/json"})
         assert r.status_code == 422, (raw, r.text)
-        assert isinstance(r.json()["detail"], list)
+        body = r.json()
+        assert body["code"] == "invalid_request" and isinstance(body["detail"], str) and body["errors"]
     big = json.dumps({"model": GRAPH, "query": "Apple", "candidates": ["x" * 200] * 6000}).encode()
     assert len(big) > 1 << 20
     assert http.post(path, content=big, headers={"content-type": "application/json"}).status_code == 413
@@ -317,21 +345,22 @@ def test_client_and_cli_against_the_server(server: Server, data: Data) -> None:
 
 
 def test_the_fastapi_route_answers_as_the_guard(data: Data) -> None:
-    """The guard answers POST /v1/rank itself; the app's documented route gives the same bytes."""
+    """The guard answers the POST routes itself; the app's documented routes give the same bytes."""
     import asyncio
 
     from models.serve.app import ServeConfig, create_app
 
     guard = create_app(ServeConfig(store=data.store, kg=data.kg))
 
-    async def both() -> tuple[httpx.Response, httpx.Response]:
-        body = {"model": ROBOCSE, "query": "Apple", "candidates": ["Bed", "Fridge", "Bowl", "Nope"]}
-        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=guard), base_url="http://t") as a, \
-                httpx.AsyncClient(transport=httpx.ASGITransport(app=guard.app), base_url="http://t") as b:
-            return await a.post("/v1/rank", json=body), await b.post("/v1/rank", json=body)
+    async def both(path: str, body: dict) -> tuple[httpx.Response, httpx.Response]:
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=guard), base_url="http://localhost") as a, \
+                httpx.AsyncClient(transport=httpx.ASGITransport(app=guard.app), base_url="http://localhost") as b:
+            return await a.post(path, json=body), await b.post(path, json=body)
 
-    direct, routed = asyncio.run(both())
-    assert direct.status_code == routed.status_code == 200 and direct.content == routed.content
+    for path, body in (("/v1/rank", {"model": ROBOCSE, "query": "Apple", "candidates": ["Bed", "Fridge", "Nope"]}),
+                       ("/v1/similar", {"model": ROBOCSE, "entity": "Apple", "k": 4})):
+        direct, routed = asyncio.run(both(path, body))
+        assert direct.status_code == routed.status_code == 200 and direct.content == routed.content
 
 
 # -- a server whose files change while it runs -----------------------------------------
@@ -345,11 +374,11 @@ def live(tmp_path: Path, data: Data) -> Iterator[tuple[Server, Data]]:
     s.stop()
 
 
-def test_new_version_served_without_restart(live: tuple[Server, Data]) -> None:
+def test_new_version_served_without_restart(live: tuple[Server, Data], contract: Contract) -> None:
     from models.store.versions import write_version
 
     server, own = live
-    with server.client() as http:
+    with server.client(event_hooks={"response": [contract.check]}) as http:
         before = http.get(f"/v1/models/{GRAPH}/current/entities/Apple").json()["version"]
         old = load_embeddings(GRAPH, root=own.store)
         sv = write_version(GRAPH, old.entities, old.kinds, np.array(old.vectors) * 2 + 0.5, source="test:rescaled",
@@ -365,9 +394,9 @@ def test_new_version_served_without_restart(live: tuple[Server, Data]) -> None:
         assert ranked["version"] == sv.entry.version
 
 
-def test_a_corrupted_table_is_503_for_its_model_only(live: tuple[Server, Data]) -> None:
+def test_a_corrupted_table_is_503_for_its_model_only(live: tuple[Server, Data], contract: Contract) -> None:
     server, own = live
-    with server.client() as http:
+    with server.client(event_hooks={"response": [contract.check]}) as http:
         assert http.get(f"/v1/models/{ROBOCSE}/current/entities/Apple").status_code == 200  # loaded and cached
         table = own.store / ROBOCSE / load_embeddings(ROBOCSE, root=own.store).version / "embeddings.parquet"
         data = bytearray(table.read_bytes())
@@ -388,11 +417,11 @@ def test_a_corrupted_table_is_503_for_its_model_only(live: tuple[Server, Data]) 
         assert ready["models"][GRAPH]["status"] == "ok"
 
 
-def test_kg_rebuilt_while_serving_and_stale_cursor(live: tuple[Server, Data]) -> None:
+def test_kg_rebuilt_while_serving_and_stale_cursor(live: tuple[Server, Data], contract: Contract) -> None:
     import pyarrow.parquet as pq
 
     server, own = live
-    with server.client() as http:
+    with server.client(event_hooks={"response": [contract.check]}) as http:
         first = http.get("/v1/kg/triples", params={"limit": 5}).json()
         table = pq.read_table(own.kg / "triples.parquet")
         pq.write_table(table.slice(1), own.kg / "triples.parquet")  # one triple fewer

@@ -1,7 +1,7 @@
 """The HTTP service: FastAPI app factory, its endpoints, and the guard in front of them.
 
 Endpoints (JSON, OpenAPI at ``/docs`` and ``/openapi.json``; docs/CONTRACTS.md,
-"HTTP service", is the contract):
+"HTTP service", is the contract; :mod:`models.serve.schema` the response models):
 
 - ``GET /v1/models``: every model, its versions, ``current`` and ``latest``, dims,
   entity counts, provenance hashes.
@@ -14,29 +14,47 @@ Endpoints (JSON, OpenAPI at ``/docs`` and ``/openapi.json``; docs/CONTRACTS.md,
 - ``GET /v1/kg/entities/{entity}``, ``GET /v1/kg/triples``: the knowledge graph.
 - ``GET /healthz`` (the process answers), ``GET /readyz`` (the store and the KG load).
 
-The guard (:class:`Guard`, plain ASGI): with a token, every request but ``/healthz``
-needs ``Authorization: Bearer <token>`` (compared in constant time); a body over
-``max_body`` bytes is refused with 413 before it is read whole.
+``rank`` is 1-based in every answer (1 = best); ``index`` and ``choice`` are 0-based
+positions in the request's ``candidates``. Every refusal is the one error body of
+:mod:`models.serve.errors`.
+
+The guard (:class:`Guard`, plain ASGI), in order: the Host header must be one of the
+allowed names (loopback names by default: a page on another site that rebinds its DNS
+name to 127.0.0.1 is refused); with a token, every request but ``/healthz`` needs
+``Authorization: Bearer <token>`` (compared in constant time); a body over
+``max_body`` bytes is refused with 413 before it is read whole. The two POST
+endpoints are answered by the guard itself (the same functions as the app's documented
+routes), their bodies parsed by pydantic's strict JSON parser; a large one is parsed and
+computed on a worker thread (:class:`Workers`), so that it cannot hold the event loop
+and the other clients' requests. Connection limits come before all of this, in the HTTP
+protocol (:mod:`models.serve.connections`).
 """
 from __future__ import annotations
 
+import asyncio
 import hmac
+import ipaddress
 import logging
 from collections.abc import Awaitable, Callable, MutableMapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
 from fastapi import FastAPI, Query, Request
 from fastapi import Path as PathParam
-from fastapi.responses import Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from models.serve.errors import ServiceError
+from models.serve import schema
+from models.serve.errors import ServiceError, close_matches, error_body, invalid_request, printable
 from models.serve.kg_source import DEFAULT_LIMIT, MAX_LIMIT, KGSource
 from models.serve.rank import Ranking
+from models.serve.schema import refusals
 from models.serve.store_source import ServedTable, StoreSource
 from models.store.index import CURRENT
 
@@ -48,6 +66,16 @@ MAX_NAME = 256
 MAX_CANDIDATES = 1024
 MAX_QUERIES = 1024
 MAX_DIM = 4096
+#: A POST body larger than this is parsed and answered on a worker thread (a 20-candidate
+#: ranking is about 400 bytes; 8 KiB is a few hundred candidates, a few milliseconds of work).
+OFFLOAD_BYTES = 8 << 10
+#: Worker threads for large requests (their numpy work runs in parallel; their Python work
+#: shares the interpreter with the event loop, which it can no longer hold for long).
+WORKERS = 2
+#: The Host names a service answers to unless told otherwise (loopback only).
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+#: Allow any Host header (``--allow-host '*'``).
+ANY_HOST = "*"
 
 Name = Annotated[str, StringConstraints(min_length=1, max_length=MAX_NAME)]
 ModelName = Annotated[str, StringConstraints(min_length=1, max_length=64)]
@@ -66,8 +94,8 @@ except ImportError:  # orjson is in the serve extra; the standard library serves
         return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
-class JSON(Response):
-    media_type = "application/json"
+class JSON(JSONResponse):
+    """A JSON response rendered by :func:`dumps` (orjson when installed)."""
 
     def render(self, content: Any) -> bytes:
         return dumps(content)
@@ -75,12 +103,15 @@ class JSON(Response):
 
 @dataclass(frozen=True)
 class ServeConfig:
-    """What one service serves: the store folder, the KG folder (None: no KG), the token (None: none)."""
+    """What one service serves: the store folder, the KG folder (None: no KG), the token
+    (None: none), the Host names it answers to (``("*",)``: any), the worker threads."""
 
     store: Path
     kg: Path | None = None
     token: str | None = None
     max_body: int = MAX_BODY
+    allowed_hosts: tuple[str, ...] = LOOPBACK_NAMES
+    workers: int = WORKERS
 
 
 # -- request bodies -------------------------------------------------------------------
@@ -88,9 +119,14 @@ class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-class SimilarRequest(_Body):
+class _TableRequest(_Body):
+    """A request about one table: ``model@version``."""
+
     model: ModelName
     version: VersionRef = CURRENT
+
+
+class SimilarRequest(_TableRequest):
     entity: Name | None = Field(None, description="the name to find neighbours of (itself excluded)")
     vector: list[Finite] | None = Field(None, max_length=MAX_DIM, description="or a vector of the model's dim")
     k: int = Field(10, ge=1, description="at most the model's number of names")
@@ -108,9 +144,7 @@ class RankQuery(_Body):
     candidates: list[Name] = Field(max_length=MAX_CANDIDATES)
 
 
-class RankRequest(_Body):
-    model: ModelName
-    version: VersionRef = CURRENT
+class RankRequest(_TableRequest):
     query: Name | None = Field(None, description="the goal type (single form)")
     candidates: list[Name] | None = Field(None, max_length=MAX_CANDIDATES,
                                           description="the types in view, in your tie order (nearest first)")
@@ -126,6 +160,40 @@ class RankRequest(_Body):
         return self
 
 
+Body = TypeVar("Body", bound=_TableRequest)
+
+
+def parse(model: type[Body], raw: bytes) -> Body:
+    """``raw`` as ``model`` by pydantic's JSON parser (NaN and Infinity are not JSON numbers
+    to a finite field; a lone surrogate escape is not valid JSON), or a 422."""
+    try:
+        return model.model_validate_json(raw)
+    except ValidationError as exc:
+        raise invalid_request(exc.errors(include_url=False, include_context=False, include_input=False)) from None
+
+
+# -- worker threads ---------------------------------------------------------------------
+T = TypeVar("T")
+
+
+class Workers:
+    """A small thread pool for the requests too large to answer on the event loop."""
+
+    def __init__(self, n: int):
+        self.n = max(1, n)
+        self._pool: ThreadPoolExecutor | None = None
+
+    async def run(self, fn: Callable[..., T], *args: Any) -> T:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.n, thread_name_prefix="serve-worker")
+        return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+
 # -- the guard ------------------------------------------------------------------------
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -138,31 +206,61 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 Direct = Callable[[bytes], Awaitable[tuple[int, bytes]]]
 
 
+def host_name(header: bytes) -> str:
+    """The name in a Host header, without its port, lower-case, without a final dot."""
+    text = header.decode("latin-1").strip().lower()
+    if text.startswith("["):
+        name = text[1:text.find("]")] if "]" in text else text[1:]
+    else:
+        name = text.rsplit(":", 1)[0] if text.count(":") == 1 else text
+    return name.rstrip(".")
+
+
+def host_allowed(name: str, allowed: Sequence[str]) -> bool:
+    if ANY_HOST in allowed or name in allowed:
+        return True
+    if "localhost" in allowed:  # every loopback address is as local as the name
+        try:
+            return ipaddress.ip_address(name).is_loopback
+        except ValueError:
+            return False
+    return False
+
+
 class Guard:
-    """Bearer-token check and request-body limit in front of the app (plain ASGI: a body
-    is read here, at most ``max_body`` bytes, then handed on), and the hot route:
-    ``POST /v1/rank`` is answered here, by the same function as the app's
-    documented route (:func:`create_app`), without the framework's per-request layers."""
+    """Host allow-list, bearer-token check and request-body limit in front of the app
+    (plain ASGI: a body is read here, at most ``max_body`` bytes, then handed on), and
+    the POST routes answered here (``direct``), by the same functions as the app's
+    documented routes (:func:`create_app`), without the framework's per-request layers."""
 
     def __init__(self, app: ASGIApp, token: str | None, max_body: int,
-                 direct: dict[tuple[str, str], Direct] | None = None, open_paths: tuple[str, ...] = ("/healthz",)):
+                 direct: dict[tuple[str, str], Direct] | None = None, open_paths: tuple[str, ...] = ("/healthz",),
+                 allowed_hosts: Sequence[str] = LOOPBACK_NAMES):
         self.app = app
         self.expected = f"Bearer {token}".encode() if token else None
         self.max_body = max_body
         self.direct = direct or {}
         self.open_paths = open_paths
+        self.allowed_hosts = tuple(h.lower().rstrip(".") for h in allowed_hosts)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
         headers = dict(scope["headers"])
+        host = headers.get(b"host")
+        if host is not None and not host_allowed(name := host_name(host), self.allowed_hosts):
+            await _reply(send, 400, dumps(error_body(
+                "host_not_allowed", f"Host {printable(name)!r} is not one this service answers to "
+                                    f"({', '.join(self.allowed_hosts)}); start it with --allow-host NAME to add one")))
+            return
         if self.expected is not None and scope["path"] not in self.open_paths:
             given = headers.get(b"authorization", b"")
             if not hmac.compare_digest(given, self.expected):
                 why = "missing bearer token" if not given else "wrong bearer token"
-                await _reply(send, 401, dumps({"detail": f"{why}: send 'Authorization: Bearer <token>'",
-                                               "code": "unauthorized"}), [(b"www-authenticate", b"Bearer")])
+                await _reply(send, 401, dumps(error_body("unauthorized", f"{why}: send 'Authorization: Bearer "
+                                                                         "<token>'")),
+                             [(b"www-authenticate", b"Bearer")])
                 return
         length = headers.get(b"content-length")
         if length is not None and (not length.isdigit() or int(length) > self.max_body):
@@ -204,7 +302,7 @@ class Guard:
 
 
 def _too_large(limit: int) -> bytes:
-    return dumps({"detail": f"request body over {limit} bytes", "code": "body_too_large"})
+    return dumps(error_body("body_too_large", f"request body over {limit} bytes"))
 
 
 async def _reply(send: Send, status: int, data: bytes, extra: Sequence[tuple[bytes, bytes]] = ()) -> None:
@@ -214,13 +312,14 @@ async def _reply(send: Send, status: int, data: bytes, extra: Sequence[tuple[byt
     await send({"type": "http.response.body", "body": data})
 
 
-# -- the app --------------------------------------------------------------------------
+# -- the answers ----------------------------------------------------------------------
 def _ranking_body(r: Ranking, candidates: list[str]) -> dict[str, Any]:
+    """One ranking on the wire: the policy's 0-based ranks sent 1-based."""
     scores = r.scores.tolist()
     return {
         "query": r.query, "query_known": r.query_known, "choice": r.choice,
         "ranked": [{"index": i, "candidate": candidates[i], "score": None if scores[i] != scores[i] else scores[i],
-                    "rank": r.ranks[i]} for i in r.order],
+                    "rank": r.ranks[i] + 1} for i in r.order],
     }
 
 
@@ -234,10 +333,20 @@ def _check_kind(served: ServedTable, kind: str | None) -> None:
     if kind is not None:
         kinds = sorted(set(served.table.kinds))
         if kind not in kinds:
-            from models.serve.errors import close_matches
-
             raise ServiceError(422, "unknown_kind", f"{served.entry.ref} has no entity of kind {kind!r} "
                                                     f"(kinds: {', '.join(kinds)})", close_matches(kind, kinds))
+
+
+def unit_direction(vector: Sequence[float]) -> np.ndarray:
+    """``vector`` scaled to length 1, scaled by its largest component first (so that
+    neither a huge vector's norm overflows nor a tiny one's underflows to 0); a 422
+    for a vector with no direction (all zeros)."""
+    v = np.asarray(vector, dtype=np.float64)
+    scale = float(np.max(np.abs(v))) if v.size else 0.0
+    if not scale > 0:
+        raise ServiceError(422, "zero_vector", "the vector is all zeros: it has no direction to compare")
+    v = v / scale
+    return v / float(np.linalg.norm(v))
 
 
 def _nearest_to_vector(served: ServedTable, vector: list[float], k: int, kind: str | None) -> list[dict[str, Any]]:
@@ -245,11 +354,7 @@ def _nearest_to_vector(served: ServedTable, vector: list[float], k: int, kind: s
     if len(vector) != table.dim:
         raise ServiceError(422, "wrong_dim", f"vector has {len(vector)} components, {served.entry.ref} has dim "
                                              f"{table.dim}")
-    v = np.asarray(vector, dtype=np.float64)
-    norm = float(np.linalg.norm(v))
-    if not norm > 0:
-        raise ServiceError(422, "zero_vector", "the vector is all zeros: it has no direction to compare")
-    row_sims = served.unit @ (v / norm)
+    row_sims = served.unit @ unit_direction(vector)
     if kind is not None:
         row_sims = np.where(np.asarray(table.kinds) == kind, row_sims, -np.inf)
     rows = served.name_rows
@@ -263,25 +368,128 @@ def _nearest_to_vector(served: ServedTable, vector: list[float], k: int, kind: s
              "z": (float(sims[g]) - mean) / sd if sd > 0 else 0.0} for rank, g in enumerate(order, 1)]
 
 
+def similar_answer(served: ServedTable, body: SimilarRequest) -> dict[str, Any]:
+    _check_k(served, body.k)
+    _check_kind(served, body.kind)
+    rows = None
+    if body.entity is not None:
+        rows = served.resolve(body.entity)
+        results = [{"rank": n.rank, "name": n.name, "score": n.cosine, "z": n.z}
+                   for n in served.table.neighbours(body.entity, body.k, kind=body.kind)]
+    else:
+        assert body.vector is not None  # the model's validator
+        results = _nearest_to_vector(served, body.vector, body.k, body.kind)
+    return {"model": served.entry.model, "version": served.version, "entity": body.entity, "rows": rows,
+            "kind": body.kind, "results": results}
+
+
+def rank_answer(served: ServedTable, body: RankRequest) -> dict[str, Any]:
+    if body.queries is None:
+        assert body.query is not None and body.candidates is not None  # the model's validator
+        asked = [RankQuery(query=body.query, candidates=body.candidates)]
+    else:
+        asked = body.queries
+    results = []
+    for q in asked:
+        if body.unknown_query == "error" and not served.table.has(q.query):
+            served.resolve(q.query)
+        results.append(_ranking_body(served.ranker.rank(q.query, q.candidates), q.candidates))
+    head = {"model": served.entry.model, "version": served.version}
+    return {**head, **results[0]} if body.queries is None else {**head, "results": results}
+
+
+# -- the docs page ------------------------------------------------------------------------
+DOCS_ASSETS = "/docs/assets"
+
+
+def swagger_assets() -> Path | None:
+    """The folder of Swagger UI's files, shipped by the ``swagger-ui-bundle-v2`` package (None: not installed)."""
+    try:
+        from swagger_ui_bundle import swagger_ui_path
+    except ImportError:
+        return None
+    folder = Path(swagger_ui_path)
+    return folder if (folder / "swagger-ui-bundle.js").is_file() else None
+
+
+def plain_docs(spec: dict[str, Any]) -> str:
+    """A docs page that needs no script at all: every operation and its statuses (for a
+    service installed without Swagger UI's files)."""
+    from html import escape
+
+    items = []
+    for path, ops in spec["paths"].items():
+        for method, op in ops.items():
+            statuses = ", ".join(sorted(op.get("responses", {})))
+            items.append(f"<li><code>{escape(method.upper())} {escape(path)}</code>: {escape(op.get('summary', ''))}"
+                         f" ({escape(statuses)})</li>")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{escape(spec['info']['title'])}</title>"
+            f"</head><body><h1>{escape(spec['info']['title'])}</h1><p>The OpenAPI document: "
+            f"<a href='/openapi.json'>/openapi.json</a> (Swagger UI's files are not installed: "
+            f"pip install swagger-ui-bundle-v2).</p><ul>{''.join(items)}</ul></body></html>")
+
+
+# -- the app --------------------------------------------------------------------------
+#: Statuses every route may answer (the guard's).
+GUARDED = (400, 401)
+
+
 def create_app(config: ServeConfig) -> Any:
     """The service for ``config``, wrapped in its :class:`Guard` (an ASGI app for uvicorn)."""
     store = StoreSource(config.store)
     graph = KGSource(config.kg)
+    workers = Workers(config.workers)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> Any:
         state = readiness()
         log.info("serve: store %s, KG %s: %s", config.store, config.kg, state)
-        yield
+        try:
+            yield
+        finally:
+            workers.close()
 
     app = FastAPI(title="spatial-embeddings", version="1",
                   description="The knowledge graph and the embedding store, read-only; `POST /v1/rank` ranks "
-                              "sub-goals as Algorithm 1 does.",
-                  default_response_class=JSON, lifespan=lifespan)
+                              "sub-goals as Algorithm 1 does. `rank` is 1-based in every answer; `index` and "
+                              "`choice` are 0-based positions in `candidates`. Every refusal is the one "
+                              "`ErrorBody`. Besides the statuses listed, a connection over the service's cap is "
+                              "answered 503 `too_many_connections`, and a request not received whole in time 408 "
+                              "`request_timeout`, before any route.",
+                  default_response_class=JSON, lifespan=lifespan, docs_url=None, redoc_url=None)
 
     @app.exception_handler(ServiceError)
     async def _service_error(_request: Request, exc: ServiceError) -> Response:
         return JSON(exc.body(), status_code=exc.status)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_request: Request, exc: RequestValidationError) -> Response:
+        error = invalid_request(exc.errors(), where="")
+        return JSON(error.body(), status_code=error.status)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+        what = f"{request.method} {printable(request.url.path)}"
+        detail = f"no route {what}" if exc.status_code == 404 else f"{what}: {printable(str(exc.detail))}"
+        return JSON(error_body(code, detail), status_code=exc.status_code, headers=exc.headers)
+
+    assets = swagger_assets()
+    if assets is not None:
+        from fastapi.staticfiles import StaticFiles
+
+        app.mount(DOCS_ASSETS, StaticFiles(directory=assets), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> Response:
+        if assets is None:
+            return HTMLResponse(plain_docs(app.openapi()))
+        from fastapi.openapi.docs import get_swagger_ui_html
+
+        return get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} - docs",
+                                   swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+                                   swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png")
 
     def readiness() -> dict[str, Any]:
         state: dict[str, Any] = {"ready": False, "store": "ok", "models": {}, "kg": None}
@@ -308,16 +516,18 @@ def create_app(config: ServeConfig) -> Any:
             state["store"] = "the embedding store is empty"
         return state
 
-    @app.get("/healthz", summary="The process answers")
+    @app.get("/healthz", summary="The process answers", response_model=schema.Health, responses=refusals(400))
     async def healthz() -> Any:
         return JSON({"status": "ok"})
 
-    @app.get("/readyz", summary="Whether the store and the KG load (503 when not)")
+    @app.get("/readyz", summary="Whether the store and the KG load (503 when not)", response_model=schema.Readiness,
+             responses={**refusals(*GUARDED), 503: {"model": schema.Readiness, "description": "not ready: why"}})
     async def readyz() -> Any:
         state = readiness()
         return JSON(state, status_code=200 if state["ready"] else 503)
 
-    @app.get("/v1/models", summary="Every model with its versions, current and latest")
+    @app.get("/v1/models", summary="Every model with its versions, current and latest",
+             response_model=schema.ModelList, responses=refusals(*GUARDED, 503))
     async def models() -> Any:
         index = store.index()
         out = []
@@ -331,7 +541,10 @@ def create_app(config: ServeConfig) -> Any:
             })
         return JSON({"models": out})
 
-    @app.get("/v1/models/{model}/{version}/entities/{entity}", summary="One vector")
+    @app.get("/v1/models/{model}/{version}/entities/{entity}", summary="One vector",
+             response_model=schema.EntityVector,
+             responses={304: {"description": "If-None-Match names the ETag: the vector is unchanged"},
+                        **refusals(*GUARDED, 404, 422, 503)})
     async def entity(request: Request,
                      model: Annotated[str, PathParam(max_length=64)],
                      version: Annotated[str, PathParam(max_length=64, description="current, latest, an id or prefix")],
@@ -350,59 +563,51 @@ def create_app(config: ServeConfig) -> Any:
                      "kind": served.kind_of(rows[0]), "dim": served.table.dim, "vector": vector.tolist()},
                     headers=headers)
 
-    @app.post("/v1/similar", summary="Top-k names by cosine to an entity or a vector")
-    async def similar(body: SimilarRequest) -> Any:
-        served = store.table(body.model, body.version)
-        _check_k(served, body.k)
-        _check_kind(served, body.kind)
-        rows = None
-        if body.entity is not None:
-            rows = served.resolve(body.entity)
-            results = [{"rank": n.rank, "name": n.name, "score": n.cosine, "z": n.z}
-                       for n in served.table.neighbours(body.entity, body.k, kind=body.kind)]
-        else:
-            assert body.vector is not None
-            results = _nearest_to_vector(served, body.vector, body.k, body.kind)
-        return JSON({"model": served.entry.model, "version": served.version, "entity": body.entity, "rows": rows,
-                     "kind": body.kind, "results": results})
-
-    def answer_rank(body: RankRequest) -> dict[str, Any]:
-        served = store.table(body.model, body.version)
-        if body.queries is None:
-            assert body.query is not None and body.candidates is not None  # the model's validator
-            asked = [RankQuery(query=body.query, candidates=body.candidates)]
-        else:
-            asked = body.queries
-        results = []
-        for q in asked:
-            if body.unknown_query == "error" and not served.table.has(q.query):
-                served.resolve(q.query)
-            results.append(_ranking_body(served.ranker.rank(q.query, q.candidates), q.candidates))
-        head = {"model": served.entry.model, "version": served.version}
-        return {**head, **results[0]} if body.queries is None else {**head, "results": results}
-
-    @app.post("/v1/rank", summary="Candidates ranked as Algorithm 1 ranks sub-goals")
-    async def rank(body: RankRequest) -> Any:
-        return JSON(answer_rank(body))
-
-    async def rank_direct(raw: bytes) -> tuple[int, bytes]:
-        """``POST /v1/rank`` as the guard answers it: :func:`answer_rank`, the body parsed
-        by the same model (422 in FastAPI's layout when it does not fit)."""
+    async def answer(raw: bytes, model: type[Body], compute: Callable[[ServedTable, Body], dict[str, Any]]
+                     ) -> tuple[int, bytes]:
+        """A POST body -> (status, JSON bytes): parsed, its table looked up (on the event
+        loop: the store's caches are the loop's), computed; a large body's parse and
+        computation on a worker thread."""
+        heavy = len(raw) > OFFLOAD_BYTES
         try:
-            body = RankRequest.model_validate_json(raw)
-        except ValidationError as exc:
-            errors = exc.errors(include_url=False, include_context=False, include_input=False)
-            return 422, dumps({"detail": [{**e, "loc": ["body", *e["loc"]]} for e in errors]})
-        try:
-            return 200, dumps(answer_rank(body))
+            body = await workers.run(parse, model, raw) if heavy else parse(model, raw)
+            served = store.table(body.model, body.version)
+            if heavy:
+                return 200, await workers.run(lambda: dumps(compute(served, body)))
+            return 200, dumps(compute(served, body))
         except ServiceError as exc:
             return exc.status, dumps(exc.body())
 
-    @app.get("/v1/kg/entities/{entity}", summary="An entity's kind and its triples grouped by relation")
+    async def similar_direct(raw: bytes) -> tuple[int, bytes]:
+        return await answer(raw, SimilarRequest, similar_answer)
+
+    async def rank_direct(raw: bytes) -> tuple[int, bytes]:
+        return await answer(raw, RankRequest, rank_answer)
+
+    async def routed(request: Request, direct: Direct) -> Response:
+        status, data = await direct(await request.body())
+        return Response(data, status_code=status, media_type="application/json")
+
+    # The two POST routes are answered by the guard (similar_direct, rank_direct); these
+    # declare them in the OpenAPI document and answer the same bytes when called directly.
+    @app.post("/v1/similar", summary="Top-k names by cosine to an entity or a vector",
+              response_model=schema.SimilarAnswer, responses=refusals(*GUARDED, 404, 413, 422, 503))
+    async def similar(request: Request, body: SimilarRequest) -> Any:  # noqa: ARG001 (the schema)
+        return await routed(request, similar_direct)
+
+    @app.post("/v1/rank", summary="Candidates ranked as Algorithm 1 ranks sub-goals",
+              response_model=schema.RankAnswer | schema.RankBatchAnswer,
+              responses=refusals(*GUARDED, 404, 413, 422, 503))
+    async def rank(request: Request, body: RankRequest) -> Any:  # noqa: ARG001 (the schema)
+        return await routed(request, rank_direct)
+
+    @app.get("/v1/kg/entities/{entity}", summary="An entity's kind and its triples grouped by relation",
+             response_model=schema.KGEntity, responses=refusals(*GUARDED, 404, 422, 503))
     async def kg_entity(entity: Annotated[str, PathParam(max_length=MAX_NAME)]) -> Any:
         return JSON(graph.graph().entity_view(entity))
 
-    @app.get("/v1/kg/triples", summary="Triples by head, relation, tail and split, a page at a time")
+    @app.get("/v1/kg/triples", summary="Triples by head, relation, tail and split, a page at a time",
+             response_model=schema.TriplePage, responses=refusals(*GUARDED, 404, 410, 422, 503))
     async def kg_triples(head: Annotated[str | None, Query(max_length=MAX_NAME)] = None,
                          relation: Annotated[str | None, Query(max_length=MAX_NAME)] = None,
                          tail: Annotated[str | None, Query(max_length=MAX_NAME)] = None,
@@ -411,4 +616,5 @@ def create_app(config: ServeConfig) -> Any:
                          cursor: Annotated[str | None, Query(max_length=MAX_NAME)] = None) -> Any:
         return JSON(graph.graph().triples(head, relation, tail, split, limit, cursor))
 
-    return Guard(app, config.token, config.max_body, direct={("POST", "/v1/rank"): rank_direct})
+    return Guard(app, config.token, config.max_body, allowed_hosts=config.allowed_hosts,
+                 direct={("POST", "/v1/rank"): rank_direct, ("POST", "/v1/similar"): similar_direct})

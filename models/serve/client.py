@@ -12,7 +12,9 @@
         for triple in client.triples(relation="on", tail="DiningTable"): ...        # every page
 
 One keep-alive connection per client (not shared between threads). A refusal of the
-service is a :class:`ServiceError` with its HTTP status, code, message and did-you-mean.
+service is a :class:`ServiceError` with its HTTP status, code, message, did-you-mean and
+(for a 422 ``invalid_request``) the refused fields. ``rank`` in every answer is 1-based
+(1 = best); ``index`` and ``choice`` are 0-based positions in the candidates sent.
 """
 from __future__ import annotations
 
@@ -29,13 +31,15 @@ class ServiceError(Exception):
     """What the service answered instead of a result (or that it could not be reached: status 0)."""
 
     def __init__(self, status: int, message: str, code: str = "", did_you_mean: Sequence[str] = (),
-                 body: Any = None):
+                 body: Any = None, errors: Sequence[dict[str, Any]] = ()):
         super().__init__(message)
         self.body = body
         self.status = status
         self.code = code
         self.message = message
         self.did_you_mean = list(did_you_mean)
+        #: The refused fields of a 422 ``invalid_request``: ``{"loc", "msg", "type"}`` each.
+        self.errors = list(errors)
 
 
 class EmbeddingClient:
@@ -93,12 +97,10 @@ class EmbeddingClient:
         except ValueError:
             decoded = None
         if response.status != 200:
-            if isinstance(decoded, dict):
-                detail = decoded.get("detail")
-                message = detail if isinstance(detail, str) else json.dumps(detail)
-                raise ServiceError(response.status, message, str(decoded.get("code", "")),
-                                   decoded.get("did_you_mean") or (), decoded)
-            raise ServiceError(response.status, f"HTTP {response.status} {response.reason}")
+            if isinstance(decoded, dict) and isinstance(decoded.get("detail"), str):
+                raise ServiceError(response.status, decoded["detail"], str(decoded.get("code", "")),
+                                   decoded.get("did_you_mean") or (), decoded, decoded.get("errors") or ())
+            raise ServiceError(response.status, f"HTTP {response.status} {response.reason}", body=decoded)
         return decoded
 
     # -- the endpoints

@@ -24,7 +24,7 @@ from kg.files import content_hash
 from kg.graph.io import load_kg
 from kg.graph.model import KnowledgeGraph
 from models.serve.errors import ServiceError, not_found
-from models.serve.store_source import Stamp
+from models.serve.store_source import Stamp, without_folder
 from models.store.names import name_key
 
 FILES = ("nodes.parquet", "triples.parquet")
@@ -175,12 +175,11 @@ class KGSource:
         from kg.errors import InputError
 
         assert self.folder is not None
-        where = self.folder.name or str(self.folder)
         try:
             kg = load_kg(self.folder)
             kg_id = content_hash(*(self.folder / f for f in FILES))[:16]
         except (InputError, OSError, ValueError, pa.ArrowException) as exc:
-            message = str(exc).replace(f"{self.folder}/", f"{where}/")
+            message = without_folder(str(exc), self.folder, "the KG folder")
             raise ServiceError(503, "kg_unavailable", f"the knowledge graph cannot be served: {message}; "
                                                       "`pipeline run build_kg` writes it again") from None
         return ServedKG(kg, kg_id)

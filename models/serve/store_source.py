@@ -241,6 +241,16 @@ class StoreSource:
         return meta
 
     def relative(self, message: str) -> str:
-        """``message`` with the store's location left out (paths relative to the store root)."""
-        return message.replace(f"{self.root.resolve()}/", "").replace(f"{self.root}/", "")
+        """``message`` with the store's location left out: paths relative to the store root,
+        the root itself named "the store folder"."""
+        return without_folder(message, self.root, "the store folder")
+
+
+def without_folder(message: str, folder: Path, name: str) -> str:
+    """``message`` with every absolute spelling of ``folder`` left out: a path under it made
+    relative to it, the folder itself called ``name``."""
+    spellings = {str(folder.resolve()), str(folder.absolute())} | ({str(folder)} if folder.is_absolute() else set())
+    for spelling in sorted(spellings, key=len, reverse=True):
+        message = message.replace(f"{spelling}/", "").replace(spelling, name)
+    return message
 

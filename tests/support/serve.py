@@ -50,6 +50,12 @@ class Server:
                 self.proc.wait(timeout=15)
 
 
+def _limit_open_files(n: int) -> None:
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_NOFILE, (n, n))
+
+
 def make_store(store: Path, shared_data: Path) -> Path:
     """A store of the paper's released vectors (reference-graph, reference-robocse), by the real importer."""
     from models.store.formats import import_vectors
@@ -60,8 +66,25 @@ def make_store(store: Path, shared_data: Path) -> Path:
     return store
 
 
-def start_server(store: Path, kg: Path | None, workdir: Path, *extra: str, timeout: float = 60) -> Server:
-    """``python -m pipeline serve --store STORE [--kg KG] EXTRA`` on a free loopback port, once /healthz answers."""
+def make_kg(root: Path, relations: Path) -> Path:
+    """data/kg/ under ``root`` by the real build_kg stage, on params.yaml's kg section."""
+    import shutil
+
+    import yaml
+
+    from pipeline.stage import StageContext
+    from stages.build_kg import run
+
+    shutil.copytree(relations, root / "data" / "relations")
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    run(StageContext(root=root, params={"kg": params["kg"], "seed": params["seed"]}))
+    return root / "data" / "kg"
+
+
+def start_server(store: Path, kg: Path | None, workdir: Path, *extra: str, timeout: float = 60,
+                 open_files: int | None = None) -> Server:
+    """``python -m pipeline serve --store STORE [--kg KG] EXTRA`` on a free loopback port, once /healthz answers
+    (``open_files``: the server's open-file limit, as `ulimit -n` sets it)."""
     port = free_port()
     args = [sys.executable, "-m", "pipeline", "--project", str(ROOT), "serve", "--host", HOST, "--port", str(port),
             "--store", str(store), "--log-level", "warning", *extra]
@@ -69,7 +92,8 @@ def start_server(store: Path, kg: Path | None, workdir: Path, *extra: str, timeo
         args += ["--kg", str(kg)]
     log = workdir / f"serve-{port}.log"
     with open(log, "w") as out:
-        proc = subprocess.Popen(args, cwd=workdir, env=clean_env(), stdout=out, stderr=subprocess.STDOUT, text=True)
+        proc = subprocess.Popen(args, cwd=workdir, env=clean_env(), stdout=out, stderr=subprocess.STDOUT, text=True,
+                                preexec_fn=None if open_files is None else lambda: _limit_open_files(open_files))
     server = Server(proc, f"http://{HOST}:{port}", log)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
