@@ -1,7 +1,7 @@
 """Load on `pipeline serve`: ``POST /v1/rank`` with 20 candidates at concurrency 32, on loopback.
 
     .venv/bin/python benchmarks/serve_load.py [--requests 100000] [--concurrency 32] [--seconds 30]
-        [--model deepwalk] [--root .] [--client aiohttp|httpx] [--repeats 1]
+        [--model deepwalk] [--root .] [--client aiohttp|httpx] [--repeats 1] [--stall-seconds 10]
 
 Starts ``python -m pipeline serve`` on a free 127.0.0.1 port (its PID kept, ended by
 that PID), serving the project's store (``--root``, default this checkout: run
@@ -14,7 +14,13 @@ server's RSS before and after, and the machine's load average; then the floor: t
 same rankings through the Python API in this process (``models.serve.rank``). The
 client shares the machine's cores with the server (2 on the reference machine).
 
-Goal: >= 2,000 requests/s, p99 < 20 ms, 0 errors, RSS growth < 10%.
+Then the stall check: small rankings sent one at a time, alone, and then while 1 MiB
+batches (1,024 candidates a query, just under the body limit) are sent back to back for
+``--stall-seconds``: a large request is answered on a worker thread, so a small one is
+not held behind it (it would wait the batch's whole time on the event loop).
+
+Goal: >= 2,000 requests/s, p99 < 20 ms, 0 errors, RSS growth < 10%; beside the batches, a
+small request's p99 well under one batch's time.
 """
 from __future__ import annotations
 
@@ -186,6 +192,67 @@ def floor(root: Path, model: str, bodies: list[bytes], n: int) -> dict[str, floa
     return {"calls_per_s": len(asked) / elapsed, "p50_ms": 1e3 * pct(times, 0.5), "p99_ms": 1e3 * pct(times, 0.99)}
 
 
+def big_batch(model: str, names: list[str], queries: list[str], limit: int = 1 << 20, seed: int = 1) -> bytes:
+    """A `/v1/rank` batch just under the body limit: queries of 1,024 candidates each."""
+    rng = random.Random(seed)
+    asked: list[dict[str, Any]] = []
+    raw = b""
+    while True:
+        asked.append({"query": queries[len(asked) % len(queries)],
+                      "candidates": [rng.choice(names) for _ in range(1024)]})
+        nxt = json.dumps({"model": model, "queries": asked}).encode()
+        if len(nxt) > limit:
+            return raw
+        raw = nxt
+
+
+def stall(base: str, small: list[bytes], big: bytes, seconds: float) -> dict[str, Any]:
+    """Small requests one at a time, alone, then while 1 MiB batches are sent back to back
+    (for about ``seconds``, at most 20 batches): their latencies and the batches' times."""
+    import threading
+
+    import httpx
+
+    url = f"{base}/v1/rank"
+
+    def small_latencies(until: Any) -> list[float]:
+        out = []
+        with httpx.Client(timeout=60) as c:
+            i = 0
+            while until(len(out)):
+                t0 = time.perf_counter()
+                ok = c.post(url, content=small[i % len(small)], headers=HEADERS).status_code == 200
+                out.append(time.perf_counter() - t0)
+                i += 1
+                if not ok:
+                    raise RuntimeError("a small request failed")
+        return out
+
+    alone = small_latencies(lambda n: n < 300)
+    batch_times: list[float] = []
+    running = threading.Event()
+    running.set()
+
+    def batches() -> None:
+        with httpx.Client(timeout=120) as c:
+            start = time.monotonic()
+            while time.monotonic() - start < seconds and len(batch_times) < 20:
+                t0 = time.perf_counter()
+                if c.post(url, content=big, headers=HEADERS).status_code != 200:
+                    raise RuntimeError("the batch failed")
+                batch_times.append(time.perf_counter() - t0)
+        running.clear()
+
+    worker = threading.Thread(target=batches)
+    worker.start()
+    during = small_latencies(lambda _n: running.is_set())
+    worker.join()
+    return {"batch_bytes": len(big), "batches": len(batch_times), "batch_s": statistics.median(batch_times),
+            "alone_p50_ms": 1e3 * pct(alone, 0.5), "alone_p99_ms": 1e3 * pct(alone, 0.99),
+            "during_p50_ms": 1e3 * pct(during, 0.5), "during_p99_ms": 1e3 * pct(during, 0.99),
+            "during_max_ms": 1e3 * max(during), "during_n": len(during)}
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--requests", type=int, default=100_000)
@@ -196,6 +263,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--client", choices=["aiohttp", "httpx"], default=None)
     ap.add_argument("--warmup", type=int, default=2000)
     ap.add_argument("--repeats", type=int, default=1, help="load runs on the same server (medians reported)")
+    ap.add_argument("--stall-seconds", type=float, default=10.0,
+                    help="how long small requests are timed beside 1 MiB batches (0: not at all)")
     args = ap.parse_args(argv)
     if args.seconds > 30:
         ap.error("--seconds: at most 30")
@@ -214,7 +283,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     root = args.root.resolve()
     table = load_embeddings(args.model, root=root / "artifacts" / "embeddings")
     # Query types the model has (a query it lacks is a 404 in the default mode: not what is measured).
-    bodies = payloads(args.model, table.names, [q for q in query_types() if table.has(q)], 5000)
+    queries = [q for q in query_types() if table.has(q)]
+    bodies = payloads(args.model, table.names, queries, 5000)
     port = free_port()
     url = f"http://{HOST}:{port}/v1/rank"
     load_before = os.getloadavg()
@@ -233,6 +303,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                          "server_cpu_us": 1e6 * server_cpu / n, "client_cpu_us": 1e6 * client_cpu / n,
                          "cpu_share": (server_cpu + client_cpu) / elapsed})
         rss1 = rss_bytes(proc.pid)
+        stalled = (stall(f"http://{HOST}:{port}", bodies[:300], big_batch(args.model, table.names, queries),
+                         args.stall_seconds) if args.stall_seconds > 0 else None)
     finally:
         stop(proc)
     load_after = os.getloadavg()
@@ -246,6 +318,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "runs": runs, "median": med, "errors": sum(r["errors"] for r in runs),
         "rss_before_mb": rss0 / 2**20, "rss_after_mb": rss1 / 2**20, "rss_growth": rss1 / rss0 - 1,
         "floor": fl, "cores": os.cpu_count(), "loadavg_before": load_before, "loadavg_after": load_after,
+        "stall": stalled,
     }
     for r in runs:
         print(f"{r['requests']:>7} requests in {r['seconds']:.1f} s: {r['rps']:,.0f} requests/s, "
@@ -261,6 +334,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(f"floor (Python API, in process): {fl['calls_per_s']:,.0f} rankings/s, p50 {fl['p50_ms'] * 1e3:.0f} us, "
           f"p99 {fl['p99_ms'] * 1e3:.0f} us")
     print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f}")
+    if stalled is not None:
+        print(f"beside 1 MiB batches ({stalled['batch_bytes']:,} bytes, {stalled['batches']} sent back to back, "
+              f"median {stalled['batch_s']:.2f} s each): a small request p50 {stalled['during_p50_ms']:.1f} ms, "
+              f"p99 {stalled['during_p99_ms']:.1f} ms, max {stalled['during_max_ms']:.1f} ms "
+              f"({stalled['during_n']} requests); alone p50 {stalled['alone_p50_ms']:.1f} ms, "
+              f"p99 {stalled['alone_p99_ms']:.1f} ms")
     print(json.dumps(result))
     return result
 
