@@ -192,6 +192,7 @@ def test_fuzzed_bodies_are_answered_never_500(server: Server, http: httpx.Client
         statuses[r.status_code] = statuses.get(r.status_code, 0) + 1
 
     one()
+    print(f"fuzzed bodies: {sorted(statuses.items())}")
     assert statuses.get(422, 0) > EXAMPLES // 2 and statuses.get(200, 0) > 0, statuses
     _no_traceback(server)
 
@@ -208,6 +209,7 @@ def test_fuzzed_paths_and_queries_are_answered_never_500(server: Server, http: h
         statuses[r.status_code] = statuses.get(r.status_code, 0) + 1
 
     one()
+    print(f"fuzzed paths and queries: {sorted(statuses.items())}")
     assert statuses.get(404, 0) > 10 and statuses.get(422, 0) > 10 and statuses.get(200, 0) > 0, statuses
     _no_traceback(server)
 
@@ -360,6 +362,7 @@ def test_half_sent_requests_are_cut_and_connections_capped(data: tuple[Path, Pat
     try:
         t0 = time.monotonic()
         socks = _half_sent(port, cap + 16)  # no token, no end of headers: held by nobody's rules but the server's
+        time.sleep(0.3)  # every connection accepted, none cut yet
         fds = _open_fds(server.pid)
         answers = [_answer(s, timeout + 4) for s in socks]
         elapsed = time.monotonic() - t0
@@ -367,6 +370,8 @@ def test_half_sent_requests_are_cut_and_connections_capped(data: tuple[Path, Pat
             s.close()
         busy = [a for a in answers if a.startswith(b"HTTP/1.1 503")]
         late = [a for a in answers if a.startswith(b"HTTP/1.1 408")]
+        print(f"cap {cap}, {len(socks)} half-sent: {len(busy)} refused (503), {len(late)} cut (408) "
+              f"in {elapsed:.1f} s; {fds} descriptors open")
         assert len(busy) >= 16 - 1 and len(busy) + len(late) == len(socks), [a[:40] for a in answers]
         assert b"too_many_connections" in busy[0] and b"request_timeout" in late[0]
         assert elapsed < timeout + 4 and fds <= cap + RESERVED_FDS
@@ -418,6 +423,7 @@ def test_idle_connections_cannot_take_the_file_descriptors(data: tuple[Path, Pat
             s.close()
         busy = sum(a.startswith(b"HTTP/1.1 503") for a in answers)
         late = sum(a.startswith(b"HTTP/1.1 408") for a in answers)
+        print(f"ulimit -n 128, 200 idle: {busy} refused (503), {late} cut (408)")
         assert busy >= 200 - (128 - RESERVED_FDS) and busy + late == 200, (busy, late)
         with server.client() as c:
             r = c.get("/v1/models", headers={"Authorization": f"Bearer {token_file[1]}"})
