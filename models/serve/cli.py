@@ -8,7 +8,10 @@ What it serves: the project's ``artifacts/embeddings`` and ``data/kg`` (the proj
 around the working folder, ``pipeline --project``, or ``--root DIR``); ``--store`` and
 ``--kg`` name other folders. It binds 127.0.0.1 unless told otherwise, and a host
 other than a loopback address is refused without ``--token-file`` (a file holding
-the bearer token every request must send).
+the bearer token every request must send). It binds its socket itself, before it says
+it is serving, so a port in use is one line and exit 1. ``--allow-host`` adds Host names
+to the loopback ones it answers to; ``--max-connections`` and ``--read-timeout`` are the
+connection limits of :mod:`models.serve.connections`.
 """
 from __future__ import annotations
 
