@@ -9,6 +9,7 @@ stages:
     - kg/errors.py
     - kg/files.py
     - kg/scenes/__init__.py
+    - kg/scenes/lattice.py
     - kg/scenes/mapping.py
     - kg/scenes/model.py
     - kg/scenes/parsing.py
@@ -45,6 +46,7 @@ stages:
     - kg/relations/parents.py
     - kg/relations/tables.py
     - kg/scenes/__init__.py
+    - kg/scenes/lattice.py
     - kg/scenes/model.py
     - kg/scenes/sanity.py
     - kg/scenes/tables.py
@@ -52,7 +54,9 @@ stages:
     - kg/vocabulary.py
     - stages/__init__.py
     - stages/extract.py
-    - data/scenes
+    - data/scenes/scenes.parquet
+    - data/scenes/objects.parquet
+    - data/scenes/reachable.parquet
     params:
     - extract
     outs:
@@ -106,7 +110,7 @@ stages:
     - stages/train_deepwalk.py
     - data/kg
     - data/relations
-    - data/scenes
+    - data/scenes/objects.parquet
     params:
     - deepwalk
     - seed
@@ -169,7 +173,9 @@ stages:
     - nav_eval/grid.py
     - stages/__init__.py
     - stages/train_spatial.py
-    - data/scenes
+    - data/scenes/scenes.parquet
+    - data/scenes/objects.parquet
+    - data/scenes/reachable.parquet
     - data/kg
     - artifacts/models/deepwalk/vectors.parquet
     - artifacts/models/analogy/vectors.parquet
@@ -230,7 +236,9 @@ stages:
     - stages/__init__.py
     - stages/visibility.py
     - kg/data/query_types.txt
-    - data/scenes
+    - data/scenes/scenes.parquet
+    - data/scenes/objects.parquet
+    - data/scenes/reachable.parquet
     params:
     - sight
     outs:
@@ -274,7 +282,9 @@ stages:
     - stages/nav_eval.py
     - kg/data/query_types.txt
     - kg/data/thor_types.txt
-    - data/scenes
+    - data/scenes/scenes.parquet
+    - data/scenes/objects.parquet
+    - data/scenes/reachable.parquet
     - data/visibility/visibility.parquet
     - artifacts/embeddings
     - data/relations/relations.parquet

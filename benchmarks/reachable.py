@@ -87,8 +87,8 @@ def dump_pairs(wheelhouse: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     from kg.sources.wheels import ALFWORLD
 
     dumps = load_metadata_dir(SHARED / "ai2thor5_dumps")
-    derived, _ = complete_cells(dumps, "derive_all", lambda: wheelhouse / ALFWORLD.filename)
-    given, _ = complete_cells(dumps, "given", lambda: wheelhouse / ALFWORLD.filename)
+    derived, _, _ = complete_cells(dumps, "derive_all", lambda: wheelhouse / ALFWORLD.filename)
+    given, _, _ = complete_cells(dumps, "given", lambda: wheelhouse / ALFWORLD.filename)
     return [(d.room_type, d.reachable, g.reachable) for d, g in zip(derived, given)]
 
 

@@ -44,7 +44,8 @@ class SceneEnv:
     #: (N, M) bool: at least one visible pixel in some view.
     seen_px: np.ndarray
     visible_area_threshold: float
-    cell_size: float = 0.25
+    #: the spacing of the scene's reachable lattice (metres): scenes.parquet's grid_size
+    cell_size: float
     grids: dict[str, Grid] = field(default_factory=dict)
     #: per cell: object indices visible above the threshold, ascending.
     visible: tuple[tuple[int, ...], ...] = ()
@@ -64,7 +65,7 @@ class SceneEnv:
                 raise InputError(f"data/scenes/reachable.parquet, scene {self.scene}: {e}") from e
         above = self.area > self.visible_area_threshold
         self.visible = tuple(tuple(int(j) for j in np.nonzero(row)[0]) for row in above)
-        # Global nearest reachable cell of each object (ties -> lowest cell index).
+        # Global nearest reachable cell of each object (equal distances -> lowest cell index).
         d2 = ((self.objects.xz[:, None, :] - self.cells[None, :, :]) ** 2).sum(-1)
         self.obj_dist2 = d2  # (M, N) squared horizontal distance object -> cell
         self.obj_cell = np.argmin(d2, axis=1).astype(np.int64) if d2.size else np.zeros(0, np.int64)
@@ -154,7 +155,7 @@ def build_scene_env(
     vis_pixels: np.ndarray,
     query_types: Iterable[str],
     visible_area_threshold: float,
-    cell_size: float = 0.25,
+    cell_size: float,
 ) -> SceneEnv:
     """Assemble a scene's environment from plain arrays (rows of the tables)."""
     wanted = frozenset(query_types)
@@ -194,19 +195,18 @@ def build_scene_envs(
     query_types: Iterable[str],
     visible_area_threshold: float,
     scene_names: list[str] | None = None,
-    cell_size: float = 0.25,
 ) -> list[SceneEnv]:
     """Environments of the given scenes (default: every scene, table order) from the
     rows of scenes, objects, reachable and visibility.parquet (docs/CONTRACTS.md, as
-    pandas frames); a scene without objects or reachable cells is left out. The
+    pandas frames; each scene's grid size from scenes'); a scene without objects or reachable cells is left out. The
     frames go through :func:`nav_tables`, the stage's path, so both build the same
     environments."""
     def arrow(frame: pd.DataFrame, columns: Iterable[str]) -> pa.Table:
         return pa.Table.from_pandas(frame[["scene", *columns]], preserve_index=False)
 
-    tables = nav_tables(arrow(scenes, ("room_type", "split")), arrow(objects, NAV_OBJECT_COLUMNS),
+    tables = nav_tables(arrow(scenes, NAV_SCENE_COLUMNS), arrow(objects, NAV_OBJECT_COLUMNS),
                         arrow(reachable, NAV_CELL_COLUMNS), arrow(visibility, NAV_SIGHT_COLUMNS), query_types,
-                        visible_area_threshold, scene_names=scene_names, cell_size=cell_size)
+                        visible_area_threshold, scene_names=scene_names)
     return [tables.env(name) for name, _, _ in tables.scenes]
 
 
@@ -222,6 +222,26 @@ class SceneSource(Protocol):
     def object_types(self) -> frozenset[str]: ...
 
     def env(self, name: str) -> SceneEnv: ...
+
+    @property
+    def cell_size(self) -> float:
+        """The grid size every scene shares (metres): the unit of lengths counted in cells."""
+        ...
+
+
+def shared_cell_size(sizes: Mapping[str, float]) -> float:
+    """The one grid size of the scenes ``sizes`` (scene -> grid size); scenes of
+    several grid sizes raise :class:`kg.errors.InputError` naming them (the length
+    buckets count cells of one size)."""
+    values = sorted(set(sizes.values()))
+    if len(values) > 1:
+        first = {v: next(n for n, s in sizes.items() if s == v) for v in values}
+        raise InputError("data/scenes/scenes.parquet: the evaluated scenes have several grid sizes ("
+                         + ", ".join(f"{v:g} m: {n}" for v, n in first.items())
+                         + "); evaluate scenes of one grid size together (nav.split, data.scenes)")
+    if not values:
+        raise InputError("nav_eval: no scene to evaluate, so no grid size")
+    return values[0]
 
 
 @dataclass(frozen=True)
@@ -244,8 +264,13 @@ class BuiltEnvs:
                 return e
         raise KeyError(f"no environment of scene {name!r}")
 
+    @property
+    def cell_size(self) -> float:
+        return shared_cell_size({e.scene: e.cell_size for e in self.envs})
+
 
 #: The columns of each table a :class:`NavTables` holds (besides ``scene``).
+NAV_SCENE_COLUMNS = ("room_type", "split", "grid_size")
 NAV_OBJECT_COLUMNS = ("object_id", "object_type", "pos_x", "pos_z")
 NAV_CELL_COLUMNS = ("x", "z")
 NAV_SIGHT_COLUMNS = ("cell", "object_id", "area_fraction", "visible_pixels")
@@ -269,12 +294,17 @@ class NavTables:
     spans: Mapping[str, tuple[int, int, int, int, int, int]]
     query_types: frozenset[str]
     visible_area_threshold: float
-    cell_size: float = 0.25
+    #: scene -> the grid size of its cells (metres), scenes.parquet's
+    grid_sizes: Mapping[str, float]
 
     @property
     def object_types(self) -> frozenset[str]:
         """An environment keeps the objects of the query types only."""
         return self.query_types
+
+    @property
+    def cell_size(self) -> float:
+        return shared_cell_size(self.grid_sizes)
 
     def env(self, name: str) -> SceneEnv:
         o0, on, c0, cn, v0, vn = self.spans[name]
@@ -294,7 +324,7 @@ class NavTables:
             vis_pixels=v.column("visible_pixels").to_numpy(),
             query_types=self.query_types,
             visible_area_threshold=self.visible_area_threshold,
-            cell_size=self.cell_size,
+            cell_size=self.grid_sizes[name],
         )
 
 
@@ -325,7 +355,6 @@ def nav_tables(
     query_types: Iterable[str],
     visible_area_threshold: float,
     scene_names: list[str] | None = None,
-    cell_size: float = 0.25,
 ) -> NavTables:
     """:class:`NavTables` of the given scenes (default: every scene, table order) from
     the rows of scenes, objects, reachable and visibility.parquet (docs/CONTRACTS.md,
@@ -333,7 +362,11 @@ def nav_tables(
     :func:`build_scene_envs` leaves it out."""
     import pyarrow.compute as pc
 
+    if "grid_size" not in scenes.column_names:
+        raise InputError("data/scenes/scenes.parquet: no column grid_size (the spacing of the reachable cells; "
+                         "tables of an older acquire: rerun it with pipeline run acquire --force)")
     all_names = [str(n) for n in scenes.column("scene").to_pylist()]
+    grid_sizes = dict(zip(all_names, (float(g) for g in scenes.column("grid_size").to_pylist())))
     meta = dict(zip(all_names, zip((str(r) for r in scenes.column("room_type").to_pylist()),
                                    (str(s) for s in scenes.column("split").to_pylist()))))
     names = all_names if scene_names is None else list(scene_names)
@@ -355,5 +388,5 @@ def nav_tables(
                           int(v_count[i])) for i in kept},
         query_types=frozenset(query_types),
         visible_area_threshold=float(visible_area_threshold),
-        cell_size=float(cell_size),
+        grid_sizes={names[i]: grid_sizes[names[i]] for i in kept},
     )

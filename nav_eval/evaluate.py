@@ -158,9 +158,14 @@ class NavConfig:
         return BenchmarkConfig(int(self.bootstrap_samples), float(self.confidence), int(self.permutation_samples),
                                float(self.power), int(self.seed))
 
-    def unit(self, protocol: str, cell_size: float = 0.25) -> float:
-        """Length of one node-step in the protocol's unit (for the l buckets)."""
+    def unit(self, protocol: str, cell_size: float) -> float:
+        """Length of one node-step in the protocol's unit (for the l buckets) on a
+        grid of ``cell_size`` metres."""
         return TASK_TYPES[protocol].length_unit(self.accounting, cell_size)
+
+    def unit_name(self, protocol: str) -> str:
+        """What the protocol's lengths count: ``nodes`` or ``metres``."""
+        return TASK_TYPES[protocol].length_name(self.accounting)
 
 
 @dataclass
@@ -303,6 +308,8 @@ class SinglePlan:
     queries: tuple[str, ...]
     #: every embedding's, by name
     models: Mapping[str, SimilarityMatrix]
+    #: the grid size the scenes share (:attr:`nav_eval.env.SceneSource.cell_size`)
+    cell_size: float
     #: the cooccurrence-prior control's (independent mode, with relations), else None
     prior: SimilarityMatrix | None = None
 
@@ -428,10 +435,10 @@ def similarity_matrices(embeddings: Mapping[str, Embedding], queries: Sequence[s
 
 
 def single_plan(config: NavConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
-                prior: SimilarityMatrix | None) -> SinglePlan:
-    """The plan of the single-object work; the cooccurrence prior only where the
-    benchmark plays it (the independent mode)."""
-    plan = SinglePlan(config, tuple(queries), dict(models),
+                prior: SimilarityMatrix | None, cell_size: float) -> SinglePlan:
+    """The plan of the single-object work on scenes of grid size ``cell_size``; the
+    cooccurrence prior only where the benchmark plays it (the independent mode)."""
+    plan = SinglePlan(config, tuple(queries), dict(models), cell_size,
                       prior if config.episode_mode == "independent" else None)
     names = [a.name for a in single_agents(plan).all]
     clash = sorted({n for n in names if names.count(n) > 1})
@@ -472,7 +479,7 @@ def evaluate(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str
     matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
     prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) \
         if relations is not None and config.episode_mode == "independent" else None
-    plan = single_plan(config, matrices, queries, prior_matrix(prior, queries, source))
+    plan = single_plan(config, matrices, queries, prior_matrix(prior, queries, source), source.cell_size)
     names = split_scenes(source, config.split)
     results: list[SceneEpisodes] = (mapper or map_here)(
         single_scene, names, shared={"scenes": source, "plan": plan}, workers=workers, progress=progress,
@@ -505,10 +512,11 @@ def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddin
     df = table.to_pandas()
     paper_agents = [a.name for a in similarity] + list(config.baselines)
     paper = df[(df["episode_set"] == BASE_SET) & df["embedding"].isin(paper_agents)]
-    units = {p: config.unit(p) for p in config.protocols}
+    units = {p: config.unit(p, plan.cell_size) for p in config.protocols}
     summary = summarize(paper.drop(columns=["episode_set", "stratum"]), units, config.bootstrap_samples,
                         config.confidence, config.seed)
     summary["config"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()}
+    summary["grid_size"] = plan.cell_size
     summary["episodes_per_agent_protocol"] = len(specs)
     summary["scenes"] = len(results)
     metrics: dict[str, Any] = {}

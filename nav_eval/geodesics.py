@@ -42,7 +42,7 @@ def nearest_cells(cells_xz: np.ndarray, points_xz: np.ndarray) -> np.ndarray:
 
 
 def type_geodesics(
-    cells_xz: np.ndarray, object_types: Sequence[str], object_xz: np.ndarray, cell_size: float = 0.25
+    cells_xz: np.ndarray, object_types: Sequence[str], object_xz: np.ndarray, cell_size: float
 ) -> TypeGeodesics:
     """Minimum geodesic (metres) between the instances of every two types of one scene."""
     xz = np.asarray(object_xz, dtype=np.float64).reshape(-1, 2)

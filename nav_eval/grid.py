@@ -1,6 +1,7 @@
 """The navigation environment's geometry: a scene's reachable cells as a graph.
 
-Two accountings of one 8-neighbour grid of reachable cells (``cell_size`` apart, 0.25 m in iTHOR):
+Two accountings of one 8-neighbour grid of reachable cells, ``cell_size`` apart (the scene's
+``grid_size``, recorded in ``data/scenes/scenes.parquet``):
 
 - ``seed`` (the reference code's): orthogonal edges weight 1, diagonal edges weight
   2, added whenever the diagonal cell is reachable (corners are not checked). A path
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -30,6 +32,23 @@ ACCOUNTINGS = ("seed", "metric")
 OFFSETS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
 #: seed accounting: cost = weight * _HOP_SCALE + hops, exact in float64.
 _HOP_SCALE = 4096.0
+#: Lengths are compared at this many decimals (of a metre, or of a weight unit):
+#: the same steps summed in another order differ by round-off (3.0606601717798214
+#: and 3.060660171779822), and lengths equal by construction must tie.
+TIE_DECIMALS = 9
+
+
+def tie_rounded(lengths: Any) -> Any:
+    """``lengths`` (a number or an array of geodesics or squared distances) rounded to
+    :data:`TIE_DECIMALS`: what every nearest / argmin over lengths compares, so that
+    equal lengths tie and the documented tie-break (lowest cell index, then objectId)
+    decides. ``inf`` stays ``inf``."""
+    return np.round(lengths, TIE_DECIMALS)
+
+
+def tie_argmin(lengths: np.ndarray, axis: int | None = None) -> Any:
+    """``np.argmin`` of :func:`tie_rounded` ``lengths``: among equal lengths the first."""
+    return np.argmin(tie_rounded(np.asarray(lengths, dtype=np.float64)), axis=axis)
 
 
 @dataclass(frozen=True)
@@ -121,8 +140,28 @@ def _integer_coords(xz: np.ndarray, cell_size: float) -> np.ndarray:
     return np.rint(np.asarray(xz, dtype=np.float64) / cell_size).astype(np.int64)
 
 
-def build_grid(xz: np.ndarray, accounting: str = "seed", cell_size: float = 0.25) -> Grid:
-    """Build the grid graph of reachable cells ``xz`` (rows = cell indices)."""
+#: More than this fraction of cells without a neighbour: the cells are no lattice of
+#: that spacing (a real layout has a few stray cells, not a majority).
+MAX_ISOLATED_FRACTION = 0.5
+
+
+def _check_lattice(index: dict[tuple[int, int], int], cell_size: float) -> None:
+    """Refuse cells that mostly have no neighbour ``cell_size`` away: the spacing
+    given is not the spacing of the cells (every distance would be infinite)."""
+    n = len(index)
+    isolated = sum(1 for a, b in index if not any((a + dx, b + dz) in index for dx, dz in OFFSETS))
+    if n >= 2 and isolated > MAX_ISOLATED_FRACTION * n:
+        raise InputError(
+            f"{isolated} of {n} reachable cells have no neighbour {cell_size:g} m away: the cells are not a "
+            f"lattice of grid size {cell_size:g} m (the grid_size of data/scenes/scenes.parquet must be the "
+            "spacing the cells were made at)"
+        )
+
+
+def build_grid(xz: np.ndarray, accounting: str, cell_size: float) -> Grid:
+    """Build the grid graph of reachable cells ``xz`` (rows = cell indices) on the
+    lattice of spacing ``cell_size`` metres; cells that are no such lattice raise
+    :class:`kg.errors.InputError`."""
     if accounting not in ACCOUNTINGS:
         raise InputError(f"nav.accounting must be one of {ACCOUNTINGS}, got {accounting!r}")
     xz = np.asarray(xz, dtype=np.float64).reshape(-1, 2)
@@ -130,7 +169,9 @@ def build_grid(xz: np.ndarray, accounting: str = "seed", cell_size: float = 0.25
     ij = _integer_coords(xz, cell_size)
     index = {(int(a), int(b)): k for k, (a, b) in enumerate(ij)}
     if len(index) != n:
-        raise InputError(f"{n - len(index)} duplicate reachable cell(s) (same x, z at cell size {cell_size})")
+        raise InputError(f"{n - len(index)} duplicate reachable cell(s) (same x, z at grid size {cell_size:g} m: "
+                         "cells closer than the grid size)")
+    _check_lattice(index, cell_size)
     nbr = np.full((n, 8), -1, dtype=np.int32)
     for k, (a, b) in enumerate(ij):
         a, b = int(a), int(b)

@@ -90,7 +90,7 @@ def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping
     matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
     prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) if relations is not None else None
     prior_sims = prior_matrix(prior, queries, source)
-    single = single_plan(config, matrices, queries, prior_sims)
+    single = single_plan(config, matrices, queries, prior_sims, source.cell_size)
     plan = ScenePlan(single, task_plan(config, tasks, matrices, queries, prior_sims)
                      if tasks is not None and tasks.enabled else None)
     names = split_scenes(source, config.split)

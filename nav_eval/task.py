@@ -159,6 +159,11 @@ class SeedTask:
         """Length of one orthogonal step in this protocol's unit."""
         return 1.0 if accounting == "seed" else cell_size
 
+    @staticmethod
+    def length_name(accounting: str) -> str:
+        """What this protocol's lengths count."""
+        return "nodes" if accounting == "seed" else "metres"
+
     def target_set(self, env: SceneEnv) -> frozenset[int]:
         return env.type_set(self.query)
 
@@ -208,6 +213,11 @@ class ObjectNavTask:
     def length_unit(accounting: str, cell_size: float) -> float:  # noqa: ARG004
         """Length of one orthogonal step in this protocol's unit (metres, whatever ``nav.accounting``)."""
         return cell_size
+
+    @staticmethod
+    def length_name(accounting: str) -> str:  # noqa: ARG004
+        """What this protocol's lengths count."""
+        return "metres"
 
     def target_set(self, env: SceneEnv) -> frozenset[int]:
         return env.type_set(self.query)

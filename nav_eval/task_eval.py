@@ -448,7 +448,7 @@ def assemble_tasks(results: Sequence[SceneTasks], plan: TaskPlan) -> TaskResult:
     df = table.to_pandas()
     bench = nav.benchmark()
     names = [p.name for p in plan.priors()]
-    units = {p: "nodes" if nav.unit(p) == 1.0 else "metres" for p in nav.protocols}
+    units = {p: nav.unit_name(p) for p in nav.protocols}
     summary: dict[str, Any] = {"config": config.as_dict(), "priors": names, "embeddings": sorted(plan.models),
                                "scenes": len(results),
                                "statistics_note": TASK_STATISTICS_NOTE, "confidence": bench.confidence,

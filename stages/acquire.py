@@ -14,11 +14,12 @@ def _opt_path(value: object) -> Path | None:
 
 
 def run(ctx: StageContext) -> None:
+    from kg.scenes.lattice import THOR_GRID_SIZE
     from kg.scenes.model import select_scenes
     from kg.scenes.sanity import box_outliers, outlier_metrics
     from kg.scenes.tables import write_scenes
     from kg.scenes.validation import validate_navigable, validate_scene
-    from kg.sources.base import SourceOptions, load_source
+    from kg.sources.base import SourceError, SourceOptions, load_source
 
     t0 = time.perf_counter()
     path = _opt_path(ctx.param("data.path", None))
@@ -29,12 +30,20 @@ def run(ctx: StageContext) -> None:
         path=path,
         wheelhouse=_opt_path(ctx.param("data.wheelhouse", None)),
         max_houses=ctx.param("data.max_houses", None),
-        grid_size=float(ctx.param("data.grid_size", 0.25)),
+        grid_size=float(ctx.param("data.grid_size", THOR_GRID_SIZE)),
         cache_dir=_opt_path(ctx.param("data.cache_dir", None)),
         reachable=str(ctx.param("data.reachable", "given")),
     )
     result = load_source(opts)
-    scenes = select_scenes(result.scenes, ctx.param("data.scenes", None))
+    wanted = ctx.param("data.scenes", None)
+    skipped = {s: c for s, c in result.skipped.items() if wanted is None or s in {str(n) for n in wanted}}
+    for name, cause in skipped.items():
+        ctx.log.warning("acquire: scene %s left out: %s (file %s)", name, cause, result.files.get(name, "?"))
+    if wanted is not None:
+        wanted = [n for n in wanted if str(n) not in result.skipped]
+        if not wanted:
+            raise SourceError(f"params data.scenes: every scene named was left out ({skipped})")
+    scenes = select_scenes(result.scenes, wanted)
     for s in scenes:  # every scene checked here, so later stages never meet a bad one
         file = result.files.get(s.name)
         validate_scene(s, file=file)
@@ -45,6 +54,8 @@ def run(ctx: StageContext) -> None:
     extra: dict[str, object] = {"source": opts.source, "reachable": opts.reachable}
     if len(scenes) != len(result.scenes):
         extra["selected_scenes"] = [s.name for s in scenes]
+    if skipped:
+        extra["skipped_scenes"] = skipped
     if result.mapping is not None:
         extra["mapping_check"] = result.mapping.metrics()
     if result.wheels:

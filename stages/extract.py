@@ -13,7 +13,7 @@ def run(ctx: StageContext) -> None:
     from kg.relations.extract import extract_relations
     from kg.relations.model import ExtractOptions
     from kg.relations.tables import write_relations
-    from kg.scenes.tables import OBJECTS_FILE, load_scenes
+    from kg.scenes.tables import OBJECTS_FILE, REACHABLE_FILE, SCENES_FILE, load_scenes
 
     t0 = time.perf_counter()
     opts = ExtractOptions(
@@ -21,7 +21,8 @@ def run(ctx: StageContext) -> None:
         keep_floor=bool(ctx.param("extract.keep_floor", True)),
         skip_invalid=bool(ctx.param("extract.skip_invalid", False)),
     )
-    src = ctx.dep(DEP)
+    # the tables only (the stage's deps), read from their folder
+    src = [ctx.dep(DEP + name) for name in (SCENES_FILE, OBJECTS_FILE, REACHABLE_FILE)][0].parent
     scenes = load_scenes(src)
     result = extract_relations(scenes, opts, file=src / OBJECTS_FILE)  # raises before anything is written
     write_relations(result, ctx.out(OUT))

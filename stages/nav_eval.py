@@ -37,10 +37,9 @@ def run(ctx: StageContext) -> None:
 
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
     tasks = TasksConfig.from_params(ctx.param("nav"))
-    scenes_dir = ctx.dep("data/scenes")
-    scenes = pq.read_table(scenes_dir / "scenes.parquet")
-    objects = pq.read_table(scenes_dir / "objects.parquet", columns=["scene", *NAV_OBJECT_COLUMNS])
-    reachable = pq.read_table(scenes_dir / "reachable.parquet", columns=["scene", *NAV_CELL_COLUMNS])
+    scenes = pq.read_table(ctx.dep("data/scenes/scenes.parquet"))
+    objects = pq.read_table(ctx.dep("data/scenes/objects.parquet"), columns=["scene", *NAV_OBJECT_COLUMNS])
+    reachable = pq.read_table(ctx.dep("data/scenes/reachable.parquet"), columns=["scene", *NAV_CELL_COLUMNS])
     sight_path = ctx.dep("data/visibility/visibility.parquet")
     visibility = pq.read_table(sight_path, columns=["scene", *NAV_SIGHT_COLUMNS])
     names = split_scene_names(scenes.select(["scene", "split"]).to_pandas(), config.split)

@@ -7,6 +7,11 @@ code reads. Keep paths here in sync with docs/CONTRACTS.md.
 """
 from pipeline.stage import StageSpec
 
+#: acquire's tables (not its summary.json/metrics.json: a param that changes only
+#: what acquire reports, e.g. data.reachable=derive on FloorPlans given their
+#: layouts, leaves the tables and so every stage below fresh).
+SCENE_TABLES = ("data/scenes/scenes.parquet", "data/scenes/objects.parquet", "data/scenes/reachable.parquet")
+
 STAGES = [
     StageSpec(
         name="acquire",
@@ -21,7 +26,7 @@ STAGES = [
     StageSpec(
         name="extract",
         entry="stages.extract:run",
-        deps=("data/scenes/",),
+        deps=SCENE_TABLES,
         outs=("data/relations/",),
         params=("extract",),
         metrics=("data/relations/metrics.json",),
@@ -40,7 +45,7 @@ STAGES = [
     StageSpec(
         name="train_deepwalk",
         entry="stages.train_deepwalk:run",
-        deps=("data/kg/", "data/relations/", "data/scenes/"),
+        deps=("data/kg/", "data/relations/", "data/scenes/objects.parquet"),
         outs=("artifacts/models/deepwalk/",),
         params=("deepwalk", "seed"),
         metrics=("artifacts/models/deepwalk/metrics.json",),
@@ -59,7 +64,7 @@ STAGES = [
         name="train_spatial",
         entry="stages.train_spatial:run",
         # The other models' vectors only for the intrinsic check in metrics.json.
-        deps=("data/scenes/", "data/kg/", "artifacts/models/deepwalk/vectors.parquet",
+        deps=(*SCENE_TABLES, "data/kg/", "artifacts/models/deepwalk/vectors.parquet",
               "artifacts/models/analogy/vectors.parquet"),
         outs=("artifacts/models/spatial/",),
         params=("spatial", "seed", "kg.scene_splits"),
@@ -82,7 +87,7 @@ STAGES = [
     StageSpec(
         name="visibility",
         entry="stages.visibility:run",
-        deps=("data/scenes/",),
+        deps=SCENE_TABLES,
         outs=("data/visibility/",),
         params=("sight",),
         data=("kg/data/query_types.txt",),
@@ -93,7 +98,7 @@ STAGES = [
         name="nav_eval",
         entry="stages.nav_eval:run",
         # Only the table: visibility's metrics.json may change without the sight changing.
-        deps=("data/scenes/", "data/visibility/visibility.parquet", "artifacts/embeddings/",
+        deps=(*SCENE_TABLES, "data/visibility/visibility.parquet", "artifacts/embeddings/",
               "data/relations/relations.parquet"),
         outs=("artifacts/nav_eval/",),
         params=("nav", "seed"),

@@ -33,27 +33,25 @@ if TYPE_CHECKING:
 OUT = "artifacts/models/spatial/"
 #: The other trained models scored by the intrinsic check (each one a declared dep).
 COMPARED = ("deepwalk", "analogy")
-#: The reachable grid's cell size (metres), as the navigation environment's.
-CELL_SIZE = 0.25
 
 
 def _scene_distances(ctx: StageContext, exclude: set[str]) -> list[SceneDistances]:
     import numpy as np
     import pandas as pd
 
+    from kg.errors import InputError
     from models.spatial.stats import SceneDistances, type_box_gaps
     from nav_eval.geodesics import type_geodesics
 
-    folder = ctx.dep("data/scenes")
-    scenes = pd.read_parquet(folder / "scenes.parquet", columns=["scene", "split"])
+    scenes = pd.read_parquet(ctx.dep("data/scenes/scenes.parquet"), columns=["scene", "split", "grid_size"])
     cols = ["scene", "object_type", "pos_x", "pos_z", "aabb_cx", "aabb_cy", "aabb_cz", "aabb_sx", "aabb_sy", "aabb_sz"]
-    objects = pd.read_parquet(folder / "objects.parquet", columns=cols)
+    objects = pd.read_parquet(ctx.dep("data/scenes/objects.parquet"), columns=cols)
     objects = objects[~objects["object_type"].isin(sorted(exclude))]
-    reachable = pd.read_parquet(folder / "reachable.parquet", columns=["scene", "x", "z"])
+    reachable = pd.read_parquet(ctx.dep("data/scenes/reachable.parquet"), columns=["scene", "x", "z"])
     by_scene = {name: g for name, g in objects.groupby("scene", sort=False)}
     cells = {name: g[["x", "z"]].to_numpy() for name, g in reachable.groupby("scene", sort=False)}
     out = []
-    for name, split in zip(scenes["scene"], scenes["split"]):
+    for name, split, grid_size in zip(scenes["scene"], scenes["split"], scenes["grid_size"]):
         obj = by_scene.get(name)
         if obj is None or len(obj) == 0:
             continue
@@ -65,7 +63,10 @@ def _scene_distances(ctx: StageContext, exclude: set[str]) -> list[SceneDistance
             geodesic = np.full(gap.shape, np.inf)
             ctx.log.warning("train_spatial: scene %s has no reachable cell; its geodesics are unknown", name)
         else:
-            geo = type_geodesics(xz, object_types, obj[["pos_x", "pos_z"]].to_numpy(), CELL_SIZE)
+            try:
+                geo = type_geodesics(xz, object_types, obj[["pos_x", "pos_z"]].to_numpy(), float(grid_size))
+            except InputError as e:
+                raise InputError(f"data/scenes/reachable.parquet, scene {name}: {e}") from None
             geodesic = geo.dist
         out.append(SceneDistances(str(name), str(split), types, gap, geodesic))
     return out

@@ -18,10 +18,9 @@ def run(ctx: StageContext) -> None:
     from nav_eval.sight.camera import CameraSpec
     from nav_eval.sight.table import SightParams, visibility_summary, visibility_table
 
-    scenes_dir = ctx.dep("data/scenes/")
-    scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
-    objects = pd.read_parquet(scenes_dir / "objects.parquet")
-    reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
+    scenes = pd.read_parquet(ctx.dep("data/scenes/scenes.parquet"))
+    objects = pd.read_parquet(ctx.dep("data/scenes/objects.parquet"))
+    reachable = pd.read_parquet(ctx.dep("data/scenes/reachable.parquet"))
     cam = CameraSpec(
         image_size=int(ctx.param("sight.image_size")),
         fov_deg=float(ctx.param("sight.fov_deg")),

@@ -142,12 +142,12 @@ def test_floorplan_without_cells_takes_the_alfworld_layout(tmp_path: Path, wheel
     dumps = tmp_path / "dumps"
     _write(dumps, "FloorPlan5_physics.json", _room())
     _write(dumps, "FloorPlan6.json", {"objects": _room(), "reachablePositions": CELLS})
-    scenes, origin = complete_cells(load_metadata_dir(dumps), "given", lambda: wheelhouse / ALFWORLD.filename)
+    scenes, origin, _ = complete_cells(load_metadata_dir(dumps), "given", lambda: wheelhouse / ALFWORLD.filename)
     assert origin == {"FloorPlan5": "alfworld layout", "FloorPlan6": "dump"}
     ref = {s.name: s for s in load_ithor(wheelhouse / PROCTHOR.filename, wheelhouse / ALFWORLD.filename)}
     assert np.array_equal(scenes[0].reachable, ref["FloorPlan5"].reachable)
     assert len(scenes[1].reachable) == 4
-    derived, origin = complete_cells(load_metadata_dir(dumps), "derive_all", lambda: 1 / 0)  # type: ignore[arg-type,return-value]
+    derived, origin, _ = complete_cells(load_metadata_dir(dumps), "derive_all", lambda: 1 / 0)  # type: ignore[arg-type,return-value]
     assert set(origin.values()) == {"derived"} and all(len(s.reachable) for s in derived)
 
 

@@ -99,7 +99,7 @@ def _loop_over_agents(envs: list[SceneEnv], embs: dict, nav: NavConfig, relation
     names = sorted(set(queries))
     prior = cooccurrence_prior(relations, nav.cooccurrence_room_weight) if nav.episode_mode == "independent" else None
     plan = single_plan(nav, similarity_matrices(embs, queries, names), queries,
-                       prior_matrix(prior, queries, real_source(envs)))
+                       prior_matrix(prior, queries, real_source(envs)), real_source(envs).cell_size)
     by_name = {e.scene: e for e in envs}
     specs = make_episodes(envs, queries, nav.starts_per_pair, nav.seed)
     records: list[Any] = []

@@ -44,7 +44,7 @@ def corridor_env(extra_objects: Iterable[Obj] = (), vis_rows: list[VisRow] | Non
     return build_scene_env(
         "Hand", "LivingRoom", "val", cells, [o[0] for o in objs], [o[1] for o in objs],
         np.array([[o[2], o[3]] for o in objs]), np.array(vc, dtype=np.int64), list(vo),
-        np.array(va, dtype=np.float32), np.array(vp, dtype=np.int64), QUERY, threshold)
+        np.array(va, dtype=np.float32), np.array(vp, dtype=np.int64), QUERY, threshold, 0.25)
 
 
 SIM = {"DiningTable": 0.9, "Sofa": 0.1, "Chair": 0.5, "Apple": 1.0}
@@ -158,7 +158,7 @@ def test_start_draws() -> None:
     cells = np.concatenate([env.cells, [[10.0, 0.0], [10.25, 0.0]]])
     island = build_scene_env("Hand2", "LivingRoom", "val", cells, list(env.objects.ids), list(env.objects.types),
                              env.objects.xz, np.zeros(0, np.int64), [], np.zeros(0, np.float32),
-                             np.zeros(0, np.int64), QUERY, 0.01)
+                             np.zeros(0, np.int64), QUERY, 0.01, env.cell_size)
     assert island.grids["seed"].component.max() == 1
     assert set(eligible_starts(island, "Apple")) == set(range(20))
     assert all(s < 20 for s in draw_starts(island, "Apple", 22, 33))

@@ -47,7 +47,7 @@ def test_geodesics_walk_around_a_wall_and_not_across_components() -> None:
     cells = [(x * 0.25, 0.0) for x in range(17)] + [(x * 0.25, 1.0) for x in range(17)]
     cells += [(4.0, z * 0.25) for z in (1, 2, 3)]
     cells += [(9.0, 9.0)]  # an island
-    geo = type_geodesics(np.array(cells), ["A", "B", "B", "C"], np.array([[0, 0], [0, 1.0], [0.5, 1.0], [9, 9]]))
+    geo = type_geodesics(np.array(cells), ["A", "B", "B", "C"], np.array([[0, 0], [0, 1.0], [0.5, 1.0], [9, 9]]), 0.25)
     assert geo.types == ("A", "B", "C")
     # A -> the nearer B (x = 0.5) goes round the U: 4 m out, 1 m across, 3.5 m back.
     assert geo.dist[0, 1] == pytest.approx(8.5)

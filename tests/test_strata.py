@@ -41,7 +41,7 @@ def corridor() -> SceneEnv:
     vc, vo, va, vp = zip(*rows)
     return build_scene_env("Hand", "LivingRoom", "val", cells, [o[0] for o in objs], [o[1] for o in objs],
                            np.array([[o[2], o[3]] for o in objs]), np.array(vc), list(vo),
-                           np.array(va, dtype=np.float32), np.array(vp), QUERY, 0.01)
+                           np.array(va, dtype=np.float32), np.array(vp), QUERY, 0.01, 0.25)
 
 
 def strata_of(env: SceneEnv, query: str, task: TaskConfig, cells=range(20), cfg=StrataConfig()) -> list[str]:

@@ -50,11 +50,11 @@ def test_tour_on_a_corridor_takes_the_order_and_instances_worked_out_by_hand() -
     # cells 0..20 in a line, start at 8; A has instances at cells 0 and 18, B at 12.
     # A@0, B: 8 + 12 = 20 hops; A@18, B: 10 + 6 = 16; B, A@18: 4 + 6 = 10 (the optimum);
     # B, A@0: 4 + 12 = 16. Nearest-instance-first (A@0, 8 hops away) would give 20.
-    metric = build_grid(corridor_cells(), "metric")
+    metric = build_grid(corridor_cells(), "metric", 0.25)
     length, cells = shortest_tour(leg_lengths(metric), 8, [np.array([0, 18]), np.array([12])])
     assert length == pytest.approx(10 * 0.25) and cells == (12, 18)
     # seed accounting: each leg counts its plan's nodes (hops + 1): (4 + 1) + (6 + 1)
-    seed = build_grid(corridor_cells(), "seed")
+    seed = build_grid(corridor_cells(), "seed", 0.25)
     length, cells = shortest_tour(leg_lengths(seed), 8, [np.array([0, 18]), np.array([12])])
     assert length == 12.0 and cells == (12, 18)
     # a third target C at cell 20: B(12), A(18), C(20): 4 + 6 + 2 = 12 hops
@@ -66,7 +66,7 @@ def test_tour_on_a_corridor_takes_the_order_and_instances_worked_out_by_hand() -
 def test_tour_on_an_l_shaped_grid_equals_brute_force_over_every_order_and_cell() -> None:
     # An L of cells (a 6 x 2 block and a 2 x 6 block): diagonals, corners, detours.
     cells = sorted({(x, z) for x in range(6) for z in range(2)} | {(x, z) for x in range(2) for z in range(6)})
-    grid = build_grid(np.asarray(cells, dtype=np.float64) * 0.25, "metric")
+    grid = build_grid(np.asarray(cells, dtype=np.float64) * 0.25, "metric", 0.25)
     lengths = leg_lengths(grid)
     rng = np.random.default_rng(5)
     for _ in range(30):
@@ -111,7 +111,7 @@ def corridor_env() -> SceneEnv:
     vc, vo, va, vp = zip(*rows)
     return build_scene_env("Hand", "LivingRoom", "val", cells, [o[0] for o in objs], [o[1] for o in objs],
                            np.array([[o[2], o[3]] for o in objs]), np.array(vc), list(vo),
-                           np.array(va, dtype=np.float32), np.array(vp), QUERY, 0.01)
+                           np.array(va, dtype=np.float32), np.array(vp), QUERY, 0.01, 0.25)
 
 
 def prior() -> SimilarityPrior:

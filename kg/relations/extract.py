@@ -36,7 +36,7 @@ def _without_floor(scene: Scene) -> Scene:
         for o in scene.objects
         if o.object_type != FLOOR_TYPE
     )
-    return Scene(scene.name, scene.room_type, scene.split, scene.source, objs, scene.reachable)
+    return Scene(scene.name, scene.room_type, scene.split, scene.source, objs, scene.reachable, scene.grid_size)
 
 
 def scene_relations(scene: Scene, opts: ExtractOptions, near_excluded: Collection[str] = ()) -> SceneRelations:

@@ -76,6 +76,9 @@ class Scene:
     objects: tuple[SceneObject, ...]
     #: (N, 2) float64 array of reachable (x, z) cells; row i is cell index i.
     reachable: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), compare=False)
+    #: spacing of the lattice of ``reachable`` in metres (``kg.scenes.lattice``); None:
+    #: read off the cells when the tables are written.
+    grid_size: float | None = None
 
 
 def _natural_key(name: str) -> tuple[int | str, ...]:
@@ -94,7 +97,7 @@ def sort_scenes(scenes: Iterable[Scene]) -> list[Scene]:
     out = []
     for s in sorted(scenes, key=scene_sort_key):
         objs = tuple(sorted(s.objects, key=lambda o: o.object_id))
-        out.append(Scene(s.name, s.room_type, s.split, s.source, objs, s.reachable))
+        out.append(Scene(s.name, s.room_type, s.split, s.source, objs, s.reachable, s.grid_size))
     return out
 
 

@@ -7,12 +7,45 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from difflib import SequenceMatcher
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from kg.scenes.model import SceneDataError, SceneObject, Vec3
+
+#: The keys of an object entry this parser reads (AI2-THOR 3.x-5.x names); other keys
+#: (an entry has about 42) are ignored.
+READ_KEYS = ("objectId", "objectType", "position", "axisAlignedBoundingBox", "objectOrientedBoundingBox",
+             "parentReceptacles", "openable", "isOpen", "pickupable", "receptacle")
+#: A key at least this similar to a read key it is not (difflib ratio, case and
+#: underscores ignored) is a misspelling of it: ``parentReceptacle`` would otherwise
+#: lose every on/in link in silence. No key of the real 5.0 dumps comes above 0.75.
+MISSPELT_RATIO = 0.85
+
+
+@lru_cache(maxsize=4096)
+def misspelt_key(key: str) -> str | None:
+    """The read key that ``key`` looks like a misspelling of, else None."""
+    if key in READ_KEYS:
+        return None
+
+    def norm(k: str) -> str:
+        return k.lower().replace("_", "")
+
+    best = max(READ_KEYS, key=lambda r: SequenceMatcher(None, norm(key), norm(r)).ratio())
+    return best if SequenceMatcher(None, norm(key), norm(best)).ratio() >= MISSPELT_RATIO else None
+
+
+def _check_keys(raw: Mapping[str, Any], *, file: str | Path | None, scene: str, oid: str) -> None:
+    """Refuse a key that misspells a read key the entry lacks (the value would be lost)."""
+    for key in raw:
+        near = misspelt_key(key) if isinstance(key, str) else None
+        if near is not None and near not in raw:
+            raise SceneDataError(f"unknown key {key!r}: did you mean {near!r}? (keys read: {', '.join(READ_KEYS)})",
+                                 file=file, scene=scene, object_id=oid, field=key)
 
 
 def _short(value: Any, limit: int = 60) -> str:
@@ -84,6 +117,7 @@ def object_from_metadata(raw: Mapping[str, Any], *, scene: str, file: str | Path
     def error(message: str, field: str) -> SceneDataError:
         return SceneDataError(message, file=file, scene=scene, object_id=oid, field=field)
 
+    _check_keys(raw, file=file, scene=scene, oid=oid)
     otype = raw.get("objectType")
     if not isinstance(otype, str) or not otype:
         raise error("missing or empty objectType", "objectType")

@@ -11,6 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from kg.files import write_json
+from kg.scenes.lattice import given_grid_size
 from kg.scenes.model import Scene, SceneDataError, SceneObject, Vec3, sort_scenes
 from kg.vocabulary import ROOM_TYPES
 
@@ -20,6 +21,7 @@ SCENES_SCHEMA = pa.schema(
         ("room_type", pa.string()),
         ("split", pa.string()),
         ("source", pa.string()),
+        ("grid_size", pa.float64()),
     ]
 )
 
@@ -96,6 +98,11 @@ def _reachable_table(scenes: Sequence[Scene]) -> pa.Table:
     )
 
 
+def scene_grid_size(scene: Scene) -> float:
+    """The spacing recorded for ``scene``: its source's, else read off its cells."""
+    return float(scene.grid_size) if scene.grid_size is not None else given_grid_size(scene.reachable)
+
+
 def scenes_to_tables(scenes: Sequence[Scene]) -> tuple[pa.Table, pa.Table, pa.Table]:
     """(scenes, objects, reachable) Arrow tables in contract order and schema."""
     scenes = sort_scenes(scenes)
@@ -109,6 +116,7 @@ def scenes_to_tables(scenes: Sequence[Scene]) -> tuple[pa.Table, pa.Table, pa.Ta
             "room_type": [s.room_type for s in scenes],
             "split": [s.split for s in scenes],
             "source": [s.source for s in scenes],
+            "grid_size": [scene_grid_size(s) for s in scenes],
         },
         schema=SCENES_SCHEMA,
     )
@@ -247,8 +255,10 @@ def load_scenes(folder: str | Path) -> list[Scene]:
     rx = rt.column("x").to_numpy()
     rz = rt.column("z").to_numpy()
     out = []
-    for name, room, split, source in zip(st["scene"], st["room_type"], st["split"], st["source"]):
+    for name, room, split, source, grid in zip(st["scene"], st["room_type"], st["split"], st["source"],
+                                               st["grid_size"]):
         mask = rscene == name
         cells = np.stack([rx[mask], rz[mask]], axis=1).astype(np.float64)
-        out.append(Scene(name, room, split, source, tuple(by_scene[name]), cells))
+        spacing = None if grid is None else float(grid)
+        out.append(Scene(name, room, split, source, tuple(by_scene[name]), cells, spacing))
     return out

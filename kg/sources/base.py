@@ -5,6 +5,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from kg.errors import InputError
+from kg.scenes.lattice import THOR_GRID_SIZE
 from kg.scenes.mapping import MappingCheck
 from kg.scenes.model import Scene
 
@@ -19,7 +20,7 @@ class SourceOptions:
     #: local wheel folder tried before the package registry.
     wheelhouse: Path | None = None
     max_houses: int | None = None
-    grid_size: float = 0.25
+    grid_size: float = THOR_GRID_SIZE
     cache_dir: Path | None = None
     #: ``data.reachable``: given | derive | derive_all (``kg.sources.metadata_dir.complete_cells``).
     reachable: str = "given"
@@ -36,6 +37,8 @@ class SourceResult:
     files: dict[str, str] = field(default_factory=dict)
     #: scene -> where its reachable cells come from (dump, alfworld layout, derived, ...).
     reachable_origin: dict[str, str] = field(default_factory=dict)
+    #: scene -> why it was left out (its cells could not be derived).
+    skipped: dict[str, str] = field(default_factory=dict)
 
 
 class SourceError(InputError):
@@ -59,19 +62,24 @@ def load_source(opts: SourceOptions) -> SourceResult:
 def _derive_all(result: SourceResult, grid_size: float) -> SourceResult:
     from kg.scenes.sanity import box_outliers
     from kg.scenes.validation import validate_scene
-    from kg.sources.derived_cells import DERIVED_ORIGIN, derive_cells
+    from kg.sources.derived_cells import DERIVED_ORIGIN, all_skipped_error, derive_or_skip
 
     for s in result.scenes:
         validate_scene(s, file=result.files.get(s.name))
     ignore: dict[str, set[str]] = {}
     for b in box_outliers(result.scenes):
         ignore.setdefault(b.scene, set()).add(b.object_id)
-    scenes = [
-        replace(s, reachable=derive_cells(s.objects, scene=s.name, ignore=ignore.get(s.name, set()),
-                                          grid_size=grid_size, file=result.files.get(s.name)))
-        for s in result.scenes
-    ]
-    return replace(result, scenes=scenes, reachable_origin={s.name: DERIVED_ORIGIN for s in scenes})
+    skipped: dict[str, str] = {}
+    scenes = []
+    for s in result.scenes:
+        cells = derive_or_skip(s.objects, skipped, scene=s.name, ignore=ignore.get(s.name, set()),
+                               grid_size=grid_size, file=result.files.get(s.name))
+        if cells is not None:
+            scenes.append(replace(s, reachable=cells, grid_size=grid_size))
+    if not scenes and skipped:
+        raise all_skipped_error(skipped)
+    return replace(result, scenes=scenes, reachable_origin={s.name: DERIVED_ORIGIN for s in scenes},
+                   skipped=skipped)
 
 
 def _load(opts: SourceOptions) -> SourceResult:
@@ -109,9 +117,9 @@ def _load(opts: SourceOptions) -> SourceResult:
             used[ALFWORLD.filename] = ALFWORLD.sha256
             return fetch_wheel(ALFWORLD, cache_dir=opts.cache_dir, wheelhouse=opts.wheelhouse)
 
-        scenes, origin = complete_cells(dumps, opts.reachable, alfworld, grid_size=opts.grid_size)
+        scenes, origin, skipped = complete_cells(dumps, opts.reachable, alfworld, grid_size=opts.grid_size)
         return SourceResult(scenes, None, used or None, files={d.scene.name: str(d.file) for d in dumps},
-                            reachable_origin=origin)
+                            reachable_origin=origin, skipped=skipped)
     if opts.source == "procthor":
         from kg.sources.procthor import load_procthor
         from kg.sources.wheels import PROCTHOR, fetch_wheel

@@ -19,6 +19,10 @@ the free floor is rasterised with the ProcTHOR source's rasteriser
    nearest the agent's position when the dump has ``agent.position``, else the
    largest.
 
+A scene whose cells cannot be derived (no Floor box, no room inside the bounds, no
+free cell) raises :class:`SceneDataError` naming the cause (e.g. the box that
+covers the floor); the sources leave such a scene out (:func:`derive_or_skip`).
+
 ``benchmarks/reachable.py`` measures the result against the ALFRED layouts of the
 120 iTHOR scenes (README, "Supported AI2-THOR metadata"): good enough to navigate,
 not a substitute for saved cells.
@@ -27,17 +31,19 @@ from __future__ import annotations
 
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from kg.scenes.lattice import THOR_GRID_SIZE
 from kg.scenes.model import SceneDataError, SceneObject
+from kg.scenes.sanity import SLAB_HEIGHT
 from kg.sources.procthor_geometry import Footprint, rasterise_floor
 from kg.vocabulary import FLOOR_TYPE
 
 AGENT_RADIUS = 0.2
 WALL_MARGIN = 0.45
 BLOCK_BELOW = 1.5
-SLAB_HEIGHT = 0.1
 SLAB_ABOVE = 0.6
 #: More lattice points than this in the bounds is no room (a malformed Floor box).
 MAX_CELLS = 200_000
@@ -83,13 +89,55 @@ def _components(cells: np.ndarray, grid_size: float) -> np.ndarray:
     return labels
 
 
+def _blocked_cause(blocking: Sequence[SceneObject], blockers: list[Footprint], poly: np.ndarray,
+                   grid_size: float) -> str:
+    """Why no lattice point is free: the obstacle box (``blocking[k]``'s footprint is
+    ``blockers[k]``) that covers most of the room, or all of them."""
+    (x0, z0), (x1, z1) = poly[0], poly[2]
+    area = (x1 - x0) * (z1 - z0)
+
+    def covered(b: Footprint) -> float:
+        cx, cz, hx, hz, _ = b
+        w = max(0.0, min(x1, cx + hx) - max(x0, cx - hx))
+        d = max(0.0, min(z1, cz + hz) - max(z0, cz - hz))
+        return w * d / area if area > 0 else 0.0
+
+    if blockers:
+        k = max(range(len(blockers)), key=lambda i: covered(blockers[i]))
+        share = covered(blockers[k])
+        if share >= 0.5:
+            o = blocking[k]
+            return f"the {o.object_type} box {o.object_id} covers {share:.0%} of the floor"
+    return f"the {len(blockers)} obstacle boxes leave no free point of the {grid_size:g} m lattice"
+
+
+def derive_or_skip(
+    objects: Sequence[SceneObject], skipped: dict[str, str], *, scene: str, **options: Any
+) -> np.ndarray | None:
+    """:func:`derive_cells`, or None after recording in ``skipped`` (scene -> cause) why
+    the scene's cells cannot be derived."""
+    try:
+        return derive_cells(objects, scene=scene, **options)
+    except SceneDataError as e:
+        skipped[scene] = e.reason
+        return None
+
+
+def all_skipped_error(skipped: dict[str, str]) -> SceneDataError:
+    """Every scene failed derivation: one error naming them and their causes."""
+    first = "; ".join(f"{s}: {c}" for s, c in list(skipped.items())[:3])
+    more = f" (and {len(skipped) - 3} more)" if len(skipped) > 3 else ""
+    return SceneDataError(f"no scene left: the reachable cells of every scene could not be derived ({first}{more})",
+                          field="objects")
+
+
 def derive_cells(
     objects: Sequence[SceneObject],
     *,
     scene: str,
     hints: SceneHints = SceneHints(),
     ignore: Collection[str] = (),
-    grid_size: float = 0.25,
+    grid_size: float = THOR_GRID_SIZE,
     agent_radius: float = AGENT_RADIUS,
     file: str | None = None,
 ) -> np.ndarray:
@@ -116,22 +164,26 @@ def derive_cells(
     inset = max(WALL_MARGIN - agent_radius, 0.0)
     x0, z0, x1, z1 = x0 + inset, z0 + inset, x1 - inset, z1 - inset
     if x1 <= x0 or z1 <= z0:
-        return np.zeros((0, 2))
+        raise SceneDataError("no reachable cells derived: the object boxes leave no room inside the Floor box",
+                             file=file, scene=scene, field="objects")
     if (x1 - x0) * (z1 - z0) / (grid_size * grid_size) > MAX_CELLS:
         raise SceneDataError(
             f"the room bounds ({x1 - x0:.0f} x {z1 - z0:.0f} m) hold more than {MAX_CELLS} cells of "
             f"{grid_size} m: not a room", file=file, scene=scene, field="objects",
         )
     blockers: list[Footprint] = []
+    blocking: list[SceneObject] = []
     for o in others:
         bottom = o.aabb_center[1] - o.aabb_size[1] / 2 - floor_top
         if bottom >= BLOCK_BELOW or (o.aabb_size[1] < SLAB_HEIGHT and bottom >= SLAB_ABOVE):
             continue
         blockers.append((o.aabb_center[0], o.aabb_center[2], o.aabb_size[0] / 2, o.aabb_size[2] / 2, 0.0))
+        blocking.append(o)
     poly = np.array([[x0, z0], [x1, z0], [x1, z1], [x0, z1]], dtype=np.float64)
     cells = rasterise_floor(poly, blockers, grid_size, agent_radius)
     if len(cells) == 0:
-        return np.zeros((0, 2))
+        raise SceneDataError(f"no reachable cells derived: {_blocked_cause(blocking, blockers, poly, grid_size)}",
+                             file=file, scene=scene, field="objects")
     labels = _components(cells, grid_size)
     if hints.agent is not None:
         d2 = ((cells - np.asarray(hints.agent)) ** 2).sum(axis=1)

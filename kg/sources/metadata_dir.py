@@ -36,11 +36,12 @@ from typing import Any
 
 import numpy as np
 
+from kg.scenes.lattice import THOR_GRID_SIZE
 from kg.scenes.model import Scene, SceneDataError, sort_scenes
 from kg.scenes.parsing import finite_number, object_from_metadata, reachable_array
 from kg.scenes.sanity import box_outliers
 from kg.scenes.validation import validate_scene
-from kg.sources.derived_cells import DERIVED_ORIGIN, SceneHints, derive_cells
+from kg.sources.derived_cells import DERIVED_ORIGIN, SceneHints, all_skipped_error, derive_or_skip
 from kg.sources.layouts import LAYOUT_ORIGIN, read_layouts
 from kg.sources.procthor import proportional_split
 from kg.vocabulary import (
@@ -264,15 +265,18 @@ def no_cells_error(d: DumpScene) -> SceneDataError:
 
 
 def complete_cells(
-    dumps: Sequence[DumpScene], mode: str, alfworld_wheel: Callable[[], Path], *, grid_size: float = 0.25
-) -> tuple[list[Scene], dict[str, str]]:
-    """(scenes with reachable cells, scene -> where its cells come from).
+    dumps: Sequence[DumpScene], mode: str, alfworld_wheel: Callable[[], Path], *,
+    grid_size: float = THOR_GRID_SIZE,
+) -> tuple[list[Scene], dict[str, str], dict[str, str]]:
+    """(scenes with reachable cells, scene -> where its cells come from, scene -> why
+    it was left out).
 
     ``mode`` (``data.reachable``): ``given`` — the dump's cells, else a FloorPlan's
     alfworld layout, else :func:`no_cells_error`; ``derive`` — the same, with
     derived cells instead of the error; ``derive_all`` — derived cells for every
-    scene (to measure the approximation). ``alfworld_wheel`` is called only when a
-    layout is needed.
+    scene (to measure the approximation). A scene whose cells cannot be derived is
+    left out, its cause recorded; when that leaves no scene, the error names them.
+    ``alfworld_wheel`` is called only when a layout is needed.
     """
     if mode not in REACHABLE_MODES:
         raise SceneDataError(f"unknown data.reachable {mode!r} (expected one of {', '.join(REACHABLE_MODES)})")
@@ -296,13 +300,21 @@ def complete_cells(
         for b in box_outliers([d.scene for d in dumps]):
             outliers.setdefault(b.scene, set()).add(b.object_id)
     out = []
+    skipped: dict[str, str] = {}
     for d in dumps:
         s = d.scene
-        cells: np.ndarray = s.reachable
+        cells: np.ndarray | None = s.reachable
+        spacing: float | None = None  # given cells: read off them
         if origin[s.name] == LAYOUT_ORIGIN:
             cells = layouts[numbers[s.name]]
         elif origin[s.name] == DERIVED_ORIGIN:
-            cells = derive_cells(s.objects, scene=s.name, hints=d.hints, ignore=outliers.get(s.name, set()),
-                                 grid_size=grid_size, file=str(d.file))
-        out.append(replace(s, reachable=cells))
-    return out, origin
+            cells = derive_or_skip(s.objects, skipped, scene=s.name, hints=d.hints,
+                                   ignore=outliers.get(s.name, set()), grid_size=grid_size, file=str(d.file))
+            spacing = grid_size
+        if cells is None:
+            del origin[s.name]
+        else:
+            out.append(replace(s, reachable=cells, grid_size=spacing))
+    if not out and skipped:
+        raise all_skipped_error(skipped)
+    return out, origin, skipped

@@ -23,12 +23,13 @@ import gzip
 import json
 import math
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from kg.scenes.lattice import THOR_GRID_SIZE
 from kg.scenes.model import Scene, SceneDataError, SceneObject, Vec3, sort_scenes
 from kg.scenes.parsing import reachable_array
 from kg.sources.procthor_geometry import Footprint, polygon_area, rasterise_floor, rotated_box
@@ -121,7 +122,7 @@ def _vec(raw: Mapping[str, Any], key: str, *, file: Path, scene: str, oid: str) 
 
 
 def house_to_scene(house: Mapping[str, Any], name: str, split: str, assets: Mapping[str, Asset], *, file: Path,
-                   grid_size: float = 0.25, agent_radius: float = AGENT_RADIUS) -> Scene:
+                   grid_size: float = THOR_GRID_SIZE, agent_radius: float = AGENT_RADIUS) -> Scene:
     rooms = house.get("rooms")
     if not isinstance(rooms, list) or not rooms:
         raise SceneDataError("missing or empty", file=file, scene=name, field="rooms")
@@ -193,7 +194,8 @@ def house_to_scene(house: Mapping[str, Any], name: str, split: str, assets: Mapp
         visit(o, None)
     cells = np.concatenate([rasterise_floor(p, blockers, grid_size, agent_radius) for p in polys])
     cells = np.unique(cells, axis=0) if len(polys) > 1 else cells
-    return Scene(name, room_type, split, SOURCE, tuple(objects), reachable_array(cells, scene=name, file=file))
+    return Scene(name, room_type, split, SOURCE, tuple(objects), reachable_array(cells, scene=name, file=file),
+                 grid_size)
 
 
 def _split_from_name(stem: str) -> str | None:
@@ -209,7 +211,8 @@ def proportional_split(rank: int, n: int) -> str:
     return "train" if f < 20 / 30 else "val" if f < 25 / 30 else "test"
 
 
-def load_procthor(path: Path, procthor_wheel: Path, *, max_houses: int | None = None, grid_size: float = 0.25,
+def load_procthor(path: Path, procthor_wheel: Path, *, max_houses: int | None = None,
+                  grid_size: float = THOR_GRID_SIZE,
                   agent_radius: float = AGENT_RADIUS) -> list[Scene]:
     assets = load_asset_database(procthor_wheel)
     raw: list[tuple[Path, str, Any]] = []
@@ -233,5 +236,5 @@ def load_procthor(path: Path, procthor_wheel: Path, *, max_houses: int | None = 
             k = counts.get(s.room_type, 0)
             counts[s.room_type] = k + 1
             split = proportional_split(k, totals[s.room_type])
-        out.append(Scene(s.name, s.room_type, split, s.source, s.objects, s.reachable))
+        out.append(replace(s, split=split))
     return sort_scenes(out)

@@ -245,7 +245,7 @@ def build_report(
         curve_agents = [*r["embeddings"], *([r["cooccurrence_prior"]] if r.get("cooccurrence_prior") else []),
                         r["random"], r["scene_oracle_prior"]]
     for p in ordered:
-        unit = 1.0 if summary["protocols"][p].get("unit") == "nodes" else 0.25
+        unit = 1.0 if summary["protocols"][p].get("unit") == "nodes" else float(summary["grid_size"])
         length_rows += plot_spl_by_length(episodes, p, out_dir / f"spl_by_length_{p}.png", unit, curve_agents,
                                           seed=int(summary.get("config", {}).get("seed", 33)))
         figures.append((f"spl_by_length_{p}.png", f"SPL against shortest-path length (`{p}`; base episodes "
