@@ -44,7 +44,7 @@ import numpy as np
 
 from kg.errors import InputError
 from nav_eval.env import SceneEnv
-from nav_eval.grid import Grid
+from nav_eval.grid import Grid, tie_rounded
 from nav_eval.task import Finish, Task
 
 
@@ -286,7 +286,7 @@ def rank_chooser(ranks: list[int], task: Task) -> Choose:
         ties = [j for j in candidates if ranks[j] == best]
         if len(ties) == 1:
             return ties[0]
-        return min(ties, key=lambda j: (dist[cell, goals[j]], j))
+        return min(ties, key=lambda j: (tie_rounded(dist[cell, goals[j]]), j))
 
     return best_ranked
 

@@ -41,6 +41,7 @@ from nav_eval.agents import (
     score_ranks,
 )
 from nav_eval.env import SceneEnv
+from nav_eval.grid import tie_rounded
 from nav_eval.task import Task
 
 if TYPE_CHECKING:
@@ -96,7 +97,7 @@ class SceneOraclePriorAgent:
         key = (env.scene, task.query, task.grid.accounting, int(task.grid.component[task.start]))
         got = self._ranks.get(key)
         if got is None or got[0] is not env:
-            got = self._ranks[key] = (env, score_ranks(-self.distances(env, task)))
+            got = self._ranks[key] = (env, score_ranks(-tie_rounded(self.distances(env, task))))
         return got[1]
 
     def run(self, env: SceneEnv, task: Task, draw: int, record: bool = False) -> EpisodeResult:  # noqa: ARG002

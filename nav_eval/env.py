@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 
 from kg.errors import InputError
-from nav_eval.grid import ACCOUNTINGS, Grid, build_grid
+from nav_eval.grid import ACCOUNTINGS, Grid, build_grid, tie_argmin
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -68,7 +68,7 @@ class SceneEnv:
         # Global nearest reachable cell of each object (equal distances -> lowest cell index).
         d2 = ((self.objects.xz[:, None, :] - self.cells[None, :, :]) ** 2).sum(-1)
         self.obj_dist2 = d2  # (M, N) squared horizontal distance object -> cell
-        self.obj_cell = np.argmin(d2, axis=1).astype(np.int64) if d2.size else np.zeros(0, np.int64)
+        self.obj_cell = tie_argmin(d2, axis=1).astype(np.int64) if d2.size else np.zeros(0, np.int64)
 
     @property
     def n_cells(self) -> int:
@@ -94,7 +94,7 @@ class SceneEnv:
         got = self._nearest.get(key)
         if got is None:
             mask = self.grids[accounting].component == comp
-            got = np.argmin(np.where(mask[None, :], self.obj_dist2, np.inf), axis=1).astype(np.int64)
+            got = tie_argmin(np.where(mask[None, :], self.obj_dist2, np.inf), axis=1).astype(np.int64)
             self._nearest[key] = got
         return got
 

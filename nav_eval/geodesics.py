@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kg.errors import InputError
-from nav_eval.grid import build_grid
+from nav_eval.grid import build_grid, tie_argmin
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ def nearest_cells(cells_xz: np.ndarray, points_xz: np.ndarray) -> np.ndarray:
     if len(cells) == 0:
         raise InputError("no reachable cell: cannot place objects on the grid")
     d2 = ((points[:, None, :] - cells[None, :, :]) ** 2).sum(-1)
-    return np.argmin(d2, axis=1).astype(np.int64)
+    return np.asarray(tie_argmin(d2, axis=1), dtype=np.int64)
 
 
 def type_geodesics(

@@ -55,7 +55,7 @@ import numpy as np
 from kg.errors import InputError
 from nav_eval.agents import EpisodeResult, PolicyConfig, run_episode
 from nav_eval.env import SceneEnv
-from nav_eval.grid import Grid
+from nav_eval.grid import Grid, tie_argmin, tie_rounded
 from nav_eval.priors import Prior
 from nav_eval.task import Finish, SeedTask, Task, TaskConfig, make_task
 
@@ -75,12 +75,14 @@ def shortest_tour(lengths: np.ndarray, start: int, goals: Sequence[np.ndarray]) 
     empty or unreachable. Exact: every order, and per order a layered dynamic
     programme over all cells of each set. Ties: the first order (in
     ``itertools.permutations`` order of the given sets), then the lowest position
-    in each set."""
+    in each set, lengths compared rounded (:func:`nav_eval.grid.tie_rounded`); the
+    length returned is the smallest as computed."""
     if any(len(g) == 0 for g in goals):
         return math.inf, ()
     if not goals:
         return 0.0, ()
     best = math.inf
+    shortest = math.inf
     best_cells_t: tuple[int, ...] = ()
     for order in itertools.permutations(range(len(goals))):
         sets = [np.asarray(goals[k], dtype=np.int64) for k in order]
@@ -88,18 +90,19 @@ def shortest_tour(lengths: np.ndarray, start: int, goals: Sequence[np.ndarray]) 
         backs = []
         for prev, nxt in zip(sets[:-1], sets[1:]):
             total = cost[:, None] + lengths[np.ix_(prev, nxt)]
-            arg = np.argmin(total, axis=0)
+            arg = tie_argmin(total, axis=0)
             cost = total[arg, np.arange(len(nxt))]
             backs.append(arg)
-        j = int(np.argmin(cost))
-        if cost[j] < best:
+        j = int(tie_argmin(cost))
+        shortest = min(shortest, float(cost.min()))
+        if tie_rounded(cost[j]) < tie_rounded(best):
             best = float(cost[j])
             picks = [j]
             for arg in reversed(backs):
                 picks.append(int(arg[picks[-1]]))
             picks.reverse()
             best_cells_t = tuple(int(s[i]) for s, i in zip(sets, picks))
-    return best, best_cells_t
+    return shortest, best_cells_t
 
 
 def goal_cells(env: SceneEnv, query: str, start: int, config: TaskConfig) -> np.ndarray:
@@ -167,7 +170,7 @@ class TargetSetTask:
         return self.targets
 
     def _cheapest(self, fins: list[tuple[int, Finish]], seen: Sequence[tuple[int, tuple[int, ...]]]) -> Finish:
-        k = min(range(len(fins)), key=lambda i: fins[i][1].cost)
+        k = min(range(len(fins)), key=lambda i: tie_rounded(fins[i][1].cost))
         i, fin = fins[k]
         others = [(self.tasks[j].query, obj) for j, obj in seen if j != i] if seen else []
         return replace(fin, target=self.tasks[i].query, seen=tuple(others))
@@ -326,7 +329,7 @@ class MultiObjectAgent:
             if known and not (seg.stop_cells is not None and seg.stop_cells[cur]):
                 # walk to the nearest remembered target (its detected instances)
                 fins = [(legs[k].found_in_scan(env, cur, list(remembered[active[k]])), k) for k in known]
-                fin, k = min(fins, key=lambda f: f[0].cost)
+                fin, k = min(fins, key=lambda f: tie_rounded(f[0].cost))
                 fin = replace(fin, target=active[k])
                 p += fin.cost
                 cur = fin.final_cell

@@ -34,6 +34,7 @@ from kg.errors import InputError
 from nav_eval.agents import Choose, SubgoalScorer, rank_chooser, score_ranks
 from nav_eval.controls import RANDOM, SCENE_ORACLE_PRIOR, SceneOraclePriorAgent
 from nav_eval.env import SceneEnv
+from nav_eval.grid import tie_rounded
 from nav_eval.task import Task
 
 JOINT_SCORES = ("max", "softmax")
@@ -138,7 +139,7 @@ class SceneOraclePrior:
         got = self._ranks.get(key)
         if got is None or got[0] is not env:
             dist = np.min(np.stack([self._single.distances(env, t) for t in targets]), axis=0)
-            got = self._ranks[key] = (env, score_ranks(-dist))
+            got = self._ranks[key] = (env, score_ranks(-tie_rounded(dist)))
         return got[1]
 
     def episode(self, env: SceneEnv, label: str, draw: int, protocol: str) -> ChooserFor:  # noqa: ARG002

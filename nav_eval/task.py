@@ -34,7 +34,7 @@ import numpy as np
 
 from kg.errors import InputError
 from nav_eval.env import SceneEnv
-from nav_eval.grid import ACCOUNTINGS, Grid
+from nav_eval.grid import ACCOUNTINGS, Grid, tie_argmin
 
 
 @dataclass(frozen=True)
@@ -237,14 +237,14 @@ class ObjectNavTask:
         cand = (close & env.seen_px[:, det].T).any(axis=0) & (self.grid.component == comp)
         if cand.any():
             d = np.where(cand, self.grid.dist[cell], np.inf)
-            goal = int(np.argmin(d))
+            goal = int(tie_argmin(d))
             return Finish(float(d[goal]), goal, bool(self.success_mask[goal]), "success")
         near = env.nearest_cell_in_component(self.grid.accounting, comp)[det]
-        goal = int(near[int(np.argmin(self.grid.dist[cell, near]))])
+        goal = int(near[int(tie_argmin(self.grid.dist[cell, near]))])
         return Finish(float(self.grid.dist[cell, goal]), goal, bool(self.success_mask[goal]), "stopped_outside")
 
     def oracle_cell(self) -> int:
-        return int(np.argmin(np.where(self.success_mask, self.grid.dist[self.start], np.inf)))
+        return int(tie_argmin(np.where(self.success_mask, self.grid.dist[self.start], np.inf)))
 
 
 #: protocol name -> task type.
