@@ -48,7 +48,7 @@ def load_inputs(tmp: Path, scenes_arg: str | None = None, vis_arg: str | None = 
 
         wheels = str(ROOT.parent / "shared" / "data" / "wheels")
         params = {"data": {"source": "ithor", "path": None, "wheelhouse": wheels,
-                           "cache_dir": str(tmp / "cache"), "max_houses": None, "grid_size": 0.25}}
+                           "cache_dir": str(tmp / "cache"), "max_houses": None}}
         run(StageContext(root=tmp, params=params))
         scenes_dir = tmp / "data" / "scenes"
         relations = tmp / "missing"

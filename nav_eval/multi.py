@@ -91,7 +91,7 @@ def shortest_tour(lengths: np.ndarray, start: int, goals: Sequence[np.ndarray]) 
         for prev, nxt in zip(sets[:-1], sets[1:]):
             total = cost[:, None] + lengths[np.ix_(prev, nxt)]
             arg = tie_argmin(total, axis=0)
-            cost = total[arg, np.arange(len(nxt))]
+            cost = total.min(axis=0)  # the length as computed; ``arg`` the tie-broken choice
             backs.append(arg)
         j = int(tie_argmin(cost))
         shortest = min(shortest, float(cost.min()))

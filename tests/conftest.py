@@ -41,7 +41,7 @@ def ithor_scenes(tmp_path_factory, wheelhouse: Path) -> Path:
 
     root = tmp_path_factory.mktemp("ithor")
     params = {"data": {"source": "ithor", "path": None, "wheelhouse": str(wheelhouse),
-                       "cache_dir": str(root / "wheel-cache"), "max_houses": None, "grid_size": 0.25}}
+                       "cache_dir": str(root / "wheel-cache"), "max_houses": None}}
     run(StageContext(root=root, params=params))
     return root / "data" / "scenes"
 
