@@ -50,6 +50,10 @@ def run(ctx: StageContext) -> None:
         origin = result.reachable_origin.get(s.name, "")
         validate_navigable(s, file=file, cells_field="reachable (derived)" if origin == "derived" else
                            "reachablePositions")
+    for s in scenes:  # a renamed or dropped parentReceptacles key would lose every on/in link in silence
+        if any(o.receptacle for o in s.objects) and not any(o.parent_ids for o in s.objects):
+            ctx.log.warning("acquire: scene %s has receptacles but no object lists parentReceptacles: it will have "
+                            "no on/in relations (file %s)", s.name, result.files.get(s.name, "?"))
     outliers = box_outliers(scenes)
     extra: dict[str, object] = {"source": opts.source, "reachable": opts.reachable}
     if len(scenes) != len(result.scenes):

@@ -127,6 +127,19 @@ def test_a_misspelt_object_key_is_refused_with_file_and_field(dumps: Path) -> No
     assert [d.scene.name for d in load_metadata_dir(dumps)] == ["FloorPlan1", "FloorPlan201", "FloorPlan202"]
 
 
+def test_a_dump_without_any_parent_link_is_named_in_a_warning(dumps: Path, wheelhouse: Path, tmp_path: Path,
+                                                             caplog: pytest.LogCaptureFixture) -> None:
+    path = dumps / "FloorPlan201_physics.json"
+    data = _load(path)
+    for o in data.values():
+        o["parentReceptacles"] = None
+    _save(path, data)
+    with caplog.at_level("WARNING"):
+        _acquire(tmp_path / "p", dumps, wheelhouse=str(wheelhouse), cache_dir=str(tmp_path / "cache"))
+    warned = [r.getMessage() for r in caplog.records if "no object lists parentReceptacles" in r.getMessage()]
+    assert len(warned) == 1 and "scene FloorPlan201" in warned[0] and str(path) in warned[0]
+
+
 @pytest.mark.slow
 def test_unchanged_scene_tables_leave_the_stages_below_fresh(dumps: Path, wheelhouse: Path, tmp_path: Path) -> None:
     project = copy_checkout(tmp_path / "p")
