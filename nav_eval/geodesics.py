@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kg.errors import InputError
-from nav_eval.grid import build_grid
+from nav_eval.grid import build_grid, tie_argmin
 
 
 @dataclass(frozen=True)
@@ -38,11 +38,11 @@ def nearest_cells(cells_xz: np.ndarray, points_xz: np.ndarray) -> np.ndarray:
     if len(cells) == 0:
         raise InputError("no reachable cell: cannot place objects on the grid")
     d2 = ((points[:, None, :] - cells[None, :, :]) ** 2).sum(-1)
-    return np.argmin(d2, axis=1).astype(np.int64)
+    return np.asarray(tie_argmin(d2, axis=1), dtype=np.int64)
 
 
 def type_geodesics(
-    cells_xz: np.ndarray, object_types: Sequence[str], object_xz: np.ndarray, cell_size: float = 0.25
+    cells_xz: np.ndarray, object_types: Sequence[str], object_xz: np.ndarray, cell_size: float
 ) -> TypeGeodesics:
     """Minimum geodesic (metres) between the instances of every two types of one scene."""
     xz = np.asarray(object_xz, dtype=np.float64).reshape(-1, 2)
