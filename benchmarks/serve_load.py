@@ -11,7 +11,7 @@ loopback address only) sends the requests, each one query type of the 111 and 20
 types drawn from the model's names, at ``--concurrency`` in flight. It prints
 requests/s, p50/p99 latency, errors (any status but 200, any connection error), the
 server's RSS before and after, and the machine's load average; then the floor: the
-same rankings through the Python API in this process (``models.serve.rank``). The
+same rankings through the Python API in this process (``app.serve.rank``). The
 client shares the machine's cores with the server (2 on the reference machine).
 
 Then the stall check: small rankings sent one at a time, alone, and then while 1 MiB
@@ -175,7 +175,7 @@ def pct(values: list[float], q: float) -> float:
 
 def floor(root: Path, model: str, bodies: list[bytes], n: int) -> dict[str, float]:
     """The same rankings through the Python API, in this process (a warm :class:`Ranker`, as the server holds)."""
-    from models.serve.rank import Ranker
+    from app.serve.rank import Ranker
     from models.store import load_embeddings
 
     ranker = Ranker(load_embeddings(model, root=root / "artifacts" / "embeddings"))

@@ -12,7 +12,7 @@ TOOL_PIPELINE = """\
 [tool.pipeline]
 stages = "stages.registry:STAGES"
 packages = ["stages", "kg", "models", "nav_eval"]
-commands = ["models.kge.cli:kge_eval", "models.store.cli:embeddings", "models.serve.cli:serve"]
+commands = ["app.cli.kge_eval:kge_eval", "app.cli.embeddings:embeddings", "app.cli.serve:serve"]
 untracked-packages = ["tqdm", "click"]
 params-schema = "stages.params_schema:SCHEMA"
 """

@@ -13,8 +13,8 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
+from app.cli.kge_eval import kge_eval
 from kg.openke import read_openke
-from models.kge.cli import kge_eval
 from models.vectors import read_vectors
 from pipeline.stage import StageContext
 

@@ -11,8 +11,8 @@ import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner, Result
 
+from app.cli.embeddings import embeddings
 from models.store import list_versions, load_embeddings
-from models.store.cli import embeddings
 from models.store.index import read_index
 from tests.support.store_project import STORE, make_store_project, pipeline, run_export, tree_hashes
 

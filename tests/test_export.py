@@ -150,7 +150,7 @@ def test_stage_and_cli_imports_agree(project: Path, shared_data: Path) -> None:
     """The paper's vectors imported by the stage and by `embeddings import` are one version, not two."""
     from click.testing import CliRunner
 
-    from models.store.cli import embeddings
+    from app.cli.embeddings import embeddings
 
     reference = str(shared_data / "spatialembeddings")
     run(StageContext(root=project, params=params(language_baselines=[], reference_path=reference)))

@@ -21,8 +21,8 @@ pytest.importorskip("fastapi")
 pytest.importorskip("uvicorn")
 httpx = pytest.importorskip("httpx")
 
-from models.serve.client import EmbeddingClient, ServiceError  # noqa: E402
-from models.serve.rank import rank_candidates  # noqa: E402
+from app.serve.client import EmbeddingClient, ServiceError  # noqa: E402
+from app.serve.rank import rank_candidates  # noqa: E402
 from models.store import load_embeddings  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 from tests.support.serve import Server, clean_env, make_kg, make_store, start_server  # noqa: E402
@@ -53,7 +53,7 @@ def server(data: Data) -> Iterator[Server]:
 
 @pytest.fixture(scope="module")
 def contract(data: Data) -> Contract:
-    from models.serve.app import ServeConfig, create_app
+    from app.serve.app import ServeConfig, create_app
 
     return Contract.of(create_app(ServeConfig(store=data.store, kg=data.kg)))
 
@@ -348,7 +348,7 @@ def test_the_fastapi_route_answers_as_the_guard(data: Data) -> None:
     """The guard answers the POST routes itself; the app's documented routes give the same bytes."""
     import asyncio
 
-    from models.serve.app import ServeConfig, create_app
+    from app.serve.app import ServeConfig, create_app
 
     guard = create_app(ServeConfig(store=data.store, kg=data.kg))
 

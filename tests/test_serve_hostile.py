@@ -29,7 +29,7 @@ httpx = pytest.importorskip("httpx")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from models.serve.connections import RESERVED_FDS  # noqa: E402
+from app.serve.connections import RESERVED_FDS  # noqa: E402
 from models.store import load_embeddings  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 from tests.support.fuzzing import WEIRD_VALUES  # noqa: E402
@@ -145,7 +145,7 @@ def data(tmp_path_factory: pytest.TempPathFactory, shared_data: Path, ithor_rela
 
 @pytest.fixture(scope="module")
 def contract(data: tuple[Path, Path]) -> Contract:
-    from models.serve.app import ServeConfig, create_app
+    from app.serve.app import ServeConfig, create_app
 
     store, kg = data
     return Contract.of(create_app(ServeConfig(store=store, kg=kg)))

@@ -15,8 +15,8 @@ import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner, Result
 
+from app.cli.embeddings import embeddings
 from models.store import load_embeddings, table_path
-from models.store.cli import embeddings
 from models.store.formats import ImportFormatError, import_vectors
 from tests.conftest import ROOT
 

@@ -17,7 +17,7 @@ from typing import Any
 import httpx
 from pydantic import TypeAdapter
 
-from models.serve.schema import ErrorBody
+from app.serve.schema import ErrorBody
 
 #: Statuses the guard may answer on any route (Host, token, body size), with the error body.
 GUARD_STATUSES = {400, 401, 413}

@@ -11,7 +11,7 @@ other than a loopback address is refused without ``--token-file`` (a file holdin
 the bearer token every request must send). It binds its socket itself, before it says
 it is serving, so a port in use is one line and exit 1. ``--allow-host`` adds Host names
 to the loopback ones it answers to; ``--max-connections`` and ``--read-timeout`` are the
-connection limits of :mod:`models.serve.connections`.
+connection limits of :mod:`app.serve.connections`.
 """
 from __future__ import annotations
 
@@ -27,8 +27,8 @@ from typing import NoReturn
 
 import click
 
-from models.serve.connections import MAX_CONNECTIONS, READ_TIMEOUT, RESERVED_FDS, connection_cap
-from models.store.cli import project_root
+from app.cli.embeddings import project_root
+from app.serve.connections import MAX_CONNECTIONS, READ_TIMEOUT, RESERVED_FDS, connection_cap
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 #: Addresses that bind every interface (no one Host name stands for them).
@@ -93,7 +93,7 @@ def listen(host: str, port: int) -> socket.socket:
 def allowed_hosts(host: str, extra: tuple[str, ...]) -> tuple[str, ...]:
     """The Host names to answer to: the loopback names, the bound address (unless a
     wildcard), and ``--allow-host`` (``*``: any)."""
-    from models.serve.app import ANY_HOST, LOOPBACK_NAMES
+    from app.serve.app import ANY_HOST, LOOPBACK_NAMES
 
     if ANY_HOST in extra:
         return (ANY_HOST,)
@@ -160,8 +160,8 @@ def serve(ctx: click.Context, host: str, port: int, root: Path | None, store: Pa
 
     import uvicorn
 
-    from models.serve.app import ServeConfig, create_app
-    from models.serve.connections import ConnectionLimits, http_protocol
+    from app.serve.app import ServeConfig, create_app
+    from app.serve.connections import ConnectionLimits, http_protocol
 
     logging.basicConfig(level=log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     app = create_app(ServeConfig(store=store_dir.resolve(), kg=kg.resolve() if kg is not None else None,

@@ -1,7 +1,7 @@
 """The HTTP service: FastAPI app factory, its endpoints, and the guard in front of them.
 
 Endpoints (JSON, OpenAPI at ``/docs`` and ``/openapi.json``; docs/CONTRACTS.md,
-"HTTP service", is the contract; :mod:`models.serve.schema` the response models):
+"HTTP service", is the contract; :mod:`app.serve.schema` the response models):
 
 - ``GET /v1/models``: every model, its versions, ``current`` and ``latest``, dims,
   entity counts, provenance hashes.
@@ -10,13 +10,13 @@ Endpoints (JSON, OpenAPI at ``/docs`` and ``/openapi.json``; docs/CONTRACTS.md,
   ``version`` is a full version id, ``no-cache`` for ``current``/``latest``/prefixes.
 - ``POST /v1/similar``: top-k names by cosine to an entity or a vector.
 - ``POST /v1/rank``: candidates ranked as Algorithm 1 ranks sub-goals
-  (:mod:`models.serve.rank`); one query or a batch.
+  (:mod:`app.serve.rank`); one query or a batch.
 - ``GET /v1/kg/entities/{entity}``, ``GET /v1/kg/triples``: the knowledge graph.
 - ``GET /healthz`` (the process answers), ``GET /readyz`` (the store and the KG load).
 
 ``rank`` is 1-based in every answer (1 = best); ``index`` and ``choice`` are 0-based
 positions in the request's ``candidates``. Every refusal is the one error body of
-:mod:`models.serve.errors`.
+:mod:`app.serve.errors`.
 
 The guard (:class:`Guard`, plain ASGI), in order: the Host header must be one of the
 allowed names (loopback names by default: a page on another site that rebinds its DNS
@@ -27,7 +27,7 @@ endpoints are answered by the guard itself (the same functions as the app's docu
 routes), their bodies parsed by pydantic's strict JSON parser; a large one is parsed and
 computed on a worker thread (:class:`Workers`), so that it cannot hold the event loop
 and the other clients' requests. Connection limits come before all of this, in the HTTP
-protocol (:mod:`models.serve.connections`).
+protocol (:mod:`app.serve.connections`).
 """
 from __future__ import annotations
 
@@ -50,12 +50,12 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from models.serve import schema
-from models.serve.errors import ServiceError, close_matches, error_body, invalid_request, printable
-from models.serve.kg_source import DEFAULT_LIMIT, MAX_LIMIT, KGSource
-from models.serve.rank import Ranking
-from models.serve.schema import refusals
-from models.serve.store_source import ServedTable, StoreSource
+from app.serve import schema
+from app.serve.errors import ServiceError, close_matches, error_body, invalid_request, printable
+from app.serve.kg_source import DEFAULT_LIMIT, MAX_LIMIT, KGSource
+from app.serve.rank import Ranking
+from app.serve.schema import refusals
+from app.serve.store_source import ServedTable, StoreSource
 from models.store.index import CURRENT
 
 log = logging.getLogger(__name__)

@@ -2,7 +2,7 @@
 
 ::
 
-    from models.serve.client import EmbeddingClient
+    from app.serve.client import EmbeddingClient
 
     with EmbeddingClient("http://127.0.0.1:8765") as client:
         client.rank("deepwalk", "Apple", ["Fridge", "Sofa", "CounterTop"])["choice"]   # 0

@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from models.serve.errors import error_body
+from app.serve.errors import error_body
 
 #: Defaults of `pipeline serve --max-connections` and `--read-timeout`.
 MAX_CONNECTIONS = 512

@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from models.serve.errors import ServiceError, close_matches, not_found
-from models.serve.rank import Ranker
+from app.serve.errors import ServiceError, close_matches, not_found
+from app.serve.rank import Ranker
 from models.store.errors import StoreError, UnknownVersionError
 from models.store.index import CURRENT, LATEST, Index, IndexEntry, read_index, resolve_in
 from models.store.names import name_key

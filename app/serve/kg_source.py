@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from app.serve.errors import ServiceError, not_found
+from app.serve.store_source import Stamp, without_folder
 from kg.files import content_hash
 from kg.graph.io import load_kg
 from kg.graph.model import KnowledgeGraph
-from models.serve.errors import ServiceError, not_found
-from models.serve.store_source import Stamp, without_folder
 from models.store.names import name_key
 
 FILES = ("nodes.parquet", "triples.parquet")

@@ -211,8 +211,8 @@ def similar_cmd(ctx: click.Context, ref: str, entity: str, k: int, kind: str | N
 
 
 def _similar_remote(url: str, token_file: Path | None, ref: str, entity: str, k: int, kind: str | None) -> None:
-    """`similar` answered by the service at ``url`` (models.serve.client), printed as from the store."""
-    from models.serve.client import EmbeddingClient, ServiceError
+    """`similar` answered by the service at ``url`` (app.serve.client), printed as from the store."""
+    from app.serve.client import EmbeddingClient, ServiceError
     from models.store.index import parse_ref
 
     model, version = parse_ref(ref)
