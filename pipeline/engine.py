@@ -29,7 +29,8 @@ from typing import Any
 
 from pipeline import audit
 from pipeline.errors import PipelineError, RunLockedError, is_user_error
-from pipeline.executor import Executor, choose_executor, open_executor
+from pipeline.executor import Executor, choose_executor
+from pipeline.executors import open_executor
 from pipeline.faults import fault_point
 from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, write_lock

@@ -32,7 +32,6 @@ import pickle
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from pipeline.errors import PipelineError
@@ -120,21 +119,6 @@ def check_address(address: str, where: str = "--address") -> str:
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536 or "/" in address:
         raise ExecutorError(f"{where}: {address!r} is not a Ray cluster address HOST:PORT (e.g. 10.0.0.5:6379)")
     return address
-
-
-def open_executor(choice: ExecutorChoice, root: Path) -> Executor:
-    """The executor for ``choice``. Ray is imported and connected only when the first
-    stage maps work, so a run with nothing to map never starts it; but a ray choice
-    without Ray installed fails here, before any stage runs."""
-    if choice.kind == "local":
-        return LocalExecutor()
-    import importlib.util
-
-    if importlib.util.find_spec("ray") is None:
-        raise ExecutorError(f"--executor ray needs Ray, which is not installed: {RAY_INSTALL_HINT}")
-    from pipeline.ray_executor import RayExecutor
-
-    return RayExecutor(choice.address, root)
 
 
 def function_ref(fn: Callable[..., Any]) -> tuple[str, str]:

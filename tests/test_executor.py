@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from kg.errors import InputError
-from pipeline.executor import ExecutorChoice, ExecutorError, LocalExecutor, choose_executor, open_executor
+from pipeline.executor import ExecutorChoice, ExecutorError, LocalExecutor, choose_executor
+from pipeline.executors import open_executor
 from pipeline.stage import StageContext
 from tests.support.engine import clean_env
 from tests.support.mapped import Counted, dies_on, fails_on, refuses, scaled, where
