@@ -1,6 +1,6 @@
 """The layering of docs/ARCHITECTURE.md, checked on the imports (parsed, as the engine
-derives stage code: function-local and ``TYPE_CHECKING`` imports count, but in the
-import-circle test).
+derives stage code: function-local and ``TYPE_CHECKING`` imports count, except in
+the import-circle test).
 
 Floors, lowest first: ``pipeline`` (the engine) | ``kg`` (the base library) |
 ``models`` and ``nav_eval`` side by side (each may use only kg's base modules, never
@@ -100,6 +100,15 @@ def test_every_package_has_a_floor():
     """Every package the distribution ships (pyproject.toml) is on one floor."""
     shipped = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
     assert sorted(p.removesuffix("*") for p in shipped) == sorted(PACKAGES) == sorted(RULES)
+
+
+@pytest.mark.parametrize(("package", "target"), [
+    ("models", "nav_eval.agents"), ("nav_eval", "models.store"), ("models", "kg.graph.io"), ("kg", "models.vectors"),
+    ("kg", "pipeline.stage"), ("pipeline", "stages.registry"), ("stages", "app.serve.rank"),
+    ("stages", "pipeline.engine"), ("models", "app.serve.client"), ("nav_eval", "stages.nav_eval"),
+])
+def test_the_rules_refuse_a_sideways_or_upward_import(package: str, target: str):
+    assert not RULES[package](target)
 
 
 @pytest.mark.parametrize("package", PACKAGES)
