@@ -77,3 +77,7 @@ def test_pip_install_then_init_then_run_in_an_empty_folder(tmp_path: Path, wheel
     assert status.returncode == 1 and "code kg/scenes/model.py changed" in status.stdout
     pipeline("dvc")
     assert "stages/" not in (project / "dvc.yaml").read_text()  # no deps on files this folder lacks
+    # The adapters ship too: the commands the template registers run from the installed app package.
+    assert (site / "app" / "cli" / "embeddings.py").is_file() and (site / "app" / "serve" / "app.py").is_file()
+    assert "Usage: pipeline embeddings" in pipeline("embeddings", "--help").stdout
+    assert "Usage: pipeline serve" in pipeline("serve", "--help").stdout
