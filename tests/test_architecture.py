@@ -22,7 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("pipeline", "kg", "models", "nav_eval", "stages", "app")
 #: The base modules of kg/ that the other libraries may share.
 KG_BASE = ("kg.vocabulary", "kg.errors", "kg.files")
-#: The stage contract of the engine, and the schema language params_schema declares params.yaml in.
+#: The stage contract of the engine, and the schema language params_schema declares params.yaml in
+#: (the package itself first: ``from pipeline import stage``).
 STAGE_CONTRACT = ("pipeline", "pipeline.stage", "pipeline.schema")
 
 
@@ -91,7 +92,7 @@ RULES: dict[str, Callable[[str], bool]] = {
     "models": lambda t: t == "kg" or within(t, KG_BASE),
     "nav_eval": lambda t: t == "kg" or within(t, KG_BASE),
     "stages": lambda t: (package_of(t) in ("kg", "models", "nav_eval")
-                         or t in STAGE_CONTRACT or t.rpartition(".")[0] in STAGE_CONTRACT),
+                         or t in STAGE_CONTRACT or t.rpartition(".")[0] in STAGE_CONTRACT[1:]),
     "app": anything,
 }
 
