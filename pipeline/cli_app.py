@@ -28,24 +28,42 @@ def command_name(ref: str) -> str:
     return ref.partition(":")[2].replace("_", "-")
 
 
+#: Entry-point group of the commands an installed distribution adds to `pipeline`
+#: wherever it is installed (``name = "module:attribute"``): what `pipeline` offers
+#: outside any project, where no ``[tool.pipeline] commands`` table can be read.
+COMMAND_GROUP = "pipeline.commands"
+
+
 def registered_commands(project: Path | None) -> dict[str, str]:
     """name -> "module:attribute" of the commands the project registers in
-    ``[tool.pipeline] commands``; empty outside a project or when its table is bad
-    (the engine's own commands still work and report the problem)."""
+    ``[tool.pipeline] commands``; outside a project (none found upwards and no
+    ``--project``), the installed :data:`COMMAND_GROUP` entry points. Empty when the
+    project's table is bad (the engine's own commands still work and report the problem)."""
     from pipeline.errors import PipelineError
     from pipeline.project import engine_config, find_root
 
     try:
         root = find_root() if project is None else project.resolve()
+    except PipelineError:
+        return installed_commands()
+    try:
         config = engine_config(root)
     except (PipelineError, OSError):
         return {}
     return {command_name(ref): ref for ref in config.get("commands", [])}
 
 
+def installed_commands() -> dict[str, str]:
+    """name -> "module:attribute" of the installed :data:`COMMAND_GROUP` entry points."""
+    from importlib import metadata
+
+    return {ep.name: ep.value for ep in metadata.entry_points(group=COMMAND_GROUP)}
+
+
 class PluginGroup(click.Group):
-    """The engine's commands plus the project's registered ones, imported only when
-    invoked (or when ``--help`` lists them), with the project root first on sys.path."""
+    """The engine's commands plus the project's registered ones (outside a project, the
+    installed ones), imported only when invoked (or when ``--help`` lists them), with
+    the project root first on sys.path."""
 
     def _plugins(self, ctx: click.Context) -> dict[str, str]:
         project = ctx.params.get("project")
@@ -62,13 +80,21 @@ class PluginGroup(click.Group):
 
 
 def load_command(name: str, ref: str, project: Path | None) -> click.Command:
-    """Import a registered command; a command whose module cannot be imported says why when used."""
-    from pipeline.errors import PipelineError
-    from pipeline.project import find_root, import_ref
+    """Import a registered command; a command whose module cannot be imported says why when used.
 
+    Inside a project it is imported with the project root first on sys.path (the
+    project's copy wins); outside one, from the installed packages."""
+    from pipeline.errors import PipelineError
+    from pipeline.project import find_root, import_installed, import_ref
+
+    what = f"command {name!r} ([tool.pipeline] commands)"
     try:
-        root = find_root() if project is None else Path(project).resolve()
-        command = import_ref(ref, root, f"command {name!r} ([tool.pipeline] commands)")
+        try:
+            root = find_root() if project is None else Path(project).resolve()
+        except PipelineError:
+            command = import_installed(ref, f"command {name!r} (entry point group {COMMAND_GROUP!r})")
+        else:
+            command = import_ref(ref, root, what)
     except PipelineError as exc:
         return _unavailable(name, str(exc), "A command registered by the project.")
     if not isinstance(command, click.Command):

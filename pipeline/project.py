@@ -201,6 +201,19 @@ def import_ref(ref: str, root: Path, what: str) -> Any:
         raise ProjectError(f"{what}: module {module_name!r} has no attribute {attr!r}") from None
 
 
+def import_installed(ref: str, what: str) -> Any:
+    """The object ``module:attribute`` names, imported from the installed packages."""
+    module_name, _, attr = ref.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ProjectError(f"{what}: cannot import module {module_name!r} ({exc})") from exc
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise ProjectError(f"{what}: module {module_name!r} has no attribute {attr!r}") from None
+
+
 def load_project(
     root: Path | str | None = None, overrides: Sequence[str] = (), use_parse_cache: bool = False
 ) -> Project:

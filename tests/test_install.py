@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import sysconfig
+import time
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -25,6 +28,16 @@ def test_the_template_matches_the_repository():
     assert tomllib.loads(TOOL_PIPELINE)["tool"]["pipeline"] == ours
 
 
+def test_the_installed_commands_are_the_projects_commands():
+    """What `pipeline` offers outside a project (entry points) is what a project registers."""
+    from pipeline.cli_app import COMMAND_GROUP, command_name
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    installed = project["entry-points"][COMMAND_GROUP]
+    ours = tomllib.loads(TOOL_PIPELINE)["tool"]["pipeline"]["commands"]
+    assert installed == {command_name(ref): ref for ref in ours}
+
+
 def _sh(args: list[str], cwd: Path, env: dict[str, str] | None = None,
         check: bool = True) -> subprocess.CompletedProcess:
     proc = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
@@ -33,13 +46,32 @@ def _sh(args: list[str], cwd: Path, env: dict[str, str] | None = None,
     return proc
 
 
-@pytest.mark.slow
-def test_pip_install_then_init_then_run_in_an_empty_folder(tmp_path: Path, wheelhouse: Path):
+@dataclass(frozen=True)
+class Installed:
+    """A venv holding the wheel of this checkout (not editable), its dependencies from this environment."""
+    python: Path
+    site: Path
+    env: dict[str, str]
+
+    def pipeline(self, *args: str, cwd: Path, check: bool = True,
+                 env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+        return _sh([str(self.python), "-m", "pipeline", *args], cwd, {**self.env, **(env or {})}, check)
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory) -> Installed:
+    tmp_path = tmp_path_factory.mktemp("install")
     # Build the wheel from a copy (a build leaves build/ and *.egg-info in its source).
     src = tmp_path / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
-        ".git", ".venv", ".bench-venvs", "data", "artifacts", "reports", ".pipeline", "build", "*.egg-info",
-        "__pycache__", "pipeline.lock"))
+    top_level = {".git", ".venv", ".bench-venvs", "data", "artifacts", "reports", ".pipeline", "build", "tests",
+                 "benchmarks", "docs", "pipeline.lock"}
+    anywhere = shutil.ignore_patterns("*.egg-info", "__pycache__")
+
+    def ignore(folder: str, names: list[str]) -> set[str]:
+        # Only the checkout's own data/ is left out: kg/data/ is package data.
+        return anywhere(folder, names) | (top_level & set(names) if Path(folder) == ROOT else set())
+
+    shutil.copytree(ROOT, src, ignore=ignore)
     dist = tmp_path / "dist"
     _sh([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(dist), str(src)],
         tmp_path)
@@ -51,11 +83,68 @@ def test_pip_install_then_init_then_run_in_an_empty_folder(tmp_path: Path, wheel
     # The dependencies (torch, gensim, ...) come from this environment's site-packages,
     # after the installed copy, so that the copy, not the checkout, is what runs.
     (site / "zz-dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    python = venv / "bin" / "python"
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "SPATIAL_EMBEDDINGS_ROOT", "PIPELINE_FAULT")}
+    return Installed(venv / "bin" / "python", site, env)
+
+
+def test_the_consumer_commands_work_outside_any_project(installed: Installed, tmp_path: Path,
+                                                         shared_data: Path):
+    """Only the package installed, in a folder with no project above it: the store is found
+    by --root, by $SPATIAL_EMBEDDINGS_ROOT, and the service answers the client."""
+    from tests.support.serve import HOST, free_port, make_store
+
+    store = make_store(tmp_path / "store", shared_data)
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    listed = installed.pipeline("--help", cwd=outside).stdout
+    assert all(name in listed for name in ("embeddings", "serve", "kge-eval"))
+    by_env = installed.pipeline("embeddings", "list", cwd=outside, env={"SPATIAL_EMBEDDINGS_ROOT": str(store)})
+    by_root = installed.pipeline("embeddings", "--root", str(store), "list", cwd=outside)
+    assert "reference-graph" in by_env.stdout and by_env.stdout == by_root.stdout
+    nowhere = installed.pipeline("embeddings", "list", cwd=outside, check=False)
+    assert nowhere.returncode == 2 and "--root" in nowhere.stderr and "Traceback" not in nowhere.stderr
+    assert "kge-eval" in installed.pipeline("kge-eval", "--help", cwd=outside).stdout
+
+    port = free_port()
+    log = tmp_path / "serve.log"
+    with open(log, "w") as out:
+        server = subprocess.Popen([str(installed.python), "-m", "pipeline", "serve", "--root", str(tmp_path),
+                                   "--store", str(store), "--host", HOST, "--port", str(port)],
+                                  cwd=outside, env=installed.env, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        url = f"http://{HOST}:{port}"
+        name = _first_entity(store)
+        deadline = time.monotonic() + 60
+        while True:
+            asked = installed.pipeline("embeddings", "similar", "reference-graph", name, "-k", "3", "--url", url,
+                                       cwd=outside, check=False)
+            if asked.returncode == 0 or time.monotonic() > deadline or server.poll() is not None:
+                break
+            time.sleep(0.5)
+        assert asked.returncode == 0, f"{asked.stderr}\n{log.read_text()}"
+        assert len([line for line in asked.stdout.splitlines() if line.strip()]) >= 3
+    finally:
+        os.kill(server.pid, signal.SIGTERM)
+        try:
+            server.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.kill(server.pid, signal.SIGKILL)
+            server.wait(timeout=15)
+
+
+def _first_entity(store: Path) -> str:
+    from models.store.versions import load_embeddings
+
+    return load_embeddings("reference-graph", "current", root=store).entities[0]
+
+
+@pytest.mark.slow
+def test_pip_install_then_init_then_run_in_an_empty_folder(installed: Installed, tmp_path: Path, wheelhouse: Path):
+    site = installed.site
 
     def pipeline(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-        return _sh([str(python), "-m", "pipeline", *args], project, env, check)
+        return installed.pipeline(*args, cwd=project, check=check)
 
     project = tmp_path / "empty"
     project.mkdir()
