@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from importlib import util as importlib_util
 from pathlib import Path
 
-from pipeline.hashing import RACY_NS, load_cache_file, save_cache_file
+from pipeline.hashing import RACY_NS, is_int, is_stat, is_strings, load_cache_file, save_cache_file
 
 #: Bump when what the parser extracts changes: older caches are then ignored.
 CACHE_VERSION = 3
@@ -96,6 +96,26 @@ def _folder_mtime(folder: str) -> int:
         return -1
 
 
+def _is_parse_entry(value: object) -> bool:
+    """A cached parse: (size, mtime_ns, inode, imported modules)."""
+    return isinstance(value, list) and len(value) == 4 and is_stat(value[:3]) and is_strings(value[3])
+
+
+def _is_closure_entry(value: object) -> bool:
+    """A remembered closure: the files it read with their stat, its external modules, its folders."""
+    if not isinstance(value, dict) or not isinstance(value.get("root"), str) or not is_strings(value.get("external")):
+        return False
+    files, dirs = value.get("files"), value.get("dirs")
+    return (isinstance(files, list) and isinstance(dirs, list)
+            and all(isinstance(f, list) and len(f) == 5 and is_strings(f[:2]) and is_stat(f[2:]) for f in files)
+            and all(isinstance(d, list) and len(d) == 2 and isinstance(d[0], str) and is_int(d[1]) for d in dirs))
+
+
+def _is_provider(value: object) -> bool:
+    """A module's distribution and version, or None (not installed as a distribution)."""
+    return value is None or (is_strings(value) and len(value) == 2)
+
+
 class CodeIndex:
     """Closures of modules of the project at ``root``; parse results cached by stat."""
 
@@ -114,10 +134,9 @@ class CodeIndex:
         self._walk_dirs: set[str] = set()
         #: file -> hash, once per process (code does not change while a command runs).
         self.file_hashes: dict[str, str | None] = {}
-        cached = load_cache_file(cache_file, CACHE_VERSION)
+        cached = load_cache_file(cache_file, CACHE_VERSION, {"files": _is_parse_entry, "closures": _is_closure_entry})
         self._entries = cached.get("files", {})
-        memo = cached.get("closures", {})
-        self._closure_memo: dict[str, object] = memo if isinstance(memo, dict) else {}
+        self._closure_memo: dict[str, object] = cached.get("closures", {})
 
     # -- locating modules ----------------------------------------------------------
     def _base(self, top: str) -> Path | None:
@@ -302,8 +321,8 @@ class PackageVersions:
         self._key = self._environment_key()
         self._modules: dict[str, list[str] | None] = {}
         self._dirty = False
-        modules = load_cache_file(cache_file, CACHE_VERSION, key=self._key).get("modules", {})
-        self._modules = dict(modules) if isinstance(modules, dict) else {}
+        self._modules = load_cache_file(cache_file, CACHE_VERSION, {"modules": _is_provider}, key=self._key
+                                        ).get("modules", {})
 
     @staticmethod
     def _environment_key() -> list[list[object]]:

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import audit
-from pipeline.errors import PipelineError, RunLockedError, is_user_error
+from pipeline.errors import PipelineError, ProjectError, RunLockedError, is_user_error
 from pipeline.executor import Executor, choose_executor, open_executor
 from pipeline.faults import fault_point
 from pipeline.hashing import HashCache
@@ -183,6 +183,13 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
+def _require_folder(path: Path) -> None:
+    """Refuse to run when one of the engine's own folders is something else (a file, a
+    dangling link): the engine never removes what it did not create."""
+    if (path.exists() or path.is_symlink()) and not path.is_dir():
+        raise ProjectError(f"{path} is not a folder: the engine keeps its run state there; move it away and rerun")
+
+
 def clean_tmp(project: Project) -> None:
     """Remove leftovers of interrupted runs (temporary outputs, half-written lock or
     cache files); restore an out whose swap was cut short."""
@@ -274,6 +281,7 @@ def root_lock(root: Path, wait: bool = False, what: str = "`pipeline run`") -> I
     it a run or a command that changes an output (``ctx.obj["run_lock"]()``)."""
     state_dir = root / STATE_DIR
     path = state_dir / "run.lock"
+    _require_folder(state_dir)
     try:
         state_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -435,6 +443,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
         plan.seconds = time.perf_counter() - started
         return plan
     with held:
+        _require_folder(tmp_root(project))
         executor = open_executor(choice, project.root)
         clean_tmp(project)
         cache = HashCache(project.root, project.state_dir / "state.json")

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from pipeline.faults import fault_point
 
@@ -88,7 +88,7 @@ class HashCache:
         self.state_file = state_file
         self._entries: dict[str, list[Any]] = {}
         self._dirty = False
-        self._entries = load_cache_file(state_file, STATE_VERSION).get("files", {})
+        self._entries = load_cache_file(state_file, STATE_VERSION, {"files": _is_hash_entry}).get("files", {})
 
     def _is_cached(self, rel: str, st: os.stat_result) -> bool:
         cached = self._entries.get(rel)
@@ -172,10 +172,13 @@ class HashCache:
 _warned: set[str] = set()
 
 
-def load_cache_file(path: Path | None, version: int, **match: object) -> dict[str, Any]:
+def load_cache_file(path: Path | None, version: int, sections: dict[str, Callable[[Any], bool]] | None = None,
+                    **match: object) -> dict[str, Any]:
     """One of the engine's JSON caches, or {} when it is absent, unreadable, of another
     version, or does not match ``match`` (e.g. the environment it was made in): a bad
-    cache only makes a run slower. A ``files`` entry must be a mapping."""
+    cache only makes a run slower. Each of ``sections`` (``files`` by default) comes
+    back as a mapping holding only the entries its check accepts (a string key, a value
+    of the shape the cache writes): a wrong entry is dropped, so it is recomputed."""
     if path is None:
         return {}
     try:
@@ -184,9 +187,30 @@ def load_cache_file(path: Path | None, version: int, **match: object) -> dict[st
         return {}
     if not isinstance(data, dict) or data.get("version") != version:
         return {}
-    if any(data.get(k) != v for k, v in match.items()) or not isinstance(data.get("files", {}), dict):
+    if any(data.get(k) != v for k, v in match.items()):
         return {}
+    for name, check in (sections or {"files": lambda _v: True}).items():
+        section = data.get(name, {})
+        data[name] = ({k: v for k, v in section.items() if isinstance(k, str) and check(v)}
+                      if isinstance(section, dict) else {})
     return data
+
+
+def is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def is_stat(value: object) -> bool:
+    """A cached (size, mtime_ns, inode)."""
+    return isinstance(value, list) and len(value) == 3 and all(is_int(v) for v in value)
+
+
+def is_strings(value: object) -> TypeGuard[list[str]]:
+    return isinstance(value, list) and all(isinstance(v, str) for v in value)
+
+
+def _is_hash_entry(value: object) -> bool:
+    return isinstance(value, list) and len(value) == 4 and is_stat(value[:3]) and isinstance(value[3], str)
 
 
 def save_cache_file(path: Path, data: object) -> bool:

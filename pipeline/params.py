@@ -41,10 +41,42 @@ def yaml12_loader() -> Any:
                 for first, resolvers in base.yaml_implicit_resolvers.items()
             }
 
+            def construct_document(self, node: Any) -> Any:
+                _refuse_duplicate_keys(node, "")
+                return super().construct_document(node)
+
         bools = re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$")
         Yaml12Loader.add_implicit_resolver(bool_tag, bools, list("tTfF"))
         _LOADER = Yaml12Loader
     return _LOADER
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key: str, first: int, again: int):
+        super().__init__(key, first, again)
+        self.key, self.first, self.again = key, first, again
+
+
+def _refuse_duplicate_keys(node: Any, path: str) -> None:
+    """YAML keeps the last of two equal keys in a mapping without a word: refuse them
+    (a second ``seed:`` appended to params.yaml would silently win)."""
+    import yaml
+
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[str, int] = {}
+        for key_node, value_node in node.value:
+            if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+                key = f"{path}.{key_node.value}" if path else str(key_node.value)
+                line = key_node.start_mark.line + 1
+                if key in seen:
+                    raise _DuplicateKey(key, seen[key], line)
+                seen[key] = line
+                _refuse_duplicate_keys(value_node, key)
+            else:
+                _refuse_duplicate_keys(value_node, path)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _refuse_duplicate_keys(item, f"{path}[{i}]")
 
 
 def load_yaml_text(text: str, source: str) -> Any:
@@ -52,6 +84,9 @@ def load_yaml_text(text: str, source: str) -> Any:
 
     try:
         return yaml.load(text, Loader=yaml12_loader())
+    except _DuplicateKey as dup:
+        raise ParamsError(f"{source}: duplicate key {dup.key!r} on line {dup.first} and line {dup.again} "
+                          "(a key may appear once: remove one)") from None
     except yaml.YAMLError as exc:
         raise ParamsError(f"{source}: invalid YAML: {exc}") from exc
 
@@ -75,6 +110,12 @@ def load_params(path: Path, cache: ParseCache = NO_CACHE) -> dict[str, Any]:
 
 def parse_override(text: str) -> tuple[str, Any]:
     """``"deepwalk.dim=32"`` -> ``("deepwalk.dim", 32)``; the value is parsed as YAML."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as exc:  # the command line held bytes that are not UTF-8 (kept as surrogates)
+        byte = ord(text[exc.start]) - 0xDC00 if "\udc80" <= text[exc.start] <= "\udcff" else None
+        what = f"byte 0x{byte:02x}" if byte is not None else f"character {text[exc.start]!r}"
+        raise ParamsError(f"-P {ascii(text)}: not UTF-8 text ({what} at position {exc.start})") from None
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key:

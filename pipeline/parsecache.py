@@ -5,19 +5,37 @@ no-op path reads the parsed content of these small files from
 ``.pipeline/parsed.json`` when their (size, mtime_ns, inode) are unchanged, and
 imports the YAML/TOML parser only when a file changed. A value is only cached when
 JSON reproduces it exactly (no dates, no non-string keys) and the file was not
-written within the racy window of :mod:`pipeline.hashing`.
+written within the racy window of :mod:`pipeline.hashing`. Each value is stored with
+a digest of its JSON, so that an edited or damaged entry is parsed again, not used.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pipeline.hashing import RACY_NS, load_cache_file, save_cache_file
+from pipeline.hashing import RACY_NS, is_stat, load_cache_file, save_cache_file
 
-VERSION = 1
+VERSION = 2
+
+
+def _digest(value: Any) -> str:
+    return hashlib.md5(json.dumps(value, separators=(",", ":")).encode(), usedforsecurity=False).hexdigest()
+
+
+def _is_entry(value: object) -> bool:
+    """A parsed file (its stat, value and the value's digest) or a recorded check (the stat of its files)."""
+    if not isinstance(value, dict) or set(value) != {"stat", "data", "sum"}:
+        return False
+    stat = value["stat"]
+    shape_ok = is_stat(stat) or (isinstance(stat, list) and all(is_stat(s) for s in stat))
+    try:
+        return shape_ok and value["sum"] == _digest(value["data"])
+    except (TypeError, ValueError):
+        return False
 
 
 def _same_in_json(value: Any) -> bool:
@@ -51,7 +69,7 @@ class ParseCache:
         self.file = file
         self._entries: dict[str, dict[str, Any]] = {}
         self._dirty = False
-        self._entries = load_cache_file(file, VERSION).get("files", {})
+        self._entries = load_cache_file(file, VERSION, {"files": _is_entry}).get("files", {})
 
     def load(self, path: Path, parse: Callable[[str], Any]) -> Any:
         st = path.stat()
@@ -62,7 +80,7 @@ class ParseCache:
             return entry["data"]
         value = parse(path.read_text(encoding="utf-8"))
         if self.file is not None and time.time_ns() - st.st_mtime_ns >= RACY_NS and _same_in_json(value):
-            self._entries[key] = {"stat": signature, "data": value}
+            self._entries[key] = {"stat": signature, "data": value, "sum": _digest(value)}
             self._dirty = True
         return value
 
@@ -79,7 +97,7 @@ class ParseCache:
         now = time.time_ns()
         if self.file is None or signatures is None or any(now - s[1] < RACY_NS for s in signatures):
             return
-        self._entries[f"check:{what}"] = {"stat": signatures, "data": None}
+        self._entries[f"check:{what}"] = {"stat": signatures, "data": None, "sum": _digest(None)}
         self._dirty = True
 
     def save(self) -> None:
