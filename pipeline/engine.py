@@ -486,7 +486,11 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                     error = str(exc)
                     log.error("%s: %s", name, error)
                 except Exception as exc:
-                    if is_user_error(exc):  # bad input, named by the message: no traceback
+                    resource = _resource_error(exc)
+                    if resource is not None:  # the machine's limit, not a bug: no traceback
+                        error = resource
+                        log.error("%s: %s", name, error)
+                    elif is_user_error(exc):  # bad input, named by the message: no traceback
                         error = str(exc)
                         log.error("%s: %s", name, error)
                     else:  # the stage's own bug: show where
@@ -508,6 +512,21 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
             project.save_caches()
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _resource_error(exc: BaseException) -> str | None:
+    """The one line for a stage that ran out of memory or disk (not a bug: the
+    machine's limit), or None for any other error."""
+    import errno
+
+    kept = "its old outputs and lock entry are unchanged"
+    if isinstance(exc, MemoryError):
+        return (f"ran out of memory ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''}); {kept}. "
+                "Lower the params that size the work (walk counts, batch sizes, samples) or free memory")
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        where = f" writing {exc.filename}" if exc.filename else ""
+        return f"no space left on the device{where} ({exc.strerror}); {kept}. Free some space and rerun"
+    return None
 
 
 def timing_table(report: RunReport) -> str:

@@ -89,6 +89,8 @@ def load_yaml_text(text: str, source: str) -> Any:
                           "(a key may appear once: remove one)") from None
     except yaml.YAMLError as exc:
         raise ParamsError(f"{source}: invalid YAML: {exc}") from exc
+    except ValueError as exc:  # a scalar YAML accepts but Python cannot hold (an integer of 5000 digits)
+        raise ParamsError(f"{source}: a value cannot be read: {str(exc).split(':')[0]}") from None
 
 
 def load_params(path: Path, cache: ParseCache = NO_CACHE) -> dict[str, Any]:
@@ -122,7 +124,16 @@ def parse_override(text: str) -> tuple[str, Any]:
         raise ParamsError(f"-P {text!r}: expected KEY=VALUE, e.g. -P deepwalk.dim=32")
     if any(part == "" for part in key.split(".")):
         raise ParamsError(f"-P {text!r}: {key!r} is not a dotted key")
-    return key, load_yaml_text(raw, f"-P {text!r}") if raw.strip() else None
+    return key, load_yaml_text(raw, f"-P {_shown(text)}") if raw.strip() else None
+
+
+def _cut(text: str, limit: int = 80) -> str:
+    """An override as a message quotes it (a 5000-digit value is cut)."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def _shown(text: str) -> str:
+    return repr(_cut(text))
 
 
 def lookup(params: Mapping[str, Any], dotted: str, default: Any = _MISSING) -> Any:
@@ -251,5 +262,5 @@ def check_params(
     for message in errors:
         dotted = message.split(":", 1)[0].split("[", 1)[0]
         given = [o for o, k in zip(overrides, keys, strict=True) if dotted == k or dotted.startswith(k + ".")]
-        lines.append(f"-P {given[-1]}: {message}" if given else f"{source}: {message}")
+        lines.append(f"-P {_cut(given[-1])}: {message}" if given else f"{source}: {message}")
     raise ParamsError("invalid params:\n  " + "\n  ".join(lines) if len(lines) > 1 else lines[0])

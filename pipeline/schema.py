@@ -40,6 +40,8 @@ class Field:
 
 
 def _got(value: Any) -> str:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return f"{_got_int(value)} (int)"
     text = repr(value)
     return f"{text if len(text) <= 60 else text[:57] + '...'} ({type(value).__name__})"
 
@@ -68,8 +70,21 @@ class Int(Field):
         if isinstance(value, bool) or not isinstance(value, int):
             return [f"{key}: expected {self.describe()}, got {_got(value)}"]
         if (self.min is not None and value < self.min) or (self.max is not None and value > self.max):
-            return [f"{key}: expected {self.describe()}, got {value}"]
+            return [f"{key}: expected {self.describe()}, got {_got_int(value)}"]
+        if not -INT64 <= value < INT64:  # no library a stage calls takes more (numpy, torch: int64)
+            return [f"{key}: expected a 64-bit integer, got {_got_int(value)}"]
         return []
+
+
+#: 2**63: where a 64-bit signed integer ends.
+INT64 = 1 << 63
+
+
+def _got_int(value: int) -> str:
+    # (str() of an integer past 4300 digits raises: describe it by its size)
+    if value.bit_length() <= 100:
+        return str(value)
+    return f"an integer of about {round(value.bit_length() * math.log10(2))} digits"
 
 
 @dataclass(frozen=True)

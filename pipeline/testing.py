@@ -39,6 +39,13 @@ def misbehave(name: str, partial: Path | None = None) -> None:
         raise RuntimeError(f"toy stage {name} failed on purpose")
     if os.environ.get("TOY_INTERRUPT") == name:
         raise KeyboardInterrupt
+    if partial is not None and os.environ.get("TOY_DISK_FULL") == name:
+        partial.write_text("half-written")
+        with open("/dev/full", "w") as full:  # the kernel's own ENOSPC
+            full.write("x" * 65536)
+            full.flush()
+    if os.environ.get("TOY_HUGE") == name:
+        bytearray(1 << 60)  # a real allocation no machine can satisfy: MemoryError
     if os.environ.get("TOY_NOT_IMPLEMENTED") == name:
         raise StageNotImplemented(f"stage {name!r} is not implemented yet")
     if os.environ.get("TOY_SLEEP") == name:

@@ -139,3 +139,40 @@ def test_a_non_utf8_override_fails_in_one_line(toy: Path):
     assert proc.returncode == 2 and "Traceback" not in err, err
     assert "-P" in err and "UTF-8" in err and len(err.strip().splitlines()) == 1, err
     assert _outputs(toy) == before
+
+
+@pytest.mark.parametrize("switch, message", [
+    ("TOY_DISK_FULL", "split: no space left on the device"),
+    ("TOY_HUGE", "split: ran out of memory (MemoryError)"),
+])
+def test_a_stage_out_of_disk_or_memory_fails_in_one_line_and_keeps_its_outputs(toy: Path, switch: str, message: str):
+    before = _outputs(toy)
+    lock = (toy / "pipeline.lock").read_text()
+    proc = pipeline_process(toy, "run", "split", "--force", env=clean_env(**{switch: "split"}))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert message in proc.stderr and "old outputs and lock entry are unchanged" in proc.stderr, proc.stderr
+    assert _outputs(toy) == before and (toy / "pipeline.lock").read_text() == lock
+    assert not (toy / ".pipeline" / "tmp" / "split").exists()
+    assert pipeline_process(toy, "status").returncode == 0
+
+
+@pytest.mark.parametrize("how", ["symlink from outside", "/proc/self/cwd"])
+def test_the_open_check_follows_links_into_the_project(toy: Path, tmp_path: Path, how: str):
+    link = tmp_path / "outside-link"
+    link.symlink_to(toy / "params.yaml")
+    path = str(link) if how == "symlink from outside" else "/proc/self/cwd/params.yaml"
+    other = toy / "toystages" / "other.py"
+    other.write_text(other.read_text().replace('ctx.dep("raw/input.txt").read_text()', f'open({path!r}).read()'))
+    before = _outputs(toy)
+    proc = pipeline_process(toy, "run", "other", cwd=toy)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"opened 'params.yaml' (through {path}), which it does not declare" in proc.stderr, proc.stderr
+    assert _outputs(toy) == {**before, "toystages/other.py": other.read_bytes()}
+    # A link out of the project to a file outside it is no project file.
+    (tmp_path / "words.txt").write_text("outside\n")
+    link.unlink()
+    link.symlink_to(tmp_path / "words.txt")
+    other.write_text(other.read_text().replace(f'open({path!r}).read()', f'open({str(link)!r}).read()'))
+    proc = pipeline_process(toy, "run", "other", cwd=toy)
+    assert proc.returncode == 0, proc.stderr
+    assert (toy / "data" / "other.txt").read_text() == "OUTSIDE\n"

@@ -23,7 +23,7 @@ def test_the_projects_params_yaml_satisfies_its_schema():
 
 @pytest.mark.parametrize("override, message", [
     ("sight.image_size=0", "sight.image_size: expected an integer in [1, 4096], got 0"),
-    ("nav.step_multiple=0", "nav.step_multiple: expected an integer >= 1, got 0"),
+    ("nav.step_multiple=0", "nav.step_multiple: expected an integer in [1, 100], got 0"),
     ("nav.visible_area_threshold=-1", "nav.visible_area_threshold: expected a number in [0.0, 1.0], got -1"),
     ("kg.relations=[near, up]", "kg.relations[1]: expected one of 'on', 'in', 'near', 'in_room', got 'up'"),
     ("kg.relations=[true, in]", "quote it"),
@@ -52,7 +52,7 @@ def test_errors_in_the_file_are_attributed_to_it_and_listed_together():
     with pytest.raises(ParamsError) as err:
         check_params(bad, SCHEMA, [], source="params.yaml")
     text = str(err.value)
-    assert "params.yaml: seed: expected an integer >= 0, got -1" in text
+    assert "params.yaml: seed: expected an integer in [0, 4294967295], got -1" in text
     assert "params.yaml: extract.near_gap: expected a number in [0.0, 10.0], got 'far' (str)" in text
     assert "params.yaml: extract.typo_key: unknown key" in text
 
@@ -71,11 +71,51 @@ def test_schema_language():
     ]
 
 
+def _ints(field, key: str):
+    """Every Int field of a schema with its dotted key (list items and alternatives included)."""
+    if isinstance(field, Int):
+        yield key, field
+    elif isinstance(field, Section):
+        for name, sub in field.fields.items():
+            yield from _ints(sub, f"{key}.{name}" if key else name)
+    elif isinstance(field, List):
+        yield from _ints(field.item, f"{key}[]")
+    elif isinstance(field, OneOf):
+        for option in field.options:
+            yield from _ints(option, key)
+
+
+def test_every_integer_param_is_bounded_on_both_sides():
+    unbounded = [key for key, field in _ints(SCHEMA, "") if field.min is None or field.max is None]
+    assert unbounded == []
+    assert len(list(_ints(SCHEMA, ""))) > 30
+
+
+@pytest.mark.parametrize("override, message", [
+    ("seed=99999999999999999999999999", "seed: expected an integer in [0, 4294967295], got 99999999999999999999999999"),
+    ("seed=" + "9" * 4000, "got an integer of about 4000 digits"),
+    ("seed=" + "9" * 5000, "a value cannot be read"),
+    ("deepwalk.num_walks=100000000", "deepwalk.num_walks: expected an integer in [1, 1000], got 100000000"),
+])
+def test_huge_integers_fail_in_one_line_before_any_stage(override: str, message: str):
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "--project", str(ROOT), "run", "train_deepwalk", "-P",
+                           override], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and message in proc.stderr and len(proc.stderr) < 400, \
+        proc.stderr
+
+
+def test_the_engine_refuses_integers_past_64_bits_even_unbounded():
+    assert validate({"n": 1 << 63}, Section({"n": Int()})) == ["n: expected a 64-bit integer, got 9223372036854775808"]
+    assert validate({"n": (1 << 63) - 1}, Section({"n": Int()})) == []
+
+
 def test_a_bad_override_fails_before_any_stage_runs(tmp_path: Path):
     proc = subprocess.run([sys.executable, "-m", "pipeline", "--project", str(ROOT), "run", "all", "-P",
                            "nav.step_multiple=0"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
-    assert proc.stderr.strip() == "error: -P nav.step_multiple=0: nav.step_multiple: expected an integer >= 1, got 0"
+    assert proc.stderr.strip() == \
+        "error: -P nav.step_multiple=0: nav.step_multiple: expected an integer in [1, 100], got 0"
     assert "Traceback" not in proc.stderr and "running" not in proc.stderr
 
 
