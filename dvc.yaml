@@ -5,17 +5,14 @@ stages:
     cmd: pipeline run acquire --force --no-upstream
     desc: Real AI2-THOR scene metadata and reachable cells -> scenes/objects/reachable tables
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/files.py
-    - kg/scenes/__init__.py
     - kg/scenes/mapping.py
     - kg/scenes/model.py
     - kg/scenes/parsing.py
     - kg/scenes/sanity.py
     - kg/scenes/tables.py
     - kg/scenes/validation.py
-    - kg/sources/__init__.py
     - kg/sources/base.py
     - kg/sources/derived_cells.py
     - kg/sources/ithor.py
@@ -25,7 +22,6 @@ stages:
     - kg/sources/procthor_geometry.py
     - kg/sources/wheels.py
     - kg/vocabulary.py
-    - stages/__init__.py
     - stages/acquire.py
     params:
     - data
@@ -35,22 +31,18 @@ stages:
     cmd: pipeline run extract --force --no-upstream
     desc: Typed spatial relations (on/in/near/in_room) per scene
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/files.py
-    - kg/relations/__init__.py
     - kg/relations/extract.py
     - kg/relations/model.py
     - kg/relations/near.py
     - kg/relations/parents.py
     - kg/relations/tables.py
-    - kg/scenes/__init__.py
     - kg/scenes/model.py
     - kg/scenes/sanity.py
     - kg/scenes/tables.py
     - kg/scenes/validation.py
     - kg/vocabulary.py
-    - stages/__init__.py
     - stages/extract.py
     - data/scenes
     params:
@@ -61,9 +53,7 @@ stages:
     cmd: pipeline run build_kg --force --no-upstream
     desc: Multi-relational knowledge graph, triples and link-prediction splits
     deps:
-    - kg/__init__.py
     - kg/errors.py
-    - kg/graph/__init__.py
     - kg/graph/build.py
     - kg/graph/config.py
     - kg/graph/io.py
@@ -72,7 +62,6 @@ stages:
     - kg/graph/split.py
     - kg/openke.py
     - kg/vocabulary.py
-    - stages/__init__.py
     - stages/build_kg.py
     - data/relations
     params:
@@ -84,25 +73,20 @@ stages:
     cmd: pipeline run train_deepwalk --force --no-upstream
     desc: DeepWalk (CSR random walks + gensim skip-gram)
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/files.py
-    - kg/graph/__init__.py
     - kg/graph/config.py
     - kg/graph/io.py
     - kg/graph/metrics.py
     - kg/graph/model.py
     - kg/openke.py
     - kg/vocabulary.py
-    - models/__init__.py
-    - models/deepwalk/__init__.py
     - models/deepwalk/config.py
     - models/deepwalk/graph.py
     - models/deepwalk/intrinsic.py
     - models/deepwalk/skipgram.py
     - models/deepwalk/walks.py
     - models/vectors.py
-    - stages/__init__.py
     - stages/train_deepwalk.py
     - data/kg
     - data/relations
@@ -116,13 +100,10 @@ stages:
     cmd: pipeline run train_analogy --force --no-upstream
     desc: ANALOGY multi-relational embeddings with filtered link-prediction evaluation
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/files.py
     - kg/openke.py
     - kg/vocabulary.py
-    - models/__init__.py
-    - models/kge/__init__.py
     - models/kge/analogy.py
     - models/kge/data.py
     - models/kge/evaluation.py
@@ -131,7 +112,6 @@ stages:
     - models/kge/presets.py
     - models/kge/training.py
     - models/vectors.py
-    - stages/__init__.py
     - stages/train_analogy.py
     - data/kg
     params:
@@ -143,12 +123,9 @@ stages:
     cmd: pipeline run train_spatial --force --no-upstream
     desc: Vectors fitted to the object types' distances in the training scenes (geodesic, box gap)
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/files.py
     - kg/vocabulary.py
-    - models/__init__.py
-    - models/spatial/__init__.py
     - models/spatial/config.py
     - models/spatial/fallback.py
     - models/spatial/fit.py
@@ -164,10 +141,8 @@ stages:
     - models/store/table.py
     - models/store/versions.py
     - models/vectors.py
-    - nav_eval/__init__.py
     - nav_eval/geodesics.py
     - nav_eval/grid.py
-    - stages/__init__.py
     - stages/train_spatial.py
     - data/scenes
     - data/kg
@@ -183,11 +158,9 @@ stages:
     cmd: pipeline run export --force --no-upstream
     desc: Versioned, append-only embedding tables + language baselines
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/files.py
     - kg/vocabulary.py
-    - models/__init__.py
     - models/store/__init__.py
     - models/store/errors.py
     - models/store/export.py
@@ -200,7 +173,6 @@ stages:
     - models/store/table.py
     - models/store/versions.py
     - models/vectors.py
-    - stages/__init__.py
     - stages/export.py
     - kg/data/thor_types.txt
     - artifacts/models/deepwalk
@@ -216,18 +188,14 @@ stages:
     cmd: pipeline run visibility --force --no-upstream
     desc: Per (scene, cell, view) visible-bbox area fraction of every object (box ray casting)
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/files.py
     - kg/vocabulary.py
-    - nav_eval/__init__.py
-    - nav_eval/sight/__init__.py
     - nav_eval/sight/boxes.py
     - nav_eval/sight/camera.py
     - nav_eval/sight/occlusion.py
     - nav_eval/sight/raycast.py
     - nav_eval/sight/table.py
-    - stages/__init__.py
     - stages/visibility.py
     - kg/data/query_types.txt
     - data/scenes
@@ -239,11 +207,9 @@ stages:
     cmd: pipeline run nav_eval --force --no-upstream
     desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding, strata, controls, prior_gain'
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/files.py
     - kg/vocabulary.py
-    - models/__init__.py
     - models/store/__init__.py
     - models/store/errors.py
     - models/store/index.py
@@ -252,7 +218,6 @@ stages:
     - models/store/parquet.py
     - models/store/table.py
     - models/store/versions.py
-    - nav_eval/__init__.py
     - nav_eval/agents.py
     - nav_eval/benchmark.py
     - nav_eval/controls.py
@@ -270,7 +235,6 @@ stages:
     - nav_eval/strata.py
     - nav_eval/task.py
     - nav_eval/task_eval.py
-    - stages/__init__.py
     - stages/nav_eval.py
     - kg/data/query_types.txt
     - kg/data/thor_types.txt
@@ -287,16 +251,13 @@ stages:
     cmd: pipeline run report --force --no-upstream
     desc: 'HTML + Markdown report: prior_gain headline, the paper''s Table 1 beside ours, strata, controls'
     deps:
-    - kg/__init__.py
     - kg/errors.py
     - kg/vocabulary.py
-    - nav_eval/__init__.py
     - nav_eval/agents.py
     - nav_eval/env.py
     - nav_eval/episodes.py
     - nav_eval/grid.py
     - nav_eval/metrics.py
-    - nav_eval/report/__init__.py
     - nav_eval/report/document.py
     - nav_eval/report/paper.py
     - nav_eval/report/plots.py
@@ -305,7 +266,6 @@ stages:
     - nav_eval/stats.py
     - nav_eval/strata.py
     - nav_eval/task.py
-    - stages/__init__.py
     - stages/report.py
     - nav_eval/report/templates/index.html.j2
     - nav_eval/report/templates/nav_eval.md.j2
@@ -335,7 +295,29 @@ plots:
 - reports/spl_by_length_objectnav.png
 - reports/trajectory.png
 - reports/kg_neighbourhoods.png
-- reports/plots/prior_gain.csv
-- reports/plots/sr_spl.csv
-- reports/plots/spl_by_length.csv
-- reports/plots/kg_neighbourhoods.csv
+- reports/spl_by_n.png
+- reports/spl_by_leg.png
+- reports/plots/prior_gain.csv:
+    x: prior_gain
+    y: agent
+    template: bar_horizontal
+- reports/plots/sr_spl.csv:
+    x: value
+    y: agent
+    template: bar_horizontal
+- reports/plots/spl_by_length.csv:
+    x: l_mid
+    y: SPL
+    template: scatter
+- reports/plots/kg_neighbourhoods.csv:
+    x: value
+    y: name
+    template: bar_horizontal
+- reports/plots/spl_by_n.csv:
+    x: n
+    y: SPL
+    template: scatter
+- reports/plots/spl_by_leg.csv:
+    x: leg
+    y: SPL
+    template: scatter

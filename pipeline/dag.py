@@ -12,7 +12,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from pipeline.errors import DagError
-from pipeline.stage import StageSpec
+from pipeline.stage import Plot, StageSpec
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
@@ -97,7 +97,7 @@ def validate_specs(stages: Sequence[StageSpec]) -> None:
             if isinstance(values, str):
                 raise DagError(f"stage {spec.name!r}: {field} must be a tuple of paths, got the string {values!r}")
             for path in values:
-                check_path(path, spec.name, field)
+                check_path(path.path if isinstance(path, Plot) else path, spec.name, field)
         if isinstance(spec.params, str):
             raise DagError(f"stage {spec.name!r}: params must be a tuple of keys, got the string {spec.params!r}")
         for i, a in enumerate(spec.outs):
@@ -109,7 +109,7 @@ def validate_specs(stages: Sequence[StageSpec]) -> None:
         for path in spec.persist:
             if path not in spec.outs:
                 raise DagError(f"stage {spec.name!r}: persist entry {path!r} is not one of its outs")
-        for path in spec.metrics + spec.plots:
+        for path in spec.metrics + tuple(p.path for p in spec.plot_entries):
             if not any(contains(out, path) for out in spec.outs):
                 raise DagError(
                     f"stage {spec.name!r}: metrics/plots entry {path!r} is not one of its outs "

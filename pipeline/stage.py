@@ -27,6 +27,21 @@ R = TypeVar("R")
 
 
 @dataclass(frozen=True)
+class Plot:
+    """A plot among a stage's outputs, with how DVC draws it when it is a data table
+    (CSV/JSON): the columns on the x and y axes and a DVC template (``linear``,
+    ``scatter``, ``bar_horizontal``, ...). An image plot needs only its path."""
+
+    path: str
+    x: str | None = None
+    y: str | None = None
+    template: str | None = None
+
+    def dvc_options(self) -> dict[str, str]:
+        return {k: v for k, v in (("x", self.x), ("y", self.y), ("template", self.template)) if v is not None}
+
+
+@dataclass(frozen=True)
 class StageSpec:
     name: str
     #: "module:function" of the stage body, imported lazily.
@@ -61,10 +76,14 @@ class StageSpec:
     persist: tuple[str, ...] = ()
     #: Outputs (among outs, or inside an out folder) that are metrics JSON files.
     metrics: tuple[str, ...] = ()
-    #: Outputs that are plots (for dvc.yaml).
-    plots: tuple[str, ...] = ()
+    #: Outputs that are plots (for dvc.yaml): a path, or a :class:`Plot` naming its axes.
+    plots: tuple[str | Plot, ...] = ()
     #: One line for `pipeline dag` / docs.
     description: str = ""
+
+    @property
+    def plot_entries(self) -> tuple[Plot, ...]:
+        return tuple(p if isinstance(p, Plot) else Plot(p) for p in self.plots)
 
 
 @dataclass

@@ -5,7 +5,7 @@ from outs -> deps, and each stage's code from the imports of its entry module
 (so no code list is kept here); `data` names the non-Python project files the
 code reads. Keep paths here in sync with docs/CONTRACTS.md.
 """
-from pipeline.stage import StageSpec
+from pipeline.stage import Plot, StageSpec
 
 STAGES = [
     StageSpec(
@@ -109,10 +109,17 @@ STAGES = [
         outs=("reports/",),
         params=("report",),
         data=("nav_eval/report/templates/index.html.j2", "nav_eval/report/templates/nav_eval.md.j2"),
+        # The figures, and the data of each as a table DVC draws (`dvc plots show`) on the
+        # columns the report writes (nav_eval/report).
         plots=("reports/prior_gain.png", "reports/sr_spl_seed.png", "reports/sr_spl_objectnav.png",
                "reports/spl_by_length_seed.png", "reports/spl_by_length_objectnav.png", "reports/trajectory.png",
-               "reports/kg_neighbourhoods.png", "reports/plots/prior_gain.csv", "reports/plots/sr_spl.csv",
-               "reports/plots/spl_by_length.csv", "reports/plots/kg_neighbourhoods.csv"),
+               "reports/kg_neighbourhoods.png", "reports/spl_by_n.png", "reports/spl_by_leg.png",
+               Plot("reports/plots/prior_gain.csv", x="prior_gain", y="agent", template="bar_horizontal"),
+               Plot("reports/plots/sr_spl.csv", x="value", y="agent", template="bar_horizontal"),
+               Plot("reports/plots/spl_by_length.csv", x="l_mid", y="SPL", template="scatter"),
+               Plot("reports/plots/kg_neighbourhoods.csv", x="value", y="name", template="bar_horizontal"),
+               Plot("reports/plots/spl_by_n.csv", x="n", y="SPL", template="scatter"),
+               Plot("reports/plots/spl_by_leg.csv", x="leg", y="SPL", template="scatter")),
         description="HTML + Markdown report: prior_gain headline, the paper's Table 1 beside ours, strata, controls",
     ),
 ]

@@ -1,6 +1,7 @@
 """dvc.yaml: the committed file equals the generated one, and real DVC accepts it."""
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -14,6 +15,7 @@ import yaml
 from pipeline.dvcgen import dvc_document, render_dvc_yaml
 from pipeline.project import load_project
 from pipeline.testing import write_toy_project
+from tests.test_report import nav_dir  # noqa: F401  (the real report, for `dvc plots show`)
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -53,8 +55,10 @@ def test_dvc_document_mirrors_the_registry():
     for spec in project.stages:
         stage = doc["stages"][spec.name]
         assert stage["cmd"] == f"pipeline run {spec.name} --force --no-upstream"
-        code = {key for key, _ in project.code.closure(spec.entry.partition(":")[0]).files}
+        code = {key for key, path in project.code.closure(spec.entry.partition(":")[0]).files
+                if Path(path).stat().st_size}  # an empty __init__.py has nothing to track
         assert set(stage.get("deps", [])) == {p.rstrip("/") for p in (*code, *spec.code, *spec.data, *spec.deps)}
+        assert not any(p.endswith("__init__.py") and not (ROOT / p).stat().st_size for p in stage.get("deps", []))
         assert stage.get("params", []) == list(spec.params)
         plain = {o if isinstance(o, str) else next(iter(o)) for o in stage.get("outs", [])}
         outs = plain | {k for m in stage.get("metrics", []) + stage.get("plots", []) for k in m}
@@ -62,6 +66,63 @@ def test_dvc_document_mirrors_the_registry():
     # Metrics inside an out folder cannot be DVC outs of their own: top-level entries.
     inside = [m for s in project.stages for m in s.metrics if m not in s.outs]
     assert doc.get("metrics", []) == inside
+
+
+def test_every_data_plot_names_its_axes():
+    """A CSV plot without x/y is drawn by DVC as row number against the last column."""
+    project = load_project(ROOT)
+    tables = [p for s in project.stages for p in s.plot_entries if p.path.endswith((".csv", ".json", ".tsv"))]
+    assert {Path(p.path).stem for p in tables} >= {"prior_gain", "sr_spl", "spl_by_length", "kg_neighbourhoods",
+                                                    "spl_by_n", "spl_by_leg"}
+    assert [p.path for p in tables if not (p.x and p.y and p.template)] == []
+    declared = {next(iter(p)) if isinstance(p, dict) else p: p for p in dvc_document(project).get("plots", [])}
+    for plot in tables:
+        assert declared[plot.path] == {plot.path: plot.dvc_options()}
+
+
+def _axes(content: dict) -> dict[str, str]:
+    """The x and y fields of a rendered vega-lite plot (its first layer that encodes them)."""
+    if "encoding" in content and "x" in content["encoding"]:
+        return {axis: content["encoding"][axis]["field"] for axis in ("x", "y")}
+    for layer in content.get("layer", []):
+        found = _axes(layer)
+        if found:
+            return found
+    return {}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
+def test_dvc_plots_show_draws_the_report_tables_on_their_declared_columns(nav_dir, tmp_path: Path):  # noqa: F811
+    """The real report's CSVs, rendered by `dvc plots show --json`: every table is
+    declared, and drawn on columns it has."""
+    import csv
+
+    from pipeline.stage import StageContext
+    from stages.report import run
+    from tests.test_report import PARAMS
+
+    root, _ = nav_dir
+    run(StageContext(root=root, params=PARAMS))
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    for name in ("dvc.yaml", "params.yaml"):
+        shutil.copy(ROOT / name, repo / name)
+    shutil.copytree(root / "reports", repo / "reports")
+    _dvc_repo(repo)
+    shown = json.loads(_sh([DVC, "plots", "show", "--json"], repo).stdout)
+    # (the fixture runs no multi-object or sequential task: their plots are missing, nothing else)
+    errors = [e for e in shown.get("errors", []) if (repo / e["source"]).exists() or e["type"] != "FileNotFoundError"]
+    assert errors == []
+    written = sorted(p.relative_to(repo).as_posix() for p in (repo / "reports" / "plots").glob("*.csv"))
+    assert len(written) >= 4
+    plots = {p.path: p for s in load_project(ROOT).stages for p in s.plot_entries}
+    for path in written:
+        assert path in plots, f"{path} is written by the report but not declared"
+        with open(repo / path, newline="") as fh:
+            header = next(csv.reader(fh))
+        axes = _axes(shown["data"][path][0]["content"])
+        assert axes == {"x": plots[path].x, "y": plots[path].y} and set(axes.values()) <= set(header), (path, axes)
 
 
 @pytest.mark.slow

@@ -139,6 +139,41 @@ def _first_entity(store: Path) -> str:
     return load_embeddings("reference-graph", "current", root=store).entities[0]
 
 
+def test_dvc_in_an_init_folder_tracks_only_the_projects_files(installed: Installed, tmp_path: Path):
+    """The package's own files (type lists, templates, code) are the installed version's,
+    which the lock records: dvc.yaml lists none of them, so `dvc repro` finds every dep."""
+    import shutil as sh
+
+    dvc = sh.which("dvc", path=str(Path(sys.executable).parent)) or sh.which("dvc")
+    if dvc is None:
+        pytest.skip("dvc is not installed (pip install -e '.[test]')")
+    project = tmp_path / "empty"
+    project.mkdir()
+    installed.pipeline("init", cwd=project)
+    for args in (["git", "init", "-q"], [dvc, "init", "-q"]):
+        _sh(args, project, installed.env)
+    installed.pipeline("dvc", cwd=project)
+    import yaml
+
+    stages = yaml.safe_load((project / "dvc.yaml").read_text())["stages"]
+    deps = {dep for stage in stages.values() for dep in stage.get("deps", [])}
+    assert deps and not [d for d in deps if d.startswith(("kg/", "stages/", "models/", "nav_eval/"))]
+    # DVC hashes every dep even in a dry run: the outputs a run would make stand in empty.
+    outs = [o if isinstance(o, str) else next(iter(o)) for stage in stages.values()
+            for o in stage.get("outs", []) + stage.get("metrics", []) + stage.get("plots", [])]
+    made = [d for d in deps if any(d == o or d.startswith(o + "/") for o in outs)]
+    for rel in sorted(set(outs) | set(made), key=lambda r: -len(Path(r).suffix)):
+        path = project / rel
+        if path.suffix and not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text("")
+        elif not path.suffix:
+            path.mkdir(parents=True, exist_ok=True)
+    env = {**installed.env, "PATH": f"{installed.python.parent}{os.pathsep}{installed.env.get('PATH', '')}"}
+    dry = _sh([dvc, "repro", "--dry", "export"], project, env)
+    assert "Running stage 'export'" in dry.stdout and "is empty" not in dry.stderr, dry.stderr
+
+
 @pytest.mark.slow
 def test_pip_install_then_init_then_run_in_an_empty_folder(installed: Installed, tmp_path: Path, wheelhouse: Path):
     site = installed.site
