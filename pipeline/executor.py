@@ -195,9 +195,13 @@ def start_method() -> str:
 _worker: dict[str, Any] = {}
 
 
-def _start_worker(path: list[str], module: str, qualname: str, shared: bytes) -> None:
-    """A pool process's start: the driver's import path first (so it imports the same
-    code), the function by name, and the shared inputs unpickled once for all its items."""
+def _start_worker(driver: int, path: list[str], module: str, qualname: str, shared: bytes) -> None:
+    """A pool process's start: a watch that ends it with the driver (a killed driver
+    cleans up nothing), the driver's import path first (so it imports the same code),
+    the function by name, and the shared inputs unpickled once for all its items."""
+    from pipeline.deathwatch import exit_with
+
+    exit_with(driver)
     sys.path[:] = path + [p for p in sys.path if p not in path]
     target: Any = importlib.import_module(module)
     for part in qualname.split("."):
@@ -230,9 +234,11 @@ def map_processes(module: str, qualname: str, items: Sequence[Any], shared: Mapp
     except Exception as exc:
         raise ExecutorError(f"ctx.map(processes=True) of {module}.{qualname}: the shared inputs cannot be sent to "
                             f"other processes: {type(exc).__name__}: {exc}") from None
+    # Each worker ends with this process (the forkserver ends once its workers have).
     pool = ProcessPoolExecutor(max_workers=min(workers, len(items)),
                                mp_context=multiprocessing.get_context(start_method()),
-                               initializer=_start_worker, initargs=(list(sys.path), module, qualname, payload))
+                               initializer=_start_worker,
+                               initargs=(os.getpid(), list(sys.path), module, qualname, payload))
     try:
         in_order = pool.map(_run_in_worker, items)
         results = list(progress(in_order) if progress else in_order)

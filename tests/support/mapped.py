@@ -62,3 +62,9 @@ def dies_on(item: int, *, bad: int) -> int:
     if item == bad:
         os.kill(os.getpid(), signal.SIGKILL)
     return item
+
+
+def sleeps(item: int, *, seconds: float) -> int:
+    """``item`` after ``seconds``: a map that is still running when a test kills its driver."""
+    time.sleep(seconds)
+    return item
