@@ -127,6 +127,23 @@ def _reachable(host: str, port: int) -> bool:
         return False
 
 
+def connect_error(where: str, exc: BaseException) -> str:
+    """The one line for a failed ``ray.init``. Ray's version check says which Ray and
+    Python the cluster and this process run over several lines: both pairs are kept."""
+    import re
+
+    text = str(exc).strip()
+    versions = re.findall(r"Ray: (\S+)\s+Python: (\S+)", text)
+    if text.startswith("Version mismatch") and len(versions) == 2:
+        (ray_there, py_there), (ray_here, py_here) = versions
+        return (f"cannot connect to the Ray cluster at {where}: version mismatch: the cluster runs Ray {ray_there} "
+                f"on Python {py_there}, this process Ray {ray_here} on Python {py_here} (install the cluster's "
+                f"versions here, pip install 'ray=={ray_there}', or start the cluster with this environment's)")
+    first = text.splitlines()[0] if text else ""
+    return (f"cannot connect to the Ray cluster at {where}: {type(exc).__name__}: {first} "
+            "(is `ray start --head` running there, and is this machine given the cluster's token?)")
+
+
 class RayExecutor:
     """``map`` as Ray tasks; see the module docstring."""
 
@@ -178,11 +195,7 @@ class RayExecutor:
             else:
                 ray.init(address="local", include_dashboard=False, **options)
         except Exception as exc:
-            self._broken = ExecutorError(
-                f"cannot connect to the Ray cluster at {self.address or 'a new local instance'}: "
-                f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''} "
-                "(is `ray start --head` running there, and is this machine given the cluster's token?)"
-            )
+            self._broken = ExecutorError(connect_error(self.address or "a new local instance", exc))
             raise self._broken from None
         self._ray = ray
         if self.address:

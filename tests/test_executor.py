@@ -133,3 +133,22 @@ def test_bad_executor_on_the_command_line_and_in_the_environment(toy: Path):
     assert click.returncode == 2 and "spark" in click.stderr
     fast = subprocess.run(base, env=clean_env(PIPELINE_EXECUTOR="spark"), capture_output=True, text=True, timeout=60)
     assert fast.returncode == 2 and "PIPELINE_EXECUTOR: unknown executor 'spark'" in fast.stderr
+
+
+def test_a_ray_version_mismatch_names_both_versions():
+    """Ray's own version check (its message over six lines) becomes one line with both pairs."""
+    pytest.importorskip("ray")
+    import platform
+
+    import ray
+    from ray._private.utils import check_version_info
+
+    from pipeline.ray_executor import connect_error
+
+    with pytest.raises(RuntimeError) as raised:
+        check_version_info({"ray_version": "2.40.0", "python_version": "3.10.12"}, "127.0.0.1:6379")
+    line = connect_error("127.0.0.1:6379", raised.value)
+    assert "\n" not in line
+    assert "the cluster runs Ray 2.40.0 on Python 3.10.12" in line
+    assert f"this process Ray {ray.__version__} on Python {platform.python_version()}" in line
+    assert "pip install 'ray==2.40.0'" in line
