@@ -28,7 +28,8 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _wait_for_exit(pid: int) -> None:
+def wait_for_exit(pid: int) -> None:
+    """Return once process ``pid`` has ended."""
     import select
     import time
 
@@ -48,7 +49,7 @@ def exit_with(pid: int) -> None:
     as soon as process ``pid`` ends."""
 
     def watch() -> None:
-        _wait_for_exit(pid)
+        wait_for_exit(pid)
         os._exit(1)
 
     threading.Thread(target=watch, name=f"exit-with-{pid}", daemon=True).start()

@@ -158,6 +158,7 @@ class RayExecutor:
         self._task: Any = None
         self._gcs: tuple[str, int] | None = None
         self._broken: ExecutorError | None = None
+        self._guard: Any = None
 
     @property
     def where(self) -> str:
@@ -198,6 +199,7 @@ class RayExecutor:
             self._broken = ExecutorError(connect_error(self.address or "a new local instance", exc))
             raise self._broken from None
         self._ray = ray
+        self._start_guard()
         if self.address:
             host, _, port = self.address.rpartition(":")
         else:
@@ -331,7 +333,31 @@ class RayExecutor:
             except Exception:  # finished meanwhile, or the cluster is going: nothing to stop
                 pass
 
+    def _start_guard(self) -> None:
+        """The process that speaks and cleans up if Ray ends this one (pipeline/ray_guard.py)."""
+        import subprocess
+
+        try:
+            self._guard = subprocess.Popen(
+                [sys.executable, "-m", "pipeline.ray_guard", str(os.getpid()), str(self.root), self.address or
+                 "the local instance"], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)})
+        except OSError as exc:  # a guard is a courtesy: the run itself is unaffected
+            log.debug("ray guard not started: %s", exc)
+
+    def _stop_guard(self) -> None:
+        guard, self._guard = self._guard, None
+        if guard is None or guard.stdin is None:
+            return
+        try:
+            guard.stdin.write(b"done")
+            guard.stdin.close()
+            guard.wait(timeout=10)
+        except Exception:  # gone already, or slow to go: it has seen the end of its input either way
+            pass
+
     def _disconnect(self) -> None:
+        self._stop_guard()
         ray, self._ray = self._ray, None
         if ray is None:
             return

@@ -152,3 +152,34 @@ def test_a_ray_version_mismatch_names_both_versions():
     assert "the cluster runs Ray 2.40.0 on Python 3.10.12" in line
     assert f"this process Ray {ray.__version__} on Python {platform.python_version()}" in line
     assert "pip install 'ray==2.40.0'" in line
+
+
+GUARDED = """
+import os, sys
+from pathlib import Path
+from pipeline.ray_executor import RayExecutor
+root = Path(sys.argv[1])
+ex = RayExecutor("127.0.0.1:6379", root)
+ex._start_guard()
+(root / ".pipeline" / "tmp" / "visibility" / "new").mkdir(parents=True)
+(root / ".pipeline" / "tmp" / "visibility" / "new" / "part.parquet").write_bytes(b"half")
+if sys.argv[2] == "dies":
+    os._exit(1)  # as Ray ends a driver that lost its node: no Python cleanup runs
+ex._stop_guard()
+"""
+
+
+@pytest.mark.parametrize("how", ["dies", "closes"])
+def test_the_guard_of_a_ray_driver_speaks_and_cleans_up_only_when_it_dies(toy: Path, how: str):
+    proc = subprocess.run([sys.executable, "-c", GUARDED, str(toy), how], env=clean_env(), capture_output=True,
+                          text=True, timeout=60)
+    tmp = toy / ".pipeline" / "tmp" / "visibility"
+    if how == "dies":
+        assert proc.returncode == 1
+        assert proc.stderr.strip().splitlines() == [
+            f"error: Ray ended this `pipeline` process (PID {proc.stderr.split('PID ')[1].split(')')[0]}) while "
+            "running visibility: it lost its node at 127.0.0.1:6379 (the head was killed or went away); the stage "
+            "failed, none of its outputs was replaced and its temporary outputs were removed"]
+        assert not tmp.exists()
+    else:
+        assert proc.returncode == 0 and proc.stderr == "" and (tmp / "new" / "part.parquet").exists()

@@ -180,6 +180,28 @@ def test_head_killed_mid_stage_fails_clearly_and_replaces_nothing(tmp_path, loca
     assert not (project / ".pipeline" / "tmp" / "visibility").exists()
 
 
+def test_head_killed_after_results_came_back_fails_in_one_line_and_leaves_nothing(tmp_path, local_run):
+    """The driver on the head's machine holding fetched results: Ray ends the driver
+    itself when the head's object store goes (no Python cleanup runs); its guard says
+    so in one line and removes the stage's temporary outputs."""
+    project, expected, lock = local_run
+    with LoopbackCluster(tmp_path / "doomed", nodes=2, cpus=1) as doomed:
+        proc = start_in(doomed, project, "run", "visibility", "--force", "--executor", "ray",
+                        "--address", doomed.address, PIPELINE_RAY_LOST_AFTER_S="5")
+        wait_for_task(doomed, proc)
+        time.sleep(12)  # results fetched into the driver's node's object store
+        assert proc.poll() is None, proc.communicate()[0]
+        doomed.kill_head()
+        out, _ = proc.communicate(timeout=180)
+    assert proc.returncode != 0, out
+    lines = [line for line in out.splitlines() if line.startswith("error:")]
+    assert any(f"{doomed.address}" in line and "none of its outputs was replaced" in line for line in lines), out
+    assert "Traceback" not in out, out
+    assert sight_hashes(project) == expected
+    assert (project / "pipeline.lock").read_bytes() == lock
+    assert not (project / ".pipeline" / "tmp" / "visibility").exists()
+
+
 def test_local_instance_for_the_run_is_identical_and_stopped_after(tmp_path, local_run):
     project, expected, lock = local_run
     net = LoopbackNet(tmp_path / "net")
