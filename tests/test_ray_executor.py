@@ -181,11 +181,14 @@ def test_head_killed_mid_stage_fails_clearly_and_replaces_nothing(tmp_path, loca
 
 
 def test_head_killed_after_results_came_back_fails_in_one_line_and_leaves_nothing(tmp_path, local_run):
-    """The driver on the head's machine holding fetched results: Ray ends the driver
-    itself when the head's object store goes (no Python cleanup runs); its guard says
-    so in one line and removes the stage's temporary outputs."""
+    """The driver on the head's node, results already fetched, then the head killed by
+    PID: either the driver notices (the head stops answering) or Ray ends the driver
+    itself when its node's object store goes (no Python cleanup runs: its guard speaks
+    and cleans up, see test_executor.py). Either way one line names the cluster, and
+    nothing is left or replaced."""
     project, expected, lock = local_run
-    with LoopbackCluster(tmp_path / "doomed", nodes=2, cpus=1) as doomed:
+    # One node: the driver's node is the head (docs/SCALING.md's simplest layout).
+    with LoopbackCluster(tmp_path / "doomed", nodes=1, cpus=2) as doomed:
         proc = start_in(doomed, project, "run", "visibility", "--force", "--executor", "ray",
                         "--address", doomed.address, PIPELINE_RAY_LOST_AFTER_S="5")
         wait_for_task(doomed, proc)
