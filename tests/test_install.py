@@ -189,13 +189,13 @@ def test_pip_install_then_init_then_run_in_an_empty_folder(installed: Installed,
     pipeline("run", "extract", "-P", SCENES, "-P", f"data.wheelhouse={wheelhouse}",
              "-P", f"data.cache_dir={tmp_path / 'cache'}")
     assert (project / "data" / "relations" / "relations.parquet").is_file()
-    installed = site / "kg" / "scenes" / "model.py"
+    model_py = site / "kg" / "scenes" / "model.py"
     lock = (project / "pipeline.lock").read_text()
     assert "kg/scenes/model.py:" in lock and "null" not in lock.split("params:")[0]
     status = pipeline("status", "extract", "-P", SCENES, "-P", f"data.wheelhouse={wheelhouse}",
                       "-P", f"data.cache_dir={tmp_path / 'cache'}", check=False)
     assert status.returncode == 0, status.stdout
-    installed.write_text(installed.read_text() + "\n# edited in site-packages\n")
+    model_py.write_text(model_py.read_text() + "\n# edited in site-packages\n")
     status = pipeline("status", "extract", "-P", SCENES, "-P", f"data.wheelhouse={wheelhouse}",
                       "-P", f"data.cache_dir={tmp_path / 'cache'}", check=False)
     assert status.returncode == 1 and "code kg/scenes/model.py changed" in status.stdout
