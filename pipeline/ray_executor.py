@@ -337,11 +337,13 @@ class RayExecutor:
         """The process that speaks and cleans up if Ray ends this one (pipeline/ray_guard.py)."""
         import subprocess
 
+        engine_base = str(Path(__file__).resolve().parents[1])  # the guard imports this copy of the engine
+        path = os.pathsep.join(p for p in (engine_base, os.environ.get("PYTHONPATH", "")) if p)
         try:
             self._guard = subprocess.Popen(
                 [sys.executable, "-m", "pipeline.ray_guard", str(os.getpid()), str(self.root), self.address or
                  "the local instance"], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)})
+                env={**os.environ, "PYTHONPATH": path})
         except OSError as exc:  # a guard is a courtesy: the run itself is unaffected
             log.debug("ray guard not started: %s", exc)
 
