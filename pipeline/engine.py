@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import audit
-from pipeline.errors import PipelineError, RunLockedError, is_user_error
+from pipeline.errors import PipelineError, ProjectError, RunLockedError, is_user_error
 from pipeline.executor import Executor, choose_executor
 from pipeline.executors import open_executor
 from pipeline.faults import fault_point
@@ -184,6 +184,13 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
+def _require_folder(path: Path) -> None:
+    """Refuse to run when one of the engine's own folders is something else (a file, a
+    dangling link): the engine never removes what it did not create."""
+    if (path.exists() or path.is_symlink()) and not path.is_dir():
+        raise ProjectError(f"{path} is not a folder: the engine keeps its run state there; move it away and rerun")
+
+
 def clean_tmp(project: Project) -> None:
     """Remove leftovers of interrupted runs (temporary outputs, half-written lock or
     cache files); restore an out whose swap was cut short."""
@@ -275,6 +282,7 @@ def root_lock(root: Path, wait: bool = False, what: str = "`pipeline run`") -> I
     it a run or a command that changes an output (``ctx.obj["run_lock"]()``)."""
     state_dir = root / STATE_DIR
     path = state_dir / "run.lock"
+    _require_folder(state_dir)
     try:
         state_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -436,6 +444,7 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
         plan.seconds = time.perf_counter() - started
         return plan
     with held:
+        _require_folder(tmp_root(project))
         executor = open_executor(choice, project.root)
         clean_tmp(project)
         cache = HashCache(project.root, project.state_dir / "state.json")
@@ -478,7 +487,11 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
                     error = str(exc)
                     log.error("%s: %s", name, error)
                 except Exception as exc:
-                    if is_user_error(exc):  # bad input, named by the message: no traceback
+                    resource = _resource_error(exc)
+                    if resource is not None:  # the machine's limit, not a bug: no traceback
+                        error = resource
+                        log.error("%s: %s", name, error)
+                    elif is_user_error(exc):  # bad input, named by the message: no traceback
                         error = str(exc)
                         log.error("%s: %s", name, error)
                     else:  # the stage's own bug: show where
@@ -500,6 +513,21 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
             project.save_caches()
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _resource_error(exc: BaseException) -> str | None:
+    """The one line for a stage that ran out of memory or disk (not a bug: the
+    machine's limit), or None for any other error."""
+    import errno
+
+    kept = "its old outputs and lock entry are unchanged"
+    if isinstance(exc, MemoryError):
+        return (f"ran out of memory ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''}); {kept}. "
+                "Lower the params that size the work (walk counts, batch sizes, samples) or free memory")
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        where = f" writing {exc.filename}" if exc.filename else ""
+        return f"no space left on the device{where} ({exc.strerror}); {kept}. Free some space and rerun"
+    return None
 
 
 def timing_table(report: RunReport) -> str:

@@ -127,6 +127,23 @@ def _reachable(host: str, port: int) -> bool:
         return False
 
 
+def connect_error(where: str, exc: BaseException) -> str:
+    """The one line for a failed ``ray.init``. Ray's version check says which Ray and
+    Python the cluster and this process run over several lines: both pairs are kept."""
+    import re
+
+    text = str(exc).strip()
+    versions = re.findall(r"Ray: (\S+)\s+Python: (\S+)", text)
+    if text.startswith("Version mismatch") and len(versions) == 2:
+        (ray_there, py_there), (ray_here, py_here) = versions
+        return (f"cannot connect to the Ray cluster at {where}: version mismatch: the cluster runs Ray {ray_there} "
+                f"on Python {py_there}, this process Ray {ray_here} on Python {py_here} (install the cluster's "
+                f"versions here, pip install 'ray=={ray_there}', or start the cluster with this environment's)")
+    first = text.splitlines()[0] if text else ""
+    return (f"cannot connect to the Ray cluster at {where}: {type(exc).__name__}: {first} "
+            "(is `ray start --head` running there, and is this machine given the cluster's token?)")
+
+
 class RayExecutor:
     """``map`` as Ray tasks; see the module docstring."""
 
@@ -141,6 +158,7 @@ class RayExecutor:
         self._task: Any = None
         self._gcs: tuple[str, int] | None = None
         self._broken: ExecutorError | None = None
+        self._guard: Any = None
 
     @property
     def where(self) -> str:
@@ -178,13 +196,10 @@ class RayExecutor:
             else:
                 ray.init(address="local", include_dashboard=False, **options)
         except Exception as exc:
-            self._broken = ExecutorError(
-                f"cannot connect to the Ray cluster at {self.address or 'a new local instance'}: "
-                f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''} "
-                "(is `ray start --head` running there, and is this machine given the cluster's token?)"
-            )
+            self._broken = ExecutorError(connect_error(self.address or "a new local instance", exc))
             raise self._broken from None
         self._ray = ray
+        self._start_guard()
         if self.address:
             host, _, port = self.address.rpartition(":")
         else:
@@ -318,7 +333,33 @@ class RayExecutor:
             except Exception:  # finished meanwhile, or the cluster is going: nothing to stop
                 pass
 
+    def _start_guard(self) -> None:
+        """The process that speaks and cleans up if Ray ends this one (pipeline/ray_guard.py)."""
+        import subprocess
+
+        engine_base = str(Path(__file__).resolve().parents[1])  # the guard imports this copy of the engine
+        path = os.pathsep.join(p for p in (engine_base, os.environ.get("PYTHONPATH", "")) if p)
+        try:
+            self._guard = subprocess.Popen(
+                [sys.executable, "-m", "pipeline.ray_guard", str(os.getpid()), str(self.root), self.address or
+                 "the local instance"], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                env={**os.environ, "PYTHONPATH": path})
+        except OSError as exc:  # a guard is a courtesy: the run itself is unaffected
+            log.debug("ray guard not started: %s", exc)
+
+    def _stop_guard(self) -> None:
+        guard, self._guard = self._guard, None
+        if guard is None or guard.stdin is None:
+            return
+        try:
+            guard.stdin.write(b"done")
+            guard.stdin.close()
+            guard.wait(timeout=10)
+        except Exception:  # gone already, or slow to go: it has seen the end of its input either way
+            pass
+
     def _disconnect(self) -> None:
+        self._stop_guard()
         ray, self._ray = self._ray, None
         if ray is None:
             return

@@ -180,6 +180,33 @@ def test_head_killed_mid_stage_fails_clearly_and_replaces_nothing(tmp_path, loca
     assert not (project / ".pipeline" / "tmp" / "visibility").exists()
 
 
+def test_head_killed_after_results_came_back_fails_in_one_line_and_leaves_nothing(tmp_path, local_run):
+    """The driver on the head's node, results already fetched, then the head killed by
+    PID: either the driver notices (the head stops answering) or Ray ends the driver
+    itself when its node's object store goes (no Python cleanup runs: its guard speaks
+    and cleans up, see test_executor.py). Either way one line names the cluster, and
+    nothing is left or replaced."""
+    project, expected, lock = local_run
+    # One node: the driver's node is the head (docs/SCALING.md's simplest layout).
+    with LoopbackCluster(tmp_path / "doomed", nodes=1, cpus=2) as doomed:
+        # Four times the views: a map of about a minute here, so that 12 s in some results
+        # are back and others still running (a failed run replaces nothing, whatever its params).
+        proc = start_in(doomed, project, "run", "visibility", "--force", "--executor", "ray", "-P", "sight.views=16",
+                        "--address", doomed.address, PIPELINE_RAY_LOST_AFTER_S="5")
+        wait_for_task(doomed, proc)
+        time.sleep(12)
+        assert proc.poll() is None, proc.communicate()[0]
+        doomed.kill_head()
+        out, _ = proc.communicate(timeout=180)
+    assert proc.returncode != 0, out
+    lines = [line for line in out.splitlines() if line.startswith("error:")]
+    assert any(f"{doomed.address}" in line and "none of its outputs was replaced" in line for line in lines), out
+    assert "Traceback" not in out, out
+    assert sight_hashes(project) == expected
+    assert (project / "pipeline.lock").read_bytes() == lock
+    assert not (project / ".pipeline" / "tmp" / "visibility").exists()
+
+
 def test_local_instance_for_the_run_is_identical_and_stopped_after(tmp_path, local_run):
     project, expected, lock = local_run
     net = LoopbackNet(tmp_path / "net")
