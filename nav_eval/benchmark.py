@@ -1,22 +1,37 @@
-"""The benchmark summary: strata, controls, ``prior_gain`` and scene-clustered statistics.
+"""The benchmark summary: strata, controls, ``prior_gain``, ``static_gain`` and
+scene-level statistics.
 
 From the per-episode table of every agent (embeddings and controls, the same
-episodes for all, see :mod:`nav_eval.episodes`), per protocol and *episode set*:
+episodes for all, see :mod:`nav_eval.episodes`), per protocol, *scene group* and
+*episode set*:
 
-- ``all``: the base episodes (the paper-layout tables' episodes) less the
-  ``unreachable`` ones; ``trivial`` and ``medium``: the base episodes of that
-  stratum; ``hard``: the base episodes of that stratum plus the hard supplement.
+- scene groups: the evaluated scenes (``nav.split``; ``protocols[p]["sets"]``) and
+  each of their splits apart (``protocols[p]["splits"]["test" | "val"]["sets"]``):
+  the headline is the ``test`` scenes only; ``val`` is where choices may be tuned.
+- episode sets: ``all`` (the base episodes, the paper-layout tables' episodes, less
+  the ``unreachable`` ones); ``trivial`` and ``medium`` (the base episodes of that
+  stratum); ``hard`` (the base episodes of that stratum plus the hard supplement).
   ``unreachable`` episodes are counted and listed, never averaged.
-- per agent: SR and SPL with scene-clustered bootstrap intervals
-  (:class:`nav_eval.stats.SceneBootstrap`), the per-episode interval beside them
-  (appendix), and ``prior_gain`` = (SPL − SPL_random) / (SPL_scene-oracle-prior −
-  SPL_random) with its interval from the same scene draws, where the headroom
-  (SPL_scene-oracle-prior − SPL_random) is clearly positive (its clustered interval
-  above 0; else null: in ``trivial`` episodes no chooser matters).
-- paired comparisons (each embedding against its inversion, the cooccurrence
-  prior and random; every pair of embeddings; the cooccurrence prior against
-  random): ΔSPL with its clustered interval, the sign-flip and Wilcoxon p-values on
-  per-scene mean differences, and the power line (:mod:`nav_eval.stats`).
+- the estimand (:class:`nav_eval.stats.SceneMeans`): every quantity (SR, SPL, a
+  difference) is the mean over scenes of its per-scene mean, with Student's t interval
+  on the per-scene means; the paired tests (sign-flip, Wilcoxon) test the same
+  per-scene mean difference. The episode-weighted SPL and the per-episode interval
+  stay beside them (appendix).
+- the floor is ``fixed-random`` (the seeds of :func:`nav_eval.controls.fixed_random_score`
+  pooled: an episode's value is the mean over the seeds; their spread is shown):
+  ``prior_gain`` = (SPL − SPL_floor) / (SPL_scene-oracle-prior − SPL_floor) and
+  ``static_gain`` = (SPL − SPL_floor) / (SPL_type-oracle-prior − SPL_floor), each a
+  ratio of scene means with its delta-method t interval, where its headroom is clearly
+  positive (the headroom's interval above 0; else null). The headroom decomposition:
+  ``generalisation_gap`` = SPL_type-oracle − SPL (what a static table could still
+  win), ``context_gap`` = SPL_scene-oracle − SPL_type-oracle (what needs the scene).
+- paired comparisons (each embedding against its inversion, the cooccurrence prior,
+  the floor and the type-oracle prior; every pair of embeddings; the cooccurrence
+  prior against the floor; the floor against the per-scan ``random``; the scene
+  oracle against the type oracle): ΔSPL with its t interval, the sign-flip and
+  Wilcoxon p-values on per-scene mean differences, each beside its Holm-adjusted
+  value (the family: every comparison of one protocol × scene group × episode set),
+  and the power line (:mod:`nav_eval.stats`).
 """
 from __future__ import annotations
 
@@ -28,23 +43,40 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nav_eval.controls import COOCCURRENCE_PRIOR, ORACLE, RANDOM, SCENE_ORACLE_PRIOR
+from nav_eval.controls import (
+    COOCCURRENCE_PRIOR,
+    FIXED_RANDOM,
+    ORACLE,
+    RANDOM,
+    SCENE_ORACLE_PRIOR,
+    TYPE_ORACLE_PRIOR,
+)
 from nav_eval.episodes import BASE_SET, stable_seed
-from nav_eval.stats import SceneBootstrap, episode_normal_ci, paired_scene_test, prior_gain
+from nav_eval.stats import SceneMeans, episode_normal_ci, holm, paired_scene_test
 from nav_eval.strata import PLAYABLE_STRATA
 
 EPISODE_SETS = ("all", *PLAYABLE_STRATA)
+#: the scene splits reported apart (each a scene group of its own); the headline's is the first
+SCENE_GROUPS = ("test", "val")
+HEADLINE_SPLIT = "test"
+#: the family over which the p-values are Holm-adjusted
+HOLM_FAMILY = "every paired comparison of one protocol, scene group and episode set"
 STATISTICS_NOTE = (
-    "Intervals and tests are scene-clustered: the bootstrap resamples scenes (keeping all their episodes), the "
-    "paired tests (sign-flip permutation, Wilcoxon signed-rank) compare per-scene mean differences, and the power "
-    "line is the smallest per-scene mean difference detectable at the stated power with this many scenes. "
-    "Values marked 'episodes' treat every episode as independent (appendix only)."
+    "Every quantity is a mean over scenes of per-scene means (each scene counts once), with Student's t "
+    "interval on the per-scene means (ratios such as prior_gain: the delta-method t interval); the paired "
+    "tests (sign-flip permutation, Wilcoxon signed-rank) test the same per-scene mean differences, and each "
+    "p-value stands beside its Holm-adjusted value (family: " + HOLM_FAMILY + "). The power line is the "
+    "smallest per-scene mean difference detectable at the stated power with this many scenes. Values marked "
+    "'episodes' treat every episode as independent (appendix only)."
 )
 
 
 @dataclass(frozen=True)
 class Roles:
-    """Which agent plays which part: embeddings, their inversions, the controls."""
+    """Which agent plays which part: embeddings, their inversions, the controls.
+
+    ``floor`` is the pooled name of the agents ``floor_seeds`` (each episode's value
+    the mean over them); without seeds the per-scan ``random`` is the floor."""
 
     embeddings: tuple[str, ...]
     inverted: Mapping[str, str] = field(default_factory=dict)  # embedding -> its inverted control
@@ -52,13 +84,29 @@ class Roles:
     ceiling: str = SCENE_ORACLE_PRIOR
     cooccurrence: str | None = COOCCURRENCE_PRIOR
     oracle: str = ORACLE
+    floor_seeds: tuple[str, ...] = ()
+    static_ceiling: str | None = TYPE_ORACLE_PRIOR
+    floor_name: str = FIXED_RANDOM
+
+    @property
+    def floor(self) -> str:
+        return self.floor_name if self.floor_seeds else self.random
 
     def agents(self) -> list[str]:
-        """Every agent of the benchmark, in report order."""
+        """Every agent of the benchmark, in report order (the floor pooled)."""
         out = [*self.embeddings, *(self.inverted[e] for e in self.embeddings if e in self.inverted)]
         if self.cooccurrence:
             out.append(self.cooccurrence)
-        return [*out, self.random, self.ceiling, self.oracle]
+        if self.floor_seeds:
+            out.append(self.floor)
+        out.append(self.random)
+        if self.static_ceiling:
+            out.append(self.static_ceiling)
+        return [*out, self.ceiling, self.oracle]
+
+    def played(self) -> list[str]:
+        """The agents of the episode table this benchmark reads (the floor's seeds apart)."""
+        return [a for a in self.agents() if a != self.floor_name or not self.floor_seeds] + list(self.floor_seeds)
 
     def comparisons(self) -> list[tuple[str, str, str]]:
         """(a, b, kind) of every paired comparison reported."""
@@ -68,15 +116,30 @@ class Roles:
                 out.append((e, self.inverted[e], "inverted"))
             if self.cooccurrence:
                 out.append((e, self.cooccurrence, "cooccurrence"))
-            out.append((e, self.random, "random"))
+            out.append((e, self.floor, "floor"))
+            if self.static_ceiling:
+                out.append((self.static_ceiling, e, "generalisation gap"))
         out += [(a, b, "embeddings") for a, b in itertools.combinations(self.embeddings, 2)]
         if self.cooccurrence:
-            out.append((self.cooccurrence, self.random, "random"))
+            out.append((self.cooccurrence, self.floor, "floor"))
+        if self.floor_seeds:
+            out.append((self.floor, self.random, "consistency"))
+        if self.static_ceiling:
+            out.append((self.ceiling, self.static_ceiling, "context gap"))
         return out
 
     def as_dict(self) -> dict[str, Any]:
         return {"embeddings": list(self.embeddings), "inverted": dict(self.inverted), "random": self.random,
-                "scene_oracle_prior": self.ceiling, "cooccurrence_prior": self.cooccurrence, "oracle": self.oracle}
+                "scene_oracle_prior": self.ceiling, "cooccurrence_prior": self.cooccurrence, "oracle": self.oracle,
+                "floor": self.floor, "floor_seeds": list(self.floor_seeds), "type_oracle_prior": self.static_ceiling}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Roles:
+        """The roles of :meth:`as_dict`."""
+        return cls(tuple(d["embeddings"]), dict(d["inverted"]), random=d["random"], ceiling=d["scene_oracle_prior"],
+                   cooccurrence=d.get("cooccurrence_prior"), oracle=d["oracle"],
+                   floor_seeds=tuple(d.get("floor_seeds") or ()), static_ceiling=d.get("type_oracle_prior"),
+                   floor_name=d.get("floor") or FIXED_RANDOM)
 
 
 @dataclass(frozen=True)
@@ -114,43 +177,79 @@ def _paired_matrix(d: pd.DataFrame, agents: Sequence[str]) -> tuple[pd.DataFrame
     return first, per
 
 
-def _set_summary(d: pd.DataFrame, roles: Roles, cfg: BenchmarkConfig, protocol: str, name: str) -> dict[str, Any]:
+def _width_ratio(ci: Sequence[float | None], ci_ep: Sequence[float | None]) -> float | None:
+    lo, hi, elo, ehi = (*ci, *ci_ep)
+    if lo is None or hi is None or elo is None or ehi is None or not ehi > elo:
+        return None
+    return (hi - lo) / (ehi - elo)
+
+
+def _clearly_positive(ci: Sequence[float | None]) -> bool:
+    return ci[0] is not None and ci[0] > 0
+
+
+def _set_summary(d: pd.DataFrame, roles: Roles, cfg: BenchmarkConfig, protocol: str, name: str,
+                 group: str = "") -> dict[str, Any]:
     agents = roles.agents()
     if len(d) == 0:
         return {"episodes": 0, "scenes": 0, "agents": {}, "comparisons": []}
-    keys, per = _paired_matrix(d, agents)
-    boot = SceneBootstrap(keys["scene"].tolist(), cfg.samples, _rng(cfg.seed, "benchmark", protocol, name),
-                          cfg.confidence)
-    spl = {a: per[a]["spl"].to_numpy(np.float64) for a in agents}
-    sr = {a: per[a]["success"].to_numpy(np.float64) for a in agents}
-    r, c = spl[roles.random], spl[roles.ceiling]
-    headroom_ci = boot.mean_ci(c - r)
-    # prior_gain divides by the ceiling's gain over random: only where that gain is
-    # clearly positive (its clustered interval above 0), else it is noise over noise
-    has_headroom = headroom_ci[0] is not None and headroom_ci[0] > 0
+    keys, per = _paired_matrix(d, roles.played())
+    sm = SceneMeans(keys["scene"].tolist(), cfg.confidence)
+    spl = {a: per[a]["spl"].to_numpy(np.float64) for a in per}
+    sr = {a: per[a]["success"].to_numpy(np.float64) for a in per}
+    if roles.floor_seeds:
+        spl[roles.floor] = np.mean([spl[a] for a in roles.floor_seeds], axis=0)
+        sr[roles.floor] = np.mean([sr[a] for a in roles.floor_seeds], axis=0)
+    f, c = spl[roles.floor], spl[roles.ceiling]
+    t = spl[roles.static_ceiling] if roles.static_ceiling else None
+    headroom_ci = sm.mean_ci(c - f)
+    # a gain divides by the ceiling's gain over the floor: only where that gain is
+    # clearly positive (its interval above 0), else it is noise over noise
+    has_headroom = _clearly_positive(headroom_ci)
+    static_ci = sm.mean_ci(t - f) if t is not None else [None, None]
+    has_static = t is not None and _clearly_positive(static_ci)
     out_agents: dict[str, Any] = {}
     for a in agents:
-        ci = boot.mean_ci(spl[a])
+        ci = sm.mean_ci(spl[a])
         ci_ep = episode_normal_ci(spl[a], cfg.confidence)
-        lo, hi, elo, ehi = (*ci, *ci_ep)
-        wide = (hi - lo) / (ehi - elo) if lo is not None and hi is not None and elo is not None and ehi is not None \
-            and ehi > elo else None
-        out_agents[a] = {
-            "SR": float(sr[a].mean()), "SR_ci": boot.mean_ci(sr[a]),
-            "SPL": float(spl[a].mean()), "SPL_ci": ci, "SPL_ci_episodes": ci_ep,
-            "design_effect": wide,
-            "prior_gain": prior_gain(float(spl[a].mean()), float(r.mean()), float(c.mean())) if has_headroom else None,
-            "prior_gain_ci": boot.ratio_ci(spl[a] - r, c - r) if has_headroom else [None, None],
+        v: dict[str, Any] = {
+            "SR": sm.mean(sr[a]), "SR_ci": sm.mean_ci(sr[a]),
+            "SPL": sm.mean(spl[a]), "SPL_ci": ci, "SPL_episode_weighted": float(spl[a].mean()),
+            "SPL_ci_episodes": ci_ep, "design_effect": _width_ratio(ci, ci_ep),
+            "prior_gain": sm.ratio(spl[a] - f, c - f) if has_headroom else None,
+            "prior_gain_ci": sm.ratio_ci(spl[a] - f, c - f) if has_headroom else [None, None],
+            "static_gain": sm.ratio(spl[a] - f, t - f) if has_static and t is not None else None,
+            "static_gain_ci": sm.ratio_ci(spl[a] - f, t - f) if has_static and t is not None else [None, None],
         }
-    comparisons = []
+        if t is not None:
+            v["generalisation_gap"] = sm.mean(t - spl[a])
+            v["generalisation_gap_ci"] = sm.mean_ci(t - spl[a])
+        out_agents[a] = v
+    comparisons: list[dict[str, Any]] = []
     for a, b, kind in roles.comparisons():
-        test = paired_scene_test(boot, spl[a], spl[b], cfg.permutation_samples,
-                                 _rng(cfg.seed, "sign-flip", protocol, name, a, b), cfg.power)
+        test = paired_scene_test(sm, spl[a], spl[b], cfg.permutation_samples,
+                                 _rng(cfg.seed, "sign-flip", protocol, group, name, a, b), cfg.power)
         comparisons.append({"a": a, "b": b, "kind": kind, **test})
-    return {"episodes": int(len(keys)), "scenes": boot.n_scenes,
-            "headroom": float((c - r).mean()), "headroom_ci": headroom_ci,
-            "hard_extra": int((per[agents[0]]["episode_set"] != BASE_SET).sum()),
-            "agents": out_agents, "comparisons": comparisons}
+    for key in ("sign_flip_p", "wilcoxon_scene_p"):
+        raw: list[float | None] = [c[key] for c in comparisons]
+        for comp, adjusted in zip(comparisons, holm(raw)):
+            comp[f"{key}_holm"] = adjusted
+    out: dict[str, Any] = {"episodes": int(len(keys)), "scenes": sm.n_scenes,
+                           "headroom": sm.mean(c - f), "headroom_ci": headroom_ci,
+                           "hard_extra": int((per[roles.played()[0]]["episode_set"] != BASE_SET).sum()),
+                           "agents": out_agents, "comparisons": comparisons, "holm_family_size": len(comparisons)}
+    if t is not None:
+        out.update(static_headroom=sm.mean(t - f), static_headroom_ci=static_ci,
+                   context_gap=sm.mean(c - t), context_gap_ci=sm.mean_ci(c - t))
+    if roles.floor_seeds:
+        seed_spl = {a: sm.mean(spl[a]) for a in roles.floor_seeds}
+        values = np.asarray(list(seed_spl.values()))
+        out["floor_seeds"] = {
+            "SPL": seed_spl, "SPL_sd": float(values.std(ddof=1)) if len(values) > 1 else None,
+            "SPL_min": float(values.min()), "SPL_max": float(values.max()),
+            "prior_gain": {a: sm.ratio(spl[a] - f, c - f) if has_headroom else None for a in roles.floor_seeds},
+        }
+    return out
 
 
 def strata_counts(dp: pd.DataFrame, agent: str) -> dict[str, Any]:
@@ -171,50 +270,87 @@ def unreachable_list(dp: pd.DataFrame, agent: str) -> list[dict[str, Any]]:
 
 
 def benchmark_summary(episodes: pd.DataFrame, roles: Roles, units: Mapping[str, str],
-                      config: BenchmarkConfig, strata_definition: Mapping[str, Any]) -> dict[str, Any]:
-    """summary.json's ``benchmark`` section (see the module docstring)."""
+                      config: BenchmarkConfig, strata_definition: Mapping[str, Any],
+                      scene_splits: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """summary.json's ``benchmark`` section (see the module docstring); ``scene_splits``
+    (scene -> split) makes the per-split scene groups (:data:`SCENE_GROUPS`)."""
+    splits = dict(scene_splits or {})
+    groups = [g for g in SCENE_GROUPS if g in set(splits.values())]
     out: dict[str, Any] = {
         "roles": roles.as_dict(), "agents": roles.agents(), "strata": list(PLAYABLE_STRATA),
         "episode_sets": list(EPISODE_SETS), "strata_definition": dict(strata_definition),
-        "statistics_note": STATISTICS_NOTE, "bootstrap_samples": config.samples, "confidence": config.confidence,
-        "permutation_samples": config.permutation_samples, "power": config.power, "protocols": {},
+        "statistics_note": STATISTICS_NOTE, "estimand": "mean over scenes of per-scene means",
+        "interval": "Student's t on the per-scene means (ratios: delta method)", "holm_family": HOLM_FAMILY,
+        "scene_groups": groups, "headline_split": HEADLINE_SPLIT if HEADLINE_SPLIT in groups else None,
+        "confidence": config.confidence, "permutation_samples": config.permutation_samples, "power": config.power,
+        "protocols": {},
     }
     for protocol in sorted(episodes["protocol"].unique()):
         dp = episodes[episodes["protocol"] == protocol]
+        by_group = {}
+        for g in groups:
+            dg = dp[dp["scene"].map(splits).eq(g)]
+            by_group[g] = {"scenes": sorted(n for n, s in splits.items() if s == g and n in set(dg["scene"])),
+                           "sets": {name: _set_summary(_episode_set(dg, name), roles, config, protocol, name, g)
+                                    for name in EPISODE_SETS}}
         out["protocols"][protocol] = {
             "unit": units.get(protocol, "nodes"),
             "strata_counts": strata_counts(dp, roles.random),
             "unreachable": unreachable_list(dp, roles.random),
             "sets": {name: _set_summary(_episode_set(dp, name), roles, config, protocol, name)
                      for name in EPISODE_SETS},
+            "splits": by_group,
         }
     return out
 
 
+def scene_group(benchmark: Mapping[str, Any], protocol: str, group: str | None = None) -> Mapping[str, Any]:
+    """The sets of one protocol and scene group (``None`` or an absent group: every
+    evaluated scene)."""
+    proto = benchmark["protocols"][protocol]
+    if group and group in proto.get("splits", {}):
+        sets: Mapping[str, Any] = proto["splits"][group]["sets"]
+        return sets
+    all_sets: Mapping[str, Any] = proto["sets"]
+    return all_sets
+
+
 def headline_metrics(benchmark: Mapping[str, Any], protocol: str = "objectnav", episode_set: str = "hard",
                      ) -> dict[str, Any]:
-    """The dozen numbers of metrics.json: prior_gain of each embedding and of the
-    cooccurrence prior, the floor's and the ceiling's SPL, the inverted-control
-    p-values, and how many episodes, scenes and unreachable episodes there are."""
+    """The numbers of metrics.json, on the headline scene group (the ``test`` scenes
+    when there are any): prior_gain and static_gain of each embedding and of the
+    cooccurrence prior, the floor's, the static and the scene ceilings' SPL, the
+    above-the-floor and inverted-control p-values (raw and Holm-adjusted), and how
+    many episodes, scenes and unreachable episodes there are."""
     protocols = benchmark.get("protocols", {})
     if not protocols:
         return {}
     if protocol not in protocols:
         protocol = sorted(protocols)[0]
     proto = protocols[protocol]
-    s = proto["sets"][episode_set]
+    group = benchmark.get("headline_split")
+    s = scene_group(benchmark, protocol, group)[episode_set]
     roles = benchmark["roles"]
     agents = s["agents"]
-    gain = {e: agents[e]["prior_gain"] for e in roles["embeddings"] if e in agents}
+    scored = [e for e in roles["embeddings"] if e in agents]
     if roles.get("cooccurrence_prior") in agents:
-        gain[roles["cooccurrence_prior"]] = agents[roles["cooccurrence_prior"]]["prior_gain"]
-    inverted_p = {c["a"]: c["sign_flip_p"] for c in s["comparisons"] if c["kind"] == "inverted"}
+        scored.append(roles["cooccurrence_prior"])
+
+    def p_of(kind: str) -> dict[str, Any]:
+        return {c["a"]: {"p": c["sign_flip_p"], "p_holm": c["sign_flip_p_holm"]}
+                for c in s["comparisons"] if c["kind"] == kind}
+
     return {
-        "protocol": protocol, "episode_set": episode_set,
+        "protocol": protocol, "episode_set": episode_set, "scene_group": group or "evaluated",
         "episodes": s["episodes"], "scenes": s["scenes"],
         "unreachable_episodes": proto["strata_counts"]["base"]["unreachable"],
-        "prior_gain": gain,
+        "prior_gain": {e: agents[e]["prior_gain"] for e in scored},
+        "static_gain": {e: agents[e].get("static_gain") for e in scored},
+        "SPL": {e: agents[e]["SPL"] for e in scored},
+        "SPL_floor": agents.get(roles.get("floor", roles["random"]), {}).get("SPL"),
         "SPL_random": agents.get(roles["random"], {}).get("SPL"),
+        "SPL_type_oracle_prior": agents.get(roles.get("type_oracle_prior") or "", {}).get("SPL"),
         "SPL_scene_oracle_prior": agents.get(roles["scene_oracle_prior"], {}).get("SPL"),
-        "inverted_sign_flip_p": inverted_p,
+        "above_floor_sign_flip_p": p_of("floor"),
+        "inverted_sign_flip_p": p_of("inverted"),
     }

@@ -3,8 +3,14 @@
 All of them choose sub-goals inside Algorithm 1 (:func:`nav_eval.agents.run_episode`)
 on the same episodes as the embeddings, so every comparison is paired:
 
-- ``random`` (:class:`nav_eval.agents.RandomAgent`): a uniformly random candidate;
-  the floor.
+- ``random`` (:class:`nav_eval.agents.RandomAgent`): a uniformly random candidate
+  at every scan (a walker that changes its mind; reported, not the floor).
+- ``fixed-random`` (:func:`fixed_random_score`), the floor: per seed a random score
+  for every (query type, candidate type), the same in every scene and episode, played
+  as an embedding would be (a consistent prior with no information). Each of the
+  ``nav.floor_seeds`` seeds is an agent ``fixed-random-s<k>`` on the same episodes;
+  the benchmark pools them into one agent ``fixed-random`` (each episode's value the
+  mean over the seeds) and shows their spread.
 - ``inverted-<model>`` (:class:`InvertedScorer`): the same embedding, least similar
   first (a name the embedding lacks still ranks last). An embedding that does not
   beat its inversion carries no spatial signal.
@@ -19,12 +25,20 @@ on the same episodes as the embeddings, so every comparison is paired:
   L(q, o) those where an o is ``near`` a q, holds it or is held by it (``on``/``in``,
   either direction); w = ``nav.cooccurrence_room_weight``, the +1/+2 a Laplace
   smoothing (a pair never seen scores the same as an unknown one).
+- ``type-oracle-prior`` (:func:`type_oracle_prior`), privileged: the best a static
+  type-to-type table could know, measured on the *evaluation* scenes themselves:
+  score(o | q) = − the mean over the evaluated scenes holding both types (connected)
+  of the per-scene minimum geodesic between an instance of q and one of o
+  (:func:`nav_eval.geodesics.type_geodesics`, as ``train_spatial`` measures the
+  training scenes). The static ceiling; it lives only in the evaluation's plan,
+  never in the embedding store or the service.
 - ``oracle`` (:class:`nav_eval.agents.OracleAgent`): the shortest path; the
   protocol's ceiling.
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import hashlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -40,7 +54,8 @@ from nav_eval.agents import (
     run_episode,
     score_ranks,
 )
-from nav_eval.env import SceneEnv
+from nav_eval.env import SceneEnv, SceneSource
+from nav_eval.geodesics import TypeGeodesics, type_geodesics
 from nav_eval.task import Task
 
 if TYPE_CHECKING:
@@ -50,6 +65,8 @@ RANDOM = "random"
 ORACLE = "oracle"
 SCENE_ORACLE_PRIOR = "scene-oracle-prior"
 COOCCURRENCE_PRIOR = "cooccurrence-prior"
+FIXED_RANDOM = "fixed-random"
+TYPE_ORACLE_PRIOR = "type-oracle-prior"
 INVERTED_PREFIX = "inverted-"
 #: relations that put two object types next to each other (``in_room`` is a room's).
 LINK_RELATIONS = ("near", "on", "in")
@@ -58,6 +75,78 @@ TRAINING_SPLITS = ("train",)
 
 def inverted_name(model: str) -> str:
     return f"{INVERTED_PREFIX}{model}"
+
+
+def fixed_random_name(k: int) -> str:
+    """The agent of the floor's ``k``-th seed."""
+    return f"{FIXED_RANDOM}-s{k}"
+
+
+def fixed_random_score(seed: int, k: int, query: str, name: str) -> float:
+    """The floor's score of candidate type ``name`` for ``query`` under its ``k``-th
+    seed: uniform on [0, 1), a hash of (seed, k, query, name) alone (platform- and
+    order-independent: the same pair scores the same in every scene and run)."""
+    digest = hashlib.blake2b(f"{FIXED_RANDOM}/{seed}/{k}/{query}/{name}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big") / 2.0 ** 64
+
+
+def fixed_random_similarity(seed: int, k: int) -> Callable[[str, Sequence[str]], np.ndarray]:
+    """:func:`fixed_random_score` as a ``similarity_to_many`` (it knows every name)."""
+    def similarity_to_many(query: str, names: Sequence[str]) -> np.ndarray:
+        return np.asarray([fixed_random_score(seed, k, query, n) for n in names], dtype=np.float64)
+
+    return similarity_to_many
+
+
+def scene_type_geodesics(scene: str, *, scenes: SceneSource) -> TypeGeodesics:
+    """One scene's type-to-type geodesics (metres) between its objects of the query
+    types (a pure per-scene work item, mapped like the episodes)."""
+    env = scenes.env(scene)
+    return type_geodesics(env.cells, env.objects.types, env.objects.xz, env.cell_size)
+
+
+@dataclass(frozen=True)
+class TypeOraclePrior:
+    """The static ceiling: minus the mean over scenes of the per-scene minimum geodesic
+    between two types (module docstring); nan for a pair no evaluated scene connects."""
+
+    types: tuple[str, ...]
+    mean_distance: np.ndarray  # (T, T) metres, nan where unmeasured
+    scenes: tuple[str, ...]  # the scenes it was measured on
+    _index: dict[str, int] = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._index.update({t: i for i, t in enumerate(self.types)})
+
+    def similarity_to_many(self, query: str, names: Sequence[str]) -> np.ndarray:
+        q = self._index.get(query)
+        out = np.full(len(names), np.nan)
+        if q is None:
+            return out
+        for k, name in enumerate(names):
+            o = self._index.get(name)
+            if o is not None:
+                out[k] = -self.mean_distance[q, o]
+        return out
+
+
+def type_oracle_prior(per_scene: Mapping[str, TypeGeodesics]) -> TypeOraclePrior:
+    """The :class:`TypeOraclePrior` of the evaluated scenes' type geodesics (scene ->
+    :func:`scene_type_geodesics`); a scene counts for a pair when both types are in
+    it and connected (a finite distance)."""
+    types = tuple(sorted({t for g in per_scene.values() for t in g.types}))
+    index = {t: i for i, t in enumerate(types)}
+    total = np.zeros((len(types), len(types)))
+    count = np.zeros((len(types), len(types)))
+    for scene in sorted(per_scene):
+        g = per_scene[scene]
+        idx = np.asarray([index[t] for t in g.types], dtype=np.int64)
+        finite = np.isfinite(g.dist)
+        total[np.ix_(idx, idx)] += np.where(finite, g.dist, 0.0)
+        count[np.ix_(idx, idx)] += finite
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean = np.where(count > 0, total / np.maximum(count, 1.0), np.nan)
+    return TypeOraclePrior(types, mean, tuple(sorted(per_scene)))
 
 
 @dataclass

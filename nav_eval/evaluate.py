@@ -37,11 +37,16 @@ from nav_eval.agents import (
 from nav_eval.benchmark import BenchmarkConfig, Roles, benchmark_summary, headline_metrics
 from nav_eval.controls import (
     COOCCURRENCE_PRIOR,
+    TYPE_ORACLE_PRIOR,
     CooccurrencePrior,
     InvertedScorer,
     SceneOraclePriorAgent,
     cooccurrence_prior,
+    fixed_random_name,
+    fixed_random_similarity,
     inverted_name,
+    scene_type_geodesics,
+    type_oracle_prior,
 )
 from nav_eval.env import BuiltEnvs, SceneEnv, SceneSource
 from nav_eval.episodes import (
@@ -105,6 +110,8 @@ class NavConfig:
     permutation_samples: int = 10000
     #: the power line: power of the smallest detectable difference
     power: float = 0.8
+    #: seeds of the fixed-random floor (each an agent; pooled in the benchmark)
+    floor_seeds: int = 5
     seed: int = 33
 
     def __post_init__(self) -> None:
@@ -120,6 +127,7 @@ class NavConfig:
             ("hard_starts_per_pair", self.hard_starts_per_pair, self.hard_starts_per_pair >= 0),
             ("permutation_samples", self.permutation_samples, self.permutation_samples >= 1),
             ("power", self.power, 0.0 < self.power < 1.0),
+            ("floor_seeds", self.floor_seeds, self.floor_seeds >= 1),
             ("cooccurrence_room_weight", self.cooccurrence_room_weight, self.cooccurrence_room_weight >= 0))
         for name, number, ok in checks:
             if not ok:
@@ -305,6 +313,10 @@ class SinglePlan:
     models: Mapping[str, SimilarityMatrix]
     #: the cooccurrence-prior control's (independent mode, with relations), else None
     prior: SimilarityMatrix | None = None
+    #: the controls that are static type-to-type tables, by agent name (independent
+    #: mode): the fixed-random floor's seeds and the type-oracle prior
+    #: (:func:`control_matrices`); each plays as a :class:`SimilarityAgent`
+    static_controls: Mapping[str, SimilarityMatrix] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -332,6 +344,8 @@ def single_agents(plan: SinglePlan) -> SingleAgents:
         if plan.prior is not None:
             controls.append(SimilarityAgent(COOCCURRENCE_PRIOR, EmbeddingScorer(plan.prior.similarity_to_many),
                                             policy))
+        controls += [SimilarityAgent(name, EmbeddingScorer(m.similarity_to_many), policy)
+                     for name, m in plan.static_controls.items()]
     return SingleAgents(similarity, [*similarity, *(baseline_agent(b, config.seed, policy) for b in baselines),
                                      *controls])
 
@@ -349,6 +363,7 @@ class SceneEpisodes:
     blocks: tuple[int, ...]
     hard_extra: Mapping[str, int]
     seen: tuple[str, ...]
+    split: str = ""
 
 
 def play_single_scene(env: SceneEnv, plan: SinglePlan) -> SceneEpisodes:
@@ -376,7 +391,7 @@ def play_single_scene(env: SceneEnv, plan: SinglePlan) -> SceneEpisodes:
                 records.extend(play(envs, group, agent, tc, config.episode_mode, tasks))
                 blocks.append(len(records) - before)
     rows = episodes_table(records, _strata_column(envs, records, config))
-    return SceneEpisodes(env.scene, tuple(specs), rows, tuple(blocks), extra_counts, seen_types(env))
+    return SceneEpisodes(env.scene, tuple(specs), rows, tuple(blocks), extra_counts, seen_types(env), env.split)
 
 
 def single_scene(scene: str, *, scenes: SceneSource, plan: SinglePlan) -> SceneEpisodes:
@@ -427,12 +442,33 @@ def similarity_matrices(embeddings: Mapping[str, Embedding], queries: Sequence[s
             for name in sorted(embeddings)}
 
 
+def control_matrices(config: NavConfig, source: SceneSource, names: Sequence[str], queries: Sequence[str],
+                     mapper: Mapper | None = None, workers: int = 1, processes: bool = False,
+                     ) -> dict[str, SimilarityMatrix]:
+    """The static controls' similarities (the independent mode only, else none): the
+    fixed-random floor's ``nav.floor_seeds`` tables and the type-oracle prior, measured
+    on the evaluated scenes ``names`` (their type geodesics mapped per scene like the
+    episodes: the same values on any mapper). In report order."""
+    if config.episode_mode != "independent":
+        return {}
+    columns = candidate_types(source, queries)
+    out = {fixed_random_name(k): SimilarityMatrix.of(fixed_random_similarity(config.seed, k), queries, columns)
+           for k in range(config.floor_seeds)}
+    geodesics = (mapper or map_here)(scene_type_geodesics, list(names), shared={"scenes": source},
+                                     workers=workers, processes=processes)
+    oracle = type_oracle_prior(dict(zip(names, geodesics)))
+    out[TYPE_ORACLE_PRIOR] = SimilarityMatrix.of(oracle.similarity_to_many, queries, columns)
+    return out
+
+
 def single_plan(config: NavConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
-                prior: SimilarityMatrix | None) -> SinglePlan:
-    """The plan of the single-object work; the cooccurrence prior only where the
-    benchmark plays it (the independent mode)."""
-    plan = SinglePlan(config, tuple(queries), dict(models),
-                      prior if config.episode_mode == "independent" else None)
+                prior: SimilarityMatrix | None, static_controls: Mapping[str, SimilarityMatrix] | None = None,
+                ) -> SinglePlan:
+    """The plan of the single-object work; the cooccurrence prior and the static
+    controls only where the benchmark plays them (the independent mode)."""
+    bench = config.episode_mode == "independent"
+    plan = SinglePlan(config, tuple(queries), dict(models), prior if bench else None,
+                      dict(static_controls or {}) if bench else {})
     names = [a.name for a in single_agents(plan).all]
     clash = sorted({n for n in names if names.count(n) > 1})
     if clash:
@@ -472,8 +508,9 @@ def evaluate(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str
     matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
     prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) \
         if relations is not None and config.episode_mode == "independent" else None
-    plan = single_plan(config, matrices, queries, prior_matrix(prior, queries, source))
     names = split_scenes(source, config.split)
+    plan = single_plan(config, matrices, queries, prior_matrix(prior, queries, source),
+                       control_matrices(config, source, names, queries, mapper, workers, processes))
     results: list[SceneEpisodes] = (mapper or map_here)(
         single_scene, names, shared={"scenes": source, "plan": plan}, workers=workers, progress=progress,
         processes=processes)
@@ -514,7 +551,10 @@ def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddin
     metrics: dict[str, Any] = {}
     if bench:
         roles = Roles(tuple(a.name for a in similarity), {a.name: inverted_name(a.name) for a in similarity},
-                      cooccurrence=COOCCURRENCE_PRIOR if with_prior else None)
+                      cooccurrence=COOCCURRENCE_PRIOR if with_prior else None,
+                      floor_seeds=tuple(n for n in map(fixed_random_name, range(config.floor_seeds))
+                                        if n in plan.static_controls),
+                      static_ceiling=TYPE_ORACLE_PRIOR if TYPE_ORACLE_PRIOR in plan.static_controls else None)
         strata_definition = {
             "hard_min_nodes": config.hard_min_nodes, "hard_min_metres": config.hard_min_metres,
             "hard_starts_per_pair": config.hard_starts_per_pair, "starts_per_pair": config.starts_per_pair,
@@ -522,7 +562,7 @@ def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddin
         }
         summary["benchmark"] = benchmark_summary(
             df, roles, {p: "nodes" if units[p] == 1.0 else "metres" for p in config.protocols},
-            config.benchmark(), strata_definition)
+            config.benchmark(), strata_definition, {r.scene: r.split for r in results})
         metrics = headline_metrics(summary["benchmark"])
     else:
         summary["benchmark"] = {"skipped": "nav.episode_mode is chained: the episodes differ between agents, "

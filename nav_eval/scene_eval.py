@@ -35,6 +35,7 @@ from nav_eval.evaluate import (
     SinglePlan,
     assemble_single,
     candidate_types,
+    control_matrices,
     play_single_scene,
     prior_matrix,
     scene_source,
@@ -90,10 +91,11 @@ def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping
     matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
     prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) if relations is not None else None
     prior_sims = prior_matrix(prior, queries, source)
-    single = single_plan(config, matrices, queries, prior_sims)
+    names = split_scenes(source, config.split)
+    single = single_plan(config, matrices, queries, prior_sims,
+                         control_matrices(config, source, names, queries, mapper, workers, processes))
     plan = ScenePlan(single, task_plan(config, tasks, matrices, queries, prior_sims)
                      if tasks is not None and tasks.enabled else None)
-    names = split_scenes(source, config.split)
     shared: dict[str, Any] = {"scenes": source, "plan": plan}
     t1 = time.perf_counter()
     results: list[SceneResult] = (mapper or map_here)(evaluate_scene, names, shared=shared, workers=workers,

@@ -19,6 +19,15 @@ too narrow. Here the scene is the unit:
   (t[S-1, 1-alpha/2] + t[S-1, power]) · sd / sqrt(S).
 - :func:`episode_normal_ci`: the per-episode (independent-episodes) interval, kept
   for the appendix and for the design effect (how much wider the clustered one is).
+- :class:`SceneMeans`: the benchmark's estimand and its intervals. A quantity is the
+  mean over scenes of its per-scene mean (every scene counts once, whatever its
+  number of episodes), the quantity the sign-flip and Wilcoxon tests above test;
+  its interval is Student's t on the per-scene means (S - 1 degrees of freedom), and
+  a ratio of two such means (``prior_gain``) gets the delta-method t interval of the
+  per-scene linearisation. :class:`SceneBootstrap`'s percentile interval of the
+  episode-weighted mean covers about 0.93 with 33 scenes; this one covers 0.95
+  (tests/test_stats.py, on synthetic two-level data with the real scene sizes).
+- :func:`holm`: Holm's step-down adjustment of a family of p-values.
 """
 from __future__ import annotations
 
@@ -103,6 +112,89 @@ class SceneBootstrap:
             return self._interval(num / den)
 
 
+@dataclass
+class SceneMeans:
+    """Per-scene means of per-episode values and the scene-level t intervals
+    (module docstring). ``scenes`` labels each episode."""
+
+    scenes: Sequence[str]
+    confidence: float = 0.95
+    codes: np.ndarray = field(init=False)
+    names: list[str] = field(init=False)
+    counts: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        labels = np.asarray([str(s) for s in self.scenes], dtype=object)
+        uniq, codes = np.unique(labels.astype(str), return_inverse=True) if len(labels) else (np.array([]), labels)
+        self.names = [str(n) for n in uniq]
+        self.codes = np.asarray(codes, dtype=np.int64).reshape(-1)
+        self.counts = np.bincount(self.codes, minlength=len(self.names)).astype(np.float64)
+
+    @property
+    def n_scenes(self) -> int:
+        return len(self.names)
+
+    def scene_means(self, values: np.ndarray) -> np.ndarray:
+        """(S,) per-scene means."""
+        sums = np.bincount(self.codes, weights=np.asarray(values, dtype=np.float64), minlength=self.n_scenes)
+        return sums / np.maximum(self.counts, 1.0)
+
+    def mean(self, values: np.ndarray) -> float:
+        """The mean over scenes of the per-scene means (nan without episodes)."""
+        return float(self.scene_means(values).mean()) if self.n_scenes else float("nan")
+
+    def mean_ci(self, values: np.ndarray) -> list[float | None]:
+        """Student's t interval of :meth:`mean` (None, None below 2 scenes)."""
+        return t_interval(self.scene_means(values), self.confidence)
+
+    def ratio(self, numerator: np.ndarray, denominator: np.ndarray) -> float:
+        """mean(numerator) / mean(denominator), both scene means (nan when the denominator is 0)."""
+        den = self.mean(denominator)
+        return self.mean(numerator) / den if den != 0 else float("nan")
+
+    def ratio_ci(self, numerator: np.ndarray, denominator: np.ndarray) -> list[float | None]:
+        """Delta-method t interval of :meth:`ratio`: R +- t * sd(z) / sqrt(S) with the
+        per-scene linearisation z_s = (a_s - R b_s) / mean(b)."""
+        a, b = self.scene_means(numerator), self.scene_means(denominator)
+        s = len(a)
+        if s < 2 or b.mean() == 0:
+            return [None, None]
+        r = a.mean() / b.mean()
+        z = (a - r * b) / b.mean()
+        half = _t_quantile(self.confidence, s - 1) * float(z.std(ddof=1)) / math.sqrt(s)
+        return [float(r - half), float(r + half)]
+
+
+def _t_quantile(confidence: float, df: int) -> float:
+    from scipy.stats import t
+
+    return float(t.ppf(0.5 + confidence / 2.0, df))
+
+
+def t_interval(values: np.ndarray, confidence: float = 0.95) -> list[float | None]:
+    """Student's t interval of the mean of independent values (one per scene)."""
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) < 2:
+        return [None, None]
+    half = _t_quantile(confidence, len(v) - 1) * float(v.std(ddof=1)) / math.sqrt(len(v))
+    return [float(v.mean() - half), float(v.mean() + half)]
+
+
+def holm(pvalues: Sequence[float | None]) -> list[float | None]:
+    """Holm's step-down adjusted p-values of one family (None stays None and is not
+    counted): the k-th smallest of m p-values is multiplied by m - k + 1, made
+    monotone and capped at 1. Rejecting where the adjusted p < alpha controls the
+    family-wise error rate at alpha."""
+    idx = [i for i, p in enumerate(pvalues) if p is not None and math.isfinite(p)]
+    out: list[float | None] = [None] * len(pvalues)
+    m = len(idx)
+    running = 0.0
+    for k, i in enumerate(sorted(idx, key=lambda j: (float(pvalues[j]), j))):  # type: ignore[arg-type]
+        running = max(running, min(1.0, (m - k) * float(pvalues[i])))  # type: ignore[arg-type]
+        out[i] = running
+    return out
+
+
 def sign_flip_p(diffs: np.ndarray, samples: int, rng: np.random.Generator) -> float:
     """Two-sided p-value of the paired sign-flip test of mean(diffs) = 0 (diffs: one
     value per scene). Exact for at most EXACT_SIGN_FLIP_SCENES values; else Monte
@@ -167,10 +259,12 @@ def episode_normal_ci(values: np.ndarray, confidence: float = 0.95) -> list[floa
     return [m - half, m + half]
 
 
-def paired_scene_test(bootstrap: SceneBootstrap, a: np.ndarray, b: np.ndarray, permutation_samples: int,
-                      rng: np.random.Generator, power: float = 0.8) -> dict[str, object]:
+def paired_scene_test(bootstrap: SceneBootstrap | SceneMeans, a: np.ndarray, b: np.ndarray,
+                      permutation_samples: int, rng: np.random.Generator, power: float = 0.8) -> dict[str, object]:
     """Agent a against agent b on the same episodes (per-episode values in the order
-    of ``bootstrap.scenes``): the mean difference with its scene-clustered interval,
+    of ``bootstrap.scenes``): the mean difference with its scene-clustered interval
+    (``SPL_diff``: the episode-weighted mean with a :class:`SceneBootstrap`, the mean
+    of the per-scene means with :class:`SceneMeans`, the quantity the tests test),
     the sign-flip and Wilcoxon p-values on per-scene mean differences, the power
     line, and the per-episode interval for the appendix."""
     diff = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
@@ -179,7 +273,8 @@ def paired_scene_test(bootstrap: SceneBootstrap, a: np.ndarray, b: np.ndarray, p
     return {
         "episodes": int(len(diff)),
         "scenes": bootstrap.n_scenes,
-        "SPL_diff": float(diff.mean()) if len(diff) else float("nan"),
+        "SPL_diff": (bootstrap.mean(diff) if isinstance(bootstrap, SceneMeans) else float(diff.mean()))
+        if len(diff) else float("nan"),
         "SPL_diff_ci": bootstrap.mean_ci(diff),
         "scene_mean_diff": float(per_scene.mean()) if len(per_scene) else float("nan"),
         "scenes_a_better": int((per_scene > 1e-12).sum()),

@@ -192,6 +192,9 @@ nav:
   cooccurrence_room_weight: 0.25
   permutation_samples: 10000    # sign-flip permutations of the scene-level paired tests
   power: 0.8                    # the power line: smallest difference detectable at this power
+  # the floor of prior_gain: a fixed random score per (query type, candidate type), one table
+  # per seed, the same in every episode; this many seeds, pooled (each one an agent)
+  floor_seeds: 5
   # Processes playing scenes in parallel (the local executor; a Ray cluster schedules by its
   # own CPUs). At most 2 here; the outputs are the same for any value.
   workers: 2

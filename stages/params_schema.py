@@ -124,6 +124,7 @@ SCHEMA = Section({
         "cooccurrence_room_weight": Float(min=0.0),
         "permutation_samples": Int(min=1),
         "power": Float(min=0.0, min_open=True, max=0.999),
+        "floor_seeds": Int(min=1, max=100),
         "workers": Int(min=1, max=256),
         "multi": Section({
             "enabled": Bool(),

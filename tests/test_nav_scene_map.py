@@ -24,11 +24,13 @@ from nav_eval.episodes import make_episodes, make_hard_episodes, play
 from nav_eval.evaluate import (
     NavConfig,
     _strata_column,
+    control_matrices,
     evaluate,
     prior_matrix,
     similarity_matrices,
     single_agents,
     single_plan,
+    split_scenes,
 )
 from nav_eval.metrics import episodes_table
 from nav_eval.scene_eval import evaluate_all
@@ -98,8 +100,9 @@ def _loop_over_agents(envs: list[SceneEnv], embs: dict, nav: NavConfig, relation
     queries = tuple(query_types())
     names = sorted(set(queries))
     prior = cooccurrence_prior(relations, nav.cooccurrence_room_weight) if nav.episode_mode == "independent" else None
-    plan = single_plan(nav, similarity_matrices(embs, queries, names), queries,
-                       prior_matrix(prior, queries, real_source(envs)))
+    source = real_source(envs)
+    plan = single_plan(nav, similarity_matrices(embs, queries, names), queries, prior_matrix(prior, queries, source),
+                       control_matrices(nav, source, split_scenes(source, nav.split), queries))
     by_name = {e.scene: e for e in envs}
     specs = make_episodes(envs, queries, nav.starts_per_pair, nav.seed)
     records: list[Any] = []

@@ -77,7 +77,8 @@ def test_episodes_are_paired_and_deterministic(tables: Tables, store: Path) -> N
     assert all(g.equals(first) for g in per_agent.values())  # identical episodes for every agent
     # without relations there is no cooccurrence-prior; the other controls always play
     assert set(per_agent) == {"reference-graph", "reference-robocse", "random", "oracle", "scene-oracle-prior",
-                              "inverted-reference-graph", "inverted-reference-robocse"}
+                              "inverted-reference-graph", "inverted-reference-robocse", "type-oracle-prior",
+                              *(f"fixed-random-s{k}" for k in range(cfg.floor_seeds))}
     seed = df[df.protocol == "seed"]
     orc = seed[seed.embedding == "oracle"]
     assert orc.success.all() and np.allclose(orc.p, orc.l)
@@ -143,15 +144,33 @@ def test_stage_writes_the_contract(tmp_path: Path, ithor_scenes: Path, ithor_rel
     assert ex["reference-graph"]["protocol"] == "objectnav" and ex["reference-graph"]["stratum"] == "hard"
     # the benchmark: every control on the same episodes, strata, prior_gain, clustered statistics
     bench = summary["benchmark"]
+    floor = {f"fixed-random-s{k}" for k in range(params["nav"]["floor_seeds"])}
     controls = {"inverted-reference-graph", "inverted-reference-robocse", "scene-oracle-prior", "cooccurrence-prior",
-                "random", "oracle"}
-    assert set(df.embedding) == {"reference-graph", "reference-robocse"} | controls
+                "type-oracle-prior", "random", "oracle"}
+    assert set(df.embedding) == {"reference-graph", "reference-robocse"} | controls | floor
     hard = bench["protocols"]["objectnav"]["sets"]["hard"]
     assert hard["episodes"] == bench["protocols"]["objectnav"]["strata_counts"]["hard_total"] > 0
-    assert set(hard["agents"]) == set(df.embedding)
-    assert hard["agents"]["random"]["prior_gain"] == 0 and hard["agents"]["scene-oracle-prior"]["prior_gain"] == 1
+    assert set(hard["agents"]) == (set(df.embedding) - floor) | {"fixed-random"}
+    assert set(hard["floor_seeds"]["SPL"]) == floor and hard["floor_seeds"]["SPL_sd"] > 0
+    agents = hard["agents"]
+    assert agents["fixed-random"]["prior_gain"] == 0 and agents["scene-oracle-prior"]["prior_gain"] == 1
+    assert agents["type-oracle-prior"]["static_gain"] == 1
+    assert agents["fixed-random"]["SPL"] == pytest.approx(np.mean(list(hard["floor_seeds"]["SPL"].values())))
+    gap = agents["scene-oracle-prior"]["SPL"] - agents["type-oracle-prior"]["SPL"]
+    assert hard["context_gap"] == pytest.approx(gap)
+    # the privileged type-oracle table is the evaluation's own: never a model of the store
+    from models.store import list_models
+
+    assert "type-oracle-prior" not in list_models(tmp_path / "artifacts" / "embeddings")
+    assert not any("oracle" in p.name for p in (tmp_path / "artifacts" / "embeddings").rglob("*"))
+    # the headline scene group: the test scenes only, val apart
+    test_group = bench["protocols"]["objectnav"]["splits"]["test"]
+    assert set(test_group["scenes"]) == set(scenes[scenes.split == "test"].scene) & set(df.scene)
+    assert bench["headline_split"] == "test"
     g = hard["agents"]["reference-graph"]
     assert g["prior_gain_ci"][0] <= g["prior_gain"] <= g["prior_gain_ci"][1]
+    for c in hard["comparisons"]:
+        assert c["sign_flip_p_holm"] >= c["sign_flip_p"]
     assert g["SPL_ci"][1] - g["SPL_ci"][0] > g["SPL_ci_episodes"][1] - g["SPL_ci_episodes"][0]  # clustered is wider
     kinds = {(c["a"], c["b"]): c for c in hard["comparisons"]}
     inv = kinds[("reference-graph", "inverted-reference-graph")]
@@ -160,7 +179,8 @@ def test_stage_writes_the_contract(tmp_path: Path, ithor_scenes: Path, ithor_rel
     assert set(on[on.episode_set == "hard_extra"].stratum) == {"hard"}
     assert (on[on.stratum == "unreachable"].reason == "no_success_cell").all()
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["protocol"] == "objectnav" and metrics["episodes"] == hard["episodes"]
+    headline = bench["protocols"]["objectnav"]["splits"]["test"]["sets"]["hard"]
+    assert metrics["protocol"] == "objectnav" and metrics["episodes"] == headline["episodes"] < hard["episodes"]
     assert set(metrics["prior_gain"]) == {"reference-graph", "reference-robocse", "cooccurrence-prior"}
     similar = json.loads((out / "similar.json").read_text())
     assert len(similar["models"]["reference-graph"]["CreditCard"]) == 5

@@ -4,7 +4,9 @@ import pytest
 
 from nav_eval.stats import (
     SceneBootstrap,
+    SceneMeans,
     episode_normal_ci,
+    holm,
     min_detectable_difference,
     prior_gain,
     sign_flip_p,
@@ -38,6 +40,74 @@ def test_clustered_bootstrap_covers_the_truth_at_the_nominal_rate() -> None:
     assert 0.90 <= hit / reps <= 0.985
     # the per-episode interval ignores the between-scene variance and badly under-covers
     assert hit_iid / reps < 0.6
+
+
+#: episodes per scene of the benchmark's headline set (hard stratum, objectnav) on the
+#: 33 unseen scenes that have one, as the pipeline's real run plays them
+REAL_HARD_SIZES = (110, 124, 77, 42, 125, 123, 107, 65, 91, 72, 128, 132, 153, 28, 69, 31, 90, 6, 111, 26, 99, 123,
+                   82, 121, 152, 93, 74, 65, 124, 5, 14, 40, 72)
+
+
+def two_level_sizes(rng: np.random.Generator, sizes: tuple[int, ...], mu: float, between_sd: float,
+                    within_sd: float) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """y = mu + u_scene + e with the given episodes per scene; also the scene effects."""
+    u = rng.normal(0.0, between_sd, size=len(sizes))
+    values = np.concatenate([mu + u[s] + rng.normal(0.0, within_sd, size=n) for s, n in enumerate(sizes)])
+    return values, [f"S{s:02d}" for s, n in enumerate(sizes) for _ in range(n)], u
+
+
+def test_scene_mean_interval_covers_the_estimand_with_the_real_scene_sizes() -> None:
+    """The benchmark's estimand is the mean over scenes of per-scene means; its t
+    interval covers the truth (mu, the mean of the scene-level distribution) at >= 0.94,
+    where the percentile cluster bootstrap of the episode-weighted mean covers less."""
+    reps, hit, hit_ratio = 1500, 0, 0
+    for seed in range(reps):
+        rng = np.random.default_rng(1000 + seed)
+        y, scenes, _ = two_level_sizes(rng, REAL_HARD_SIZES, 0.5, 0.12, 0.3)
+        sm = SceneMeans(scenes, 0.95)
+        lo, hi = sm.mean_ci(y)
+        assert lo is not None and hi is not None
+        hit += lo <= 0.5 <= hi
+        # a ratio of two paired scene means (prior_gain): truth 0.1 / 0.4 = 0.25
+        f, _, _ = two_level_sizes(rng, REAL_HARD_SIZES, 0.0, 0.05, 0.2)
+        a = f + 0.1 + rng.normal(0, 0.05, len(REAL_HARD_SIZES))[sm.codes] + rng.normal(0, 0.2, len(f))
+        c = f + 0.4 + rng.normal(0, 0.05, len(REAL_HARD_SIZES))[sm.codes] + rng.normal(0, 0.2, len(f))
+        rlo, rhi = sm.ratio_ci(a - f, c - f)
+        assert rlo is not None and rhi is not None
+        hit_ratio += rlo <= 0.25 <= rhi
+    # binomial sd of 1500 repeats at 0.95: 0.0056
+    assert 0.94 <= hit / reps <= 0.97
+    assert 0.93 <= hit_ratio / reps <= 0.97
+    bootstrap_hits = 0
+    for seed in range(200):
+        rng = np.random.default_rng(5000 + seed)
+        y, scenes, u = two_level_sizes(rng, REAL_HARD_SIZES, 0.5, 0.12, 0.3)
+        lo, hi = SceneBootstrap(scenes, 500, rng).mean_ci(y)
+        assert lo is not None and hi is not None
+        bootstrap_hits += lo <= 0.5 <= hi
+    assert bootstrap_hits / 200 < hit / reps + 0.02
+
+
+def test_scene_means_weigh_every_scene_once() -> None:
+    sm = SceneMeans(["a"] * 3 + ["b"], 0.95)
+    y = np.array([1.0, 1.0, 1.0, 0.0])
+    assert sm.mean(y) == 0.5 and y.mean() == 0.75
+    assert sm.ratio(y, 2 * y) == 0.5 and sm.ratio_ci(y, 2 * y) == pytest.approx([0.5, 0.5])
+    assert SceneMeans(["only"] * 4).mean_ci(np.ones(4)) == [None, None]
+
+
+def test_holm_adjustment() -> None:
+    # Holm (1979): sorted p times m, m-1, ..., made monotone, capped at 1
+    p = [0.01, 0.04, 0.03, 0.005, None]
+    assert holm(p) == pytest.approx([0.03, 0.06, 0.06, 0.02, None])
+    assert holm([0.5, 0.9]) == [1.0, 1.0] and holm([]) == []
+    # it never lowers a p-value and keeps the order of the raw ones
+    rng = np.random.default_rng(0)
+    raw = rng.uniform(0, 0.2, 30).tolist()
+    adj = holm(raw)
+    assert all(a is not None and a >= r for a, r in zip(adj, raw))
+    order = np.argsort(raw)
+    assert all(adj[i] <= adj[j] for i, j in zip(order[:-1], order[1:]))  # type: ignore[operator]
 
 
 def test_bootstrap_is_seeded_and_paired() -> None:
