@@ -26,7 +26,7 @@ from tests.support.nav_standin import standin_visibility
 
 PARAMS = {"report": {"main_protocol": "seed", "example_agent": None, "headline_protocol": "objectnav",
                      "headline_stratum": "hard", "kg_queries": ["CreditCard", "Toilet", "Knife"]}}
-PNGS = ("prior_gain.png", "sr_spl_seed.png", "sr_spl_objectnav.png", "spl_by_length_seed.png",
+PNGS = ("prior_gain.png", "headroom.png", "sr_spl_seed.png", "sr_spl_objectnav.png", "spl_by_length_seed.png",
         "spl_by_length_objectnav.png", "trajectory.png", "kg_neighbourhoods.png")
 
 
@@ -108,9 +108,20 @@ def test_report_stage(nav_dir: tuple[Path, dict[str, Any]]) -> None:
     assert head < md.index("## Table 1 layout") < md.index("## Strata") < md.index("## Controls")
     assert "prior_gain [95% CI]" in md and "| cooccurrence-prior |" in md and "inverted-reference-graph" in md
     assert "sign-flip" in md and "power line" in md
+    # the scale: the floor, the static ceiling, static_gain; Holm beside every raw p; claims only where they survive
+    assert "static_gain [95% CI]" in md and "| fixed-random |" in md and "| type-oracle-prior |" in md
+    assert "Holm p" in md and ("Not shown" in md or "No comparison" in md) and "never exported or served" in md
+    head_md = md[head:md.index("## The `val` scenes apart")]
+    assert "on the `test` scenes" in head_md and md.index("## The `val` scenes apart") < md.index("## Table 1 layout")
+    bench = summary["benchmark"]["protocols"]["objectnav"]["splits"]["test"]["sets"]["hard"]
+    for c in bench["comparisons"]:
+        claimed = f"`{c['a']}` {'above' if c['SPL_diff'] > 0 else 'below'} `{c['b']}` (ΔSPL"
+        assert (claimed in head_md) == (c["sign_flip_p_holm"] < 0.05), (c["a"], c["b"])
+    cov = md[md.index("## Coverage"):]
+    assert "| reference-graph | candidate |" in cov and "types it has" in cov
     for png in PNGS:
         assert (rep / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
-    for csv in ("prior_gain.csv", "sr_spl.csv", "spl_by_length.csv", "kg_neighbourhoods.csv"):
+    for csv in ("prior_gain.csv", "headroom.csv", "sr_spl.csv", "spl_by_length.csv", "kg_neighbourhoods.csv"):
         assert len(pd.read_csv(rep / "plots" / csv)) > 0, csv
     page = (rep / "index.html").read_text()
     assert '<table id="headline">' in page and 'src="trajectory.png"' in page

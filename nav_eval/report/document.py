@@ -3,9 +3,11 @@
 sections, with the plots and their data (CSV under ``plots/``) written beside them.
 Deterministic output: no timestamps, sorted keys, PNGs without the software tag.
 
-Order of the page: the benchmark's headline (prior_gain per embedding on the
-headline stratum and protocol, with scene-clustered intervals, and what the
-numbers say), the paper-layout Table 1 (unchanged), the strata, the controls,
+Order of the page: the benchmark's headline (on the test scenes: SPL, prior_gain
+and static_gain per agent on the headline stratum and protocol, with scene-level
+intervals, the comparisons that survive the Holm correction and the headroom
+figure), the val scenes apart, the paper-layout Table 1 (unchanged), the strata
+and comparisons on every evaluated scene, the controls,
 the multi-object and sequential tasks when they were run, the figures (both
 protocols), what the models learned, the model metrics, the
 coverage, and an appendix of per-episode statistics.
@@ -23,6 +25,7 @@ import pandas as pd
 
 from nav_eval.report import tasks as task_report
 from nav_eval.report.plots import (
+    plot_headroom,
     plot_kg_neighbourhoods,
     plot_prior_gain,
     plot_spl_by_length,
@@ -35,8 +38,10 @@ from nav_eval.report.tables import (
     benchmark_set,
     comparisons_table,
     controls_table,
+    coverage_summary_table,
     episode_ci_table,
     fmt,
+    group_text,
     headline_table,
     model_metrics_tables,
     p_text,
@@ -92,78 +97,78 @@ def _render(template: str, **context: Any) -> str:
     return env.from_string((TEMPLATES / template).read_text(encoding="utf-8")).render(**context)
 
 
-def verdict(summary: Mapping[str, Any], protocol: str, stratum: str) -> list[str]:
-    """What the headline numbers say, in plain sentences (scene-clustered statistics)."""
+def _p_eq(p: Any) -> str:
+    t = p_text(p)
+    return t.replace("<", "< ") if t.startswith("<") else "= " + t
+
+
+def comparison_text(c: Mapping[str, Any]) -> str:
+    return (f"ΔSPL {fmt(c['SPL_diff'])} [{fmt(c['SPL_diff_ci'][0])}, {fmt(c['SPL_diff_ci'][1])}], sign-flip p "
+            f"{_p_eq(c['sign_flip_p'])}, Holm p {_p_eq(c.get('sign_flip_p_holm'))}")
+
+
+def shown_and_not(comparisons: Sequence[Mapping[str, Any]], alpha: float,
+                  ) -> tuple[list[Mapping[str, Any]], list[Mapping[str, Any]]]:
+    """The comparisons whose Holm-adjusted sign-flip p is below ``alpha`` (shown), and the rest."""
+    shown = [c for c in comparisons if c.get("sign_flip_p_holm") is not None and c["sign_flip_p_holm"] < alpha]
+    return shown, [c for c in comparisons if c not in shown]
+
+
+def verdict(summary: Mapping[str, Any], protocol: str, stratum: str, group: str | None = None) -> list[str]:
+    """What the numbers of one episode set say, in plain sentences: the scale (floor,
+    static and scene ceilings), then only the comparisons that survive the Holm
+    correction; every other one is listed as not shown."""
     bench = summary["benchmark"]
-    s = benchmark_set(summary, protocol, stratum)
+    s = benchmark_set(summary, protocol, stratum, group)
     if not s or not s.get("agents"):
-        return [f"No `{stratum}` episodes under `{protocol}`."]
+        return [f"No `{stratum}` episodes under `{protocol}` on {group_text(group)}."]
     roles = bench["roles"]
     alpha = 1.0 - bench["confidence"]
     agents = s["agents"]
-    comps = {(c["a"], c["b"]): c for c in s["comparisons"]}
 
-    def gain(a: str) -> str:
-        v = agents[a]
-        return f"{fmt(v['prior_gain'])} [{fmt(v['prior_gain_ci'][0])}, {fmt(v['prior_gain_ci'][1])}]"
-
-    def test(c: Mapping[str, Any]) -> str:
-        p = p_text(c["sign_flip_p"])
-        return (f"ΔSPL {fmt(c['SPL_diff'])} [{fmt(c['SPL_diff_ci'][0])}, {fmt(c['SPL_diff_ci'][1])}], "
-                f"sign-flip p {p.replace('<', '< ') if p.startswith('<') else '= ' + p}")
+    def spl(a: str | None) -> str:
+        v = agents.get(a or "")
+        return f"{fmt(v['SPL'])} [{fmt(v['SPL_ci'][0])}, {fmt(v['SPL_ci'][1])}]" if v else "–"
 
     out = []
+    scale = (f"On the `{stratum}` episodes under `{protocol}` on {group_text(group)} ({s['episodes']} episodes in "
+             f"{s['scenes']} scenes; every value a mean over scenes): the floor (`{roles.get('floor')}`) has SPL "
+             f"{spl(roles.get('floor'))}, the per-scan `random` {spl(roles['random'])}")
+    if roles.get("type_oracle_prior") in agents:
+        scale += f", the static ceiling (`{roles['type_oracle_prior']}`) {spl(roles['type_oracle_prior'])}"
+    scale += f", the scene ceiling (`{roles['scene_oracle_prior']}`) {spl(roles['scene_oracle_prior'])}."
+    out.append(scale)
     emb = [e for e in roles["embeddings"] if e in agents and agents[e]["prior_gain"] is not None]
     if emb:
-        best = max(emb, key=lambda e: (agents[e]["prior_gain"], e))
-        out.append(f"On the `{stratum}` episodes under `{protocol}` ({s['episodes']} episodes in {s['scenes']} "
-                   f"scenes) the highest prior_gain among the embeddings is `{best}`'s, {gain(best)}; "
-                   f"the privileged prior reaches SPL {fmt(agents[roles['scene_oracle_prior']]['SPL'])} and a random "
-                   f"sub-goal {fmt(agents[roles['random']]['SPL'])}.")
-    inv = []
-    for e in roles["embeddings"]:
-        c = comps.get((e, roles["inverted"].get(e, "")))
-        if c is None:
-            continue
-        if c["SPL_diff"] > 0 and c["sign_flip_p"] < alpha:
-            inv.append(f"`{e}` is significantly above its inversion ({test(c)})")
-        else:
-            inv.append(f"`{e}` is NOT significantly above its inversion ({test(c)}): on this evidence its "
-                       f"similarities carry no spatial signal the protocol can see")
-    if inv:
-        out.append("Inverted control: " + "; ".join(inv) + ".")
-    co = roles.get("cooccurrence_prior")
-    if co and co in agents:
-        above: list[str] = []
-        below: list[str] = []
-        tied: list[str] = []
-        for e in roles["embeddings"]:
-            c = comps.get((e, co))
-            if c is None:
-                continue
-            if c["sign_flip_p"] < alpha:
-                (above if c["SPL_diff"] > 0 else below).append(f"`{e}` ({test(c)})")
-            else:
-                tied.append(f"`{e}` ({test(c)})")
-        line = f"The cooccurrence prior (training-scene counts, no embedding) has prior_gain {gain(co)}."
-        if below and not above and not tied:
-            line += " It beats every embedding significantly: " + "; ".join(below) + "."
-        else:
-            if below:
-                line += " Significantly below it: " + "; ".join(below) + "."
-            if tied:
-                higher = [e for e in roles["embeddings"] if (e, co) in comps and comps[(e, co)]["SPL_diff"] < 0]
-                line += " Not significantly different: " + "; ".join(tied) + "."
-                if len(higher) == len(emb) and emb:
-                    line += " Its SPL is above every embedding's, though not significantly for all of them."
-            if above:
-                line += " Significantly above it: " + "; ".join(above) + "."
+        best = max(emb, key=lambda e: (agents[e]["SPL"], e))
+        v = agents[best]
+        line = (f"The highest SPL among the embeddings is `{best}`'s, {spl(best)}: prior_gain "
+                f"{fmt(v['prior_gain'])} [{fmt(v['prior_gain_ci'][0])}, {fmt(v['prior_gain_ci'][1])}]")
+        if v.get("static_gain") is not None:
+            line += (f", static_gain {fmt(v['static_gain'])} [{fmt(v['static_gain_ci'][0])}, "
+                     f"{fmt(v['static_gain_ci'][1])}]")
+        line += " (the ranking itself is a claim only where a comparison below survives)."
         out.append(line)
+    if s.get("context_gap") is not None:
+        out.append(f"Headroom: the static ceiling stands {fmt(s.get('static_headroom'))} SPL above the floor; the "
+                   f"context gap, what only the scene itself can give (scene-oracle − type-oracle), is "
+                   f"{fmt(s['context_gap'])} [{fmt(s['context_gap_ci'][0])}, {fmt(s['context_gap_ci'][1])}].")
+    shown, not_shown = shown_and_not(s["comparisons"], alpha)
+    n = len(s["comparisons"])
+    if shown:
+        out.append(f"Shown (Holm-adjusted sign-flip p < {alpha:.2f} in the family of these {n} comparisons): "
+                   + "; ".join(f"`{c['a']}` {'above' if c['SPL_diff'] > 0 else 'below'} `{c['b']}` "
+                               f"({comparison_text(c)})" for c in shown) + ".")
+    else:
+        out.append(f"No comparison of these {n} survives the Holm correction at {alpha:.2f}.")
+    if not_shown:
+        out.append("Not shown (no difference at this power after the correction): "
+                   + "; ".join(f"`{c['a']}` vs `{c['b']}` ({comparison_text(c)})" for c in not_shown) + ".")
     mdes = [c["min_detectable_diff"] for c in s["comparisons"] if c.get("min_detectable_diff") is not None]
     if mdes:
         out.append(f"Power: with {s['scenes']} scenes these paired tests detect a per-scene mean ΔSPL of "
                    f"{fmt(min(mdes))}–{fmt(max(mdes))} at {int(round(100 * bench['power']))}% power "
-                   f"(α = {alpha:.2f}); smaller true differences can go unseen.")
+                   f"(α = {alpha:.2f}, before the correction); smaller true differences can go unseen.")
     return out
 
 
@@ -243,7 +248,8 @@ def build_report(
     if has_bench:
         r = bench["roles"]
         curve_agents = [*r["embeddings"], *([r["cooccurrence_prior"]] if r.get("cooccurrence_prior") else []),
-                        r["random"], r["scene_oracle_prior"]]
+                        r["random"], *([r["type_oracle_prior"]] if r.get("type_oracle_prior") else []),
+                        r["scene_oracle_prior"]]
     for p in ordered:
         unit = 1.0 if summary["protocols"][p].get("unit") == "nodes" else 0.25
         length_rows += plot_spl_by_length(episodes, p, out_dir / f"spl_by_length_{p}.png", unit, curve_agents,
@@ -251,8 +257,11 @@ def build_report(
         figures.append((f"spl_by_length_{p}.png", f"SPL against shortest-path length (`{p}`; base episodes "
                                                   f"less the unreachable ones; bands: scene-clustered 95% CI)"))
     write_csv(length_rows, plot_dir / "spl_by_length.csv")
+    head_group = bench.get("headline_split") if has_bench else None
     if has_bench:
-        write_csv(plot_prior_gain(summary, out_dir / "prior_gain.png"), plot_dir / "prior_gain.csv")
+        write_csv(plot_prior_gain(summary, out_dir / "prior_gain.png", group=head_group), plot_dir / "prior_gain.csv")
+        write_csv(plot_headroom(summary, out_dir / "headroom.png", headline_stratum, group=head_group),
+                  plot_dir / "headroom.csv")
     ex_name = example_agent if example_agent in examples else (sorted(examples)[0] if examples else None)
     if ex_name is not None:
         plot_trajectory(examples[ex_name], out_dir / "trajectory.png")
@@ -276,15 +285,29 @@ def build_report(
 
     head = Section("Headline: which embedding gives the best spatial prior?", "headline-section")
     if has_bench:
-        for line in verdict(summary, head_p, headline_stratum):
+        head.p(f"The headline is measured on {group_text(head_group)} only; choices may be tuned on the `val` "
+               f"scenes, reported apart below. The paper's released vectors (`reference-*`) come from a knowledge "
+               f"base that is not split by scene: they may have seen the evaluation scenes.")
+        for line in verdict(summary, head_p, headline_stratum, head_group):
             head.p(line)
-        head.table(headline_table(summary, head_p, headline_stratum))
-        head.table(comparisons_table(summary, head_p, headline_stratum, "headline-comparisons"))
-        head.figure("prior_gain.png", "prior_gain per agent, protocol and stratum (scene-clustered 95% CI; "
-                                      "hatched: inverted controls)")
+        head.table(headline_table(summary, head_p, headline_stratum, head_group))
+        head.table(comparisons_table(summary, head_p, headline_stratum, "headline-comparisons", head_group))
+        head.figure("headroom.png", "The scale of the benchmark: floor → each prior → static ceiling → scene ceiling "
+                                    "(SPL, 95% t intervals on scene means)")
+        head.figure("prior_gain.png", "prior_gain per agent, protocol and stratum (95% t intervals; hatched: "
+                                      "inverted controls)")
     else:
         head.p(f"No benchmark: {bench.get('skipped', 'the summary has no benchmark section')}.")
     sections.append(head)
+    other_groups = [g for g in bench.get("scene_groups", []) if g != head_group] if has_bench else []
+    for g in other_groups:
+        sec = Section(f"The `{g}` scenes apart", f"group-{g}")
+        sec.p(f"The same set on {group_text(g)} (where model settings may have been chosen: not the headline).")
+        for line in verdict(summary, head_p, headline_stratum, g):
+            sec.p(line)
+        sec.table(headline_table(summary, head_p, headline_stratum, g, table_id=f"headline-{g}"))
+        sec.table(comparisons_table(summary, head_p, headline_stratum, f"comparisons-{g}", g))
+        sections.append(sec)
 
     for p in ordered:
         sec = Section(f"Table 1 layout — protocol `{p}`", f"table1-{p}")
@@ -302,8 +325,7 @@ def build_report(
             st.table(strata_table(summary, p))
         for p in bench["protocols"]:
             for name in ("hard", "all"):
-                if (p, name) != (head_p, headline_stratum):
-                    st.table(comparisons_table(summary, p, name))
+                st.table(comparisons_table(summary, p, name))
         sections.append(st)
         ctl = Section("Controls", "controls")
         ctl.table(controls_table(summary, headline_stratum))
@@ -331,19 +353,15 @@ def build_report(
             mm.table(t)
         sections.append(mm)
     if coverage is not None and len(coverage):
-        miss = coverage[~coverage["present"]]
-        rows = [[e, r, str(len(g)), ", ".join(sorted(g["name"])[:12]) + (" …" if len(g) > 12 else "")]
-                for (e, r), g in miss.groupby(["embedding", "role"], sort=True)]
         cov = Section("Coverage", "coverage")
-        cov.table(Table(["embedding", "role", "missing names", "names"], rows,
-                        "Names an embedding lacks rank last as sub-goals."))
+        cov.table(coverage_summary_table(coverage))
         sections.append(cov)
     app = Section("Appendix: per-episode statistics", "appendix")
     app.p("Everything above is scene-clustered. The numbers below treat every episode as independent, as the "
           "paper-layout tables' intervals do: they are too narrow and are kept for comparison only.")
     app.table(paired_table(summary))
     if has_bench:
-        app.table(episode_ci_table(summary, head_p, headline_stratum))
+        app.table(episode_ci_table(summary, head_p, headline_stratum, head_group))
     sections.append(app)
 
     markdown = _render(MARKDOWN_TEMPLATE, title=TITLE, sections=sections)

@@ -1,7 +1,8 @@
 """The report's PNG plots (matplotlib Agg; no software tag, so the bytes are
 deterministic) and the data behind them (rows written as CSV for DVC's plots):
 
-- prior_gain per agent, protocol and stratum with scene-clustered intervals;
+- prior_gain per agent, protocol and stratum with scene-level intervals;
+- the headroom: floor -> each prior -> static ceiling -> scene ceiling (SPL), per protocol;
 - SR / SPL per room type and agent, one figure per protocol;
 - SPL against the shortest-path length with scene-clustered bands, one per protocol;
 - an example trajectory (a hard episode with several sub-goals);
@@ -56,7 +57,7 @@ def plot_sr_spl(summary: Mapping[str, Any], protocol: str, path: Path) -> list[d
     proto = summary["protocols"][protocol]
     agents = list(proto["agents"])
     groups = [rt for rt in (*ROOM_TYPES, "overall") if any(rt in proto["agents"][a] for a in agents)]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.8), layout="constrained")
     width = 0.8 / max(1, len(agents))
     data = []
     for ax, metric in zip(axes, ("SR", "SPL")):
@@ -75,28 +76,39 @@ def plot_sr_spl(summary: Mapping[str, Any], protocol: str, path: Path) -> list[d
             ax.bar(x, vals, width, yerr=[lo, hi], capsize=2, label=agent)
         ax.set_xticks(np.arange(len(groups)), groups)
         ax.set_ylim(0, 1.05)
-        ax.set_title(f"{metric} ({protocol} protocol, base episodes, per-episode 95% bootstrap CI)")
+        ax.set_title(metric)
+    fig.suptitle(f"{protocol} protocol, base episodes (per-episode 95% bootstrap CI)")
     axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     _save(fig, path)
     plt.close(fig)
     return data
 
 
+def _sets_of(bench: Mapping[str, Any], protocol: str, group: str | None) -> Mapping[str, Any]:
+    proto = bench["protocols"][protocol]
+    sets: Mapping[str, Any] = proto["splits"][group]["sets"] if group and group in proto.get("splits", {}) \
+        else proto["sets"]
+    return sets
+
+
 def plot_prior_gain(summary: Mapping[str, Any], path: Path, sets: Sequence[str] = ("all", "medium", "hard"),
-                    ) -> list[dict[str, Any]]:
-    """prior_gain per agent (embeddings, inversions, cooccurrence prior), one panel
-    per protocol, one bar group per stratum, scene-clustered 95% intervals."""
+                    group: str | None = None) -> list[dict[str, Any]]:
+    """prior_gain per agent (embeddings, inversions, cooccurrence prior, the per-scan
+    random and the type oracle), one panel per protocol, one bar group per stratum,
+    95% t intervals, on the scene group ``group`` (None: every evaluated scene)."""
     plt = _plt()
     bench = summary["benchmark"]
     roles = bench["roles"]
-    agents = [a for a in bench["agents"] if a not in (roles["random"], roles["scene_oracle_prior"], roles["oracle"])]
+    agents = [a for a in bench["agents"]
+              if a not in (roles.get("floor"), roles["scene_oracle_prior"], roles["oracle"])]
     protocols = list(bench["protocols"])
-    fig, axes = plt.subplots(1, len(protocols), figsize=(5.2 * len(protocols), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(protocols), figsize=(5.6 * len(protocols), 3.8), squeeze=False,
+                             layout="constrained")
     width = 0.8 / max(1, len(agents))
     cmap = plt.get_cmap("tab10")
     data = []
     for ax, protocol in zip(axes[0], protocols):
-        psets = bench["protocols"][protocol]["sets"]
+        psets = _sets_of(bench, protocol, group)
         for i, agent in enumerate(agents):
             base = next((e for e, inv in roles["inverted"].items() if inv == agent), agent)
             colour = cmap(agents.index(base) % 10) if base in agents else cmap(i % 10)
@@ -107,7 +119,8 @@ def plot_prior_gain(summary: Mapping[str, Any], path: Path, sets: Sequence[str] 
                 vals.append(_num(g))
                 lo.append(0.0 if g is None or ci[0] is None else g - ci[0])
                 hi.append(0.0 if g is None or ci[1] is None else ci[1] - g)
-                data.append({"protocol": protocol, "stratum": name, "agent": agent, "prior_gain": g,
+                data.append({"protocol": protocol, "scenes": group or "evaluated", "stratum": name, "agent": agent,
+                             "prior_gain": g,
                              "lo": ci[0], "hi": ci[1], "episodes": psets[name]["episodes"]})
             x = np.arange(len(sets)) + (i - (len(agents) - 1) / 2) * width
             inverted = agent in roles["inverted"].values()
@@ -116,9 +129,56 @@ def plot_prior_gain(summary: Mapping[str, Any], path: Path, sets: Sequence[str] 
         ax.axhline(0.0, color="k", lw=0.8)
         ax.axhline(1.0, color="k", lw=0.8, ls="--")
         ax.set_xticks(np.arange(len(sets)), [f"{s}\n(n={psets[s]['episodes']})" for s in sets])
-        ax.set_ylim(-0.4, 1.1)
-        ax.set_title(f"prior_gain, {protocol} (0 = random, 1 = scene-oracle-prior)")
+        ax.set_ylim(-0.6, 1.1)
+        ax.set_title(f"{protocol}, {group or 'evaluated'} scenes\n(0 = fixed-random floor, 1 = scene-oracle-prior)")
     axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    _save(fig, path)
+    plt.close(fig)
+    return data
+
+
+def plot_headroom(summary: Mapping[str, Any], path: Path, stratum: str = "hard", group: str | None = None,
+                  ) -> list[dict[str, Any]]:
+    """The benchmark's scale, one panel per protocol: SPL of the floor, of every
+    non-privileged prior (embeddings and the cooccurrence prior, by SPL), of the static
+    ceiling (type-oracle prior) and of the scene ceiling, with 95% t intervals; the
+    span floor -> static ceiling (what a type-to-type table can win) and static ->
+    scene ceiling (the context gap) shaded."""
+    plt = _plt()
+    bench = summary["benchmark"]
+    roles = bench["roles"]
+    protocols = list(bench["protocols"])
+    fig, axes = plt.subplots(1, len(protocols), figsize=(5.6 * len(protocols), 3.8), squeeze=False,
+                             layout="constrained")
+    data = []
+    for ax, protocol in zip(axes[0], protocols):
+        s = _sets_of(bench, protocol, group)[stratum]
+        agents = s.get("agents", {})
+        floor, static, scene = roles.get("floor"), roles.get("type_oracle_prior"), roles["scene_oracle_prior"]
+        priors = sorted([a for a in [*roles["embeddings"], roles.get("cooccurrence_prior")] if a in agents],
+                        key=lambda a: (agents[a]["SPL"], a))
+        order = [a for a in (floor, *priors, static, scene) if a in agents]
+        vals = [agents[a]["SPL"] for a in order]
+        lo = [agents[a]["SPL"] - _num(agents[a]["SPL_ci"][0]) for a in order]
+        hi = [_num(agents[a]["SPL_ci"][1]) - agents[a]["SPL"] for a in order]
+        colours = ["0.55" if a == floor else "tab:red" if a in (static, scene) else "tab:blue" for a in order]
+        y = np.arange(len(order))
+        ax.barh(y, vals, xerr=[lo, hi], color=colours, capsize=2)
+        ax.set_yticks(y, order)
+        if floor in agents and static in agents:
+            f, t = agents[floor]["SPL"], agents[static]["SPL"]
+            ax.axvspan(f, t, color="tab:green", alpha=0.12, label="floor → static ceiling")
+            if scene in agents:
+                ax.axvspan(t, agents[scene]["SPL"], color="tab:orange", alpha=0.12, label="context gap")
+            ax.axvline(f, color="0.3", lw=0.8, ls=":")
+        ax.set_xlabel("SPL (mean over scenes)")
+        ax.set_title(f"{protocol}, {stratum}, {group or 'evaluated'} scenes (n={s.get('episodes', 0)})")
+        ax.legend(fontsize=7, loc="lower right")
+        for a in order:
+            v = agents[a]
+            data.append({"protocol": protocol, "scenes": group or "evaluated", "stratum": stratum, "agent": a,
+                         "SPL": v["SPL"], "lo": v["SPL_ci"][0], "hi": v["SPL_ci"][1],
+                         "static_gain": v.get("static_gain"), "prior_gain": v.get("prior_gain")})
     _save(fig, path)
     plt.close(fig)
     return data

@@ -118,57 +118,88 @@ def role_of(agent: str, roles: Mapping[str, Any]) -> str:
         return "embedding"
     if agent in roles.get("inverted", {}).values():
         return "control: inverted embedding"
-    names = {roles.get("random"): "control: floor (random sub-goal)",
-             roles.get("scene_oracle_prior"): "control: privileged prior (ceiling of sub-goal choosers)",
+    names = {roles.get("floor"): "control: the floor (a fixed random type-to-type table, seeds pooled)",
+             roles.get("random"): "control: random sub-goal at every scan (reported, not the floor)",
+             roles.get("type_oracle_prior"): "privileged control: static ceiling (the evaluation scenes' own mean "
+                                             "type distances; never exported or served)",
+             roles.get("scene_oracle_prior"): "privileged control: scene ceiling (where the target is in this scene)",
              roles.get("cooccurrence_prior"): "control: training-scene cooccurrence counts, no embedding",
              roles.get("oracle"): "control: shortest path (protocol ceiling)"}
+    names.pop(None, None)
     return names.get(agent, "")
 
 
-def benchmark_set(summary: Mapping[str, Any], protocol: str, stratum: str) -> Mapping[str, Any] | None:
+def benchmark_set(summary: Mapping[str, Any], protocol: str, stratum: str,
+                  group: str | None = None) -> Mapping[str, Any] | None:
+    """One episode set of one protocol and scene group (None: every evaluated scene)."""
     bench = summary.get("benchmark", {})
-    return bench.get("protocols", {}).get(protocol, {}).get("sets", {}).get(stratum)
+    proto = bench.get("protocols", {}).get(protocol, {})
+    if group:
+        proto = proto.get("splits", {}).get(group, {})
+    got: Mapping[str, Any] | None = proto.get("sets", {}).get(stratum)
+    return got
 
 
-def headline_table(summary: Mapping[str, Any], protocol: str, stratum: str) -> Table:
-    """prior_gain per agent (embeddings by prior_gain, then the controls) with
-    scene-clustered intervals, SPL and SR beside it."""
+def group_text(group: str | None) -> str:
+    return f"the `{group}` scenes" if group else "every evaluated scene"
+
+
+def headline_table(summary: Mapping[str, Any], protocol: str, stratum: str, group: str | None = None,
+                   table_id: str = "headline") -> Table:
+    """Per agent (embeddings by SPL, then the controls): SPL, prior_gain, static_gain,
+    the generalisation gap and SR, each with its scene-level interval."""
     bench = summary["benchmark"]
     roles = bench["roles"]
-    s = benchmark_set(summary, protocol, stratum) or {"agents": {}, "episodes": 0, "scenes": 0}
+    s = benchmark_set(summary, protocol, stratum, group) or {"agents": {}, "episodes": 0, "scenes": 0}
     agents = s["agents"]
-    emb = sorted([a for a in roles["embeddings"] if a in agents],
-                 key=lambda a: (-(agents[a]["prior_gain"] if agents[a]["prior_gain"] is not None else -9), a))
+    emb = sorted([a for a in roles["embeddings"] if a in agents], key=lambda a: (-agents[a]["SPL"], a))
     order = [*emb, *[a for a in bench["agents"] if a not in emb and a in agents]]
     rows = []
     for a in order:
         v = agents[a]
-        rows.append([a, role_of(a, roles), _ci_text(v["prior_gain"], v["prior_gain_ci"]),
-                     _ci_text(v["SPL"], v["SPL_ci"]), _ci_text(v["SR"], v["SR_ci"])])
+        rows.append([a, role_of(a, roles), _ci_text(v["SPL"], v["SPL_ci"]),
+                     _ci_text(v["prior_gain"], v["prior_gain_ci"]),
+                     _ci_text(v.get("static_gain"), v.get("static_gain_ci")),
+                     _ci_text(v.get("generalisation_gap"), v.get("generalisation_gap_ci")),
+                     _ci_text(v["SR"], v["SR_ci"])])
     unit = bench["protocols"][protocol]["unit"]
-    cap = (f"prior_gain = (SPL − SPL_random) / (SPL_scene-oracle-prior − SPL_random) on the `{stratum}` stratum "
-           f"under `{protocol}` ({s['episodes']} episodes in {s['scenes']} scenes, lengths in {unit}): 0 = no better "
-           f"than a random sub-goal, 1 = as good as the privileged prior. 95% intervals are scene-clustered "
-           f"(bootstrap over scenes, {bench['bootstrap_samples']} replicates).")
-    return Table(["agent", "role", "prior_gain [95% CI]", "SPL [95% CI]", "SR [95% CI]"], rows, cap, id="headline")
+    cap = (f"The `{stratum}` stratum under `{protocol}` on {group_text(group)} ({s['episodes']} episodes in "
+           f"{s['scenes']} scenes, lengths in {unit}). Every value is a mean over scenes of per-scene means with a "
+           f"95% Student-t interval on the scene means (gains: delta-method). prior_gain = (SPL − SPL_floor) / "
+           f"(SPL_scene-oracle-prior − SPL_floor); static_gain = (SPL − SPL_floor) / (SPL_type-oracle-prior − "
+           f"SPL_floor): 0 = no better than the fixed-random floor, 1 = as good as the static ceiling; generalisation "
+           f"gap = SPL_type-oracle-prior − SPL (what a static type-to-type table could still win).")
+    seeds = s.get("floor_seeds")
+    if seeds:
+        cap += (f" The floor pools {len(seeds['SPL'])} seeds of a fixed random table: their SPL "
+                f"{fmt(seeds['SPL_min'])}–{fmt(seeds['SPL_max'])} (sd {fmt(seeds['SPL_sd'])}).")
+    if s.get("context_gap") is not None:
+        cap += (f" Headroom: the static ceiling is {_ci_text(s.get('static_headroom'), s.get('static_headroom_ci'))} "
+                f"SPL above the floor; the context gap (scene-oracle − type-oracle, what needs the scene itself) is "
+                f"{_ci_text(s['context_gap'], s.get('context_gap_ci'))}.")
+    return Table(["agent", "role", "SPL [95% CI]", "prior_gain [95% CI]", "static_gain [95% CI]",
+                  "generalisation gap [95% CI]", "SR [95% CI]"], rows, cap, id=table_id)
 
 
-def comparisons_table(summary: Mapping[str, Any], protocol: str, stratum: str, table_id: str = "") -> Table:
-    s = benchmark_set(summary, protocol, stratum) or {"comparisons": []}
+def comparisons_table(summary: Mapping[str, Any], protocol: str, stratum: str, table_id: str = "",
+                      group: str | None = None) -> Table:
+    s = benchmark_set(summary, protocol, stratum, group) or {"comparisons": []}
     bench = summary["benchmark"]
     rows = []
     for c in s["comparisons"]:
-        rows.append([c["a"], c["b"], str(c["scenes"]), str(c["episodes"]), _ci_text(c["SPL_diff"], c["SPL_diff_ci"]),
+        rows.append([c["a"], c["b"], c["kind"], str(c["scenes"]), _ci_text(c["SPL_diff"], c["SPL_diff_ci"]),
                      f"{c['scenes_a_better']} / {c['scenes_b_better']}", p_text(c["sign_flip_p"]),
-                     p_text(c["wilcoxon_scene_p"]), fmt(c["min_detectable_diff"])])
-    cap = (f"`{stratum}` stratum, `{protocol}`: paired on identical episodes. ΔSPL = SPL(a) − SPL(b) with a "
-           f"scene-clustered 95% interval; p-values of a sign-flip permutation test "
-           f"({bench['permutation_samples']} flips) and a Wilcoxon signed-rank test, both on per-scene mean "
-           f"differences; power line = the smallest per-scene mean ΔSPL detectable at "
-           f"{int(round(100 * bench['power']))}% power (two-sided, α = {1 - bench['confidence']:.2f}) with this "
-           f"many scenes.")
-    return Table(["a", "b", "scenes", "episodes", "ΔSPL [95% CI]", "scenes a > b / a < b", "sign-flip p",
-                  "Wilcoxon p (scenes)", "power line ΔSPL"], rows, cap, id=table_id)
+                     p_text(c.get("sign_flip_p_holm")), p_text(c["wilcoxon_scene_p"]),
+                     p_text(c.get("wilcoxon_scene_p_holm")), fmt(c["min_detectable_diff"])])
+    cap = (f"`{stratum}` stratum, `{protocol}`, {group_text(group)}: paired on identical episodes. ΔSPL = SPL(a) − "
+           f"SPL(b), the mean over scenes of per-scene mean differences, with its 95% t interval; p-values of a "
+           f"sign-flip permutation test ({bench['permutation_samples']} flips) and a Wilcoxon signed-rank test on "
+           f"the same per-scene differences, each with its Holm-adjusted value (family: the "
+           f"{len(s['comparisons'])} comparisons of this table); power line = the smallest per-scene mean ΔSPL "
+           f"detectable at {int(round(100 * bench['power']))}% power (two-sided, α = "
+           f"{1 - bench['confidence']:.2f}) with this many scenes.")
+    return Table(["a", "b", "kind", "scenes", "ΔSPL [95% CI]", "scenes a > b / a < b", "sign-flip p", "Holm p",
+                  "Wilcoxon p", "Wilcoxon Holm p", "power line ΔSPL"], rows, cap, id=table_id)
 
 
 def strata_counts_table(summary: Mapping[str, Any]) -> Table:
@@ -206,9 +237,9 @@ def strata_table(summary: Mapping[str, Any], protocol: str) -> Table:
     header = ["agent"]
     for name in sets:
         header += [f"{name} SPL [95% CI] (n={proto[name]['episodes']})", f"{name} prior_gain"]
-    cap = (f"Protocol `{protocol}`, per stratum (`all` = every base episode except the unreachable ones). Intervals "
-           f"scene-clustered; prior_gain is left out (–) where the privileged prior does not clearly beat random "
-           f"(its clustered interval over random includes 0).")
+    cap = (f"Protocol `{protocol}`, every evaluated scene, per stratum (`all` = every base episode except the "
+           f"unreachable ones). Scene-level t intervals; prior_gain is left out (–) where the privileged prior does "
+           f"not clearly beat the floor (its interval over the floor includes 0).")
     return Table(header, rows, cap)
 
 
@@ -223,11 +254,14 @@ def controls_table(summary: Mapping[str, Any], stratum: str = "hard") -> Table:
             v = bench["protocols"][protocol]["sets"][stratum]["agents"].get(a)
             row.append(_ci_text(v["SPL"], v["SPL_ci"]) if v else "–")
         rows.append(row)
-    cap = (f"The controls on the `{stratum}` stratum (SPL, scene-clustered 95% intervals). `inverted-<model>`: the "
-           f"same embedding, least similar first. `scene-oracle-prior` (privileged): among the visible objects, the "
-           f"one whose nearest instance of the target type is geodesically closest. `cooccurrence-prior`: how often "
-           f"a type sits near, holds or shares a room with the target type in the training scenes' relations "
-           f"(Laplace-smoothed), no embedding.")
+    cap = (f"The controls on the `{stratum}` stratum, every evaluated scene (SPL, scene-level 95% t intervals). "
+           f"`inverted-<model>`: the same embedding, least similar first. `fixed-random` (the floor): a random score "
+           f"per (query type, candidate type), the same through every episode, seeds pooled. `random`: a random "
+           f"candidate at every scan. `type-oracle-prior` (privileged, never exported or served): minus the mean over "
+           f"the evaluated scenes of the per-scene minimum geodesic between the two types. `scene-oracle-prior` "
+           f"(privileged): among the visible objects, the one whose nearest instance of the target type is "
+           f"geodesically closest. `cooccurrence-prior`: how often a type sits near, holds or shares a room with the "
+           f"target type in the training scenes' relations (Laplace-smoothed), no embedding.")
     return Table(["control", "what it is", *(f"`{p}` SPL [95% CI]" for p in bench["protocols"])], rows, cap)
 
 
@@ -244,15 +278,30 @@ def unreachable_table(summary: Mapping[str, Any], limit: int = 40) -> Table:
                  "succeed).")
 
 
-def episode_ci_table(summary: Mapping[str, Any], protocol: str, stratum: str) -> Table:
-    """Appendix: the clustered interval beside the per-episode one, and their width ratio."""
-    s = benchmark_set(summary, protocol, stratum) or {"agents": {}}
-    rows = [[a, fmt(v["SPL"]), f"[{fmt(v['SPL_ci'][0])}, {fmt(v['SPL_ci'][1])}]",
+def episode_ci_table(summary: Mapping[str, Any], protocol: str, stratum: str, group: str | None = None) -> Table:
+    """Appendix: the scene-level interval beside the per-episode one, and their width ratio."""
+    s = benchmark_set(summary, protocol, stratum, group) or {"agents": {}}
+    rows = [[a, fmt(v["SPL"]), f"[{fmt(v['SPL_ci'][0])}, {fmt(v['SPL_ci'][1])}]", fmt(v.get("SPL_episode_weighted")),
              f"[{fmt(v['SPL_ci_episodes'][0])}, {fmt(v['SPL_ci_episodes'][1])}]", fmt(v["design_effect"], 2)]
             for a, v in s["agents"].items()]
-    return Table(["agent", "SPL", "scene-clustered 95% CI", "per-episode 95% CI", "width ratio"], rows,
-                 f"`{stratum}` stratum, `{protocol}`: the per-episode interval treats every episode as independent; "
-                 f"the scene-clustered one (used everywhere else) is this many times wider.")
+    return Table(["agent", "SPL (scene means)", "scene-level 95% CI", "SPL (episode-weighted)", "per-episode 95% CI",
+                  "width ratio"], rows,
+                 f"`{stratum}` stratum, `{protocol}`, {group_text(group)}: the per-episode interval of the "
+                 f"episode-weighted SPL treats every episode as independent; the scene-level one (used everywhere "
+                 f"else) is this many times wider.")
+
+
+def coverage_summary_table(coverage: Any) -> Table:
+    """Per embedding and role (query / candidate): how many of the types played it
+    has, and the names it lacks ("none" when it has them all)."""
+    rows = []
+    for (e, r), g in coverage.groupby(["embedding", "role"], sort=True):
+        miss = sorted(g[~g["present"]]["name"])
+        rows.append([e, r, f"{int(g['present'].sum())} / {len(g)}",
+                     (", ".join(miss[:12]) + (" …" if len(miss) > 12 else "")) if miss else "none"])
+    return Table(["embedding", "role", "types it has / types played", "missing names"], rows,
+                 "Coverage of the types the episodes use (queries) and the scenes show (candidates): a name an "
+                 "embedding lacks ranks last as a sub-goal.")
 
 
 def _get(d: Mapping[str, Any], *keys: str) -> Any:
