@@ -259,6 +259,7 @@ stages:
     - nav_eval/env.py
     - nav_eval/episodes.py
     - nav_eval/evaluate.py
+    - nav_eval/geodesics.py
     - nav_eval/grid.py
     - nav_eval/mapping.py
     - nav_eval/metrics.py
@@ -329,6 +330,7 @@ metrics:
 - artifacts/nav_eval/metrics.json
 plots:
 - reports/prior_gain.png
+- reports/headroom.png
 - reports/sr_spl_seed.png
 - reports/sr_spl_objectnav.png
 - reports/spl_by_length_seed.png
@@ -336,6 +338,7 @@ plots:
 - reports/trajectory.png
 - reports/kg_neighbourhoods.png
 - reports/plots/prior_gain.csv
+- reports/plots/headroom.csv
 - reports/plots/sr_spl.csv
 - reports/plots/spl_by_length.csv
 - reports/plots/kg_neighbourhoods.csv

@@ -246,9 +246,7 @@ def _summary(project: Project) -> dict[str, Any]:
 def roles_of(bench: dict[str, Any]) -> Any:
     from nav_eval.benchmark import Roles
 
-    r = bench["roles"]
-    return Roles(tuple(r["embeddings"]), dict(r["inverted"]), random=r["random"], ceiling=r["scene_oracle_prior"],
-                 cooccurrence=r["cooccurrence_prior"], oracle=r["oracle"])
+    return Roles.from_dict(bench["roles"])
 
 
 def episode_digest(ids: Any) -> str:
@@ -279,7 +277,7 @@ def set_summary(es: EvalSet) -> dict[str, Any]:
     bench = summary["benchmark"]
     if PROTOCOL not in bench.get("protocols", {}):
         raise SystemExit(f"{es.project.path}: nav_eval ran no {PROTOCOL!r} episodes in the independent mode")
-    cfg = BenchmarkConfig(int(bench["bootstrap_samples"]), float(bench["confidence"]),
+    cfg = BenchmarkConfig(int(summary["config"]["bootstrap_samples"]), float(bench["confidence"]),
                           int(bench["permutation_samples"]), float(bench["power"]), int(summary["config"]["seed"]))
     df = pd.read_parquet(es.project.path / "artifacts" / "nav_eval" / "episodes.parquet")
     df = df[df["protocol"] == PROTOCOL]

@@ -42,11 +42,11 @@ import numpy as np
 EXACT_SIGN_FLIP_SCENES = 16
 
 
-def prior_gain(spl_agent: float, spl_random: float, spl_ceiling: float) -> float:
-    """(SPL_agent - SPL_random) / (SPL_ceiling - SPL_random): 0 = no better than
-    random, 1 = as good as the privileged prior (nan when the ceiling equals random)."""
-    den = spl_ceiling - spl_random
-    return (spl_agent - spl_random) / den if den != 0 else float("nan")
+def prior_gain(spl_agent: float, spl_floor: float, spl_ceiling: float) -> float:
+    """(SPL_agent - SPL_floor) / (SPL_ceiling - SPL_floor): 0 = no better than the
+    floor, 1 = as good as the ceiling (nan when the ceiling equals the floor)."""
+    den = spl_ceiling - spl_floor
+    return (spl_agent - spl_floor) / den if den != 0 else float("nan")
 
 
 @dataclass
