@@ -171,9 +171,12 @@ def plot_headroom(summary: Mapping[str, Any], path: Path, stratum: str = "hard",
             if scene in agents:
                 ax.axvspan(t, agents[scene]["SPL"], color="tab:orange", alpha=0.12, label="context gap")
             ax.axvline(f, color="0.3", lw=0.8, ls=":")
+        lows = [v - e for v, e in zip(vals, lo) if math.isfinite(v - e)]
+        if lows:  # the differences matter, not the distance from 0
+            ax.set_xlim(max(0.0, min(lows) - 0.05), 1.0)
         ax.set_xlabel("SPL (mean over scenes)")
         ax.set_title(f"{protocol}, {stratum}, {group or 'evaluated'} scenes (n={s.get('episodes', 0)})")
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
         for a in order:
             v = agents[a]
             data.append({"protocol": protocol, "scenes": group or "evaluated", "stratum": stratum, "agent": a,
