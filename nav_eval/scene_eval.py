@@ -9,7 +9,9 @@ the episodes, supplements and task draws are seeded per scene, so a scene's
 results do not depend on which other scenes ran, where, or in which order. The
 inputs every scene reads go to the mapper as ``shared``: the scene tables and the
 sight table (:class:`nav_eval.env.NavTables`, Arrow) and a plan holding the
-configs and every prior's similarities (numpy matrices computed here once). Each
+configs and every prior's similarities (numpy matrices computed here once; the
+type-oracle control's from every evaluated scene's type geodesics, themselves a
+first mapped pass over the scenes, :func:`nav_eval.evaluate.control_matrices`). Each
 scene returns its rows as Arrow tables; the driver puts them in the evaluation's
 order and computes every statistic that draws random numbers (bootstrap,
 sign-flip) itself, with the seeds it always used: the outputs are the same bytes
