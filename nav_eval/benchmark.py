@@ -290,7 +290,7 @@ def benchmark_summary(episodes: pd.DataFrame, roles: Roles, units: Mapping[str, 
         by_group = {}
         for g in groups:
             dg = dp[dp["scene"].map(splits).eq(g)]
-            by_group[g] = {"scenes": sorted(n for n, s in splits.items() if s == g and n in set(dg["scene"])),
+            by_group[g] = {"scenes": sorted(set(dg["scene"].astype(str).unique())),
                            "sets": {name: _set_summary(_episode_set(dg, name), roles, config, protocol, name, g)
                                     for name in EPISODE_SETS}}
         out["protocols"][protocol] = {

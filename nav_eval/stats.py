@@ -31,7 +31,7 @@ too narrow. Here the scene is the unit:
 """
 from __future__ import annotations
 
-import itertools
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -165,6 +165,7 @@ class SceneMeans:
         return [float(r - half), float(r + half)]
 
 
+@functools.lru_cache(maxsize=256)
 def _t_quantile(confidence: float, df: int) -> float:
     from scipy.stats import t
 
@@ -195,6 +196,15 @@ def holm(pvalues: Sequence[float | None]) -> list[float | None]:
     return out
 
 
+@functools.lru_cache(maxsize=EXACT_SIGN_FLIP_SCENES + 1)
+def all_signs(n: int) -> np.ndarray:
+    """(2^n, n): every pattern of n signs (+1 / -1), read-only (computed once per n)."""
+    bits = (np.arange(2 ** n, dtype=np.int64)[:, None] >> np.arange(n, dtype=np.int64)[None, :]) & 1
+    signs = 1.0 - 2.0 * bits.astype(np.float64)
+    signs.setflags(write=False)
+    return signs
+
+
 def sign_flip_p(diffs: np.ndarray, samples: int, rng: np.random.Generator) -> float:
     """Two-sided p-value of the paired sign-flip test of mean(diffs) = 0 (diffs: one
     value per scene). Exact for at most EXACT_SIGN_FLIP_SCENES values; else Monte
@@ -206,8 +216,7 @@ def sign_flip_p(diffs: np.ndarray, samples: int, rng: np.random.Generator) -> fl
     observed = abs(d.mean())
     tol = 1e-12 * max(1.0, float(np.abs(d).max()))
     if n <= EXACT_SIGN_FLIP_SCENES:
-        signs = np.asarray(list(itertools.product((1.0, -1.0), repeat=n)))
-        return float(np.mean(np.abs(signs @ d) / n >= observed - tol))
+        return float(np.mean(np.abs(all_signs(n) @ d) / n >= observed - tol))
     hits = 0
     for a in range(0, samples, 4096):
         b = min(samples, a + 4096)
