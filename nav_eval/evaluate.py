@@ -330,7 +330,9 @@ class SingleAgents:
 def single_agents(plan: SinglePlan) -> SingleAgents:
     """One :class:`SimilarityAgent` per embedding (by name), the baselines of
     ``config.baselines``; in the independent mode also every other baseline and the
-    controls (each embedding inverted, the scene-oracle prior, the cooccurrence prior)."""
+    controls (each embedding inverted, the scene-oracle prior, the cooccurrence prior,
+    and the static controls of ``plan.static_controls``: the fixed-random floor's seeds
+    and the type-oracle prior)."""
     config = plan.config
     policy = config.policy()
     similarity = [SimilarityAgent(name, EmbeddingScorer(plan.models[name].similarity_to_many), policy)
