@@ -106,12 +106,14 @@ def plot_prior_gain(summary: Mapping[str, Any], path: Path, sets: Sequence[str] 
                              layout="constrained")
     width = 0.8 / max(1, len(agents))
     cmap = plt.get_cmap("tab10")
+    plain = [a for a in agents if a not in roles["inverted"].values()]
     data = []
     for ax, protocol in zip(axes[0], protocols):
         psets = _sets_of(bench, protocol, group)
         for i, agent in enumerate(agents):
             base = next((e for e, inv in roles["inverted"].items() if inv == agent), agent)
-            colour = cmap(agents.index(base) % 10) if base in agents else cmap(i % 10)
+            # one colour per prior, its inversion hatched in the same colour
+            colour = cmap(plain.index(base) % 10) if base in plain else cmap(i % 10)
             vals, lo, hi = [], [], []
             for name in sets:
                 v = psets[name]["agents"].get(agent, {})
