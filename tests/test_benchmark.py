@@ -19,7 +19,7 @@ def episodes(seed: int = 0) -> tuple[pd.DataFrame, dict[str, str]]:
     rng = np.random.default_rng(seed)
     rows = []
     splits = {f"S{s:02d}": ("test" if s < 12 else "val") for s in range(20)}
-    for s, scene in enumerate(splits):
+    for scene in splits:
         n = int(rng.integers(5, 60))
         effect = rng.normal(0, 0.05)
         for agent, mu in MEAN.items():
