@@ -232,6 +232,7 @@ stages:
     - nav_eval/env.py
     - nav_eval/episodes.py
     - nav_eval/evaluate.py
+    - nav_eval/geodesics.py
     - nav_eval/grid.py
     - nav_eval/mapping.py
     - nav_eval/metrics.py
@@ -299,6 +300,7 @@ metrics:
 - artifacts/nav_eval/metrics.json
 plots:
 - reports/prior_gain.png
+- reports/headroom.png
 - reports/sr_spl_seed.png
 - reports/sr_spl_objectnav.png
 - reports/spl_by_length_seed.png
@@ -309,6 +311,10 @@ plots:
 - reports/spl_by_leg.png
 - reports/plots/prior_gain.csv:
     x: prior_gain
+    y: agent
+    template: bar_horizontal
+- reports/plots/headroom.csv:
+    x: SPL
     y: agent
     template: bar_horizontal
 - reports/plots/sr_spl.csv:

@@ -9,7 +9,9 @@ the episodes, supplements and task draws are seeded per scene, so a scene's
 results do not depend on which other scenes ran, where, or in which order. The
 inputs every scene reads go to the mapper as ``shared``: the scene tables and the
 sight table (:class:`nav_eval.env.NavTables`, Arrow) and a plan holding the
-configs and every prior's similarities (numpy matrices computed here once). Each
+configs and every prior's similarities (numpy matrices computed here once; the
+type-oracle control's from every evaluated scene's type geodesics, themselves a
+first mapped pass over the scenes, :func:`nav_eval.evaluate.control_matrices`). Each
 scene returns its rows as Arrow tables; the driver puts them in the evaluation's
 order and computes every statistic that draws random numbers (bootstrap,
 sign-flip) itself, with the seeds it always used: the outputs are the same bytes
@@ -35,6 +37,7 @@ from nav_eval.evaluate import (
     SinglePlan,
     assemble_single,
     candidate_types,
+    control_matrices,
     play_single_scene,
     prior_matrix,
     scene_source,
@@ -90,10 +93,11 @@ def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping
     matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
     prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) if relations is not None else None
     prior_sims = prior_matrix(prior, queries, source)
-    single = single_plan(config, matrices, queries, prior_sims, source.cell_size)
+    names = split_scenes(source, config.split)
+    single = single_plan(config, matrices, queries, prior_sims, source.cell_size,
+                         control_matrices(config, source, names, queries, mapper, workers, processes))
     plan = ScenePlan(single, task_plan(config, tasks, matrices, queries, prior_sims)
                      if tasks is not None and tasks.enabled else None)
-    names = split_scenes(source, config.split)
     shared: dict[str, Any] = {"scenes": source, "plan": plan}
     t1 = time.perf_counter()
     results: list[SceneResult] = (mapper or map_here)(evaluate_scene, names, shared=shared, workers=workers,

@@ -116,10 +116,12 @@ STAGES = [
         data=("nav_eval/report/templates/index.html.j2", "nav_eval/report/templates/nav_eval.md.j2"),
         # The figures, and the data of each as a table DVC draws (`dvc plots show`) on the
         # columns the report writes (nav_eval/report).
-        plots=("reports/prior_gain.png", "reports/sr_spl_seed.png", "reports/sr_spl_objectnav.png",
+        plots=("reports/prior_gain.png", "reports/headroom.png", "reports/sr_spl_seed.png",
+               "reports/sr_spl_objectnav.png",
                "reports/spl_by_length_seed.png", "reports/spl_by_length_objectnav.png", "reports/trajectory.png",
                "reports/kg_neighbourhoods.png", "reports/spl_by_n.png", "reports/spl_by_leg.png",
                Plot("reports/plots/prior_gain.csv", x="prior_gain", y="agent", template="bar_horizontal"),
+               Plot("reports/plots/headroom.csv", x="SPL", y="agent", template="bar_horizontal"),
                Plot("reports/plots/sr_spl.csv", x="value", y="agent", template="bar_horizontal"),
                Plot("reports/plots/spl_by_length.csv", x="l_mid", y="SPL", template="scatter"),
                Plot("reports/plots/kg_neighbourhoods.csv", x="value", y="name", template="bar_horizontal"),
