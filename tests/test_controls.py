@@ -143,9 +143,11 @@ def _type_geodesics_of(ithor_scenes: Path, split: str) -> dict:
     reachable = pd.read_parquet(ithor_scenes / "reachable.parquet")
     cells = {n: g[["x", "z"]].to_numpy() for n, g in reachable.groupby("scene")}
     out = {}
+    grid_size = dict(zip(scenes["scene"], scenes["grid_size"]))
     for name in scenes[scenes["split"] == split]["scene"]:
         o = objects[objects["scene"] == name]
-        out[name] = type_geodesics(cells[name], o["object_type"].tolist(), o[["pos_x", "pos_z"]].to_numpy())
+        out[name] = type_geodesics(cells[name], o["object_type"].tolist(), o[["pos_x", "pos_z"]].to_numpy(),
+                                   float(grid_size[name]))
     return out
 
 
