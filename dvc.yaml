@@ -139,6 +139,37 @@ stages:
     - seed
     outs:
     - artifacts/models/analogy
+  train_kge:
+    cmd: pipeline run train_kge --force --no-upstream
+    desc: The kge.models list (PyKEEN's model zoo) on the same split, both evaluators' filtered ranks
+    deps:
+    - kg/__init__.py
+    - kg/errors.py
+    - kg/files.py
+    - kg/openke.py
+    - kg/vocabulary.py
+    - models/__init__.py
+    - models/kge/__init__.py
+    - models/kge/analogy.py
+    - models/kge/data.py
+    - models/kge/evaluation.py
+    - models/kge/experiment.py
+    - models/kge/losses.py
+    - models/kge/presets.py
+    - models/kge/pykeen_backend.py
+    - models/kge/training.py
+    - models/kge/zoo.py
+    - models/vectors.py
+    - stages/__init__.py
+    - stages/train_analogy.py
+    - stages/train_kge.py
+    - stages/trained.py
+    - data/kg
+    params:
+    - kge
+    - seed
+    outs:
+    - artifacts/models/kge
   train_spatial:
     cmd: pipeline run train_spatial --force --no-upstream
     desc: Vectors fitted to the object types' distances in the training scenes (geodesic, box gap)
@@ -202,12 +233,15 @@ stages:
     - models/vectors.py
     - stages/__init__.py
     - stages/export.py
+    - stages/trained.py
     - kg/data/thor_types.txt
     - artifacts/models/deepwalk
     - artifacts/models/analogy
     - artifacts/models/spatial
+    - artifacts/models/kge
     params:
     - export
+    - kge.models
     outs:
     - artifacts/embeddings:
         persist: true
@@ -307,6 +341,7 @@ stages:
     - nav_eval/task.py
     - stages/__init__.py
     - stages/report.py
+    - stages/trained.py
     - nav_eval/report/templates/index.html.j2
     - nav_eval/report/templates/nav_eval.md.j2
     - artifacts/nav_eval
@@ -314,8 +349,10 @@ stages:
     - artifacts/models/deepwalk
     - artifacts/models/analogy
     - artifacts/models/spatial
+    - artifacts/models/kge
     params:
     - report
+    - kge.models
     outs:
     - reports
 metrics:

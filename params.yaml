@@ -104,6 +104,31 @@ analogy:
   filter_splits: [train, valid, test]
   ties: mean          # rank of a tie: mean (realistic) | optimistic | pessimistic
 
+kge:
+  # More knowledge-graph embeddings beside ANALOGY (stage train_analogy, section `analogy`):
+  # stage train_kge trains each of `models` on the same train-scene KG and link-prediction
+  # split into artifacts/models/kge/<name>/, export stores it as <name> and nav_eval
+  # scores it like the others (README, "Model families").
+  # native: the project's own trainer, whose one model is ANALOGY (`models` stays []) |
+  # pykeen: the optional extra (pip install 'spatial-embeddings[pykeen]').
+  backend: native
+  # PyKEEN model names as its model_resolver writes them: transe, rotate, complex,
+  # distmult, tucker, quate, ... (pipeline run all -P kge.backend=pykeen -P 'kge.models=[transe,rotate]').
+  models: []
+  # PyKEEN's training, the same for every model: fixed epochs (no early stopping), seeded.
+  pykeen:
+    epochs: 50
+    batch_size: 256
+    lr: 0.01
+    optimizer: adam           # adam | adagrad
+    training_loop: slcwa      # slcwa (negative sampling) | lcwa (1-vs-all)
+    negatives: 10             # slcwa: corruptions per positive (PyKEEN's basic sampler)
+    embedding_dim: 64         # every model's embedding_dim (complex models: complex coordinates)
+    threads: 1                # torch CPU threads while training
+    # Keyword arguments of a model's PyKEEN class, by model (override embedding_dim),
+    # checked against the class before any stage runs: -P 'kge.pykeen.model_kwargs={rotate: {embedding_dim: 32}}'.
+    model_kwargs: {}
+
 spatial:
   # Object-type vectors fitted to how far apart the types are in the training scenes
   # (kg.scene_splits): per scene the minimum distance between two types' instances,

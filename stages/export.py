@@ -13,8 +13,8 @@ import json
 from pathlib import Path
 
 from pipeline.stage import StageContext
+from stages.trained import trained_models
 
-TRAINED = ("deepwalk", "analogy", "spatial")
 MANIFEST = "artifacts/export_manifest.json"
 STORE = "artifacts/embeddings/"
 
@@ -24,10 +24,10 @@ def run(ctx: StageContext) -> None:
     from models.store.export import export_all
 
     trained = {}
-    for model in TRAINED:
-        path = ctx.dep(f"artifacts/models/{model}/vectors.parquet")
+    for model, where in trained_models(ctx.params).items():
+        path = ctx.dep(f"{where.folder}vectors.parquet")
         if not path.is_file():
-            raise InputError(f"export: {path} is missing (run train_{model} first)")
+            raise InputError(f"export: {path} is missing (run {where.stage} first)")
         trained[model] = path
     baselines = list(ctx.param("export.language_baselines", []) or [])
     ref = ctx.param("export.reference_path", None)

@@ -4,12 +4,26 @@ fails at once with its key named instead of deep inside a stage.
 
 A new key in params.yaml needs its line here (an unknown key is an error).
 """
-from pipeline.schema import Bool, Choice, Float, Int, List, OneOf, Section, Str
+from dataclasses import dataclass
+from typing import Any
+
+from models.kge.zoo import BACKENDS, OPTIMIZERS, TRAINING_LOOPS, check_kge
+from pipeline.schema import Any_, Bool, Choice, Float, Int, List, OneOf, Section, Str
 
 _SCENE_SPLIT = Choice("train", "val", "test")
 _LP_SPLIT = Choice("train", "valid", "test")
 _FRACTION = Float(min=0.0, max=1.0)
 _PATH = Str(nullable=True)
+
+
+@dataclass(frozen=True)
+class _KgeSection(Section):
+    """The ``kge`` section: its fields, then the backend's models and their keyword
+    arguments (models.kge.zoo.check_kge; imports PyKEEN only for backend pykeen)."""
+
+    def _check(self, value: Any, key: str) -> list[str]:
+        return super()._check(value, key) or check_kge(value)
+
 
 SCHEMA = Section({
     "seed": Int(min=0),
@@ -72,6 +86,21 @@ SCHEMA = Section({
         "threads": Int(min=1),
         "filter_splits": List(_LP_SPLIT, unique=True),
         "ties": Choice("mean", "optimistic", "pessimistic"),
+    }),
+    "kge": _KgeSection({
+        "backend": Choice(*BACKENDS),
+        "models": List(Str(), unique=True),
+        "pykeen": Section({
+            "epochs": Int(min=1),
+            "batch_size": Int(min=1),
+            "lr": Float(min=0.0, min_open=True),
+            "optimizer": Choice(*OPTIMIZERS),
+            "training_loop": Choice(*TRAINING_LOOPS),
+            "negatives": Int(min=1),
+            "embedding_dim": Int(min=1, max=4096),
+            "threads": Int(min=1),
+            "model_kwargs": Any_(nullable=False),
+        }),
     }),
     "spatial": Section({
         "dim": Int(min=1, max=4096),

@@ -6,6 +6,9 @@ from outs -> deps, and each stage's code from the imports of its entry module
 code reads. Keep paths here in sync with docs/CONTRACTS.md.
 """
 from pipeline.stage import StageSpec
+from stages.trained import FOLDERS as MODEL_FOLDERS
+from stages.trained import KGE_FOLDER
+from stages.trained import PARAMS as MODEL_LIST_PARAMS
 
 STAGES = [
     StageSpec(
@@ -56,6 +59,14 @@ STAGES = [
         description="ANALOGY multi-relational embeddings with filtered link-prediction evaluation",
     ),
     StageSpec(
+        name="train_kge",
+        entry="stages.train_kge:run",
+        deps=("data/kg/",),
+        outs=(KGE_FOLDER,),
+        params=("kge", "seed"),
+        description="The kge.models list (PyKEEN's model zoo) on the same split, both evaluators' filtered ranks",
+    ),
+    StageSpec(
         name="train_spatial",
         entry="stages.train_spatial:run",
         # The other models' vectors only for the intrinsic check in metrics.json.
@@ -69,12 +80,12 @@ STAGES = [
     StageSpec(
         name="export",
         entry="stages.export:run",
-        deps=("artifacts/models/deepwalk/", "artifacts/models/analogy/", "artifacts/models/spatial/"),
+        deps=MODEL_FOLDERS,
         # The store is append-only: the engine hands the stage the current store to add to,
         # so versions made by `pipeline embeddings import` stay.
         outs=("artifacts/embeddings/", "artifacts/export_manifest.json"),
         persist=("artifacts/embeddings/",),
-        params=("export",),
+        params=("export", *MODEL_LIST_PARAMS),
         path_params=("export.reference_path",),
         data=("kg/data/thor_types.txt",),
         description="Versioned, append-only embedding tables + language baselines",
@@ -104,10 +115,9 @@ STAGES = [
     StageSpec(
         name="report",
         entry="stages.report:run",
-        deps=("artifacts/nav_eval/", "data/kg/", "artifacts/models/deepwalk/", "artifacts/models/analogy/",
-              "artifacts/models/spatial/"),
+        deps=("artifacts/nav_eval/", "data/kg/", *MODEL_FOLDERS),
         outs=("reports/",),
-        params=("report",),
+        params=("report", *MODEL_LIST_PARAMS),
         data=("nav_eval/report/templates/index.html.j2", "nav_eval/report/templates/nav_eval.md.j2"),
         plots=("reports/prior_gain.png", "reports/sr_spl_seed.png", "reports/sr_spl_objectnav.png",
                "reports/spl_by_length_seed.png", "reports/spl_by_length_objectnav.png", "reports/trajectory.png",

@@ -13,10 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.stage import StageContext
+from stages.trained import trained_models
 
 OUT = "reports/"
-#: The trained models whose metrics the report shows (each one a declared dep).
-MODELS = ("deepwalk", "analogy", "spatial")
 
 
 def _json(path: Path) -> Any:
@@ -46,8 +45,8 @@ def run(ctx: StageContext) -> None:
     coverage = pd.read_parquet(cov_path) if cov_path.is_file() else None
     tasks = _json(nav / "task_summary.json")  # the multi-object and sequential tasks, when run
     models = {}
-    for name in sorted(MODELS):
-        figures = _figures(ctx.dep(f"artifacts/models/{name}/"))
+    for name, where in sorted(trained_models(ctx.params).items()):
+        figures = _figures(ctx.dep(where.folder))
         if figures is not None:
             models[name] = figures
     kg = ctx.dep("data/kg/")

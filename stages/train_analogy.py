@@ -18,7 +18,8 @@ OUT = "artifacts/models/analogy/"
 HEADLINE = ("mrr", "hits@1", "hits@3", "hits@10")
 
 
-def _kinds(ctx: StageContext, entities: list[str]) -> list[str]:
+def entity_kinds(ctx: StageContext, entities: list[str], stage: str = "train_analogy") -> list[str]:
+    """Each entity's kind from data/kg/nodes.parquet (``object`` where it has none)."""
     path = ctx.dep("data/kg/nodes.parquet")
     known: dict[str, str] = {}
     if path.exists():
@@ -27,11 +28,12 @@ def _kinds(ctx: StageContext, entities: list[str]) -> list[str]:
         table = pq.read_table(path, columns=["entity", "kind"])
         known = dict(zip(table.column("entity").to_pylist(), table.column("kind").to_pylist()))
     else:
-        ctx.log.warning("train_analogy: %s not found; every entity gets kind 'object'", path)
+        ctx.log.warning("%s: %s not found; every entity gets kind 'object'", stage, path)
     return [known.get(e) or "object" for e in entities]
 
 
-def _figures(m: dict[str, Any]) -> dict[str, Any]:
+def figures(m: dict[str, Any]) -> dict[str, Any]:
+    """The figures of an evaluation kept in summary.json (no per-triple data)."""
     keep = ("mrr", "hits@1", "hits@3", "hits@10", "mean_rank", "count")
     out = {k: m[k] for k in keep if k in m}
     for side in ("head", "tail"):
@@ -67,14 +69,14 @@ def run(ctx: StageContext) -> None:
         "epochs_run": exp.result.epochs_run,
         "filter_splits": list(config.filter_splits),
         "ties": config.ties,
-        "valid": _figures(exp.valid),
-        "test": _figures(exp.test),
+        "valid": figures(exp.valid),
+        "test": figures(exp.test),
     }
     out = ctx.out(OUT)
     half = config.dim // 2
     vectors = EntityVectors(
         list(ds.entities),
-        _kinds(ctx, list(ds.entities)),
+        entity_kinds(ctx, list(ds.entities)),
         entity_matrix(exp.result),
         metadata={
             "model": "analogy",

@@ -1,0 +1,40 @@
+"""The trained models: one owner for their names and the folders their stages write.
+
+Pure declarations (the registry imports it): the native models' folders are fixed;
+the ``kge.models`` list (trained by stage train_kge, each into its own folder under
+:data:`KGE_FOLDER`) comes from params. Export stores every one of them under its
+name, and the report shows their figures.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+#: The models with a stage of their own (train_<name> writes artifacts/models/<name>/).
+NATIVE = ("deepwalk", "analogy", "spatial")
+#: Where train_kge writes the models of ``kge.models``: one folder each.
+KGE_FOLDER = "artifacts/models/kge/"
+#: Every folder a trained model can be in (the deps of the stages that read them all).
+FOLDERS = (*(f"artifacts/models/{m}/" for m in NATIVE), KGE_FOLDER)
+#: The params that decide the list.
+PARAMS = ("kge.models",)
+
+
+@dataclass(frozen=True)
+class Trained:
+    #: The folder holding its vectors.parquet, summary.json and metrics.json.
+    folder: str
+    #: The stage that writes it.
+    stage: str
+
+
+def trained_models(params: Mapping[str, Any]) -> dict[str, Trained]:
+    """Model name -> where it is and who makes it: the native models, then ``kge.models``
+    in their order."""
+    kge = list((params.get("kge") or {}).get("models") or [])
+    clash = sorted(set(kge) & set(NATIVE))
+    if clash:
+        raise ValueError(f"kge.models: {clash} clash with the native models' names {list(NATIVE)}")
+    return {**{m: Trained(f"artifacts/models/{m}/", f"train_{m}") for m in NATIVE},
+            **{m: Trained(f"{KGE_FOLDER}{m}/", "train_kge") for m in kge}}
