@@ -41,19 +41,25 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from models.vectors import read_vectors  # noqa: E402
 from stages.trained import trained_models  # noqa: E402
 
 DEFAULT_MODELS = ("transe", "rotate", "complex", "distmult")
 #: Copied into the scratch project besides the tracked code (what makes upstream fresh).
 STATE = ("data", "artifacts", "reports", ".pipeline", "pipeline.lock")
-IGNORE = shutil.ignore_patterns(".git", ".venv", ".bench-venvs", "__pycache__", "*.pyc", ".pytest_cache",
-                                "*.egg-info", ".mypy_cache", ".ruff_cache", *STATE)
+_SKIP = shutil.ignore_patterns(".git", ".venv", ".bench-venvs", "__pycache__", "*.pyc", ".pytest_cache",
+                               "*.egg-info", ".mypy_cache", ".ruff_cache")
 PROTOCOL, STRATUM = "objectnav", "hard"
 TRAIN_STAGES = ("train_deepwalk", "train_analogy", "train_spatial", "train_kge")
 
 
+def _ignore(folder: str, names: list[str]) -> set[str]:
+    top = set(STATE) & set(names) if Path(folder) == ROOT else set()  # copied below, as they are
+    return set(_SKIP(folder, names)) | top
+
+
 def scratch_project(dest: Path) -> Path:
-    shutil.copytree(ROOT, dest, ignore=IGNORE, symlinks=True)
+    shutil.copytree(ROOT, dest, ignore=_ignore, symlinks=True)
     for name in STATE:
         src = ROOT / name
         if src.is_dir():
@@ -124,7 +130,7 @@ def table(project: Path, models: Sequence[str], seconds: dict[str, list[float]],
         a = agents.get(name, {})
         rows.append({"model": name, "stage": where.stage, "prior_gain": a.get("prior_gain"),
                      "prior_gain_ci": a.get("prior_gain_ci"), "test_mrr": test.get("mrr"),
-                     "test_hits@10": test.get("hits@10"), "dim": lp.get("dim"),
+                     "test_hits@10": test.get("hits@10"), "dim": read_vectors(folder / "vectors.parquet").dim,
                      "train_seconds_median": statistics.median(seconds[name]) if seconds.get(name) else None,
                      "train_seconds": seconds.get(name, []), "same_bytes_on_retrain": same.get(name)})
     ranked = [r for r in rows if r["test_mrr"] is not None and r["prior_gain"] is not None]

@@ -186,3 +186,18 @@ def test_stage_with_no_models_writes_an_empty_folder(kg_root: Path) -> None:
 
     run(StageContext(root=kg_root, params=_stage_params(), code_hash="x"))
     assert list((kg_root / "artifacts" / "models" / "kge").iterdir()) == []
+
+
+def test_the_trained_model_list_has_one_owner() -> None:
+    from stages.registry import STAGES
+    from stages.trained import KGE_FOLDER, NATIVE, trained_models
+
+    assert list(trained_models(PARAMS)) == list(NATIVE)  # the default run: the native models only
+    where = trained_models({"kge": {"models": ["transe"]}})
+    assert where["transe"].folder == f"{KGE_FOLDER}transe/" and where["transe"].stage == "train_kge"
+    by_name = {s.name: s for s in STAGES}
+    for reader in ("export", "report"):
+        assert KGE_FOLDER in by_name[reader].deps and "kge.models" in by_name[reader].params
+    assert by_name["train_kge"].outs == (KGE_FOLDER,)
+    with pytest.raises(ValueError, match=r"kge\.models: \['analogy'\] clash"):
+        trained_models({"kge": {"models": ["analogy"]}})
