@@ -74,7 +74,7 @@ def done_project(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], su
 
 def test_full_run_produces_every_artifact(done_project):
     project, hashes, first = done_project
-    assert stages_ran(first) == {"acquire", "extract", "build_kg", "train_deepwalk", "train_analogy",
+    assert stages_ran(first) == {"acquire", "extract", "build_kg", "train_deepwalk", "train_analogy", "train_kge",
                                  "train_spatial", "export", "visibility", "nav_eval", "report"}
     for rel in ("reports/nav_eval.md", "reports/index.html", "artifacts/nav_eval/episodes.parquet",
                 "artifacts/export_manifest.json", "data/visibility/visibility.parquet"):
