@@ -6,6 +6,9 @@ from outs -> deps, and each stage's code from the imports of its entry module
 code reads. Keep paths here in sync with docs/CONTRACTS.md.
 """
 from pipeline.stage import Plot, StageSpec
+from stages.trained import FOLDERS as MODEL_FOLDERS
+from stages.trained import KGE_FOLDER
+from stages.trained import PARAMS as MODEL_LIST_PARAMS
 
 #: acquire's tables (not its summary.json/metrics.json: a param that changes only
 #: what acquire reports, e.g. data.reachable=derive on FloorPlans given their
@@ -61,6 +64,14 @@ STAGES = [
         description="ANALOGY multi-relational embeddings with filtered link-prediction evaluation",
     ),
     StageSpec(
+        name="train_kge",
+        entry="stages.train_kge:run",
+        deps=("data/kg/",),
+        outs=(KGE_FOLDER,),
+        params=("kge", "seed"),
+        description="The kge.models list (PyKEEN's model zoo) on the same split, both evaluators' filtered ranks",
+    ),
+    StageSpec(
         name="train_spatial",
         entry="stages.train_spatial:run",
         # The other models' vectors only for the intrinsic check in metrics.json.
@@ -74,12 +85,12 @@ STAGES = [
     StageSpec(
         name="export",
         entry="stages.export:run",
-        deps=("artifacts/models/deepwalk/", "artifacts/models/analogy/", "artifacts/models/spatial/"),
+        deps=MODEL_FOLDERS,
         # The store is append-only: the engine hands the stage the current store to add to,
         # so versions made by `pipeline embeddings import` stay.
         outs=("artifacts/embeddings/", "artifacts/export_manifest.json"),
         persist=("artifacts/embeddings/",),
-        params=("export",),
+        params=("export", *MODEL_LIST_PARAMS),
         path_params=("export.reference_path",),
         data=("kg/data/thor_types.txt",),
         description="Versioned, append-only embedding tables + language baselines",
@@ -109,10 +120,9 @@ STAGES = [
     StageSpec(
         name="report",
         entry="stages.report:run",
-        deps=("artifacts/nav_eval/", "data/kg/", "artifacts/models/deepwalk/", "artifacts/models/analogy/",
-              "artifacts/models/spatial/"),
+        deps=("artifacts/nav_eval/", "data/kg/", *MODEL_FOLDERS),
         outs=("reports/",),
-        params=("report",),
+        params=("report", *MODEL_LIST_PARAMS),
         data=("nav_eval/report/templates/index.html.j2", "nav_eval/report/templates/nav_eval.md.j2"),
         # The figures, and the data of each as a table DVC draws (`dvc plots show`) on the
         # columns the report writes (nav_eval/report).
