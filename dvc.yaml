@@ -235,6 +235,56 @@ stages:
     - sight
     outs:
     - data/visibility
+  train_context:
+    cmd: pipeline run train_context --force --no-upstream
+    desc: 'Contextual sub-goal prior: boosted trees scoring seen instances, from training-scene decisions'
+    deps:
+    - kg/__init__.py
+    - kg/errors.py
+    - kg/vocabulary.py
+    - models/__init__.py
+    - models/context/__init__.py
+    - models/context/features.py
+    - models/context/layout.py
+    - models/context/model.py
+    - models/context/spec.py
+    - models/context/tables.py
+    - models/context/trees.py
+    - models/vectors.py
+    - nav_eval/__init__.py
+    - nav_eval/agents.py
+    - nav_eval/benchmark.py
+    - nav_eval/context_agent.py
+    - nav_eval/controls.py
+    - nav_eval/env.py
+    - nav_eval/episodes.py
+    - nav_eval/evaluate.py
+    - nav_eval/grid.py
+    - nav_eval/mapping.py
+    - nav_eval/metrics.py
+    - nav_eval/stats.py
+    - nav_eval/strata.py
+    - nav_eval/task.py
+    - stages/__init__.py
+    - stages/train_context.py
+    - kg/data/query_types.txt
+    - data/scenes
+    - data/visibility/visibility.parquet
+    - artifacts/models/spatial/vectors.parquet
+    - artifacts/models/deepwalk/vectors.parquet
+    - artifacts/models/analogy/vectors.parquet
+    params:
+    - context
+    - seed
+    - kg.scene_splits
+    - nav.visible_area_threshold
+    - nav.step_multiple
+    - nav.move_mode
+    - nav.max_path_factor
+    - nav.success_distance
+    - nav.objectnav_auto_stop
+    outs:
+    - artifacts/models/context
   nav_eval:
     cmd: pipeline run nav_eval --force --no-upstream
     desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding, strata, controls, prior_gain'
@@ -244,6 +294,13 @@ stages:
     - kg/files.py
     - kg/vocabulary.py
     - models/__init__.py
+    - models/context/__init__.py
+    - models/context/features.py
+    - models/context/layout.py
+    - models/context/model.py
+    - models/context/spec.py
+    - models/context/tables.py
+    - models/context/trees.py
     - models/store/__init__.py
     - models/store/errors.py
     - models/store/index.py
@@ -255,6 +312,7 @@ stages:
     - nav_eval/__init__.py
     - nav_eval/agents.py
     - nav_eval/benchmark.py
+    - nav_eval/context_agent.py
     - nav_eval/controls.py
     - nav_eval/env.py
     - nav_eval/episodes.py
@@ -278,6 +336,7 @@ stages:
     - data/visibility/visibility.parquet
     - artifacts/embeddings
     - data/relations/relations.parquet
+    - artifacts/models/context/model.json
     params:
     - nav
     - seed
@@ -326,6 +385,7 @@ metrics:
 - artifacts/models/analogy/metrics.json
 - artifacts/models/spatial/metrics.json
 - data/visibility/metrics.json
+- artifacts/models/context/metrics.json
 - artifacts/nav_eval/metrics.json
 plots:
 - reports/prior_gain.png

@@ -35,6 +35,7 @@ from nav_eval.agents import (
     baseline_agent,
 )
 from nav_eval.benchmark import BenchmarkConfig, Roles, benchmark_summary, headline_metrics
+from nav_eval.context_agent import CONTEXT, DecisionScorer, context_agents
 from nav_eval.controls import (
     COOCCURRENCE_PRIOR,
     CooccurrencePrior,
@@ -305,6 +306,8 @@ class SinglePlan:
     models: Mapping[str, SimilarityMatrix]
     #: the cooccurrence-prior control's (independent mode, with relations), else None
     prior: SimilarityMatrix | None = None
+    #: the contextual prior's scorer (:mod:`nav_eval.context_agent`), else None
+    context: DecisionScorer | None = None
 
 
 @dataclass(frozen=True)
@@ -332,6 +335,8 @@ def single_agents(plan: SinglePlan) -> SingleAgents:
         if plan.prior is not None:
             controls.append(SimilarityAgent(COOCCURRENCE_PRIOR, EmbeddingScorer(plan.prior.similarity_to_many),
                                             policy))
+    if plan.context is not None:
+        controls += context_agents(plan.context, policy)
     return SingleAgents(similarity, [*similarity, *(baseline_agent(b, config.seed, policy) for b in baselines),
                                      *controls])
 
@@ -428,11 +433,11 @@ def similarity_matrices(embeddings: Mapping[str, Embedding], queries: Sequence[s
 
 
 def single_plan(config: NavConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
-                prior: SimilarityMatrix | None) -> SinglePlan:
-    """The plan of the single-object work; the cooccurrence prior only where the
-    benchmark plays it (the independent mode)."""
-    plan = SinglePlan(config, tuple(queries), dict(models),
-                      prior if config.episode_mode == "independent" else None)
+                prior: SimilarityMatrix | None, context: DecisionScorer | None = None) -> SinglePlan:
+    """The plan of the single-object work; the cooccurrence prior and the contextual
+    prior only where the benchmark plays them (the independent mode)."""
+    bench = config.episode_mode == "independent"
+    plan = SinglePlan(config, tuple(queries), dict(models), prior if bench else None, context if bench else None)
     names = [a.name for a in single_agents(plan).all]
     clash = sorted({n for n in names if names.count(n) > 1})
     if clash:
@@ -513,7 +518,8 @@ def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddin
     summary["scenes"] = len(results)
     metrics: dict[str, Any] = {}
     if bench:
-        roles = Roles(tuple(a.name for a in similarity), {a.name: inverted_name(a.name) for a in similarity},
+        priors = [a.name for a in similarity] + ([CONTEXT] if plan.context is not None else [])
+        roles = Roles(tuple(priors), {name: inverted_name(name) for name in priors},
                       cooccurrence=COOCCURRENCE_PRIOR if with_prior else None)
         strata_definition = {
             "hard_min_nodes": config.hard_min_nodes, "hard_min_metres": config.hard_min_metres,

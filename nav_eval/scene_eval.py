@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from kg import vocabulary
+from nav_eval.context_agent import DecisionScorer
 from nav_eval.controls import cooccurrence_prior
 from nav_eval.env import SceneEnv, SceneSource
 from nav_eval.evaluate import (
@@ -79,18 +80,20 @@ def evaluate_scene(scene: str, *, scenes: SceneSource, plan: ScenePlan) -> Scene
 def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str, Embedding], config: NavConfig,
                  tasks: TasksConfig | None = None, relations: pd.DataFrame | None = None, *,
                  mapper: Mapper | None = None, workers: int = 1, processes: bool = False,
-                 progress: Progress | None = None) -> tuple[NavResult, TaskResult | None]:
+                 progress: Progress | None = None, context: DecisionScorer | None = None,
+                 ) -> tuple[NavResult, TaskResult | None]:
     """:func:`nav_eval.evaluate.evaluate` and, when ``tasks`` has one enabled,
     :func:`nav_eval.task_eval.evaluate_tasks`, with the same results, from one pass
     over the scenes through ``mapper`` (default :func:`nav_eval.mapping.map_here`;
-    ``workers``, ``processes`` and ``progress`` are handed to it)."""
+    ``workers``, ``processes`` and ``progress`` are handed to it); ``context``: the
+    contextual prior's scorer, played with its inversion beside the controls."""
     t0 = time.perf_counter()
     source = scene_source(all_envs)
     queries = tuple(vocabulary.query_types())
     matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
     prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) if relations is not None else None
     prior_sims = prior_matrix(prior, queries, source)
-    single = single_plan(config, matrices, queries, prior_sims)
+    single = single_plan(config, matrices, queries, prior_sims, context)
     plan = ScenePlan(single, task_plan(config, tasks, matrices, queries, prior_sims)
                      if tasks is not None and tasks.enabled else None)
     names = split_scenes(source, config.split)

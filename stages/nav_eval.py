@@ -2,7 +2,9 @@
 
 Thin glue: reads the scene tables, the visibility table, the relations (the
 training scenes' rows make the cooccurrence-prior control) and the embedding store
-(the `current` version of every model, or of those in ``nav.models``), calls
+(the `current` version of every model, or of those in ``nav.models``) and the
+contextual prior (``artifacts/models/context/model.json``, played with its inversion
+beside the controls), calls
 :func:`nav_eval.scene_eval.evaluate_all` with ``ctx.map`` (the scenes on the run's
 executor: ``nav.workers`` local processes, or a Ray cluster), writes
 ``artifacts/nav_eval/``:
@@ -20,6 +22,7 @@ from pipeline.stage import StageContext
 OUT = "artifacts/nav_eval/"
 STORE = "artifacts/embeddings/"
 RELATIONS = "data/relations/relations.parquet"
+CONTEXT_MODEL = "artifacts/models/context/model.json"
 
 
 def run(ctx: StageContext) -> None:
@@ -28,6 +31,8 @@ def run(ctx: StageContext) -> None:
 
     from kg import vocabulary
     from kg.errors import InputError
+    from models.context.layout import LAYOUT_COLUMNS, scene_layouts
+    from models.context.model import ContextScorer, read_model
     from models.store import list_models, load_embeddings
     from nav_eval.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
     from nav_eval.episodes import split_scene_names
@@ -39,7 +44,8 @@ def run(ctx: StageContext) -> None:
     tasks = TasksConfig.from_params(ctx.param("nav"))
     scenes_dir = ctx.dep("data/scenes")
     scenes = pq.read_table(scenes_dir / "scenes.parquet")
-    objects = pq.read_table(scenes_dir / "objects.parquet", columns=["scene", *NAV_OBJECT_COLUMNS])
+    objects = pq.read_table(scenes_dir / "objects.parquet",
+                            columns=sorted({"scene", *NAV_OBJECT_COLUMNS, *LAYOUT_COLUMNS}))
     reachable = pq.read_table(scenes_dir / "reachable.parquet", columns=["scene", *NAV_CELL_COLUMNS])
     sight_path = ctx.dep("data/visibility/visibility.parquet")
     visibility = pq.read_table(sight_path, columns=["scene", *NAV_SIGHT_COLUMNS])
@@ -63,6 +69,10 @@ def run(ctx: StageContext) -> None:
                              f"(sight.scenes); nothing to evaluate")
     tables = nav_tables(scenes, objects, reachable, visibility, vocabulary.query_types(),
                         config.visible_area_threshold, scene_names=names)
+    # The contextual prior reads the evaluated scenes' objects (parents, boxes) as it sees them.
+    context = ContextScorer(read_model(ctx.dep(CONTEXT_MODEL)), scene_layouts(
+        tables.scenes, {c: objects.column(c).to_pylist() for c in ("scene", *LAYOUT_COLUMNS)},
+        vocabulary.query_types()))
     relations = pq.read_table(ctx.dep(RELATIONS), columns=["head", "relation", "tail", "scene", "split"]).to_pandas()
 
     root = ctx.dep(STORE)
@@ -79,7 +89,7 @@ def run(ctx: StageContext) -> None:
     result, more = evaluate_all(
         tables, embeddings, config, tasks, relations, mapper=ctx.map, workers=int(ctx.param("nav.workers", 1)),
         processes=True,
-        progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"))
+        progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"), context=context)
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
 
     out = ctx.out(OUT)

@@ -67,6 +67,18 @@ STAGES = [
         description="Vectors fitted to the object types' distances in the training scenes (geodesic, box gap)",
     ),
     StageSpec(
+        name="train_context",
+        entry="stages.train_context:run",
+        deps=("data/scenes/", "data/visibility/visibility.parquet", "artifacts/models/spatial/vectors.parquet",
+              "artifacts/models/deepwalk/vectors.parquet", "artifacts/models/analogy/vectors.parquet"),
+        outs=("artifacts/models/context/",),
+        params=("context", "seed", "kg.scene_splits", "nav.visible_area_threshold", "nav.step_multiple",
+                "nav.move_mode", "nav.max_path_factor", "nav.success_distance", "nav.objectnav_auto_stop"),
+        data=("kg/data/query_types.txt",),
+        metrics=("artifacts/models/context/metrics.json",),
+        description="Contextual sub-goal prior: boosted trees scoring seen instances, from training-scene decisions",
+    ),
+    StageSpec(
         name="export",
         entry="stages.export:run",
         deps=("artifacts/models/deepwalk/", "artifacts/models/analogy/", "artifacts/models/spatial/"),
@@ -94,7 +106,7 @@ STAGES = [
         entry="stages.nav_eval:run",
         # Only the table: visibility's metrics.json may change without the sight changing.
         deps=("data/scenes/", "data/visibility/visibility.parquet", "artifacts/embeddings/",
-              "data/relations/relations.parquet"),
+              "data/relations/relations.parquet", "artifacts/models/context/model.json"),
         outs=("artifacts/nav_eval/",),
         params=("nav", "seed"),
         data=("kg/data/query_types.txt", "kg/data/thor_types.txt"),

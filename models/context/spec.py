@@ -1,0 +1,149 @@
+"""The feature spec of the contextual scorer: every column, named, in its group.
+
+Groups (each an ablation step; ``base`` is always on):
+
+- ``base``: the number of candidates (the walk to a candidate is no feature: it
+  changes at every step, and a prior that follows it turns back and forth);
+- ``embedding``: each embedding's similarity of the query to the candidate's type,
+  and that similarity less the best candidate's;
+- ``object``: the candidate's relations among the objects seen (its parent's type
+  similarity when the parent was seen, the types it holds), whether it stands on
+  the floor, its height and box size;
+- ``seen``: the bag of types seen in this episode so far, the room-type posterior
+  they give and the query's presence expected from it;
+- ``geometry``: the distance from the candidate to the nearest seen instance of each
+  of the query's ``related_k`` most related types (and their minimum).
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from kg.errors import InputError
+
+GROUPS = ("base", "embedding", "object", "seen", "geometry")
+#: the ablation steps, each adding one group to the previous
+ABLATION = (("base", "embedding"), ("base", "embedding", "object"), ("base", "embedding", "object", "seen"), GROUPS)
+TARGETS = ("distance", "relative")
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    group: str
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Which features a model reads; :meth:`columns` names each of them in order."""
+
+    #: the embeddings whose similarities are features (the first one also picks the related types)
+    embeddings: tuple[str, ...]
+    #: the types of the seen-type bag
+    types: tuple[str, ...]
+    rooms: tuple[str, ...]
+    related_k: int = 3
+    groups: tuple[str, ...] = GROUPS
+
+    def __post_init__(self) -> None:
+        unknown = [g for g in self.groups if g not in GROUPS]
+        if unknown or "base" not in self.groups:
+            raise InputError(f"context.groups: must include 'base' and be among {GROUPS}, got {list(self.groups)}")
+        if not self.embeddings:
+            raise InputError("context.embeddings: at least one embedding is needed")
+        if self.related_k < 1:
+            raise InputError(f"context.related_k must be at least 1, got {self.related_k}")
+
+    def columns(self) -> tuple[Column, ...]:
+        cols = [Column("n_candidates", "base")]
+        if "embedding" in self.groups:
+            for e in self.embeddings:
+                cols += [Column(f"sim:{e}:candidate", "embedding"), Column(f"sim:{e}:candidate_vs_best", "embedding")]
+        if "object" in self.groups:
+            cols += [Column("parent_seen", "object"), Column("on_floor", "object"), Column("holds_n", "object")]
+            for e in self.embeddings:
+                cols += [Column(f"sim:{e}:parent", "object"), Column(f"sim:{e}:holds_max", "object")]
+            cols += [Column(n, "object") for n in ("bottom_m", "top_m", "size_max_m", "log_volume")]
+        if "seen" in self.groups:
+            cols += [Column(f"seen:{t}", "seen") for t in self.types]
+            cols += [Column("seen_n_types", "seen")]
+            cols += [Column(f"room:{r}", "seen") for r in self.rooms]
+            cols += [Column("room:query_presence", "seen")]
+        if "geometry" in self.groups:
+            cols += [Column(f"related{k}_m", "geometry") for k in range(1, self.related_k + 1)]
+            cols += [Column("related_min_m", "geometry")]
+        return tuple(cols)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.columns())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"embeddings": list(self.embeddings), "types": list(self.types), "rooms": list(self.rooms),
+                "related_k": self.related_k, "groups": list(self.groups),
+                "columns": [{"name": c.name, "group": c.group} for c in self.columns()]}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> FeatureSpec:
+        spec = cls(tuple(d["embeddings"]), tuple(d["types"]), tuple(d["rooms"]), int(d["related_k"]),
+                   tuple(d["groups"]))
+        if "columns" in d and [c["name"] for c in d["columns"]] != list(spec.names):
+            raise InputError("context model: the stored feature columns do not match the spec's")
+        return spec
+
+
+@dataclass(frozen=True)
+class ContextConfig:
+    """The ``context`` params section (every value checked here)."""
+
+    embeddings: tuple[str, ...] = ("spatial", "deepwalk")
+    groups: tuple[str, ...] = GROUPS
+    related_k: int = 3
+    #: types in the seen-type bag: those whose training-scene frequency differs most between rooms
+    bag_size: int = 16
+    target: str = "relative"
+    #: share of the decisions' moves that follow the target-nearest candidate (else random)
+    oracle_share: float = 0.0
+    starts_per_pair: int = 2
+    max_decisions: int = 8
+    max_iter: int = 150
+    learning_rate: float = 0.1
+    max_leaf_nodes: int = 31
+    min_samples_leaf: int = 40
+    l2_regularization: float = 0.0
+    threads: int = 1
+    seed: int = 33
+
+    def __post_init__(self) -> None:
+        if self.target not in TARGETS:
+            raise InputError(f"context.target must be one of {TARGETS}, got {self.target!r}")
+        for key in ("bag_size", "starts_per_pair", "max_decisions", "max_iter", "max_leaf_nodes", "min_samples_leaf",
+                    "threads"):
+            if int(getattr(self, key)) < 1:
+                raise InputError(f"context.{key} must be at least 1, got {getattr(self, key)!r}")
+        if not 0 < self.learning_rate <= 1:
+            raise InputError(f"context.learning_rate must be in (0, 1], got {self.learning_rate!r}")
+        if not 0 <= self.oracle_share <= 1:
+            raise InputError(f"context.oracle_share must be in [0, 1], got {self.oracle_share!r}")
+        if self.l2_regularization < 0:
+            raise InputError(f"context.l2_regularization must be >= 0, got {self.l2_regularization!r}")
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any], seed: int) -> ContextConfig:
+        known = set(cls.__dataclass_fields__) - {"seed"}
+        unknown = sorted(set(params) - known)
+        if unknown:
+            raise InputError(f"params context: unknown key(s) {unknown}; known: {sorted(known)}")
+        kw: dict[str, Any] = dict(params)
+        for k in ("embeddings", "groups"):
+            if k in kw:
+                kw[k] = tuple(kw[k])
+        return cls(**kw, seed=int(seed))
+
+    def spec(self, types: Sequence[str], rooms: Sequence[str]) -> FeatureSpec:
+        return FeatureSpec(tuple(self.embeddings), tuple(types), tuple(rooms), int(self.related_k),
+                           tuple(self.groups))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}

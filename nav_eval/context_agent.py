@@ -1,0 +1,153 @@
+"""The contextual sub-goal prior in Algorithm 1, and the decision points it learns from.
+
+:class:`ContextAgent` plays Algorithm 1 (:func:`nav_eval.agents.run_episode`) with a
+scorer of each visible candidate *instance* that reads what the agent has seen in
+this episode: at every scan it hands the scorer the candidates and the mask of every
+object seen so far (this scan included), and takes the best score; ties by the task grid's geodesic, then
+objectId, as :func:`nav_eval.agents.rank_chooser`. ``sign=-1`` is its inversion (a
+control). The scorer comes from outside (``models.context`` through the stage), as
+any object with :class:`DecisionScorer`'s shape.
+
+:func:`decision_points` plays Algorithm 1 on a scene with a seeded chooser (random,
+or the target-nearest candidate for a share of the moves) and records its decisions:
+for training the scorer on the training scenes. A candidate's label is the geodesic
+from its sub-goal cell to the nearest instance of
+the query type (:meth:`nav_eval.controls.SceneOraclePriorAgent.distances`).
+"""
+from __future__ import annotations
+
+import random
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from nav_eval.agents import EpisodeResult, PolicyConfig, run_episode
+from nav_eval.controls import SceneOraclePriorAgent, inverted_name
+from nav_eval.env import SceneEnv
+from nav_eval.episodes import draw_starts
+from nav_eval.task import Task, TaskConfig, make_task
+
+CONTEXT = "context"
+
+
+class SceneDecisionScorer(Protocol):
+    def scores(self, query: str, candidates: Sequence[int], seen: np.ndarray) -> np.ndarray:
+        """(C,) score of each candidate (higher: a better sub-goal)."""
+
+
+class DecisionScorer(Protocol):
+    def bind(self, scene: str, object_ids: Sequence[str]) -> SceneDecisionScorer:
+        """The scorer of one scene whose objects are ``object_ids`` (the environment's order)."""
+
+
+@dataclass
+class ContextAgent:
+    name: str
+    scorer: DecisionScorer
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    sign: float = 1.0
+    _bound: dict[str, tuple[SceneEnv, SceneDecisionScorer]] = field(default_factory=dict)
+
+    def bound(self, env: SceneEnv) -> SceneDecisionScorer:
+        got = self._bound.get(env.scene)
+        if got is None or got[0] is not env:
+            got = self._bound[env.scene] = (env, self.scorer.bind(env.scene, env.objects.ids))
+        return got[1]
+
+    def run(self, env: SceneEnv, task: Task, draw: int, record: bool = False) -> EpisodeResult:  # noqa: ARG002
+        if task.invalid:
+            return run_episode(env, task, lambda c, _cell: c[0], self.policy, record)
+        scorer = self.bound(env)
+        seen = np.zeros(len(env.objects.ids), dtype=bool)
+        dist = task.grid.dist_view
+        goals = task.subgoal_cells
+        visible = env.visible
+        query = task.query
+        sign = self.sign
+
+        def choose(candidates: list[int], cell: int) -> int:
+            seen[list(visible[cell])] = True
+            s = sign * np.asarray(scorer.scores(query, candidates, seen), dtype=np.float64)
+            best = float(s.max())
+            ties = [j for j, v in zip(candidates, s.tolist()) if v == best]
+            if len(ties) == 1:
+                return ties[0]
+            return min(ties, key=lambda j: (dist[cell, goals[j]], j))
+
+        return run_episode(env, task, choose, self.policy, record)
+
+
+def context_agents(scorer: DecisionScorer, policy: PolicyConfig) -> list[ContextAgent]:
+    """The contextual prior and its inversion."""
+    return [ContextAgent(CONTEXT, scorer, policy), ContextAgent(inverted_name(CONTEXT), scorer, policy, -1.0)]
+
+
+def scene_type_geodesics(env: SceneEnv) -> tuple[tuple[str, ...], np.ndarray]:
+    """The scene's sorted types and their minimum geodesic (metres, metric grid) between
+    distinct instances, as :func:`nav_eval.geodesics.type_geodesics` on the environment's grid."""
+    types = tuple(sorted(set(env.objects.types)))
+    if not types:
+        return types, np.zeros((0, 0))
+    code = np.searchsorted(np.asarray(types), np.asarray(env.objects.types))
+    order = np.argsort(code, kind="stable")
+    starts = np.searchsorted(code[order], np.arange(len(types)))
+    cells = env.obj_cell[order]
+    d = env.grids["metric"].dist[np.ix_(cells, cells)].copy()
+    np.fill_diagonal(d, np.inf)
+    dist = np.minimum.reduceat(np.minimum.reduceat(d, starts, axis=0), starts, axis=1)
+    return types, np.minimum(dist, dist.T)
+
+
+@dataclass(frozen=True)
+class DecisionPoint:
+    scene: str
+    query: str
+    cell: int
+    candidates: tuple[int, ...]
+    #: every object seen so far in the episode, this scan included (ascending)
+    seen: tuple[int, ...]
+    #: metres from each candidate's sub-goal cell to the nearest instance of the query (inf: none reachable)
+    labels: tuple[float, ...]
+
+
+def decision_points(env: SceneEnv, queries: Sequence[str], starts_per_pair: int, seed: int, task_config: TaskConfig,
+                    policy: PolicyConfig, max_decisions: int, oracle_share: float = 0.0) -> list[DecisionPoint]:
+    """The first ``max_decisions`` decisions of Algorithm 1 from ``starts_per_pair``
+    seeded start cells per query type present, in ``queries`` order; at each decision
+    the chooser takes, with probability ``oracle_share``, the candidate nearest the
+    target (the labels' best, so the decisions cover the states a good prior reaches),
+    else a random one (a generator seeded by (seed, scene, query, draw))."""
+    present = set(env.objects.types)
+    oracle = SceneOraclePriorAgent(policy)
+    out: list[DecisionPoint] = []
+    for q in queries:
+        if q not in present:
+            continue
+        for draw, start in enumerate(draw_starts(env, q, starts_per_pair, seed)):
+            task = make_task(env, q, start, task_config)
+            if not task.invalid:
+                rng = random.Random(f"context/{seed}/{env.scene}/{q}/{draw}")
+                out += _episode_decisions(env, task, oracle.distances(env, task), rng, policy, max_decisions,
+                                          oracle_share)
+    return out
+
+
+def _episode_decisions(env: SceneEnv, task: Task, labels: np.ndarray, rng: random.Random, policy: PolicyConfig,
+                       max_decisions: int, oracle_share: float) -> list[DecisionPoint]:
+    seen = np.zeros(len(env.objects.ids), dtype=bool)
+    taken: list[DecisionPoint] = []
+
+    def choose(candidates: list[int], cell: int) -> int:
+        seen[list(env.visible[cell])] = True
+        if len(taken) < max_decisions:
+            taken.append(DecisionPoint(env.scene, task.query, int(cell), tuple(candidates),
+                                       tuple(np.flatnonzero(seen).tolist()),
+                                       tuple(float(labels[j]) for j in candidates)))
+        if rng.random() < oracle_share:
+            return min(candidates, key=lambda j: (labels[j], j))
+        return candidates[rng.randrange(len(candidates))]
+
+    run_episode(env, task, choose, policy)
+    return taken
