@@ -141,7 +141,7 @@ context:
   target: relative        # relative (walk less the decision's best: a ranking) | distance (the walk)
   oracle_share: 0.0       # share of moves that follow the target-nearest candidate while recording
   starts_per_pair: 2      # seeded start cells per (training scene, query type)
-  max_decisions: 6        # decisions recorded per episode at most
+  max_decisions: 8        # decisions recorded per episode at most
   max_iter: 100           # boosting iterations (trees)
   learning_rate: 0.1
   max_leaf_nodes: 31
