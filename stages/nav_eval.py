@@ -70,9 +70,14 @@ def run(ctx: StageContext) -> None:
     tables = nav_tables(scenes, objects, reachable, visibility, vocabulary.query_types(),
                         config.visible_area_threshold, scene_names=names)
     # The contextual prior reads the evaluated scenes' objects (parents, boxes) as it sees them.
-    context = ContextScorer(read_model(ctx.dep(CONTEXT_MODEL)), scene_layouts(
-        tables.scenes, {c: objects.column(c).to_pylist() for c in ("scene", *LAYOUT_COLUMNS)},
-        vocabulary.query_types()))
+    # Under the engine train_context always ran first; a hand-made project may have no model.
+    context = None
+    if ctx.dep(CONTEXT_MODEL).is_file():
+        context = ContextScorer(read_model(ctx.dep(CONTEXT_MODEL)), scene_layouts(
+            tables.scenes, {c: objects.column(c).to_pylist() for c in ("scene", *LAYOUT_COLUMNS)},
+            vocabulary.query_types()))
+    else:
+        ctx.log.warning("nav_eval: no %s: the contextual prior is not played", CONTEXT_MODEL)
     relations = pq.read_table(ctx.dep(RELATIONS), columns=["head", "relation", "tail", "scene", "split"]).to_pandas()
 
     root = ctx.dep(STORE)
