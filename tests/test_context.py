@@ -40,7 +40,8 @@ def tables(ithor_scenes: Path) -> dict[str, pa.Table]:
     scenes = pd.read_parquet(ithor_scenes / "scenes.parquet", columns=["scene", "room_type", "split"])
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")
     reachable = pd.read_parquet(ithor_scenes / "reachable.parquet", columns=["scene", "x", "z"])
-    scenes, objects, reachable = (f[f["scene"].isin(names)].reset_index(drop=True) for f in (scenes, objects, reachable))
+    scenes, objects, reachable = (f[f["scene"].isin(names)].reset_index(drop=True)
+                                  for f in (scenes, objects, reachable))
     sight = standin_visibility(objects, reachable, vocabulary.query_types())
     objects = objects[sorted({"scene", "pos_x", "pos_z", *LAYOUT_COLUMNS})]
     assert set(scenes["split"]) == {"train", "val"}, scenes
@@ -57,7 +58,8 @@ def trained_json(tables: dict[str, pa.Table], keep: list[str] | None = None, **o
     if keep is not None:
         t = {k: v.filter(pa.compute.is_in(v.column("scene"), pa.array(keep))) for k, v in t.items()}
     config = ContextConfig.from_params({**SMALL, **over}, 33)
-    return train(config, {}, t["scenes"], t["objects"], t["reachable"], t["sight"], vectors(), ["train"]).model.to_json()
+    trained = train(config, {}, t["scenes"], t["objects"], t["reachable"], t["sight"], vectors(), ["train"])
+    return trained.model.to_json()
 
 
 @pytest.fixture(scope="module")
@@ -118,10 +120,12 @@ def perturbed(layout: SceneLayout, hidden: np.ndarray, rng: np.random.Generator)
     pool = sorted(vocabulary.query_types())
     for j in pick:
         types[j] = pool[int(rng.integers(len(pool)))]
+
     def redraw(a: np.ndarray, scale: float) -> np.ndarray:
         b = a.copy()
         b[pick] = rng.normal(scale=scale, size=b[pick].shape)
         return b
+
     parent = layout.parent.copy()
     parent[pick] = rng.integers(-1, m, size=len(pick))
     on_floor = layout.on_floor.copy()
@@ -151,8 +155,6 @@ def test_an_object_not_seen_changes_no_score(tables: dict[str, pa.Table], model_
     other = ContextScorer(model, {env.scene: perturbed(layout, hidden, rng)}).bind(env.scene, env.objects.ids)
     assert hidden.any()
     np.testing.assert_array_equal(base.scores(query, candidates, seen), other.scores(query, candidates, seen))
-    # a seen object does count: redrawing every non-candidate changes some score somewhere
-    # (checked over the whole run in test_seen_objects_do_change_scores)
 
 
 def test_seen_objects_do_change_scores(tables: dict[str, pa.Table], model_dir: Path) -> None:
@@ -203,3 +205,20 @@ def test_bad_config_and_inputs_are_named(tables: dict[str, pa.Table]) -> None:
         train(ContextConfig.from_params(SMALL, 33), {}, tables["scenes"], tables["objects"], tables["reachable"],
               tables["sight"], vectors(), ["nosuch"])
     assert "analogy" in TRAINED
+
+
+def test_nav_eval_plays_context_beside_the_controls(tables: dict[str, pa.Table], model_dir: Path) -> None:
+    from nav_eval.scene_eval import evaluate_all
+
+    env, layouts, model = scene_setup(tables, model_dir, EVAL_SCENES[1])
+    config = NavConfig(protocols=("seed", "objectnav"), starts_per_pair=1, hard_starts_per_pair=0,
+                       bootstrap_samples=20, permutation_samples=20)
+    nav, _ = evaluate_all([env], {}, config, context=ContextScorer(model, layouts))
+    df = nav.episodes.to_pandas()
+    for protocol in config.protocols:
+        mine = df[df["protocol"] == protocol]
+        context = mine[mine["embedding"] == "context"][["query", "start", "draw"]].reset_index(drop=True)
+        oracle = mine[mine["embedding"] == "scene-oracle-prior"][["query", "start", "draw"]].reset_index(drop=True)
+        assert len(context) > 0 and context.equals(oracle)  # the same episodes as every control
+        assert (mine["embedding"] == "inverted-context").sum() == len(context)
+    assert "context" in nav.summary["benchmark"]["roles"]["embeddings"]
