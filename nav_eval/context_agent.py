@@ -67,11 +67,17 @@ class ContextAgent:
         query = task.query
         sign = self.sign
 
+        # an episode that comes back to a scan it made, having seen nothing new, gets the same scores
+        memo: dict[tuple[tuple[int, ...], bytes], list[float]] = {}
+
         def choose(candidates: list[int], cell: int) -> int:
             seen[list(visible[cell])] = True
-            s = sign * np.asarray(scorer.scores(query, candidates, seen), dtype=np.float64)
-            best = float(s.max())
-            ties = [j for j, v in zip(candidates, s.tolist()) if v == best]
+            key = (tuple(candidates), np.packbits(seen).tobytes())
+            s = memo.get(key)
+            if s is None:
+                s = memo[key] = (sign * np.asarray(scorer.scores(query, candidates, seen), dtype=np.float64)).tolist()
+            best = max(s)
+            ties = [j for j, v in zip(candidates, s) if v == best]
             if len(ties) == 1:
                 return ties[0]
             return min(ties, key=lambda j: (dist[cell, goals[j]], j))

@@ -5,7 +5,7 @@ error) is its baseline plus the sum of its trees' leaf values; each tree sends a
 row left when its feature is ``<=`` the node's threshold, and a missing value (nan)
 the way the node learned. Stored as flat arrays (every tree's nodes one after the
 other), the forest has stable bytes (JSON of exact floats) and predicts a decision's
-few rows with a handful of numpy operations, all trees at once.
+few rows in a compiled loop (numba) in tens of microseconds.
 """
 from __future__ import annotations
 
@@ -13,9 +13,31 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from kg.errors import InputError
+
+
+@nb.njit(cache=True, nogil=True)
+def _predict(x: np.ndarray, roots: np.ndarray, feature: np.ndarray, threshold: np.ndarray, missing_left: np.ndarray,
+             left: np.ndarray, right: np.ndarray, leaf: np.ndarray, value: np.ndarray) -> np.ndarray:
+    out = np.zeros(x.shape[0])
+    for r in range(x.shape[0]):
+        total = 0.0
+        for t in range(roots.shape[0]):
+            n = roots[t]
+            while not leaf[n]:
+                v = x[r, feature[n]]
+                if np.isnan(v):
+                    n = left[n] if missing_left[n] else right[n]
+                elif v <= threshold[n]:
+                    n = left[n]
+                else:
+                    n = right[n]
+            total += value[n]
+        out[r] = total
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,13 +59,9 @@ class Forest:
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.n_features:
             raise ValueError(f"expected (rows, {self.n_features}) features, got {x.shape}")
-        nodes = np.broadcast_to(self.roots, (x.shape[0], len(self.roots))).copy()
-        rows = np.arange(x.shape[0])[:, None]
-        for _ in range(self.depth):
-            v = x[rows, self.feature[nodes]]
-            go_left = np.where(np.isnan(v), self.missing_left[nodes], v <= self.threshold[nodes])
-            nodes = np.where(go_left, self.left[nodes], self.right[nodes])
-        return self.baseline + self.value[nodes].sum(axis=1)
+        # one compiled walk per row and tree (trees summed in order)
+        return self.baseline + _predict(np.ascontiguousarray(x), self.roots, self.feature, self.threshold,
+                                        self.missing_left, self.left, self.right, self.leaf, self.value)
 
     def to_dict(self) -> dict[str, Any]:
         return {"baseline": float(self.baseline), "depth": int(self.depth), "n_features": int(self.n_features),
