@@ -3,6 +3,7 @@ and navigation on iTHOR's hard/objectnav episodes against the static priors, a
 fixed-random floor and a static ceiling, with the ablation by feature group.
 
     .venv/bin/python benchmarks/context.py [--project .] [--repeats 3] [--floor-seeds 5] [--ablation]
+        [--skip-train-time] [--skip-navigation]
 
 Needs a project where `pipeline run all` has run (data/, artifacts/models/*,
 artifacts/nav_eval/episodes.parquet). Measured:
@@ -276,6 +277,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--samples", type=int, default=10000)
     ap.add_argument("--ablation", action="store_true")
     ap.add_argument("--skip-train-time", action="store_true")
+    ap.add_argument("--skip-navigation", action="store_true", help="only the times")
     args = ap.parse_args(argv)
     from models.context.model import read_model
 
@@ -287,6 +289,9 @@ def main(argv: list[str] | None = None) -> None:
     setup = Setup(project, params)
     model = read_model(project / "artifacts/models/context")
     result["rank"] = rank_time(setup, model, args.decisions)
+    if args.skip_navigation:
+        print(json.dumps(result, indent=1, sort_keys=True, default=float))
+        return
     agents: dict[str, pd.DataFrame] = {}
     for a in ("spatial", "cooccurrence-prior", "random", "scene-oracle-prior", "context", CEILING):
         got = setup.rows_of(a)
