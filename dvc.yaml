@@ -241,6 +241,55 @@ stages:
     - sight
     outs:
     - data/visibility
+  train_context:
+    cmd: pipeline run train_context --force --no-upstream
+    desc: 'Contextual sub-goal prior: boosted trees scoring seen instances, from training-scene decisions'
+    deps:
+    - kg/errors.py
+    - kg/vocabulary.py
+    - models/context/features.py
+    - models/context/layout.py
+    - models/context/model.py
+    - models/context/spec.py
+    - models/context/tables.py
+    - models/context/trees.py
+    - models/vectors.py
+    - nav_eval/agents.py
+    - nav_eval/benchmark.py
+    - nav_eval/context_agent.py
+    - nav_eval/controls.py
+    - nav_eval/env.py
+    - nav_eval/episodes.py
+    - nav_eval/evaluate.py
+    - nav_eval/geodesics.py
+    - nav_eval/grid.py
+    - nav_eval/mapping.py
+    - nav_eval/metrics.py
+    - nav_eval/stats.py
+    - nav_eval/strata.py
+    - nav_eval/task.py
+    - stages/train_context.py
+    - stages/trained.py
+    - kg/data/query_types.txt
+    - data/scenes/scenes.parquet
+    - data/scenes/objects.parquet
+    - data/scenes/reachable.parquet
+    - data/visibility/visibility.parquet
+    - artifacts/models/deepwalk/vectors.parquet
+    - artifacts/models/analogy/vectors.parquet
+    - artifacts/models/spatial/vectors.parquet
+    params:
+    - context
+    - seed
+    - kg.scene_splits
+    - nav.visible_area_threshold
+    - nav.step_multiple
+    - nav.move_mode
+    - nav.max_path_factor
+    - nav.success_distance
+    - nav.objectnav_auto_stop
+    outs:
+    - artifacts/models/context
   nav_eval:
     cmd: pipeline run nav_eval --force --no-upstream
     desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding, strata, controls, prior_gain'
@@ -248,6 +297,12 @@ stages:
     - kg/errors.py
     - kg/files.py
     - kg/vocabulary.py
+    - models/context/features.py
+    - models/context/layout.py
+    - models/context/model.py
+    - models/context/spec.py
+    - models/context/tables.py
+    - models/context/trees.py
     - models/store/__init__.py
     - models/store/errors.py
     - models/store/index.py
@@ -258,6 +313,7 @@ stages:
     - models/store/versions.py
     - nav_eval/agents.py
     - nav_eval/benchmark.py
+    - nav_eval/context_agent.py
     - nav_eval/controls.py
     - nav_eval/env.py
     - nav_eval/episodes.py
@@ -283,6 +339,7 @@ stages:
     - data/visibility/visibility.parquet
     - artifacts/embeddings
     - data/relations/relations.parquet
+    - artifacts/models/context/model.json
     params:
     - nav
     - seed
@@ -330,6 +387,7 @@ metrics:
 - artifacts/models/analogy/metrics.json
 - artifacts/models/spatial/metrics.json
 - data/visibility/metrics.json
+- artifacts/models/context/metrics.json
 - artifacts/nav_eval/metrics.json
 plots:
 - reports/prior_gain.png

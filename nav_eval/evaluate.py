@@ -35,6 +35,7 @@ from nav_eval.agents import (
     baseline_agent,
 )
 from nav_eval.benchmark import BenchmarkConfig, Roles, benchmark_summary, headline_metrics
+from nav_eval.context_agent import CONTEXT, DecisionScorer, context_agents
 from nav_eval.controls import (
     COOCCURRENCE_PRIOR,
     TYPE_ORACLE_PRIOR,
@@ -324,6 +325,8 @@ class SinglePlan:
     #: mode): the fixed-random floor's seeds and the type-oracle prior
     #: (:func:`control_matrices`); each plays as a :class:`SimilarityAgent`
     static_controls: Mapping[str, SimilarityMatrix] = field(default_factory=dict)
+    #: the contextual prior's scorer (:mod:`nav_eval.context_agent`), else None
+    context: DecisionScorer | None = None
 
 
 @dataclass(frozen=True)
@@ -355,6 +358,8 @@ def single_agents(plan: SinglePlan) -> SingleAgents:
                                             policy))
         controls += [SimilarityAgent(name, EmbeddingScorer(m.similarity_to_many), policy)
                      for name, m in plan.static_controls.items()]
+    if plan.context is not None:
+        controls += context_agents(plan.context, policy)
     return SingleAgents(similarity, [*similarity, *(baseline_agent(b, config.seed, policy) for b in baselines),
                                      *controls])
 
@@ -472,13 +477,14 @@ def control_matrices(config: NavConfig, source: SceneSource, names: Sequence[str
 
 def single_plan(config: NavConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
                 prior: SimilarityMatrix | None, cell_size: float,
-                static_controls: Mapping[str, SimilarityMatrix] | None = None) -> SinglePlan:
+                static_controls: Mapping[str, SimilarityMatrix] | None = None,
+                context: DecisionScorer | None = None) -> SinglePlan:
     """The plan of the single-object work on scenes of grid size ``cell_size``; the
-    cooccurrence prior and the static controls only where the benchmark plays them
-    (the independent mode)."""
+    cooccurrence prior, the static controls and the contextual prior only where the
+    benchmark plays them (the independent mode)."""
     bench = config.episode_mode == "independent"
     plan = SinglePlan(config, tuple(queries), dict(models), cell_size, prior if bench else None,
-                      dict(static_controls or {}) if bench else {})
+                      dict(static_controls or {}) if bench else {}, context if bench else None)
     names = [a.name for a in single_agents(plan).all]
     clash = sorted({n for n in names if names.count(n) > 1})
     if clash:
@@ -561,7 +567,8 @@ def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddin
     summary["scenes"] = len(results)
     metrics: dict[str, Any] = {}
     if bench:
-        roles = Roles(tuple(a.name for a in similarity), {a.name: inverted_name(a.name) for a in similarity},
+        priors = [a.name for a in similarity] + ([CONTEXT] if plan.context is not None else [])
+        roles = Roles(tuple(priors), {name: inverted_name(name) for name in priors},
                       cooccurrence=COOCCURRENCE_PRIOR if with_prior else None,
                       floor_seeds=tuple(n for n in map(fixed_random_name, range(config.floor_seeds))
                                         if n in plan.static_controls),

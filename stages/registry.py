@@ -7,7 +7,7 @@ code reads. Keep paths here in sync with docs/CONTRACTS.md.
 """
 from pipeline.stage import Plot, StageSpec
 from stages.trained import FOLDERS as MODEL_FOLDERS
-from stages.trained import KGE_FOLDER
+from stages.trained import KGE_FOLDER, NATIVE
 from stages.trained import PARAMS as MODEL_LIST_PARAMS
 
 #: acquire's tables (not its summary.json/metrics.json: a param that changes only
@@ -106,11 +106,23 @@ STAGES = [
         description="Per (scene, cell, view) visible-bbox area fraction of every object (box ray casting)",
     ),
     StageSpec(
+        name="train_context",
+        entry="stages.train_context:run",
+        deps=(*SCENE_TABLES, "data/visibility/visibility.parquet",
+              *(f"artifacts/models/{m}/vectors.parquet" for m in NATIVE)),
+        outs=("artifacts/models/context/",),
+        params=("context", "seed", "kg.scene_splits", "nav.visible_area_threshold", "nav.step_multiple",
+                "nav.move_mode", "nav.max_path_factor", "nav.success_distance", "nav.objectnav_auto_stop"),
+        data=("kg/data/query_types.txt",),
+        metrics=("artifacts/models/context/metrics.json",),
+        description="Contextual sub-goal prior: boosted trees scoring seen instances, from training-scene decisions",
+    ),
+    StageSpec(
         name="nav_eval",
         entry="stages.nav_eval:run",
         # Only the table: visibility's metrics.json may change without the sight changing.
         deps=(*SCENE_TABLES, "data/visibility/visibility.parquet", "artifacts/embeddings/",
-              "data/relations/relations.parquet"),
+              "data/relations/relations.parquet", "artifacts/models/context/model.json"),
         outs=("artifacts/nav_eval/",),
         params=("nav", "seed"),
         data=("kg/data/query_types.txt", "kg/data/thor_types.txt"),
