@@ -96,6 +96,69 @@ def test_export_word2vec_and_csv_round_trip(store: Path, tmp_path: Path) -> None
     assert pd.read_parquet(store / entry.path)["entity"].iloc[0] == "alarmclock.o"
 
 
+@pytest.mark.parametrize("binary", [False, True])
+def test_word2vec_export_then_import_gives_the_same_version(store: Path, tmp_path: Path, binary: bool,
+                                                            caplog: pytest.LogCaptureFixture) -> None:
+    table = load_embeddings("reference-robocse", root=store)
+    assert "word" not in table.kinds and len(set(table.kinds)) > 1 and table.meta.alias is not None
+    out = tmp_path / "v.w2v"
+    caplog.set_level("WARNING")
+    r = cli(store, "export", "reference-robocse", "--format", "word2vec", out, *(["--binary"] if binary else []))
+    assert r.exit_code == 0, r.output
+    assert not [rec for rec in caplog.records if rec.levelname == "WARNING"], caplog.text  # gensim's "count" one
+    assert f"{out}.store.json" in r.output
+    other = tmp_path / "other"
+    r = cli(other, "import", "--format", "word2vec", out, "--name", "reference-robocse")
+    assert r.exit_code == 0, r.output
+    back = load_embeddings("reference-robocse", root=other)
+    assert back.version == table.version and back.kinds == table.kinds and back.meta == table.meta
+    assert cli(other, "similar", "reference-robocse", "apple.o", "--kind", "object").exit_code == 0
+    # Under another name: a new version (the name is part of it), the kinds still there.
+    assert cli(other, "import", "--format", "word2vec", out, "--name", "renamed").exit_code == 0
+    assert load_embeddings("renamed", root=other).kinds == table.kinds
+    # Vectors changed after the export: the kinds hold, the metadata is the import's.
+    kv_bytes = bytearray(out.read_bytes())
+    kv_bytes[-2] ^= 1
+    out.write_bytes(bytes(kv_bytes))
+    assert cli(other, "import", "--format", "word2vec", out, "--name", "edited").exit_code == 0
+    edited = load_embeddings("edited", root=other)
+    assert edited.kinds == table.kinds and edited.meta.source == "import:word2vec" and edited.meta.alias is None
+    # A record that lists other words is refused by name.
+    record = Path(f"{out}.store.json")
+    data = json.loads(record.read_text())
+    data["entities"][0] = "spaceship.o"
+    record.write_text(json.dumps(data))
+    r = cli(other, "import", "--format", "word2vec", out, "--name", "stale")
+    assert r.exit_code == 2 and f"{record}: lists other words than {out}" in r.output, r.output
+
+
+def test_fsck_prints_the_command_that_repairs_a_flipped_byte(exported: Path, tmp_path: Path) -> None:
+    import os
+    import re
+    import shlex
+
+    project = tmp_path / "p"
+    shutil.copytree(exported, project, symlinks=True)
+    store = project / STORE
+    entry = list_versions("deepwalk", store)[0]
+    table = store / entry.path
+    stat = table.stat()
+    data = bytearray(table.read_bytes())
+    data[len(data) // 2] ^= 0x01  # inside the vectors: same size, same mtime
+    table.chmod(0o644)
+    table.write_bytes(bytes(data))
+    table.chmod(0o444)
+    os.utime(table, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    check = pipeline(project, "embeddings", "fsck")
+    assert check.returncode == 1 and f"damaged  deepwalk@{entry.version}" in check.stdout, check.stdout
+    command = re.search(r"`(pipeline [^`]+)` exports it again", check.stdout)
+    assert command is not None and command.group(1) == "pipeline run export --force", check.stdout
+    # The printed command, as a user runs it (this project's training stages never ran: not upstream).
+    run_export(project, *shlex.split(command.group(1))[3:])
+    assert pipeline(project, "embeddings", "fsck").returncode == 0
+    assert tree_hashes(store) == tree_hashes(exported / STORE)
+
+
 def _sentences() -> list[list[str]]:
     rooms = [["fridge", "counter", "apple", "tomato", "knife", "kitchen"], ["bed", "pillow", "lamp", "bedroom", "book"],
              ["toilet", "towel", "soap", "sink", "bathroom"], ["sofa", "television", "remote", "living", "room"]]
@@ -261,7 +324,8 @@ def test_fsck_lists_damage_and_repairs_what_it_can(exported: Path, tmp_path: Pat
     (store / entry.path).write_bytes(b"PAR1 broken")
     check = pipeline(project, "embeddings", "fsck")
     assert check.returncode == 1
-    assert f"damaged  analogy@{entry.version}" in check.stdout and "`pipeline run all` exports it again" in check.stdout
+    assert f"damaged  analogy@{entry.version}" in check.stdout
+    assert "`pipeline run export --force` exports it again" in check.stdout
     assert "leftover deepwalk/.tmp-deepwalk-1" in check.stdout and "index    index.json" in check.stdout
     repaired = pipeline(project, "embeddings", "fsck", "--repair")
     assert repaired.returncode == 1  # the damaged table is left for the export

@@ -248,10 +248,15 @@ def export_cmd(ctx: click.Context, ref: str, fmt: str, binary: bool, path: Path)
     table = _load(ref, _store(ctx)[0])
     path.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "word2vec":
-        bad = [e for e in table.entities if any(c.isspace() for c in e)]
-        if bad:
-            _fail(f"word2vec names cannot hold white space: {bad[:5]}")
-        table.to_keyed_vectors().save_word2vec_format(str(path), binary=binary)
+        from models.store.formats import write_word2vec
+
+        try:
+            record = write_word2vec(table, path, binary=binary)
+        except _errors() as exc:
+            _fail(exc)
+        _note(f"each row's kind and the table's metadata are in {record}: keep it beside {path.name}, "
+              f"and `embeddings import --format word2vec {path} --name {table.model}` gives "
+              f"{table.model}@{table.version} back")
     else:
         import pandas as pd
 
@@ -300,7 +305,12 @@ def import_cmd(ctx: click.Context, fmt: str, path: Path, name: str, names_from: 
             p = Path(names_from)
             if not p.is_file():
                 _fail(f"--names: {p} is not a file")
-            names = [ln.strip() for ln in p.read_text(encoding="utf-8").splitlines() if ln.strip()]
+            from models.store.formats import read_text_lines
+
+            try:
+                names = [ln.strip() for ln in read_text_lines(p) if ln.strip()]
+            except _errors() as exc:
+                _fail(exc)
             given = str(p.resolve())
     origin = {"by": "import", "format": fmt, "path": str(path.resolve()), "names": given}
     with _writing(ctx, project):

@@ -8,7 +8,12 @@ Formats (``pipeline embeddings import --format ...``):
 - ``spatialembeddings-robocse``: the paper's RoboCSE vectors, ``robocse_vectors.npy``
   with ``entity2id.txt`` (OpenKE: a count line, then ``name<TAB>id``) beside it.
 - ``word2vec``: a word2vec file, text or binary (detected), via gensim
-  ``KeyedVectors.load_word2vec_format``.
+  ``KeyedVectors.load_word2vec_format``; each word once. A file that
+  ``pipeline embeddings export --format word2vec`` wrote has its record
+  ``<file>.store.json`` beside it (:func:`write_word2vec`): the import takes each
+  row's ``kind`` from it and, while the vectors file is byte for byte as exported,
+  the table's metadata too, so that importing it under the model's name gives the
+  very version that was exported (without the record every row is of kind ``word``).
 - ``fasttext``: a Facebook fastText ``.bin`` model, via gensim ``load_facebook_vectors``.
 - ``store-parquet``: a table of an embedding store, this project's or another's
   (``<model>/<version>/embeddings.parquet``; PATH is the file or its version folder):
@@ -20,16 +25,19 @@ Formats (``pipeline embeddings import --format ...``):
 The two spatialembeddings formats name entities RoboCSE-style (``apple.o``,
 ``bed.l``, ``kitchen.r``): they are imported with the RoboCSE alias rule
 (``Bed`` scores as the max over ``bed.o`` and ``bed.l``; ``apple.o`` resolves
-as ``Apple`` through the AI2-THOR type list). word2vec / fastText vocabularies
+as ``Apple`` through the AI2-THOR type list). Text files are UTF-8: a byte that is
+not is an error naming the file and line. word2vec / fastText vocabularies
 are imported whole, or, with ``names=[...]``, as vectors of those names
 (CamelCase split and averaged, like the language baselines).
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import re
 import struct
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,7 +49,7 @@ from kg.files import content_hash
 from kg.vocabulary import SUFFIX_KINDS
 from models.store.index import validate_model_name
 from models.store.names import kind_of, split_suffix
-from models.store.table import ROBOCSE_ALIAS
+from models.store.table import ROBOCSE_ALIAS, EmbeddingTable
 from models.store.versions import StoredVersion, write_version
 
 _FASTTEXT_MAGIC = 793712314  # first int32 of a fastText .bin
@@ -65,6 +73,10 @@ class ImportedVectors:
     input_hash: str
     params: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
+    #: the code that made the vectors (None for vectors from outside the project)
+    code_hash: str | None = None
+    #: the table's `source`; None: ``import:<format>``
+    source: str | None = None
 
 
 def _robocse_kinds(entities: Sequence[str]) -> list[str]:
@@ -73,6 +85,19 @@ def _robocse_kinds(entities: Sequence[str]) -> list[str]:
         _, suffix = split_suffix(e)
         kinds.append(SUFFIX_KINDS.get(suffix, "other") if suffix else "other")
     return kinds
+
+
+def read_text_lines(path: Path) -> list[str]:
+    """The lines of a UTF-8 text file; a byte that is not UTF-8 is an ImportFormatError
+    naming the file, the line and the byte (not a bare UnicodeDecodeError)."""
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8").splitlines()
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        column = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
+        raise ImportFormatError(f"{path}:{line}: not UTF-8 text (byte 0x{data[exc.start]:02x} at column {column})"
+                                ) from None
 
 
 def _locate(path: Path, default_name: str) -> Path:
@@ -89,9 +114,9 @@ def read_spatialembeddings_graph(path: str | Path) -> ImportedVectors:
     col_path = vec_path.with_name("graph_columns.tsv")
     if not col_path.is_file():
         raise ImportFormatError(f"{col_path}: the names file graph_columns.tsv must lie beside {vec_path.name}")
-    names = [line.strip() for line in col_path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    names = [line.strip() for line in read_text_lines(col_path) if line.strip()]
     rows = []
-    for n, line in enumerate(vec_path.read_text(encoding="utf-8").splitlines(), 1):
+    for n, line in enumerate(read_text_lines(vec_path), 1):
         if not line.strip():
             continue
         try:
@@ -109,15 +134,15 @@ def read_spatialembeddings_graph(path: str | Path) -> ImportedVectors:
 
 def read_openke_entities(path: Path) -> list[str]:
     """OpenKE entity2id.txt (count line, then ``name<sep>id``; tabs, spaces or commas) -> names by id."""
-    lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
-    if not lines:
+    numbered = [(n, ln) for n, ln in enumerate(read_text_lines(path), 1) if ln.strip()]
+    if not numbered:
         raise ImportFormatError(f"{path}: empty")
     try:
-        count = int(lines[0].strip())
+        count = int(numbered[0][1].strip())
     except ValueError:
-        raise ImportFormatError(f"{path}: the first line must be the entity count") from None
+        raise ImportFormatError(f"{path}:{numbered[0][0]}: the first line must be the entity count") from None
     by_id: dict[int, str] = {}
-    for n, line in enumerate(lines[1:], 2):
+    for n, line in numbered[1:]:
         parts = re.split(r"[\t ,]+", line.strip())
         try:
             name, idx = parts[0], int(parts[-1])
@@ -214,14 +239,107 @@ def _check_word2vec_size(path: Path, binary: bool) -> None:
                 header + count * record)
 
 
+#: The record `pipeline embeddings export --format word2vec` writes beside the vectors file
+#: (``<file>.store.json``): what the word2vec format cannot hold (each row's kind, the
+#: table's metadata), so that importing the file gives the table back.
+RECORD_SUFFIX = ".store.json"
+RECORD_FORMAT = "spatial-embeddings-word2vec-record/1"
+#: The table metadata a record carries (all of it that enters the version id but the model name).
+_RECORD_META = ("params", "input_hash", "code_hash", "metrics", "alias", "source")
+
+
+def record_path(vectors_path: Path) -> Path:
+    return vectors_path.with_name(vectors_path.name + RECORD_SUFFIX)
+
+
+@dataclass(frozen=True)
+class ExportRecord:
+    """What a word2vec export wrote beside its vectors file."""
+
+    path: Path
+    model: str
+    version: str
+    #: SHA-256 of the vectors file as exported: the metadata is restored only for that very file.
+    file_sha256: str
+    entities: list[str]
+    kinds: list[str]
+    meta: dict[str, Any]
+
+    @classmethod
+    def beside(cls, vectors_path: Path) -> ExportRecord | None:
+        """The record beside ``vectors_path``, None when there is none."""
+        path = record_path(vectors_path)
+        if not path.is_file():
+            return None
+        try:
+            data = json.loads("\n".join(read_text_lines(path)))
+            if not isinstance(data, dict) or data.get("format") != RECORD_FORMAT:
+                raise ValueError(f"format is not {RECORD_FORMAT!r}")
+            entities, kinds, meta = data["entities"], data["kinds"], data["meta"]
+            if not (isinstance(entities, list) and isinstance(kinds, list) and len(entities) == len(kinds)
+                    and all(isinstance(x, str) for x in entities + kinds)):
+                raise ValueError("'entities' and 'kinds' must be lists of strings of one length")
+            if not isinstance(meta, dict) or sorted(meta) != sorted(_RECORD_META):
+                raise ValueError(f"'meta' must hold exactly {', '.join(_RECORD_META)}")
+            return cls(path, str(data["model"]), str(data["version"]), str(data["file_sha256"]), entities, kinds,
+                       meta)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ImportFormatError(f"{path}: not a word2vec export record ({exc}); remove it to import "
+                                    f"{vectors_path.name} as plain word2vec (every row of kind 'word')") from None
+
+    def restore(self, vectors_path: Path, entities: list[str], vectors: np.ndarray,
+                params: dict[str, Any]) -> ImportedVectors:
+        """The rows of ``vectors_path`` with their kinds, and, if the file is as exported,
+        the table's metadata (then imported under its model name it is the same version)."""
+        if entities != self.entities:
+            raise ImportFormatError(
+                f"{self.path}: lists other words than {vectors_path} (edited since the export?); remove the "
+                f"record to import {vectors_path.name} as plain word2vec (every row of kind 'word')")
+        if hashlib.sha256(vectors_path.read_bytes()).hexdigest() == self.file_sha256:
+            m = self.meta
+            return ImportedVectors(entities, list(self.kinds), vectors, m["alias"], m["input_hash"],
+                                   params=m["params"], metrics=m["metrics"], code_hash=m["code_hash"],
+                                   source=m["source"])
+        # Vectors changed since the export: the kinds still hold, the rest is a new table's.
+        return ImportedVectors(entities, list(self.kinds), vectors, None, content_hash(vectors_path, self.path),
+                               params={**params, "kinds": self.path.name}, metrics={"vocabulary": len(entities)})
+
+
+def write_word2vec(table: EmbeddingTable, path: Path, binary: bool = False) -> Path:
+    """Write ``table`` as a word2vec file (rows in table order) and its record beside it
+    (:data:`RECORD_SUFFIX`); returns the record's path."""
+    from gensim.models import KeyedVectors
+
+    bad = [e for e in table.entities if not e or any(c.isspace() for c in e)]
+    if bad:
+        raise ImportFormatError(f"word2vec names cannot be empty or hold white space: {bad[:5]}")
+    record = record_path(path)
+    record.unlink(missing_ok=True)  # never beside a file it does not describe
+    kv = KeyedVectors(vector_size=table.dim, count=0, dtype=np.float32)
+    # gensim writes rows by descending `count` (and warns when there is none): counts in
+    # table order keep the rows in table order.
+    kv.add_vectors(list(table.entities), np.array(table.vectors))
+    kv.allocate_vecattrs(attrs=["count"], types=[np.int64])
+    kv.expandos["count"][:] = np.arange(len(table), 0, -1)
+    kv.save_word2vec_format(str(path), binary=binary)
+    meta = table.meta.as_dict()
+    data = {"format": RECORD_FORMAT, "model": table.model, "version": table.version,
+            "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "entities": list(table.entities),
+            "kinds": list(table.kinds), "meta": {k: meta[k] for k in _RECORD_META}}
+    record.write_text(json.dumps(data, sort_keys=True) + "\n", encoding="utf-8")
+    return record
+
+
 def _from_keyed_vectors(kv: Any, fmt: str, path: Path, names: Sequence[str] | None,
-                        extra: dict[str, Any]) -> ImportedVectors:
+                        extra: dict[str, Any], record: ExportRecord | None = None) -> ImportedVectors:
     from models.store.language import embed_names, keyed_vectors_lookup
 
     params = {"format": fmt, **extra}
     if names is None:
         entities = list(kv.index_to_key)
         vectors = np.asarray(kv.vectors, dtype=np.float32)
+        if record is not None:
+            return record.restore(path, entities, vectors, params)
         kinds = ["word"] * len(entities)
         metrics: dict[str, Any] = {"vocabulary": len(entities)}
     else:
@@ -244,9 +362,53 @@ def read_word2vec(path: str | Path, names: Sequence[str] | None = None, binary: 
     _check_word2vec_size(path, binary)
     try:
         kv = KeyedVectors.load_word2vec_format(str(path), binary=binary)
-    except (ValueError, EOFError, UnicodeDecodeError, struct.error, KeyError) as exc:
+    except UnicodeDecodeError as exc:
+        if not binary:
+            read_text_lines(path)  # names the line
         raise ImportFormatError(f"{path}: not a {'binary' if binary else 'text'} word2vec file ({exc})") from None
-    return _from_keyed_vectors(kv, "word2vec", path, names, {"binary": bool(binary)})
+    except (ValueError, EOFError, struct.error, KeyError) as exc:
+        raise ImportFormatError(f"{path}: not a {'binary' if binary else 'text'} word2vec file ({exc})") from None
+    _check_word2vec_words(path, binary, kv)
+    record = ExportRecord.beside(path) if names is None else None
+    return _from_keyed_vectors(kv, "word2vec", path, names, {"binary": bool(binary)}, record)
+
+
+def _word2vec_words(path: Path, binary: bool) -> Iterator[tuple[str, bytes]]:
+    """(where, word) of each record of a word2vec file in the order gensim reads them:
+    ``line N`` of a text file, ``record N`` of a binary one."""
+    count, dim, header, _ = _word2vec_header(path)
+    with open(path, "rb") as f:
+        f.seek(header)
+        for n in range(1, count + 1):
+            if binary:
+                word = bytearray()
+                while (ch := f.read(1)) not in (b" ", b""):
+                    if ch != b"\n":  # some writers end each vector with a newline
+                        word += ch
+                f.seek(4 * dim, os.SEEK_CUR)
+                yield f"record {n}", bytes(word)
+            else:
+                line = f.readline()
+                if not line:
+                    return
+                yield f"line {n + 1}", line.split(b" ", 1)[0].strip()
+
+
+def _check_word2vec_words(path: Path, binary: bool, kv: Any) -> None:
+    """Every word once. gensim keeps the first of a repeated word and leaves an empty
+    (None) slot for each repeat; such a file is refused naming the word and both places
+    (found by a second pass, only when gensim's vocabulary came out short)."""
+    if None not in kv.index_to_key and len(kv.key_to_index) == len(kv.index_to_key):
+        return
+    seen: dict[bytes, str] = {}
+    for where, word in _word2vec_words(path, binary):
+        first = seen.setdefault(word, where)
+        if first != where:
+            shown = word.decode("utf-8", errors="backslashreplace")
+            raise ImportFormatError(f"{path}: {where}: the word {shown!r} is given twice (first at {first}): "
+                                    "each word needs exactly one vector")
+    raise ImportFormatError(f"{path}: gensim read {len(kv.key_to_index)} distinct words where the header "
+                            f"claims {len(kv.index_to_key)}")
 
 
 def read_fasttext(path: str | Path, names: Sequence[str] | None = None) -> ImportedVectors:
@@ -324,5 +486,6 @@ def import_vectors(fmt: str, path: str | Path, name: str, root: str | os.PathLik
     imp = read_vectors_file(fmt, path, names)
     return write_version(
         name, imp.entities, imp.kinds, imp.vectors, params=imp.params, input_hash=imp.input_hash,
-        code_hash=None, metrics=imp.metrics, alias=imp.alias, source=f"import:{fmt}", origin=origin, root=root,
+        code_hash=imp.code_hash, metrics=imp.metrics, alias=imp.alias, source=imp.source or f"import:{fmt}",
+        origin=origin, root=root,
     )

@@ -46,8 +46,8 @@ TMP_PREFIX = ".tmp-"
 CURRENT, LATEST = "current", "latest"
 
 #: A version id: the first 16 hex digits of the SHA-256 of the table's content.
-VERSION_RE = re.compile(r"^[0-9a-f]{16}$")
-_MODEL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
+VERSION_RE = re.compile(r"[0-9a-f]{16}")  # matched whole (fullmatch): `$` would let a final newline through
+_MODEL_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 #: Model names the store's own files or the version aliases would shadow.
 RESERVED_NAMES = (INDEX_NAME, CURRENT, LATEST)
 _RESERVED_SUFFIXES = (".json", ".tmp", ".lock")
@@ -81,7 +81,7 @@ def store_root(root: str | os.PathLike[str] | None = None) -> Path:
 
 def validate_model_name(model: object) -> str:
     """``model`` if it can name a model folder of the store, else StoreError saying why."""
-    if not isinstance(model, str) or not _MODEL_RE.match(model) or model in (".", ".."):
+    if not isinstance(model, str) or not _MODEL_RE.fullmatch(model) or model in (".", ".."):
         raise StoreError(
             f"invalid model name {model!r}: use 1-64 letters, digits, '_', '-', '.' (starting with a letter or digit)"
         )
@@ -131,7 +131,7 @@ class IndexEntry:
                         source=data.get("source", ""), origin=data.get("origin"))
         except (KeyError, TypeError) as exc:
             raise StoreError(f"{where}: not a store entry (missing {exc})") from None
-        if not (isinstance(entry.version, str) and VERSION_RE.match(entry.version)):
+        if not (isinstance(entry.version, str) and VERSION_RE.fullmatch(entry.version)):
             raise StoreError(f"{where}: version {entry.version!r} is not 16 hex digits")
         ints = (entry.seq, entry.dim, entry.rows, entry.bytes)
         if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in ints):

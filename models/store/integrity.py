@@ -22,7 +22,6 @@ from pathlib import Path
 
 from models.store.errors import StoreError
 from models.store.index import (
-    ENTRY_NAME,
     INDEX_NAME,
     TABLE_NAME,
     TMP_PREFIX,
@@ -164,7 +163,7 @@ def scan_store(root: Path) -> StoreScan:
             vrel = f"{rel}/{folder.name}"
             if folder.name.startswith(TMP_PREFIX):
                 scan.findings.append(Finding(LEFTOVER, vrel, "left by an interrupted write"))
-            elif not (folder.is_dir() and VERSION_RE.match(folder.name)):
+            elif not (folder.is_dir() and VERSION_RE.fullmatch(folder.name)):
                 scan.findings.append(Finding(STRAY, vrel, "not a version folder (16 hex digits)"))
             else:
                 _check_version(scan, old, folder, adopt)
@@ -239,6 +238,15 @@ def repair_store(root: Path, current: Mapping[str, str] | None = None, forget_lo
     lost ones (listed, but their folder is gone) unless ``forget_lost``: then the index
     forgets them, and the repair log says how to restore each."""
     root = Path(root)
+    try:
+        return _repair(root, current, forget_lost)
+    except OSError as exc:  # a full disk, a read-only store: each step is atomic, so what is done stays done
+        raise StoreError(f"{root}: cannot repair the store: {exc.strerror or exc}"
+                         f"{f' ({exc.filename})' if exc.filename else ''}; run the repair again once it can be "
+                         "written") from None
+
+
+def _repair(root: Path, current: Mapping[str, str] | None, forget_lost: bool) -> StoreScan:
     with store_lock(root):
         scan = scan_store(root)
         for finding in scan.of_kind(LEFTOVER):
@@ -254,9 +262,8 @@ def repair_store(root: Path, current: Mapping[str, str] | None = None, forget_lo
             assert finding.entry is not None
             entry = scan.index.find(finding.entry.model, finding.entry.version) or finding.entry
             folder = root / entry.model / entry.version
-            (folder / ENTRY_NAME).unlink(missing_ok=True)  # may be a read-only link shared with another copy
             os.chmod(folder, 0o755)
-            write_entry(folder, entry)
+            write_entry(folder, entry)  # renamed over the old record (never written through: it may be a link)
             scan.repaired.append(f"wrote the record of {entry.ref} ({finding.detail})")
         if forget_lost:
             for finding in scan.of_kind(LOST):

@@ -198,8 +198,14 @@ def write_table_file(path: Path, entities: Sequence[str], kinds: Sequence[str], 
 def write_entry(folder: Path, entry: IndexEntry) -> None:
     """``entry.json`` of a version folder (read-only once written)."""
     path = folder / ENTRY_NAME
-    path.write_text(json.dumps(entry.record(), indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.chmod(path, 0o444)
+    tmp = folder / f"{TMP_PREFIX}{ENTRY_NAME}.{os.getpid()}"
+    try:  # a temporary file renamed over the old record: a failed write leaves the old one
+        tmp.write_text(json.dumps(entry.record(), indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        os.chmod(tmp, 0o444)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def read_entry(folder: Path) -> IndexEntry:
@@ -356,6 +362,8 @@ def write_version(
 
     model_dir = root_path / model
     tmp_dir: Path | None = None
+    installed: Path | None = None  # a new version folder renamed into place, until the index lists it
+    made = [d for d in (root_path, model_dir) if not d.exists()]  # removed again if the write fails
     try:
         with store_lock(root_path):
             index = load_index_for_write(root_path)
@@ -386,19 +394,37 @@ def write_version(
                 )
                 result = _install(tmp_dir, final_dir, entry, problem, listed is not None)
                 tmp_dir = None
+                installed = final_dir if result.created_new else None
             before = index.to_json()
             index.put(result.entry)
             if make_current:
                 index.current[model] = version
             if index.to_json() != before or not (root_path / INDEX_NAME).is_file():
                 write_index(root_path, index)
+    except OSError as exc:  # a full disk, a read-only store: one line, and nothing left behind
+        _undo_write(tmp_dir, installed, made)
+        raise StoreError(f"{root_path}: cannot store {model}: {exc.strerror or exc}"
+                         f"{f' ({exc.filename})' if exc.filename else ''}; nothing was stored") from None
     except BaseException:
-        if tmp_dir is not None:
-            _rmtree(tmp_dir)
+        _undo_write(tmp_dir, installed, made)
         raise
     finally:
         version_id.join()
     return result
+
+
+def _undo_write(tmp_dir: Path | None, installed: Path | None, made: list[Path]) -> None:
+    """Take back what a failed :func:`write_version` wrote: its temporary folder, a new
+    version folder the index does not list yet, and the (then empty) folders it created."""
+    if tmp_dir is not None:
+        _rmtree(tmp_dir)
+    if installed is not None and installed.exists():
+        remove_version_folder(installed)
+    for folder in reversed(made):
+        try:
+            folder.rmdir()
+        except OSError:
+            pass  # not empty (another writer's), or already gone
 
 
 def _install(tmp_dir: Path, final_dir: Path, entry: IndexEntry, problem: str | None, listed: bool) -> StoredVersion:
@@ -436,6 +462,55 @@ def load_index_for_write(root: Path) -> Index:
 
 # --------------------------------------------------------------------------- read
 
+#: A table may decode to at most this many times its file's size, or this many bytes,
+#: whichever is more. The store writes no compression and vectors hardly compress, so a
+#: file that decodes to more is a decompression bomb. It is refused from its footer when
+#: that says so (rows x dim floats, the string columns' page sizes), else while its
+#: columns are decoded, batch by batch, before they could take all memory.
+DECODED_RATIO, DECODED_FLOOR = 16, 64 << 20
+_BATCH_ROWS = 1 << 16
+
+
+def _decoded_cap(file_bytes: int) -> int:
+    return max(DECODED_RATIO * file_bytes, DECODED_FLOOR)
+
+
+def _bomb(where: str, decoded: int, file_bytes: int, how: str) -> CorruptTableError:
+    return CorruptTableError(
+        f"{where}: {how} {decoded:,} bytes, more than {DECODED_RATIO}x the file's {file_bytes:,} bytes "
+        f"(and {DECODED_FLOOR >> 20} MiB): refused as a decompression bomb"
+    )
+
+
+def _check_decoded_size(parquet_file: Any, dim: int | None, file_bytes: int, where: str) -> None:
+    """Refuse a file whose footer says it decodes to more than the cap."""
+    metadata, names = parquet_file.metadata, parquet_file.schema_arrow.names
+    decoded = metadata.num_rows * 4 * dim if dim is not None else 0
+    for g in range(metadata.num_row_groups):
+        group = metadata.row_group(g)
+        for c in range(group.num_columns):
+            column = group.column(c)
+            if dim is None or column.path_in_schema.split(".")[0] != "vector" or "vector" not in names:
+                decoded += max(0, column.total_uncompressed_size)
+    if decoded > _decoded_cap(file_bytes):
+        raise _bomb(where, decoded, file_bytes, "its footer says it decodes to")
+
+
+def _read_capped(parquet_file: Any, columns: list[str] | None, file_bytes: int, where: str) -> Any:
+    """The columns as one Arrow table, decoded in batches and refused once they exceed the cap."""
+    import pyarrow as pa
+
+    cap, decoded, batches = _decoded_cap(file_bytes), 0, []
+    for batch in parquet_file.iter_batches(batch_size=_BATCH_ROWS, columns=columns, use_threads=False):
+        decoded += batch.nbytes
+        if decoded > cap:
+            raise _bomb(where, decoded, file_bytes, "its pages decode to more than")
+        batches.append(batch)
+    schema = parquet_file.schema_arrow if columns is None else pa.schema(
+        [parquet_file.schema_arrow.field(c) for c in columns], metadata=parquet_file.schema_arrow.metadata)
+    return pa.Table.from_batches(batches, schema=schema)
+
+
 def read_table_bytes(data: Any, where: str) -> EmbeddingTable:
     """Decode and validate the bytes of one ``embeddings.parquet`` (``where`` names it in errors)."""
     import pyarrow as pa
@@ -447,10 +522,14 @@ def read_table_bytes(data: Any, where: str) -> EmbeddingTable:
         parquet_file = pq.ParquetFile(pa.BufferReader(data))
         schema = parquet_file.schema_arrow
         vtype = schema.field("vector").type if "vector" in schema.names else None
+        fixed = vtype if vtype is not None and pa.types.is_fixed_size_list(vtype) else None
+        _check_decoded_size(parquet_file, fixed.list_size if fixed is not None else None, len(data), where)
         fast = None
-        if vtype is not None and pa.types.is_fixed_size_list(vtype) and pa.types.is_float32(vtype.value_type):
-            fast = read_vectors(data, parquet_file, vtype.list_size)
-        table = parquet_file.read(columns=["entity", "kind"] if fast is not None else None, use_threads=False)
+        if fixed is not None and pa.types.is_float32(fixed.value_type):
+            fast = read_vectors(data, parquet_file, fixed.list_size)
+        table = _read_capped(parquet_file, ["entity", "kind"] if fast is not None else None, len(data), where)
+    except CorruptTableError:
+        raise
     except (pa.ArrowException, OSError, ValueError) as exc:
         raise CorruptTableError(f"{where}: not a readable Parquet file (corrupted or truncated?): {exc}") from None
     raw = schema.metadata or {}
@@ -507,7 +586,9 @@ def remedy(entry: IndexEntry | None) -> str:
     """How a damaged or lost version is restored, as a command to paste."""
     origin = entry.origin if entry is not None else None
     if origin and origin.get("by") == "export":
-        return "`pipeline run all` exports it again (if the current params still produce it)"
+        # --force: a table changed in place can leave the stage's recorded outs looking
+        # unchanged, and then `run all` would skip the export that rewrites it.
+        return "`pipeline run export --force` exports it again (if the current params still produce it)"
     if entry is not None and origin and origin.get("by") == "import" and origin.get("path"):
         return f"re-import it: `{import_command(entry)}`"
     return ("re-import it with `pipeline embeddings import`, or remove its folder and run "
