@@ -67,6 +67,11 @@ deepwalk:
   window: 3           # skip-gram window (paper appendix)
   dim: 25             # embedding dimension (paper appendix)
   weighted: false     # edge-weighted transitions (by instance count) instead of uniform
+  # node2vec's biases (both > 0): each move after the first goes back to the node it came
+  # from with weight 1/p, to a neighbour of that node with 1, further out with 1/q.
+  # p = q = 1 is DeepWalk (the same walks and vectors, byte for byte).
+  p: 1.0
+  q: 1.0
   # Which link-prediction splits of data/kg/triples.parquet form the walk graph.
   triple_splits: [train, valid, test]
   # Intrinsic check (metrics.json): pickupable object types whose median box volume

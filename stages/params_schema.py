@@ -44,6 +44,8 @@ SCHEMA = Section({
         "window": Int(min=1),
         "dim": Int(min=1, max=4096),
         "weighted": Bool(),
+        "p": Float(min=0.0, min_open=True),
+        "q": Float(min=0.0, min_open=True),
         "triple_splits": List(_LP_SPLIT, min_len=1, unique=True),
         "small_volume": Float(min=0.0),
         "intrinsic_exclude": List(Str()),

@@ -29,7 +29,8 @@ def run(ctx: StageContext) -> None:
     kg = load_kg(ctx.dep("data/kg"))
     g = kg_walk_graph(kg, cfg.triple_splits)
     t0 = time.perf_counter()
-    walks = random_walks(g, cfg.num_walks, cfg.walk_length, cfg.seed, weighted=cfg.weighted, workers=cfg.workers)
+    walks = random_walks(g, cfg.num_walks, cfg.walk_length, cfg.seed, weighted=cfg.weighted, workers=cfg.workers,
+                         p=cfg.p, q=cfg.q)
     t1 = time.perf_counter()
     vectors = train_skipgram(walks, g.num_nodes, cfg)
     t2 = time.perf_counter()

@@ -253,3 +253,34 @@ def test_thor_u_deepwalk_rebuilds_the_papers_graph_embedding(shared_data: Path) 
     rho = spearmanr(cos(ours), cos(ref)).statistic
     rand = spearmanr(cos(np.random.default_rng(0).standard_normal(ours.shape)), cos(ref)).statistic
     assert rho > 0.6 and abs(rand) < 0.1, (rho, rand)
+
+
+def test_p_q_one_gives_deepwalks_vectors_file_byte_for_byte(tmp_path: Path) -> None:
+    """params.yaml's p = q = 1 against a deepwalk section without them (DeepWalk as it
+    was): the same vectors file, bytes and all; a biased setting trains other vectors
+    and records p and q."""
+    from stages.train_deepwalk import run
+
+    make_root(tmp_path)
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    assert (params["deepwalk"]["p"], params["deepwalk"]["q"]) == (1.0, 1.0)
+    plain = {**params, "deepwalk": {k: v for k, v in params["deepwalk"].items() if k not in ("p", "q")}}
+    biased = {**params, "deepwalk": {**params["deepwalk"], "p": 0.25, "q": 4.0}}
+    files = {}
+    for name, ps in (("default", params), ("plain", plain), ("biased", biased)):
+        out = tmp_path / name
+        run(StageContext(root=tmp_path, params=ps, out_paths={"artifacts/models/deepwalk/": out}))
+        files[name] = (out / "vectors.parquet").read_bytes()
+    assert files["default"] == files["plain"]
+    assert files["biased"] != files["default"]
+    meta = read_vectors(tmp_path / "biased" / "vectors.parquet").metadata["params"]
+    assert (meta["p"], meta["q"]) == (0.25, 4.0)
+    assert "p" not in read_vectors(tmp_path / "default" / "vectors.parquet").metadata["params"]
+
+
+@pytest.mark.parametrize("value", [0, -1.0, float("nan"), float("inf"), "1", True])
+def test_node2vec_biases_must_be_positive_numbers(value: object) -> None:
+    with pytest.raises(ValueError, match=r"deepwalk\.p: .* must be a number > 0"):
+        DeepWalkConfig(p=value)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"deepwalk\.q: .* must be a number > 0"):
+        DeepWalkConfig(q=value)  # type: ignore[arg-type]

@@ -32,6 +32,8 @@ def test_the_projects_params_yaml_satisfies_its_schema():
                           "got 'near' (str) (write a list: [a, b])"),
     ("deepwalk=5", "deepwalk: expected a section (mapping) with keys num_walks, walk_length"),
     ("deepwalk.dim=abc", "deepwalk.dim: expected an integer in [1, 4096], got 'abc' (str)"),
+    ("deepwalk.p=0", "deepwalk.p: expected a number > 0.0, got 0"),
+    ("deepwalk.q=-2.5", "deepwalk.q: expected a number > 0.0, got -2.5"),
     ("analogy.optimizer=sgd", "analogy.optimizer: expected one of 'adagrad', 'adam', got 'sgd'"),
     ("data.scenes=[FloorPlan1, FloorPlan1]", "data.scenes: items must be distinct"),
 ])

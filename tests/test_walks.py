@@ -183,3 +183,89 @@ def test_each_round_is_its_own_shuffle() -> None:
     assert not (rounds[0] == np.arange(g.num_nodes)).all()
     assert all((rounds[0] != rounds[k]).mean() > 0.9 for k in (1, 2, 3))
     assert random_walks(CSRGraph.from_edges([], [], 0), 3, 4, seed=0).shape == (0, 4)
+
+
+# --------------------------------------------------------------------------- node2vec
+
+def cycle(n: int, weights: np.ndarray | None = None) -> CSRGraph:
+    """The cycle 0-1-...-(n-1)-0: from any node, one neighbour is where the walker came
+    from and the other is two moves away from it (n >= 5: no triangles)."""
+    return CSRGraph.from_edges(np.arange(n), (np.arange(n) + 1) % n, n, weights=weights)
+
+
+def second_moves(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(prev, cur, next) of every walker's second move: one move per walker, so the
+    moves are independent draws."""
+    return w[:, 0], w[:, 1], w[:, 2]
+
+
+def test_p_q_one_is_deepwalk_walk_for_walk() -> None:
+    g = random_graph()
+    wg = CSRGraph.from_edges(*np.random.default_rng(1).integers(0, 3000, (2, 12000)), 3000,
+                             weights=np.random.default_rng(2).random(12000) + 0.1)
+    for graph, weighted in ((g, False), (wg, True)):
+        deepwalk = random_walks(graph, 5, 8, seed=5, weighted=weighted)
+        assert np.array_equal(deepwalk, random_walks(graph, 5, 8, seed=5, weighted=weighted, p=1, q=1.0))
+        # biased walks: the first move (first-order) is DeepWalk's, the rest differ
+        biased = random_walks(graph, 5, 8, seed=5, weighted=weighted, p=0.25, q=4.0)
+        assert np.array_equal(biased[:, :2], deepwalk[:, :2]) and not np.array_equal(biased, deepwalk)
+        edges = edge_set(graph)
+        dead = set(np.flatnonzero(graph.degree() == 0).tolist())
+        steps = set(zip(biased[:, :-1].ravel().tolist(), biased[:, 1:].ravel().tolist()))
+        assert all(s in edges or (s[0] == s[1] and s[0] in dead) for s in steps)
+        assert np.array_equal(biased, random_walks(graph, 5, 8, seed=5, weighted=weighted, p=0.25, q=4.0,
+                                                   workers=2))
+
+
+@pytest.mark.parametrize("p, q", [(0.25, 1.0), (1.0, 0.25), (4.0, 1.0), (1e6, 1e6)])
+def test_return_probability_on_a_cycle_is_node2vecs(p: float, q: float) -> None:
+    """On a cycle the second move returns with probability (1/p) / (1/p + 1/q), not
+    DeepWalk's 1/2: an exact binomial test of each, 20,000 independent moves. (p = q =
+    1e6 makes rejection fail on nearly every try: the exact draw after MAX_ATTEMPTS.)"""
+    from scipy.stats import binomtest
+
+    w = random_walks(cycle(1000), 20, 3, seed=11, p=p, q=q)
+    prev, _, nxt = second_moves(w)
+    returns = int((nxt == prev).sum())
+    expected = (1 / p) / (1 / p + 1 / q)
+    assert binomtest(returns, len(w), expected).pvalue > 1e-3, (returns, len(w), expected)
+    if expected != 0.5:
+        assert binomtest(returns, len(w), 0.5).pvalue < 1e-12  # measurably not DeepWalk
+
+
+def test_return_probability_in_a_clique_and_with_weights() -> None:
+    """In a clique every other neighbour of ``cur`` is a neighbour of ``prev`` (weight
+    1): return probability (1/p) / (1/p + k - 2); on a cycle with edge weights 1 and 3
+    alternating, w_prev/p / (w_prev/p + w_other/q)."""
+    from scipy.stats import binomtest
+
+    k, p = 6, 0.2
+    clique = np.array([(i, j) for i in range(k) for j in range(i + 1, k)])
+    g = CSRGraph.from_edges(clique[:, 0], clique[:, 1], k)
+    w = random_walks(g, 4000, 3, seed=2, p=p, q=0.1)  # q plays no part: no node is two moves away
+    prev, _, nxt = second_moves(w)
+    expected = (1 / p) / (1 / p + k - 2)
+    assert binomtest(int((nxt == prev).sum()), len(w), expected).pvalue > 1e-3
+    assert binomtest(int((nxt == prev).sum()), len(w), 1 / (k - 1)).pvalue < 1e-12
+    n, p, q = 1000, 0.5, 2.0
+    weights = np.where(np.arange(n) % 2 == 0, 1.0, 3.0)  # edge i -> i+1
+    w = random_walks(cycle(n, weights), 40, 3, seed=3, weighted=True, p=p, q=q)
+    prev, cur, nxt = second_moves(w)
+    back_edge = np.where(cur == (prev + 1) % n, prev, cur)  # the edge (prev, cur) is edge min-index i -> i+1
+    w_prev = weights[back_edge]
+    w_other = 4.0 - w_prev
+    for wp in (1.0, 3.0):
+        sel = w_prev == wp
+        expected = (wp / p) / (wp / p + (4.0 - wp) / q)
+        assert binomtest(int((nxt[sel] == prev[sel]).sum()), int(sel.sum()), expected).pvalue > 1e-3
+    assert (w_other > 0).all()
+
+
+def test_node2vec_refuses_bad_biases_and_unsorted_rows() -> None:
+    g = cycle(10)
+    for p, q in ((0.0, 1.0), (1.0, -1.0), (float("nan"), 1.0), (1.0, float("inf"))):
+        with pytest.raises(ValueError, match="must be finite and > 0"):
+            random_walks(g, 1, 3, seed=0, p=p, q=q)
+    unsorted = CSRGraph(g.indptr, g.indices[::-1].copy())
+    with pytest.raises(ValueError, match="sorted"):
+        random_walks(unsorted, 1, 3, seed=0, p=2.0)

@@ -1,6 +1,13 @@
-"""DeepWalk's settings (walks, skip-gram, which link-prediction splits feed the walk graph)."""
+"""DeepWalk's settings (walks, skip-gram, which link-prediction splits feed the walk graph).
+
+``p`` and ``q`` make the walks node2vec's (models.deepwalk.walks); at ``p = q = 1``
+they are DeepWalk's, and the settings leave them out of :meth:`DeepWalkConfig.to_dict`
+(the params recorded with the vectors), so that DeepWalk's vectors file stays the
+same bytes.
+"""
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -22,6 +29,10 @@ class DeepWalkConfig:
     seed: int = 33
     workers: int = 1
     triple_splits: tuple[str, ...] = LP_SPLITS
+    #: node2vec's return parameter: a walker goes back to the node it came from with weight 1/p
+    p: float = 1.0
+    #: node2vec's in-out parameter: to a node two moves from the previous one with weight 1/q
+    q: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("num_walks", "walk_length", "window", "dim", "epochs"):
@@ -29,6 +40,11 @@ class DeepWalkConfig:
                 raise InputError(f"deepwalk.{name}: {getattr(self, name)} must be >= 1")
         if self.walk_length < 2:
             raise InputError("deepwalk.walk_length: a walk needs at least 2 nodes")
+        for name in ("p", "q"):
+            value = getattr(self, name)
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (number and math.isfinite(value) and value > 0):
+                raise InputError(f"deepwalk.{name}: {value!r} must be a number > 0")
         bad = [s for s in self.triple_splits if s not in LP_SPLITS]
         if bad or not self.triple_splits:
             raise InputError(
@@ -54,7 +70,16 @@ class DeepWalkConfig:
         kw["seed"] = int(seed)
         return cls(**kw)
 
+    @property
+    def node2vec(self) -> bool:
+        """Whether the walks are biased (p or q other than 1)."""
+        return (self.p, self.q) != (1.0, 1.0)
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["triple_splits"] = list(self.triple_splits)
+        if not self.node2vec:  # DeepWalk: recorded as it always was
+            del d["p"], d["q"]
+        else:
+            d["p"], d["q"] = float(self.p), float(self.q)
         return d

@@ -1,4 +1,5 @@
-"""Random walks over a CSR adjacency (DeepWalk's first-order walks), in a numba kernel.
+"""Random walks over a CSR adjacency, in numba kernels: DeepWalk's first-order walks,
+and node2vec's second-order ones (return parameter ``p``, in-out parameter ``q``).
 
 Every walker is independent: ``prange`` hands blocks of walkers to numba's threads,
 and each random draw is a pure function of (seed, walker index, step) — a
@@ -10,6 +11,18 @@ weighted), never on the number of worker threads or on how numba schedules them.
 The kernels compile on first use and are cached on disk (``cache=True``).
 
 A walker on a node without neighbours stays there (as if on a self-loop).
+
+node2vec (Grover & Leskovec 2016): from ``cur``, having come from ``prev``, the next
+node ``x`` is drawn with probability proportional to ``w(cur, x) * a(x)``, where
+``a = 1/p`` if ``x == prev``, ``1`` if ``x`` is a neighbour of ``prev``, else ``1/q``;
+the first move is first-order. The kernel samples this by rejection (as KnightKing
+does): a candidate drawn as DeepWalk draws it, kept with probability ``a(x) / max a``;
+the neighbour test is a binary search in ``prev``'s sorted row, made only when the
+acceptance draw falls above ``min a`` (below it every candidate is kept). Attempt
+``k`` of a step draws from the seed key mixed with ``k``, so the walks stay a pure
+function of the inputs; after :data:`MAX_ATTEMPTS` rejections the move is drawn
+exactly from the whole row (still the same distribution). ``p = q = 1`` is DeepWalk: :func:`random_walks` then runs the
+first-order kernel, and the walks are DeepWalk's, byte for byte.
 """
 from __future__ import annotations
 
@@ -129,6 +142,11 @@ def _draw(key: np.uint64, walker: int, step: int) -> np.uint64:
     return _mix(key ^ (np.uint64(walker) * _GOLDEN) ^ (np.uint64(step) * _STEP))
 
 
+#: Rejected candidates after which a node2vec move is drawn exactly instead (rejection
+#: followed by an exact draw is still exact; it bounds a step's cost when the bias makes
+#: acceptance rare, e.g. p and q both large on a node whose only neighbour is ``prev``).
+MAX_ATTEMPTS = 32
+
 #: Walkers stepped together inside one parallel task. A single walk is a chain of
 #: dependent cache misses (row start, then neighbour); stepping a block of independent
 #: walkers one step at a time, in two passes (row lookups and draws, then the
@@ -243,6 +261,130 @@ def _walk_weighted(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, sta
                     out[a0 + j, t] = out[a0 + j, t - 1]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _has_edge(indptr: np.ndarray, indices: np.ndarray, u: int, x: int) -> bool:
+    """Whether ``x`` is in ``u``'s (sorted) row: a binary search."""
+    a = indptr[u]
+    b = indptr[u + 1]
+    while a < b:
+        mid = (a + b) >> 1
+        v = indices[mid]
+        if v == x:
+            return True
+        if v < x:
+            a = mid + 1
+        else:
+            b = mid
+    return False
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _candidate(indices: np.ndarray, cum: np.ndarray, weighted: bool, lo: int, hi: int, r: np.uint64) -> int:
+    """The neighbour DeepWalk's kernels draw from the random bits ``r`` (uniform, or by weight)."""
+    if not weighted:
+        return indices[lo + np.int64(((r >> _S32) * np.uint64(hi - lo)) >> _S32)]
+    x = np.float64(r >> _S11) * _INV53 * cum[hi - 1]
+    a = lo
+    b = hi - 1
+    while a < b:
+        mid = (a + b) >> 1
+        if cum[mid] > x:
+            b = mid
+        else:
+            a = mid + 1
+    return indices[a]
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _walk_node2vec(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, weighted: bool, starts: np.ndarray,
+                   key: np.uint64, inv_p: float, inv_q: float, out: np.ndarray) -> None:
+    """node2vec walks by rejection sampling (see the module doc); ``cum`` is the
+    rows' cumulative weights when ``weighted`` (else unused)."""
+    total, length = out.shape
+    a_max = max(inv_p, 1.0, inv_q)
+    a_min = min(inv_p, 1.0, inv_q)
+    nblocks = (total + BLOCK - 1) // BLOCK
+    for blk in prange(nblocks):
+        a0 = blk * BLOCK
+        m = min(a0 + BLOCK, total) - a0
+        for j in range(m):
+            out[a0 + j, 0] = starts[a0 + j]
+        for t in range(1, length):
+            for j in range(m):
+                w = a0 + j
+                cur = out[w, t - 1]
+                lo = indptr[cur]
+                hi = indptr[cur + 1]
+                if hi == lo:
+                    out[w, t] = cur
+                    continue
+                r = _draw(key, w, t)
+                x = _candidate(indices, cum, weighted, lo, hi, r)
+                if t > 1:
+                    prev = out[w, t - 2]
+                    attempt = 0
+                    while True:
+                        u = np.float64(_mix(r ^ _GOLDEN) >> _S11) * _INV53 * a_max
+                        if u < a_min:
+                            break
+                        if x == prev:
+                            a = inv_p
+                        elif _has_edge(indptr, indices, prev, x):
+                            a = 1.0
+                        else:
+                            a = inv_q
+                        if u < a:
+                            break
+                        attempt += 1
+                        r = _draw(key ^ _mix(np.uint64(attempt)), w, t)
+                        if attempt == MAX_ATTEMPTS:
+                            x = _exact_node2vec(indptr, indices, cum, weighted, lo, hi, prev, inv_p, inv_q, r)
+                            break
+                        x = _candidate(indices, cum, weighted, lo, hi, r)
+                out[w, t] = x
+
+
+@njit(cache=True, nogil=True)
+def _exact_node2vec(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, weighted: bool, lo: int, hi: int,
+                    prev: int, inv_p: float, inv_q: float, r: np.uint64) -> int:
+    """The node2vec move drawn exactly: every neighbour's ``w * a`` summed, then the
+    neighbour where the draw falls (for the rare step rejection keeps missing)."""
+    total = 0.0
+    for k in range(lo, hi):
+        total += _bias_weight(indptr, indices, cum, weighted, lo, k, prev, inv_p, inv_q)
+    target = np.float64(r >> _S11) * _INV53 * total
+    acc = 0.0
+    for k in range(lo, hi):
+        acc += _bias_weight(indptr, indices, cum, weighted, lo, k, prev, inv_p, inv_q)
+        if acc > target:
+            return indices[k]
+    return indices[hi - 1]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _bias_weight(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, weighted: bool, lo: int, k: int,
+                 prev: int, inv_p: float, inv_q: float) -> float:
+    """``w(cur, x) * a(x)`` of the edge at position ``k`` of ``cur``'s row (starting at ``lo``)."""
+    x = indices[k]
+    w = (cum[k] - (cum[k - 1] if k > lo else 0.0)) if weighted else 1.0
+    if x == prev:
+        return w * inv_p
+    if _has_edge(indptr, indices, prev, x):
+        return w
+    return w * inv_q
+
+
+def _rows_sorted(indptr: np.ndarray, indices: np.ndarray) -> bool:
+    """Whether every row's neighbours are strictly increasing (what the node2vec neighbour test needs)."""
+    if len(indices) < 2:
+        return True
+    up = indices[1:] > indices[:-1]
+    starts = indptr[1:-1]
+    starts = starts[(starts > 0) & (starts < len(indices))]
+    up[starts - 1] = True  # a new row may start lower
+    return bool(up.all())
+
+
 def random_walks(
     g: CSRGraph,
     num_walks: int,
@@ -250,17 +392,24 @@ def random_walks(
     seed: int,
     weighted: bool = False,
     workers: int = 1,
+    p: float = 1.0,
+    q: float = 1.0,
 ) -> np.ndarray:
     """``num_walks`` walks of ``walk_length`` nodes from every node: int32 (num_walks * n, walk_length).
 
     Round k starts one walk at every node, in an order drawn from the seed
     (DeepWalk shuffles the nodes each round); row ``i`` is walker ``i``. ``weighted``
     picks the next node with probability proportional to the edge weight, otherwise
-    uniformly. ``workers`` numba threads run the call (capped at numba's maximum);
-    the result does not depend on it.
+    uniformly. ``p`` and ``q`` (> 0) bias each move after the first as node2vec does
+    (module doc; the rows must be sorted, as :meth:`CSRGraph.from_edges` makes them);
+    ``p = q = 1`` are DeepWalk's walks. ``workers`` numba threads run the call (capped
+    at numba's maximum); the result does not depend on it.
     """
     if num_walks < 1 or walk_length < 1:
         raise ValueError(f"num_walks ({num_walks}) and walk_length ({walk_length}) must be >= 1")
+    if not (np.isfinite(p) and np.isfinite(q) and p > 0 and q > 0):
+        raise ValueError(f"p ({p}) and q ({q}) must be finite and > 0")
+    second_order = (p, q) != (1.0, 1.0)
     if weighted and g.weights is None:
         raise ValueError("weighted walks need a graph with weights")
     n = g.num_nodes
@@ -274,7 +423,13 @@ def random_walks(
         if g.num_edges == 0 or n == 0:  # nowhere to go: every walker stays at its start
             return np.repeat(starts[:, None], walk_length, axis=1)
         out = np.empty((n * num_walks, walk_length), dtype=np.int32)
-        if weighted:
+        if second_order:
+            if not _rows_sorted(indptr, indices):
+                raise ValueError("node2vec walks need each row's neighbours sorted (CSRGraph.from_edges sorts them)")
+            cum = (_row_cumsum(indptr, np.ascontiguousarray(g.weights, dtype=np.float64)) if weighted
+                   else np.zeros(1, dtype=np.float64))
+            _walk_node2vec(indptr, indices, cum, weighted, starts, key, 1.0 / float(p), 1.0 / float(q), out)
+        elif weighted:
             cum = _row_cumsum(indptr, np.ascontiguousarray(g.weights, dtype=np.float64))
             _walk_weighted(indptr, indices, cum, starts, key, out)
         else:
