@@ -1,7 +1,8 @@
 """Walk generation: ours (models.deepwalk.walks, a numba kernel) vs PecanPy (numba), same graph, same work.
 
     .venv/bin/python benchmarks/walks.py \
-        --pecanpy-python .bench-venvs/pecanpy/bin/python [--repeats 5] [--workers 1 2]
+        --pecanpy-python .bench-venvs/pecanpy/bin/python [--repeats 5] [--workers 1 2] \
+        [--sections deepwalk node2vec] [--p 0.5 --q 2]
 
 PecanPy lives in its own environment (``python -m venv .bench-venvs/pecanpy &&
 .bench-venvs/pecanpy/bin/pip install pecanpy``); each measurement runs in a fresh
@@ -29,7 +30,15 @@ Measured, each a median over ``--repeats`` fresh processes:
   all tokens); ours ``build_vocab_from_freq`` of ``np.bincount(walks)``
   (``token_counts``), the same counts gensim's scan finds (a test checks it).
 
-Prints one JSON object (all seconds, medians) and a small table with the ratios.
+node2vec (``--sections node2vec``, ``--p``/``--q``, default 0.5 and 2): the walk
+kernel alone, as above (a warm-up call first, then the median of 3 timed calls, per
+process), ours ``random_walks(..., p, q)`` against PecanPy's ``SparseOTF`` and
+``PreComp`` ``_random_walks`` with the same p and q; PreComp's preprocessing (its
+second-order alias tables) is reported apart and in a second ratio. Each side's
+return rate (the share of moves back to the node before) is printed as a check that
+both walk the same biased chain.
+
+Prints one JSON object (all seconds, medians) and small tables with the ratios.
 """
 from __future__ import annotations
 
@@ -127,6 +136,64 @@ print("RESULT " + json.dumps(out))
 """
 
 
+OURS_N2V = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+from models.deepwalk.edgelist import read_edge_arrays
+from models.deepwalk.walks import CSRGraph, random_walks
+path, workers, num_walks, walk_nodes = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+p, q = float(sys.argv[7]), float(sys.argv[8])
+src, dst, _, names = read_edge_arrays(path, use_threads=workers > 1)
+g = CSRGraph.from_edges(src, dst, len(names), undirected=True)
+t0 = time.perf_counter()
+walks = random_walks(g, num_walks, walk_nodes, seed=0, workers=workers, p=p, q=q)  # numba cache load / compile
+out = {"first_walks": time.perf_counter() - t0, "preprocess": 0.0}
+ks = []
+for s in range(3):
+    a = time.perf_counter()
+    random_walks(g, num_walks, walk_nodes, seed=s + 1, workers=workers, p=p, q=q)
+    ks.append(time.perf_counter() - a)
+ret = float((walks[:, 2:] == walks[:, :-2]).mean())
+out.update(kernel=sorted(ks)[1], walks=int(walks.shape[0]), nodes_per_walk=int(walks.shape[1]), return_rate=ret)
+print("RESULT " + json.dumps(out))
+"""
+
+PECANPY_N2V = r"""
+import json, sys, time
+path, workers, num_walks, walk_length = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+mode, p, q = sys.argv[6], float(sys.argv[7]), float(sys.argv[8])
+import numpy as np
+from pecanpy import pecanpy
+from numba_progress import ProgressBar
+g = getattr(pecanpy, mode)(p=p, q=q, workers=workers, verbose=False, random_state=0)
+g.read_edg(path, weighted=False, directed=False)
+t0 = time.perf_counter()
+g._preprocess_transition_probs()  # PreComp: every node's 2nd-order alias tables; SparseOTF: nothing
+t1 = time.perf_counter()
+nodes = np.array(range(g.num_nodes), dtype=np.uint32)
+start = np.concatenate([nodes] * num_walks)
+np.random.seed(0); np.random.shuffle(start)
+move_forward = g.get_move_forward(); has_nbrs = g.get_has_nbrs()
+def kernel(seed):
+    with ProgressBar(total=len(start), disable=True) as bar:
+        return g._random_walks(len(start), walk_length, seed, start, has_nbrs, move_forward, bar)
+t2 = time.perf_counter()
+mat = kernel(0)  # first call: numba compiles move_forward and the kernel
+out = {"preprocess": t1 - t0, "first_walks": time.perf_counter() - t2}
+ks = []
+for s in range(3):
+    a = time.perf_counter(); kernel(s + 1); ks.append(time.perf_counter() - a)
+w = mat[:, :walk_length + 1].astype(np.int64)
+ret = float((w[:, 2:] == w[:, :-2]).mean())
+out.update(kernel=sorted(ks)[1], walks=int(mat.shape[0]), nodes_per_walk=int(mat.shape[1] - 1), return_rate=ret)
+print("RESULT " + json.dumps(out))
+"""
+#: PecanPy's node2vec modes measured: on-the-fly transition probabilities on the sparse
+#: graph (its advice for large sparse graphs), and precomputed alias tables (its fastest
+#: walks, paid for by a preprocessing pass and memory growing with the sum of degree^2).
+PECANPY_N2V_MODES = ("SparseOTF", "PreComp")
+
+
 def write_graph(path: Path, nodes: int, edges: int, seed: int) -> None:
     import numpy as np
 
@@ -175,6 +242,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", choices=["ours", "pecanpy"], default=None)
+    ap.add_argument("--sections", nargs="+", choices=["deepwalk", "node2vec"], default=["deepwalk", "node2vec"],
+                    help="deepwalk: first-order walks, kernel and end to end; node2vec: biased walks, kernel")
+    ap.add_argument("--p", type=float, default=0.5, help="node2vec's return parameter (both sides)")
+    ap.add_argument("--q", type=float, default=2.0, help="node2vec's in-out parameter (both sides)")
     a = ap.parse_args()
 
     results: dict = {"nodes": a.nodes, "edges": a.edges, "num_walks": a.num_walks, "walk_length_moves": a.walk_length,
@@ -195,7 +266,7 @@ def main() -> None:
         write_graph(path, a.nodes, a.edges, a.seed)
         sides = [("ours", sys.executable, OURS, a.walk_length + 1),
                  ("pecanpy", a.pecanpy_python, PECANPY, a.walk_length)]
-        for w in a.workers:
+        for w in a.workers if "deepwalk" in a.sections else []:
             for name, python, code, length in sides:
                 if only and name != only:
                     continue
@@ -212,6 +283,22 @@ def main() -> None:
                     "vocab": e2e["vocab"],
                 }
                 print(f"# {name} workers={w}: {json.dumps(results[f'{name}_w{w}'])}", file=sys.stderr, flush=True)
+        n2v_sides = [("ours", sys.executable, OURS_N2V, a.walk_length + 1, "-")] + [
+            (f"pecanpy_{m.lower()}", a.pecanpy_python, PECANPY_N2V, a.walk_length, m) for m in PECANPY_N2V_MODES]
+        for w in a.workers if "node2vec" in a.sections else []:
+            for name, python, code, length, mode in n2v_sides:
+                if only and not name.startswith(only):
+                    continue
+                args = [str(path), str(w), str(a.num_walks), str(length), mode, str(a.p), str(a.q)]
+                kern = median_runs(python, code, args, w, a.repeats)
+                results[f"node2vec_{name}_w{w}"] = {
+                    "kernel_s": kern["kernel"], "walks_per_s": kern["walks"] / kern["kernel"],
+                    "node_steps_per_s": kern["walks"] * kern["nodes_per_walk"] / kern["kernel"],
+                    "nodes_per_walk": kern["nodes_per_walk"], "preprocess_s": kern["preprocess"],
+                    "first_walks_s": kern["first_walks"], "return_rate": kern["return_rate"],
+                }
+                print(f"# node2vec {name} workers={w}: {json.dumps(results[f'node2vec_{name}_w{w}'])}",
+                      file=sys.stderr, flush=True)
     for w in a.workers:
         o, p = results.get(f"ours_w{w}"), results.get(f"pecanpy_w{w}")
         if o and p:
@@ -220,14 +307,38 @@ def main() -> None:
                 "end_to_end_with_vocab":
                     (p["end_to_end_s"] + p["vocab_build_s"]) / (o["end_to_end_s"] + o["vocab_build_s"]),
             }
+    for w in a.workers:
+        o = results.get(f"node2vec_ours_w{w}")
+        for m in PECANPY_N2V_MODES:
+            pk = results.get(f"node2vec_pecanpy_{m.lower()}_w{w}")
+            if o and pk:
+                results[f"node2vec_ratio_{m.lower()}_w{w}"] = {
+                    "kernel": pk["kernel_s"] / o["kernel_s"],
+                    "with_preprocess": (pk["kernel_s"] + pk["preprocess_s"]) / o["kernel_s"],
+                }
+    results["node2vec_params"] = {"p": a.p, "q": a.q}
     print(json.dumps(results, indent=2))
-    print(f"\n{'':12s} {'kernel s':>9s} {'Mnode-steps/s':>14s} {'e2e s':>7s} {'load':>6s} {'compile':>7s} "
-          f"{'walks':>6s} {'corpus':>7s} {'(vocab)':>8s}")
+    if "deepwalk" in a.sections:
+        print(f"\n{'':12s} {'kernel s':>9s} {'Mnode-steps/s':>14s} {'e2e s':>7s} {'load':>6s} {'compile':>7s} "
+              f"{'walks':>6s} {'corpus':>7s} {'(vocab)':>8s}")
     for key, r in results.items():
-        if isinstance(r, dict) and "kernel_s" in r:
+        if isinstance(r, dict) and "end_to_end_s" in r:
             print(f"{key:12s} {r['kernel_s']:9.3f} {r['node_steps_per_s'] / 1e6:14.1f} {r['end_to_end_s']:7.2f} "
                   f"{r['load_s']:6.2f} {r['compile_s']:7.2f} {r['first_walks_s']:6.2f} {r['corpus_s']:7.2f} "
                   f"{r['vocab_build_s']:8.2f}")
+    if any(k.startswith("node2vec_") and "kernel_s" in r for k, r in results.items() if isinstance(r, dict)):
+        print(f"\nnode2vec p={a.p} q={a.q}  {'kernel s':>9s} {'Mnode-steps/s':>14s} {'preprocess s':>13s} "
+              f"{'return rate':>12s}")
+        for key, r in results.items():
+            if key.startswith("node2vec_") and isinstance(r, dict) and "kernel_s" in r:
+                print(f"{key[9:]:24s} {r['kernel_s']:9.3f} {r['node_steps_per_s'] / 1e6:14.1f} "
+                      f"{r['preprocess_s']:13.2f} {r['return_rate']:12.4f}")
+        for w in a.workers:
+            for m in PECANPY_N2V_MODES:
+                r = results.get(f"node2vec_ratio_{m.lower()}_w{w}")
+                if r:
+                    print(f"workers={w}: ours is {r['kernel']:.2f}x PecanPy {m}'s node2vec kernel "
+                          f"({r['with_preprocess']:.2f}x counting its preprocessing)")
     for w in a.workers:
         if f"ratio_w{w}" in results:
             r = results[f"ratio_w{w}"]

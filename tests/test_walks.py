@@ -233,16 +233,18 @@ def test_return_probability_on_a_cycle_is_node2vecs(p: float, q: float) -> None:
         assert binomtest(returns, len(w), 0.5).pvalue < 1e-12  # measurably not DeepWalk
 
 
-def test_return_probability_in_a_clique_and_with_weights() -> None:
+@pytest.mark.parametrize("clique_q", [0.1, 2.0])
+def test_return_probability_in_a_clique_and_with_weights(clique_q: float) -> None:
     """In a clique every other neighbour of ``cur`` is a neighbour of ``prev`` (weight
-    1): return probability (1/p) / (1/p + k - 2); on a cycle with edge weights 1 and 3
-    alternating, w_prev/p / (w_prev/p + w_other/q)."""
+    1): return probability (1/p) / (1/p + k - 2), whatever q (which sets how the kernel
+    proposes: 1/q = 10 is the envelope, or, with 1/q = 0.5, the return weight is folded);
+    on a cycle with edge weights 1 and 3 alternating, w_prev/p / (w_prev/p + w_other/q)."""
     from scipy.stats import binomtest
 
     k, p = 6, 0.2
     clique = np.array([(i, j) for i in range(k) for j in range(i + 1, k)])
     g = CSRGraph.from_edges(clique[:, 0], clique[:, 1], k)
-    w = random_walks(g, 4000, 3, seed=2, p=p, q=0.1)  # q plays no part: no node is two moves away
+    w = random_walks(g, 4000, 3, seed=2, p=p, q=clique_q)  # no node is two moves away
     prev, _, nxt = second_moves(w)
     expected = (1 / p) / (1 / p + k - 2)
     assert binomtest(int((nxt == prev).sum()), len(w), expected).pvalue > 1e-3

@@ -299,10 +299,20 @@ def _candidate(indices: np.ndarray, cum: np.ndarray, weighted: bool, lo: int, hi
 def _walk_node2vec(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, weighted: bool, starts: np.ndarray,
                    key: np.uint64, inv_p: float, inv_q: float, out: np.ndarray) -> None:
     """node2vec walks by rejection sampling (see the module doc); ``cum`` is the
-    rows' cumulative weights when ``weighted`` (else unused)."""
+    rows' cumulative weights when ``weighted`` (else unused).
+
+    Unweighted with ``1/p`` above ``max(1, 1/q)`` (a walker drawn back), the return
+    weight is folded: candidates come from the row's ``d`` slots plus
+    ``(1/p - env) / env`` extra slots that stand for ``prev``, under the envelope
+    ``env = max(1, 1/q)``, and ``prev`` is always kept. Its proposal mass then
+    matches its weight, so far fewer candidates are rejected than under the envelope
+    ``1/p``; the walks' distribution is the same.
+    """
     total, length = out.shape
-    a_max = max(inv_p, 1.0, inv_q)
-    a_min = min(inv_p, 1.0, inv_q)
+    fold = (not weighted) and inv_p > max(1.0, inv_q)
+    env = max(1.0, inv_q) if fold else max(inv_p, 1.0, inv_q)
+    extra = (inv_p - env) / env if fold else 0.0
+    low = min(1.0, inv_q) if fold else min(inv_p, 1.0, inv_q)  # below it, every candidate but prev is kept
     nblocks = (total + BLOCK - 1) // BLOCK
     for blk in prange(nblocks):
         a0 = blk * BLOCK
@@ -319,28 +329,35 @@ def _walk_node2vec(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, wei
                     out[w, t] = cur
                     continue
                 r = _draw(key, w, t)
-                x = _candidate(indices, cum, weighted, lo, hi, r)
-                if t > 1:
-                    prev = out[w, t - 2]
-                    attempt = 0
-                    while True:
-                        u = np.float64(_mix(r ^ _GOLDEN) >> _S11) * _INV53 * a_max
-                        if u < a_min:
-                            break
-                        if x == prev:
-                            a = inv_p
-                        elif _has_edge(indptr, indices, prev, x):
-                            a = 1.0
-                        else:
-                            a = inv_q
-                        if u < a:
-                            break
-                        attempt += 1
-                        r = _draw(key ^ _mix(np.uint64(attempt)), w, t)
-                        if attempt == MAX_ATTEMPTS:
-                            x = _exact_node2vec(indptr, indices, cum, weighted, lo, hi, prev, inv_p, inv_q, r)
-                            break
+                if t == 1:  # the first move is first-order: DeepWalk's draw
+                    out[w, t] = _candidate(indices, cum, weighted, lo, hi, r)
+                    continue
+                prev = out[w, t - 2]
+                attempt = 0
+                while True:
+                    if fold:
+                        slot = np.float64(r >> _S11) * _INV53 * (hi - lo + extra)
+                        x = indices[lo + np.int64(slot)] if slot < hi - lo else prev
+                    else:
                         x = _candidate(indices, cum, weighted, lo, hi, r)
+                    if fold and x == prev:
+                        break
+                    u = np.float64(_mix(r ^ _GOLDEN) >> _S11) * _INV53 * env
+                    if u < low:
+                        break
+                    if x == prev:
+                        a = inv_p
+                    elif _has_edge(indptr, indices, prev, x):
+                        a = 1.0
+                    else:
+                        a = inv_q
+                    if u < a:
+                        break
+                    attempt += 1
+                    r = _draw(key ^ _mix(np.uint64(attempt)), w, t)
+                    if attempt == MAX_ATTEMPTS:
+                        x = _exact_node2vec(indptr, indices, cum, weighted, lo, hi, prev, inv_p, inv_q, r)
+                        break
                 out[w, t] = x
 
 
