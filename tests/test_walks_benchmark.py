@@ -21,3 +21,6 @@ def test_walks_benchmark_without_pecanpy_says_how_to_get_it(tmp_path: Path) -> N
     assert "python -m venv .bench-venvs/pecanpy && .bench-venvs/pecanpy/bin/pip install pecanpy" in proc.stderr
     results = json.loads(proc.stdout[:proc.stdout.rindex("}") + 1])
     assert str(missing) in results["pecanpy"]["error"] and results["ours_w1"]["kernel_s"] > 0
+    node2vec = results["node2vec_ours_w1"]
+    assert node2vec["kernel_s"] > 0 and results["node2vec_params"] == {"p": 0.5, "q": 2.0}
+    assert 0 < node2vec["return_rate"] < 1
