@@ -271,3 +271,37 @@ def test_node2vec_refuses_bad_biases_and_unsorted_rows() -> None:
     unsorted = CSRGraph(g.indptr, g.indices[::-1].copy())
     with pytest.raises(ValueError, match="sorted"):
         random_walks(unsorted, 1, 3, seed=0, p=2.0)
+
+
+@pytest.mark.parametrize("p, q", [(0.5, 2.0), (2.0, 0.5), (0.3, 0.3)])
+def test_second_moves_on_a_clustered_graph_follow_node2vecs_three_weights(p: float, q: float) -> None:
+    """A graph with many triangles, so that all three kinds of move occur: back to
+    ``prev`` (1/p), to a common neighbour (1), further out (1/q). Per kind, the count
+    of independent second moves against its exact expectation (a sum of per-walker
+    probabilities, whose variance is the Poisson-binomial one): |z| < 4 for each kind."""
+    rng = np.random.default_rng(7)
+    n = 2000
+    tri = rng.integers(0, n, (3000, 3))
+    src = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2], rng.integers(0, n, 4000)])
+    dst = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 0], rng.integers(0, n, 4000)])
+    keep = src != dst
+    g = CSRGraph.from_edges(src[keep], dst[keep], n)
+    w = random_walks(g, 20, 3, seed=4, p=p, q=q)
+    prev, cur, nxt = second_moves(w)
+    moved = g.degree()[prev] > 0  # a walker that started on an isolated node never moved
+    prev, cur, nxt = prev[moved], cur[moved], nxt[moved]
+    rows = [set(g.neighbours(u).tolist()) for u in range(n)]
+    observed = np.zeros(3)
+    expected = np.zeros(3)
+    variance = np.zeros(3)
+    for a, b, c in zip(prev.tolist(), cur.tolist(), nxt.tolist()):
+        common = len(rows[b] & rows[a] - {a})
+        far = len(rows[b]) - 1 - common
+        weights = np.array([1 / p, common, far / q])
+        probs = weights / weights.sum()
+        observed[0 if c == a else 1 if c in rows[a] else 2] += 1
+        expected += probs
+        variance += probs * (1 - probs)
+    assert (expected > 500).all(), expected  # every kind well represented
+    z = (observed - expected) / np.sqrt(variance)
+    assert (np.abs(z) < 4).all(), (observed, expected, z)
