@@ -21,7 +21,7 @@ import pytest
 from click.testing import CliRunner, Result
 
 from models.store import StoreError, list_versions
-from models.store.cli import embeddings
+from app.cli.embeddings import embeddings
 from models.store.index import VERSION_RE, IndexEntry, validate_model_name
 from models.store.versions import DECODED_FLOOR
 
