@@ -20,8 +20,8 @@ import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner, Result
 
-from models.store import StoreError, list_versions
 from app.cli.embeddings import embeddings
+from models.store import StoreError, list_versions
 from models.store.index import VERSION_RE, IndexEntry, validate_model_name
 from models.store.versions import DECODED_FLOOR
 
