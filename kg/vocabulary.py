@@ -35,7 +35,7 @@ SUFFIX_KINDS: dict[str, str] = {
     "m": "material",
 }
 
-_FLOORPLAN_RE = re.compile(r"FloorPlan(\d+)(?:_physics)?$")
+_FLOORPLAN_RE = re.compile(r"FloorPlan(\d+)(?:_physics)?\Z")
 
 
 def floorplan_number(scene: str) -> int | None:

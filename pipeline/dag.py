@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pipeline.errors import DagError
 from pipeline.stage import Plot, StageSpec
 
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*")
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ def validate_specs(stages: Sequence[StageSpec]) -> None:
     for spec in stages:
         if not isinstance(spec, StageSpec):
             raise DagError(f"the stage list holds {spec!r}, which is not a pipeline.stage.StageSpec")
-        if not _NAME.match(spec.name or ""):
+        if not _NAME.fullmatch(spec.name or ""):
             raise DagError(f"stage name {spec.name!r} must be an identifier (letters, digits, _ or -)")
         if spec.name in seen:
             raise DagError(f"two stages are named {spec.name!r}")

@@ -45,7 +45,7 @@ def yaml12_loader() -> Any:
                 _refuse_duplicate_keys(node, "")
                 return super().construct_document(node)
 
-        bools = re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$")
+        bools = re.compile(r"^(?:true|True|TRUE|false|False|FALSE)\Z")
         Yaml12Loader.add_implicit_resolver(bool_tag, bools, list("tTfF"))
         _LOADER = Yaml12Loader
     return _LOADER

@@ -303,3 +303,18 @@ def test_engine_context_accepts_a_folder_out_without_its_slash(tmp_path: Path):
     assert ctx.param("kg.a") == 1
     with pytest.raises(KeyError, match="does not declare"):
         ctx.param("seed")
+
+
+@pytest.mark.parametrize("name", ["train\n", "train\nx", "\ntrain", "all"])
+def test_a_stage_name_is_matched_whole(name: str) -> None:
+    spec = StageSpec(name=name, entry="m:run", outs=("out/",))
+    with pytest.raises(DagError):
+        build_dag([spec])
+
+
+def test_floorplan_numbers_are_read_from_the_whole_name() -> None:
+    from kg.vocabulary import floorplan_number
+
+    assert floorplan_number("FloorPlan201") == 201
+    assert floorplan_number("FloorPlan201_physics") == 201
+    assert floorplan_number("FloorPlan201\n") is None
