@@ -30,12 +30,15 @@ import importlib
 import os
 import pickle
 import sys
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from pipeline.errors import PipelineError
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -66,6 +69,14 @@ class Executor(Protocol):
 
     def close(self) -> None:
         """Release what the executor holds (threads, a Ray connection or instance)."""
+        ...
+
+    def imap(self, fn: Callable[..., R], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
+             progress: Progress | None, processes: bool = False, window: int | None = None) -> Iterator[R]:
+        """``map`` as a stream: the results one by one in item order, each as soon as it and
+        those before it are done, with at most ``window`` items started and not yet yielded
+        (default :data:`WINDOW_PER_WORKER` per worker), so the caller can write each away
+        and hold a bounded number of them whatever the number of items."""
         ...
 
 
@@ -177,6 +188,102 @@ class LocalExecutor:
 
     def close(self) -> None:
         pass
+
+    def imap(self, fn: Callable[..., R], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
+             progress: Progress | None, processes: bool = False, window: int | None = None) -> Iterator[R]:
+        module, qualname = function_ref(fn)
+        kwargs = dict(shared)
+        ahead = stream_window(workers, window)
+        stream: Iterator[R]
+        if workers > 1 and len(items) > 1:
+            if processes:
+                stream = imap_processes(module, qualname, items, kwargs, workers, ahead)
+            else:
+                stream = imap_threads(fn, items, kwargs, workers, ahead)
+        else:
+            stream = (fn(item, **kwargs) for item in items)
+        return iter(progress(stream)) if progress else stream
+
+
+# --------------------------------------------------------------------------- ordered streams
+
+#: Items a stream keeps started ahead of the result it yields next, per worker: the
+#: workers stay busy while the caller writes a result away, and the reorder buffer
+#: (results done but waiting for an earlier one) never holds more than this many.
+WINDOW_PER_WORKER = 2
+
+
+def stream_window(workers: int, window: int | None = None) -> int:
+    """The reorder window of a stream on ``workers`` workers (``window``: the caller's own)."""
+    if window is not None:
+        if int(window) < 1:
+            raise ExecutorError(f"ctx.imap: window must be at least 1, not {window!r}")
+        return int(window)
+    return WINDOW_PER_WORKER * max(int(workers), 1)
+
+
+def ordered_window(submit: Callable[[Any], Future[R]], items: Sequence[Any], window: int) -> Iterator[R]:
+    """``submit(item).result()`` for every item, in item order, with at most ``window``
+    items submitted and not yet yielded; the ones still pending are cancelled when the
+    stream fails or its caller stops reading."""
+    from collections import deque
+
+    pending: deque[Future[R]] = deque()
+    started = 0
+    try:
+        for _ in range(len(items)):
+            while started < len(items) and len(pending) < window:
+                pending.append(submit(items[started]))
+                started += 1
+            yield pending.popleft().result()
+    finally:
+        for future in pending:
+            future.cancel()
+
+
+def imap_threads(fn: Callable[..., R], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
+                 window: int) -> Iterator[R]:
+    """``fn(item, **shared)`` on ``workers`` threads of this process, streamed in item order."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=min(workers, len(items)))
+    try:
+        yield from ordered_window(lambda item: pool.submit(fn, item, **shared), items, window)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def imap_processes(module: str, qualname: str, items: Sequence[Any], shared: Mapping[str, Any], workers: int,
+                   window: int) -> Iterator[Any]:
+    """:func:`map_processes` as a stream in item order (``window``: :func:`ordered_window`).
+    The shared inputs are pickled here, before the first item runs, so inputs that cannot
+    travel fail the call itself."""
+    try:
+        payload = pickle.dumps(dict(shared), protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as exc:
+        raise ExecutorError(f"ctx.imap(processes=True) of {module}.{qualname}: the shared inputs cannot be sent to "
+                            f"other processes: {type(exc).__name__}: {exc}") from None
+    return _stream_processes(module, qualname, items, payload, workers, window)
+
+
+def _stream_processes(module: str, qualname: str, items: Sequence[Any], payload: bytes, workers: int,
+                      window: int) -> Iterator[Any]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(items)),
+                               mp_context=multiprocessing.get_context(start_method()),
+                               initializer=_start_worker, initargs=(list(sys.path), module, qualname, payload))
+    try:
+        yield from ordered_window(lambda item: pool.submit(_run_in_worker, item), items, window)
+    except BrokenProcessPool as exc:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise ExecutorError(f"a process of the local pool died (or could not start) while running "
+                            f"{module}.{qualname} ({exc}); "
+                            "the stage failed and none of its outputs was replaced") from None
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 # --------------------------------------------------------------------------- the local process pool

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import is_user_error
-from pipeline.executor import RAY_INSTALL_HINT, ExecutorError, Progress, function_ref
+from pipeline.executor import RAY_INSTALL_HINT, ExecutorError, Progress, function_ref, stream_window
 
 log = logging.getLogger("pipeline.executor")
 
@@ -329,3 +329,50 @@ class RayExecutor:
 
     def close(self) -> None:
         self._disconnect()
+
+    def imap(self, fn: Callable[..., Any], items: Sequence[Any], shared: Mapping[str, Any], workers: int,
+             progress: Progress | None, processes: bool = False, window: int | None = None) -> Iterator[Any]:
+        """``map`` as a stream in item order: at most ``window`` tasks (default two per CPU
+        of the cluster) are submitted and not yet fetched, so neither the driver nor the
+        object stores hold more results than that, however many items there are. Faults
+        are those of ``map``: the head's loss, a task Ray gave up on, fn's own error."""
+        module, qualname = function_ref(fn)
+        del workers, processes  # the cluster schedules by its own CPUs; every task runs in a worker process
+        ray = self._connect()
+        if not items:
+            return iter(())
+        t0 = time.perf_counter()
+        try:
+            shared_refs = [(name, ray.put(value)) for name, value in shared.items()]
+        except Exception as exc:
+            raise self._failure(f"could not store the shared inputs ({', '.join(shared)})", exc) from None
+        cpus = float(ray.cluster_resources().get("CPU", 1.0))
+        stream = self._stream(module, qualname, items, shared_refs, stream_window(int(cpus), window),
+                              t0, time.perf_counter() - t0, cpus)
+        return iter(progress(stream)) if progress else stream
+
+    def _stream(self, module: str, qualname: str, items: Sequence[Any], shared_refs: list[tuple[str, Any]],
+                window: int, t0: float, put_s: float, cpus: float) -> Iterator[Any]:
+        from collections import deque
+
+        what, root = f"{module}.{qualname}", str(self.root)
+        pending: deque[Any] = deque()
+        started = 0
+        work_s = fetch_s = 0.0
+        try:
+            for item in items:
+                while started < len(items) and len(pending) < window:
+                    pending.append(self._task.remote(module, qualname, root, items[started], shared_refs))
+                    started += 1
+                value, work, fetch = self._fetch(pending.popleft(), item, what)
+                work_s, fetch_s = work_s + work, fetch_s + fetch
+                yield value
+        except BaseException:
+            self._cancel(list(pending))
+            raise
+        self.last_map = MapStats(tasks=len(items), cpus=cpus, wall_s=time.perf_counter() - t0,
+                                 work_s=work_s, fetch_s=fetch_s, put_s=put_s)
+        s = self.last_map
+        log.info("ray: %d tasks of %s in %.2f s on %g CPUs (work %.2f s, shared inputs put %.2f s, fetched %.2f s); "
+                 "overhead %.1f ms/task; streamed, window %d", s.tasks, qualname, s.wall_s, s.cpus, s.work_s, s.put_s,
+                 s.fetch_s, s.overhead_ms_per_task, window)

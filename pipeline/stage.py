@@ -15,7 +15,7 @@ on the run's executor (pipeline/executor.py) and returns the results in item ord
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -105,6 +105,22 @@ class StageContext:
 
         executor = self.executor if self.executor is not None else LocalExecutor()
         return executor.map(fn, list(items), dict(shared or {}), max(int(workers), 1), progress, processes=processes)
+
+    def imap(self, fn: Callable[..., R], items: Iterable[Any], *, shared: Mapping[str, Any] | None = None,
+             workers: int = 1, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+             processes: bool = False, window: int | None = None) -> Iterator[R]:
+        """``map`` as a stream: an iterator of the results in the order of ``items``, each
+        yielded as soon as it and those before it are done, with at most ``window`` items
+        started and not yet yielded (default: two per worker, or per CPU of a cluster).
+        A stage that writes each result away as it comes (one scene's rows into a Parquet
+        file) holds a bounded number of them, however many items there are. The
+        arguments are those of :meth:`map`; reading the iterator to its end runs them all,
+        and dropping it early cancels the items not started."""
+        from pipeline.executor import LocalExecutor
+
+        executor = self.executor if self.executor is not None else LocalExecutor()
+        return executor.imap(fn, list(items), dict(shared or {}), max(int(workers), 1), progress,
+                             processes=processes, window=window)
 
     def dep(self, rel: str) -> Path:
         """Absolute path of an input (deps are read in place)."""

@@ -1,6 +1,8 @@
 """Stage `visibility`: per (scene, cell, view), every query-list object's visible
 pixels and visible-bbox area fraction (box ray casting, nav_eval.sight). Scenes are
-cast through ``ctx.map``: on the run's executor (local threads, or a Ray cluster)."""
+cast through ``ctx.imap`` on the run's executor (local threads, or a Ray cluster) and
+each scene's rows are written into the Parquet file as they arrive, in scene order, so
+the driver holds a bounded number of rows however many scenes there are."""
 from __future__ import annotations
 
 import time
@@ -10,13 +12,12 @@ from pipeline.stage import StageContext
 
 def run(ctx: StageContext) -> None:
     import pandas as pd
-    import pyarrow.parquet as pq
     from tqdm import tqdm
 
     from kg.errors import InputError
     from kg.files import write_json
     from nav_eval.sight.camera import CameraSpec
-    from nav_eval.sight.table import SightParams, visibility_summary, visibility_table
+    from nav_eval.sight.table import SightParams, cast_scenes, summary_from_best, write_visibility
 
     scenes = pd.read_parquet(ctx.dep("data/scenes/scenes.parquet"))
     objects = pd.read_parquet(ctx.dep("data/scenes/objects.parquet"))
@@ -34,28 +35,28 @@ def run(ctx: StageContext) -> None:
     params = SightParams(camera=cam, render_size=int(ctx.param("sight.render_size")), use_obb=boxes == "obb")
     only = ctx.param("sight.scenes", None)
 
+    out = ctx.out("data/visibility/")
     t0 = time.perf_counter()
-    table, facts = visibility_table(
+    sight = cast_scenes(
         objects, reachable, params, scenes=only,
         progress=lambda items: tqdm(items, total=len(only or reachable["scene"].unique()), desc="visibility",
                                     unit="scene"),
-        workers=int(ctx.param("sight.workers", 1)), mapper=ctx.map,
+        workers=int(ctx.param("sight.workers", 1)), imapper=ctx.imap,
     )
+    written = write_visibility(out / "visibility.parquet", sight)
     seconds = time.perf_counter() - t0
 
-    out = ctx.out("data/visibility/")
-    pq.write_table(table, out / "visibility.parquet", compression="zstd")
     threshold = float(ctx.param("sight.summary_threshold"))
-    summary = visibility_summary(table.to_pandas(), objects, scenes, threshold, rendered=facts["scenes"],
-                                 never_seen_rows=facts["never_seen"])
+    summary = summary_from_best(written.best, objects, scenes, threshold, rendered=sight.scenes,
+                                never_seen_rows=written.never_seen)
     metrics = {
-        "scenes": len(facts["scenes"]),
-        "views": facts["views"],
-        "rows": table.num_rows,
+        "scenes": len(sight.scenes),
+        "views": sight.views,
+        "rows": written.rows,
         "render_size": params.render_size,
         "image_size": cam.image_size,
         "boxes": boxes,
-        "overflow_pixels": facts["overflow_pixels"],
+        "overflow_pixels": written.overflow_pixels,
         **summary,
     }
     # No timings in the file: same scenes -> the same bytes, so a forced rerun keeps
@@ -64,4 +65,4 @@ def run(ctx: StageContext) -> None:
     headline = {k: metrics[k] for k in ("scenes", "views", "rows", "overflow_pixels", "never_seen_count")}
     write_json(headline, out / "metrics.json")
     ctx.log.info("visibility: %d views in %.1f s (%.0f views/s), %d rows",
-                 facts["views"], seconds, facts["views"] / seconds if seconds > 0 else 0, table.num_rows)
+                 sight.views, seconds, sight.views / seconds if seconds > 0 else 0, written.rows)

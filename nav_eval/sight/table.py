@@ -4,19 +4,25 @@ Input: the acquire tables (``objects.parquet`` and ``reachable.parquet`` rows as
 pandas frames); output: one row per (scene, cell, view, object) with at least
 one visible pixel, sorted by (scene, cell, view, object_id), plus summaries.
 Scenes are independent: :func:`cast_one` casts one from the :class:`SceneTables`
-every cast shares, and :func:`visibility_table` maps it over the scenes with any
-mapper (this process's threads, or the pipeline's executor: ``ctx.map``).
+every cast shares. :func:`cast_scenes` streams the casts in scene order through any
+streaming mapper (the pipeline's ``ctx.imap``) and :func:`write_visibility` writes
+each scene's rows into the Parquet file as it arrives, in fixed-size row groups, so
+the caller holds a bounded number of rows however many scenes there are;
+:func:`visibility_table` gathers the whole table instead (a library call).
 """
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterable, Mapping, Sequence
+import os
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from kg import vocabulary
 from kg.errors import InputError
@@ -34,6 +40,15 @@ SCHEMA = pa.schema([
     ("area_fraction", pa.float32()),
     ("visible_pixels", pa.int32()),
 ])
+
+#: Rows per row group of ``visibility.parquet`` (docs/CONTRACTS.md): every row group
+#: but the last holds exactly this many rows, whatever the scenes' sizes, so the file's
+#: bytes depend on its rows alone, and a writer holds at most about this many rows.
+ROW_GROUP_ROWS = 1 << 17
+#: The Parquet compression of ``visibility.parquet``.
+COMPRESSION = "zstd"
+#: The best area fraction of each object a scene sees: one row per seen object.
+BEST_SCHEMA = pa.schema([("object_id", pa.string()), ("area_fraction", pa.float32())])
 
 
 @dataclass(frozen=True)
@@ -124,6 +139,9 @@ class SceneCast:
     rows: pa.Table
     overflow: int
     never_seen: list[dict[str, Any]]
+    #: The largest area fraction of each object with a row (:data:`BEST_SCHEMA`, in
+    #: object_id order): what the summary reads, so it never needs the rows.
+    best: pa.Table = field(default_factory=BEST_SCHEMA.empty_table)
 
 
 def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: SightParams,
@@ -151,7 +169,11 @@ def scene_rows(scene: str, objects: pd.DataFrame, cells_xz: np.ndarray, params: 
         pa.array(pixels.astype(np.int32)),
     ], schema=SCHEMA)
     never = [{"scene": scene, **r} for r in never_seen(boxes, sight, cand)]
-    return SceneCast(scene=scene, rows=rows, overflow=int(sight.overflow), never_seen=never)
+    best = np.full(len(ids), -np.inf, dtype=np.float32)
+    np.maximum.at(best, obj, area.astype(np.float32))
+    seen = np.unique(obj)  # ascending: object_id order
+    best_rows = pa.Table.from_arrays([pa.array(ids[seen], pa.string()), pa.array(best[seen])], schema=BEST_SCHEMA)
+    return SceneCast(scene=scene, rows=rows, overflow=int(sight.overflow), never_seen=never, best=best_rows)
 
 
 def cast_one(scene: str, *, tables: SceneTables, params: SightParams, query_types: Sequence[str]) -> SceneCast:
@@ -179,6 +201,109 @@ def map_here(fn: Callable[..., Any], items: Sequence[Any], *, shared: Mapping[st
     return [fn(item, **shared) for item in (progress(items) if progress else items)]
 
 
+#: ``imapper(fn, items, shared=..., workers=..., progress=...)``: an iterator of the
+#: results of ``fn(item, **shared)`` in item order (the stage passes ``ctx.imap``).
+IMapper = Callable[..., Iterator[Any]]
+
+
+def imap_gathered(fn: Callable[..., Any], items: Sequence[Any], *, shared: Mapping[str, Any], workers: int = 1,
+                  progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None) -> Iterator[Any]:
+    """The streaming mapper of a plain library call: :func:`map_here`'s list, iterated
+    (the pipeline's ``ctx.imap`` is the one that holds a bounded number of results)."""
+    return iter(map_here(fn, items, shared=shared, workers=workers, progress=progress))
+
+
+@dataclass(frozen=True)
+class SightRun:
+    """The scenes a table is cast from (in name order), their views, and the casts as
+    they come, in that order."""
+
+    scenes: list[str]
+    views: int
+    casts: Iterator[SceneCast]
+
+
+def cast_scenes(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParams,
+                query_types: Iterable[str] | None = None, scenes: Iterable[str] | None = None,
+                progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+                workers: int = 1, imapper: IMapper | None = None) -> SightRun:
+    """Check the scenes and start casting them: each by :func:`cast_one` through
+    ``imapper`` (default :func:`imap_gathered`), the casts streamed in scene order."""
+    query = tuple(query_types) if query_types is not None else tuple(vocabulary.query_types())
+    names = sorted(set(scenes) if scenes is not None else set(reachable["scene"]))
+    unknown = sorted(set(names) - set(reachable["scene"]) | set(names) - set(objects["scene"]))
+    if unknown:
+        raise InputError(f"sight.scenes: scene(s) {unknown} are not in the acquired scenes (data/scenes/)")
+    tables = scene_tables(objects, reachable, names)
+    casts = (imapper or imap_gathered)(
+        cast_one, names, shared={"tables": tables, "params": params, "query_types": query},
+        workers=workers, progress=progress)
+    return SightRun(scenes=names, views=int(sum(tables.spans[n][3] for n in names) * params.camera.views),
+                    casts=casts)
+
+
+def table_schema(scenes: Sequence[str]) -> pa.Schema:
+    """:data:`SCHEMA` with the scenes that were cast, so a reader can tell "nothing
+    visible" from "not rendered"."""
+    return SCHEMA.with_metadata({b"rendered_scenes": json.dumps(list(scenes)).encode()})
+
+
+@dataclass(frozen=True)
+class WrittenSight:
+    """What :func:`write_visibility` wrote and gathered on the way: the row count, the
+    pixels outside the render, why each never-seen object is never seen, and each
+    seen object's best area fraction (index (scene, object_id)), for the summary."""
+
+    rows: int
+    overflow_pixels: int
+    never_seen: list[dict[str, Any]]
+    best: pd.Series
+
+
+def write_visibility(path: Path, run: SightRun, row_group_rows: int = ROW_GROUP_ROWS) -> WrittenSight:
+    """Write the casts of ``run`` into the Parquet file ``path`` as they arrive, in scene
+    order, in row groups of exactly ``row_group_rows`` rows (the last one: the rest).
+
+    At most one row group plus one scene's rows are held at a time. Every row group is
+    written from one contiguous array per column, so the bytes are those of writing the
+    whole table at once with this row-group size: the same for any executor, worker
+    count or arrival order. Written to a sibling file renamed into place at the end, so
+    a failed cast never leaves a partial file at ``path``."""
+    partial = path.with_name(path.name + ".partial")
+    held: list[pa.Table] = []
+    held_rows = rows = overflow = 0
+    never: list[dict[str, Any]] = []
+    best: list[pa.Table] = []
+    try:
+        with pq.ParquetWriter(partial, table_schema(run.scenes), compression=COMPRESSION) as writer:
+            for cast in run.casts:
+                rows, overflow = rows + cast.rows.num_rows, overflow + cast.overflow
+                never += cast.never_seen
+                best.append(cast.best.append_column("scene", pa.array([cast.scene] * cast.best.num_rows,
+                                                                      pa.string())))
+                held.append(cast.rows)
+                held_rows += cast.rows.num_rows
+                if held_rows >= row_group_rows:
+                    block = pa.concat_tables(held).combine_chunks()
+                    full = held_rows - held_rows % row_group_rows
+                    writer.write_table(block.slice(0, full), row_group_size=row_group_rows)
+                    held, held_rows = [block.slice(full)], held_rows - full
+            if held_rows:
+                writer.write_table(pa.concat_tables(held).combine_chunks(), row_group_size=row_group_rows)
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+    return WrittenSight(rows=rows, overflow_pixels=overflow, never_seen=never, best=best_series(best))
+
+
+def best_series(best: Sequence[pa.Table]) -> pd.Series:
+    """The per-scene best-area tables as one series indexed by (scene, object_id)."""
+    frame = (pa.concat_tables(best).to_pandas() if best
+             else pd.DataFrame({"object_id": pd.Series(dtype=object), "area_fraction": pd.Series(dtype=np.float32),
+                                "scene": pd.Series(dtype=object)}))
+    return frame.set_index(["scene", "object_id"])["area_fraction"].sort_index()
+
+
 def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightParams,
                      query_types: Iterable[str] | None = None,
                      scenes: Iterable[str] | None = None,
@@ -189,25 +314,18 @@ def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: Sig
     Each scene is cast by :func:`cast_one` through ``mapper`` (default
     :func:`map_here`: ``workers`` > 1 casts scenes on that many threads); the results
     are gathered in scene order, so the output does not depend on where they ran."""
-    query = tuple(query_types) if query_types is not None else tuple(vocabulary.query_types())
-    names = sorted(set(scenes) if scenes is not None else set(reachable["scene"]))
-    unknown = sorted(set(names) - set(reachable["scene"]) | set(names) - set(objects["scene"]))
-    if unknown:
-        raise InputError(f"sight.scenes: scene(s) {unknown} are not in the acquired scenes (data/scenes/)")
-    tables = scene_tables(objects, reachable, names)
-    results: list[SceneCast] = (mapper or map_here)(
-        cast_one, names, shared={"tables": tables, "params": params, "query_types": query},
-        workers=workers, progress=progress)
+    gathered = mapper or map_here
+    run = cast_scenes(objects, reachable, params, query_types, scenes, progress, workers,
+                      imapper=lambda *a, **k: iter(gathered(*a, **k)))
+    results: list[SceneCast] = list(run.casts)
     facts = {
-        "views": int(sum(tables.spans[n][3] for n in names) * params.camera.views),
+        "views": run.views,
         "overflow_pixels": int(sum(r.overflow for r in results)),
         "never_seen": [row for r in results for row in r.never_seen],
-        "scenes": names,
+        "scenes": run.scenes,
     }
     table = pa.concat_tables([r.rows for r in results]).combine_chunks() if results else SCHEMA.empty_table()
-    # Which scenes were cast, so a reader can tell "nothing visible" from "not rendered".
-    table = table.replace_schema_metadata({b"rendered_scenes": json.dumps(names).encode()})
-    return table, facts
+    return table.replace_schema_metadata(table_schema(run.scenes).metadata), facts
 
 
 def visibility_summary(table: pd.DataFrame, objects: pd.DataFrame, scenes: pd.DataFrame,
@@ -217,11 +335,20 @@ def visibility_summary(table: pd.DataFrame, objects: pd.DataFrame, scenes: pd.Da
     """Per room type: query-list objects present, seen (>= 1 pixel) and visible
     (area fraction > threshold) from at least one cell; objects never seen.
     ``rendered``: the scenes that were cast (default: every scene of ``scenes``)."""
+    best = table.groupby(["scene", "object_id"], sort=True)["area_fraction"].max()
+    return summary_from_best(best, objects, scenes, threshold, query_types, rendered, never_seen_rows)
+
+
+def summary_from_best(best: pd.Series, objects: pd.DataFrame, scenes: pd.DataFrame,
+                      threshold: float, query_types: Iterable[str] | None = None,
+                      rendered: Iterable[str] | None = None,
+                      never_seen_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """:func:`visibility_summary` from each seen object's best area fraction (a series
+    indexed by (scene, object_id): :attr:`WrittenSight.best`), not from the rows."""
     query = set(query_types) if query_types is not None else set(vocabulary.query_types())
     keep = set(rendered) if rendered is not None else set(scenes["scene"])
     room = {s: r for s, r in zip(scenes["scene"], scenes["room_type"]) if s in keep}
     cand = objects[objects["object_type"].isin(query) & objects["scene"].isin(room)]
-    best = table.groupby(["scene", "object_id"], sort=True)["area_fraction"].max()
     seen = set(best.index)
     above = set(best[best > threshold].index)
     per_room: dict[str, dict[str, Any]] = {}
