@@ -5,6 +5,15 @@ with the fast caster's agreement with the exact 300x300 reference.
     .venv/bin/python benchmarks/visibility.py                  # all of it
     .venv/bin/python benchmarks/visibility.py --agreement-views 200 --sizes 300,150,100
     .venv/bin/python benchmarks/visibility.py --scenes-dir data/scenes --skip-stage
+    .venv/bin/python benchmarks/visibility.py --rss --scenes-dir data/scenes --rss-houses 100,300
+
+``--rss``: the driver's peak RSS of the stage, streamed (the stage as it is: each
+scene's rows written into the Parquet file as they arrive) against gathered (the
+previous form, measured in the same run: every scene's table held, concatenated,
+written at once, and the summary computed from the whole table as pandas), on the
+120 iTHOR scenes and on the first N ProcTHOR houses of ../shared/data/procthor_1k;
+each run a fresh process on 2 threads, the numba cache warmed first; the two forms'
+tables and summaries must be equal (checked).
 
 "Cold" = a fresh process, an empty output folder and an empty numba cache (the
 kernel's compile time is included). The scene tables are made by the real
@@ -75,6 +84,118 @@ def cold_stage(scenes_dir: Path, overrides: dict, root: Path) -> dict:
                types_never_above_threshold={r: d["types_never_above_threshold"]
                                             for r, d in metrics["per_room_type"].items()})
     return out
+
+
+RSS_SCRIPT = """
+import json, resource, sys, time, yaml
+from pathlib import Path
+from pipeline.stage import StageContext
+root, mode, limit = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+params = yaml.safe_load(open(sys.argv[4])); params["sight"].update(json.loads(sys.argv[5]))
+import pandas as pd
+names = sorted(set(pd.read_parquet(root / "data/scenes/reachable.parquet", columns=["scene"])["scene"]))
+params["sight"]["scenes"] = names[:limit]
+def peak_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+t0 = time.perf_counter()
+ctx = StageContext(root=root, params=params)
+if mode == "stream":
+    from stages.visibility import run
+    run(ctx)
+else:
+    sys.path.insert(0, sys.argv[6])
+    from visibility import gathered_stage
+    gathered_stage(ctx)
+print(json.dumps({"mode": mode, "scenes": len(params["sight"]["scenes"]), "peak_rss_mb": round(peak_mb(), 1),
+                  "seconds": round(time.perf_counter() - t0, 1)}))
+"""
+
+
+def gathered_stage(ctx) -> None:
+    """The stage's previous form, the peer of ``--rss``: every scene's table gathered
+    through ``ctx.map``, concatenated and written at once, the summary from the whole
+    table as pandas."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from kg.files import write_json
+    from nav_eval.sight.camera import CameraSpec
+    from nav_eval.sight.table import SightParams, visibility_summary, visibility_table
+
+    scenes_dir = ctx.dep("data/scenes")
+    scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
+    objects = pd.read_parquet(scenes_dir / "objects.parquet")
+    reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
+    sight = ctx.param("sight")
+    cam = CameraSpec(image_size=int(sight["image_size"]), fov_deg=float(sight["fov_deg"]),
+                     horizon_deg=float(sight["horizon_deg"]), eye_above_floor_top=float(sight["eye_above_floor_top"]),
+                     views=int(sight["views"]))
+    params = SightParams(camera=cam, render_size=int(sight["render_size"]), use_obb=sight["boxes"] == "obb")
+    table, facts = visibility_table(objects, reachable, params, scenes=sight["scenes"],
+                                    workers=int(sight.get("workers", 1)), mapper=ctx.map)
+    out = ctx.out("data/visibility/")
+    pq.write_table(table, out / "visibility.parquet", compression="zstd")
+    summary = visibility_summary(table.to_pandas(), objects, scenes, float(sight["summary_threshold"]),
+                                 rendered=facts["scenes"], never_seen_rows=facts["never_seen"])
+    write_json({"rows": table.num_rows, "overflow_pixels": facts["overflow_pixels"], **summary},
+               out / "summary.json")
+
+
+def rss_run(scenes_dir: Path, mode: str, limit: int, workers: int, root: Path, numba_cache: Path) -> dict:
+    """One fresh process running the stage (``mode``: stream or gather) on the first
+    ``limit`` scenes of ``scenes_dir``; its peak RSS, seconds, rows and outputs."""
+    root.mkdir(parents=True)
+    (root / "data").mkdir()
+    (root / "data" / "scenes").symlink_to(scenes_dir.resolve())
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(numba_cache), PYTHONPATH=str(ROOT))
+    load_before = os.getloadavg()[0]
+    proc = subprocess.run([sys.executable, "-c", RSS_SCRIPT, str(root), mode, str(limit), str(ROOT / "params.yaml"),
+                           json.dumps({"workers": workers}), str(Path(__file__).resolve().parent)],
+                          env=env, cwd=ROOT, capture_output=True, text=True)
+    if proc.returncode:
+        raise RuntimeError(proc.stderr[-3000:])
+    row = json.loads(proc.stdout.strip().splitlines()[-1])
+    summary = json.loads((root / "data" / "visibility" / "summary.json").read_text())
+    row.update(rows=summary["rows"], load_avg=round((load_before + os.getloadavg()[0]) / 2, 2))
+    return row
+
+
+def rss_compare(sets: list[tuple[str, Path, int]], workers: int, tmp: Path) -> list[dict]:
+    """Peak RSS of the stage streamed and gathered on each (label, scenes dir, scenes)."""
+    import pyarrow.parquet as pq
+
+    numba_cache = tmp / "numba-cache"
+    first = sets[0]
+    rss_run(first[1], "stream", 1, workers, tmp / "warm", numba_cache)  # compile the kernel once
+    out = []
+    for label, scenes_dir, limit in sets:
+        runs = {mode: rss_run(scenes_dir, mode, limit, workers, tmp / f"{label}-{limit}-{mode}", numba_cache)
+                for mode in ("gather", "stream")}
+        vis = {m: tmp / f"{label}-{limit}-{m}" / "data" / "visibility" for m in runs}
+        summaries = {m: json.loads((vis[m] / "summary.json").read_text()) for m in runs}
+        same_table = pq.read_table(vis["stream"] / "visibility.parquet").equals(
+            pq.read_table(vis["gather"] / "visibility.parquet"))
+        same_summary = all(summaries["stream"][k] == v for k, v in summaries["gather"].items())
+        row = {"set": label, "scenes": runs["stream"]["scenes"], "rows": runs["stream"]["rows"],
+               "gather_peak_rss_mb": runs["gather"]["peak_rss_mb"],
+               "stream_peak_rss_mb": runs["stream"]["peak_rss_mb"],
+               "gather_s": runs["gather"]["seconds"], "stream_s": runs["stream"]["seconds"],
+               "load_avg": [runs["gather"]["load_avg"], runs["stream"]["load_avg"]],
+               "table_equal": same_table, "summary_equal": same_summary}
+        print(json.dumps(row), flush=True)
+        out.append(row)
+    return out
+
+
+def procthor_scenes(root: Path, houses: int, wheelhouse: Path) -> Path:
+    """data/scenes/ of the first ``houses`` ProcTHOR houses (the real `acquire` stage)."""
+    from pipeline.stage import StageContext
+    from stages.acquire import run
+
+    params = {"data": {"source": "procthor", "path": str(ROOT.parent / "shared" / "data" / "procthor_1k"),
+                       "wheelhouse": str(wheelhouse), "cache_dir": str(root / "wheel-cache"), "max_houses": houses}}
+    run(StageContext(root=root, params=params))
+    return root / "data" / "scenes"
 
 
 def from_start_cells(scenes, objects, reachable, table) -> dict:
@@ -159,7 +280,29 @@ def main() -> None:
     ap.add_argument("--out", type=Path, help="write the JSON result here too")
     ap.add_argument("--figure", type=Path, help="write a PNG of one cell's 4-view scan here")
     ap.add_argument("--figure-view", default="FloorPlan201:40", help="scene:cell of the figure")
+    ap.add_argument("--rss", action="store_true", help="only the peak-RSS comparison, streamed vs gathered")
+    ap.add_argument("--rss-houses", default="100,300", help="ProcTHOR house counts of --rss (default 100,300)")
+    ap.add_argument("--rss-ithor", type=int, default=120, help="iTHOR scenes of --rss (default all 120)")
     args = ap.parse_args()
+    if args.rss:
+        with tempfile.TemporaryDirectory(prefix="visibility-rss-") as tmp:
+            ithor = args.scenes_dir or acquire(Path(tmp) / "ithor", args.wheelhouse)
+            houses = [int(h) for h in args.rss_houses.split(",") if h]
+            procthor = procthor_scenes(Path(tmp) / "procthor", max(houses), args.wheelhouse) if houses else None
+            sets = [("ithor", ithor, args.rss_ithor)] + [("procthor", procthor, h) for h in houses if procthor]
+            rows = rss_compare(sets, args.workers or 2, Path(tmp))
+        print(f"\nvisibility driver peak RSS (MB), one fresh process per run on {args.workers or 2} threads, "
+              f"{os.cpu_count()} cores shared with other work (load average per run beside it):")
+        print(f"{'scenes':>16} {'rows':>10} {'gathered':>9} {'streamed':>9} {'s gathered':>11} "
+              f"{'s streamed':>11}  load")
+        for r in rows:
+            print(f"{r['set']:>8} {r['scenes']:>7} {r['rows']:>10} {r['gather_peak_rss_mb']:>9.0f} "
+                  f"{r['stream_peak_rss_mb']:>9.0f} {r['gather_s']:>11.1f} {r['stream_s']:>11.1f}  {r['load_avg']}")
+        if args.out:
+            args.out.write_text(json.dumps(rows, indent=2) + "\n")
+        if not all(r["table_equal"] and r["summary_equal"] for r in rows):
+            sys.exit("streamed and gathered outputs differ")
+        return
 
     import pandas as pd
     import yaml
