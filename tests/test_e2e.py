@@ -75,7 +75,7 @@ def done_project(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], su
 def test_full_run_produces_every_artifact(done_project):
     project, hashes, first = done_project
     assert stages_ran(first) == {"acquire", "extract", "build_kg", "train_deepwalk", "train_analogy", "train_kge",
-                                 "train_spatial", "export", "visibility", "nav_eval", "report"}
+                                 "train_spatial", "export", "visibility", "train_context", "nav_eval", "report"}
     for rel in ("reports/nav_eval.md", "reports/index.html", "artifacts/nav_eval/episodes.parquet",
                 "artifacts/export_manifest.json", "data/visibility/visibility.parquet"):
         assert rel in hashes, rel
@@ -99,15 +99,17 @@ def test_second_run_does_nothing_and_status_is_clean(done_project):
 
 def test_param_changes_rerun_only_what_reads_them(done_project):
     project, hashes, _ = done_project
+    # train_context records its training decisions under the policy's own moves.
     nav = run_pipeline(project, "run", "all", "-P", "nav.step_multiple=4")
-    assert stages_ran(nav) == {"nav_eval", "report"}
+    assert stages_ran(nav) == {"train_context", "nav_eval", "report"}
     walk = run_pipeline(project, "run", "all", "-P", "deepwalk.window=2")
     # nav.step_multiple is back to its params.yaml value, so nav_eval reruns anyway;
-    # train_spatial scores DeepWalk's vectors in its intrinsic check.
-    assert stages_ran(walk) == {"train_deepwalk", "train_spatial", "export", "nav_eval", "report"}
+    # train_spatial scores DeepWalk's vectors in its intrinsic check, and DeepWalk's
+    # similarities are features of the contextual prior.
+    assert stages_ran(walk) == {"train_deepwalk", "train_spatial", "export", "train_context", "nav_eval", "report"}
     assert "train_analogy" not in stages_ran(walk) and "visibility" not in stages_ran(walk)
     back = run_pipeline(project, "run", "all")
-    assert stages_ran(back) == {"train_deepwalk", "train_spatial", "export", "nav_eval", "report"}
+    assert stages_ran(back) == {"train_deepwalk", "train_spatial", "export", "train_context", "nav_eval", "report"}
     # Same params again -> the same artifacts, byte for byte (the store keeps the
     # window=2 versions too, new files its index lists: the store is append-only).
     now = artifact_hashes(project)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from stages.trained import KGE_FOLDER
 from tests.support.project import copy_checkout
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -54,6 +55,8 @@ def write_trained(project: Path, shared_data: Path) -> None:
         write_vectors(out / "vectors.parquet", EntityVectors(
             names, [kind_of(e) for e in names], vecs,
             {"model": model, "params": {"dim": int(vecs.shape[1])}, "metrics": {"rows": len(names)}}))
+    # train_kge's folder, empty as it leaves it for an empty kge.models list
+    (project / KGE_FOLDER).mkdir(parents=True, exist_ok=True)
 
 
 def make_store_project(dest: Path, shared_data: Path) -> Path:
