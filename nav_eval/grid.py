@@ -17,6 +17,7 @@ predecessor with the lowest cell index. Nothing depends on set or hash order.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -36,6 +37,7 @@ _HOP_SCALE = 4096.0
 #: the same steps summed in another order differ by round-off (3.0606601717798214
 #: and 3.060660171779822), and lengths equal by construction must tie.
 TIE_DECIMALS = 9
+_TIE_SCALE = 10.0 ** TIE_DECIMALS
 
 
 def tie_rounded(lengths: Any) -> Any:
@@ -43,6 +45,11 @@ def tie_rounded(lengths: Any) -> Any:
     :data:`TIE_DECIMALS`: what every nearest / argmin over lengths compares, so that
     equal lengths tie and the documented tie-break (lowest cell index, then objectId)
     decides. ``inf`` stays ``inf``."""
+    if isinstance(lengths, float | int | np.floating | np.integer):
+        # One number (a sort key in the policy's inner loop): the same multiply, round half
+        # to even and divide as np.round, bit for bit, without numpy's per-call cost.
+        x = float(lengths)
+        return round(x * _TIE_SCALE) / _TIE_SCALE if math.isfinite(x) else x
     return np.round(lengths, TIE_DECIMALS)
 
 

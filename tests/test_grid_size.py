@@ -151,3 +151,15 @@ def test_procthor_houses_at_half_a_metre_end_to_end(shared_data: Path, wheelhous
         assert len(got) == 1 and got[0] == pytest.approx(want, abs=1e-9), (name, query, start)
         checked += 1
     assert checked >= 3
+
+
+def test_one_length_rounds_as_an_array_of_them_does() -> None:
+    from nav_eval.grid import tie_rounded
+
+    rng = np.random.default_rng(7)
+    lengths = np.concatenate([rng.uniform(0, 40, 20_000), rng.integers(0, 160, 5_000) * 0.25
+                              + rng.integers(0, 80, 5_000) * 0.25 * np.sqrt(2), [np.inf, 0.0, 1e-10]])
+    one_by_one = np.array([tie_rounded(v) for v in lengths] + [tie_rounded(float(v)) for v in lengths[:100]])
+    whole = tie_rounded(lengths)
+    assert one_by_one[:len(lengths)].tobytes() == whole.tobytes()
+    assert one_by_one[len(lengths):].tobytes() == whole[:100].tobytes()
