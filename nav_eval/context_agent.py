@@ -90,22 +90,6 @@ def context_agents(scorer: DecisionScorer, policy: PolicyConfig) -> list[Context
     return [ContextAgent(CONTEXT, scorer, policy), ContextAgent(inverted_name(CONTEXT), scorer, policy, -1.0)]
 
 
-def scene_type_geodesics(env: SceneEnv) -> tuple[tuple[str, ...], np.ndarray]:
-    """The scene's sorted types and their minimum geodesic (metres, metric grid) between
-    distinct instances, as :func:`nav_eval.geodesics.type_geodesics` on the environment's grid."""
-    types = tuple(sorted(set(env.objects.types)))
-    if not types:
-        return types, np.zeros((0, 0))
-    code = np.searchsorted(np.asarray(types), np.asarray(env.objects.types))
-    order = np.argsort(code, kind="stable")
-    starts = np.searchsorted(code[order], np.arange(len(types)))
-    cells = env.obj_cell[order]
-    d = env.grids["metric"].dist[np.ix_(cells, cells)].copy()
-    np.fill_diagonal(d, np.inf)
-    dist = np.minimum.reduceat(np.minimum.reduceat(d, starts, axis=0), starts, axis=1)
-    return types, np.minimum(dist, dist.T)
-
-
 @dataclass(frozen=True)
 class DecisionPoint:
     scene: str

@@ -63,9 +63,10 @@ def train(config: ContextConfig, nav: Mapping[str, Any], scenes: Any, objects: A
     from models.context.layout import scene_layouts
     from models.context.model import ContextModel, fit_forest, training_set
     from models.context.tables import type_tables
-    from nav_eval.context_agent import decision_points, scene_type_geodesics
+    from nav_eval.context_agent import decision_points
     from nav_eval.env import nav_tables
     from nav_eval.evaluate import NavConfig
+    from nav_eval.geodesics import type_geodesics
 
     t0 = time.perf_counter()
     navc = NavConfig.from_params(nav_settings(nav), config.seed)
@@ -81,9 +82,10 @@ def train(config: ContextConfig, nav: Mapping[str, Any], scenes: Any, objects: A
     layouts = scene_layouts(meta, rows, queries)
     universe = tuple(sorted(queries))
     envs = [tables.env(name) for name, _, _ in meta]
+    geodesics = [type_geodesics(env.cells, env.objects.types, env.objects.xz, env.cell_size) for env in envs]
     types = type_tables(universe, vectors, config.embeddings, [(room, layouts[n].types) for n, room, _ in meta
                                                                if n in layouts], config.related_k, config.bag_size,
-                        [scene_type_geodesics(env) for env in envs])
+                        [(g.types, g.dist) for g in geodesics])
     spec = config.spec([universe[j] for j in types.bag], types.rooms)
     t1 = time.perf_counter()
     task = navc.task("objectnav")
