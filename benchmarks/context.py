@@ -1,32 +1,28 @@
 """The contextual sub-goal prior: train_context's time, one decision's ranking time,
-and navigation on iTHOR's hard/objectnav episodes against the static priors, a
-fixed-random floor and a static ceiling, with the ablation by feature group.
+the navigation headline from nav_eval's benchmark summary, and the ablation by feature group.
 
-    .venv/bin/python benchmarks/context.py [--project .] [--repeats 3] [--floor-seeds 5] [--ablation]
+    .venv/bin/python benchmarks/context.py [--project .] [--repeats 3] [--ablation]
         [--skip-train-time] [--skip-navigation]
 
 Needs a project where `pipeline run all` has run (data/, artifacts/models/*,
-artifacts/nav_eval/episodes.parquet). Measured:
+artifacts/nav_eval/). Measured:
 
 * train: the `train_context` stage body run in-process ``--repeats`` times into a
   temporary project whose inputs are links to the project's; median wall and CPU
   seconds (the CPU figure is the one to read on a shared machine);
 * rank: the in-process ranking of one decision (features + trees), over decision
   points recorded on the evaluation scenes; median microseconds;
-* navigation, on the hard/objectnav episodes of the evaluation scenes (those in
-  episodes.parquet): SPL (mean over episodes) of `context` and of every compared
-  agent, for the unseen scenes (val + test), test alone and val alone. Agents not in
-  episodes.parquet are played here on the same episodes: `context` (the project's
-  model), `fixed-random` (a seeded random score per (query type, candidate type),
-  constant through the episode, ``--floor-seeds`` seeds pooled: the floor) and
-  `type-oracle-prior` (privileged: minus the evaluation scenes' own mean per-scene
-  minimum geodesic between the types: the best a static type-to-type table could
-  do; the ceiling). static_gain = (SPL - floor) / (ceiling - floor). Paired
-  comparisons of `context` with each other prior: the mean over scenes of the
-  per-scene mean SPL difference, a two-sided sign-flip test on those per-scene
-  differences (scenes are the units), Holm-adjusted over the comparisons of a split;
+* navigation: read from artifacts/nav_eval/summary.json (nav_eval owns the floor
+  `fixed-random`, the static ceiling `type-oracle-prior`, static_gain and the paired
+  tests, Holm-adjusted over its family), hard/objectnav, for the evaluated scenes and
+  the test and val scene groups: SPL and static_gain of every agent, and every
+  comparison that involves `context`;
 * ablation (``--ablation``): `context` retrained with the groups of
-  models.context.spec.ABLATION, each played on the same episodes.
+  models.context.spec.ABLATION, each played on nav_eval's hard/objectnav episodes
+  (the full model's replay must give nav_eval's own rows); per scene group the mean
+  over scenes of per-scene SPL, static_gain against the summary's floor and ceiling
+  (nav_eval.stats.prior_gain), and each variant against the full model: per-scene
+  mean difference, sign-flip p (scenes are the units), Holm over the variants.
 
 Prints one JSON object and markdown tables.
 """
@@ -50,8 +46,8 @@ sys.path.insert(0, str(ROOT))
 
 INPUTS = ("data/scenes", "data/visibility", "artifacts/models/spatial", "artifacts/models/deepwalk",
           "artifacts/models/analogy")
-COMPARED = ("type-oracle-prior", "spatial", "cooccurrence-prior", "fixed-random", "random")
-FLOOR, CEILING = "fixed-random", "type-oracle-prior"
+CONTEXT = "context"
+PROTOCOL, EPISODE_SET = "objectnav", "hard"
 SPEC = ["scene", "query", "start", "draw"]
 
 
@@ -76,7 +72,7 @@ def time_stage(project: Path, params: dict[str, Any], repeats: int) -> dict[str,
 
 
 class Setup:
-    """The evaluation scenes' environments and layouts, and the hard/objectnav episodes."""
+    """The evaluation scenes' environments and layouts, and nav_eval's hard/objectnav episodes."""
 
     def __init__(self, project: Path, params: dict[str, Any]) -> None:
         import pyarrow.parquet as pq
@@ -88,7 +84,7 @@ class Setup:
 
         self.nav = NavConfig.from_params(params["nav"], params["seed"])
         ep = pd.read_parquet(project / "artifacts/nav_eval/episodes.parquet")
-        self.episodes = ep[(ep["protocol"] == "objectnav") & (ep["stratum"] == "hard")].copy()
+        self.episodes = ep[(ep["protocol"] == PROTOCOL) & (ep["stratum"] == EPISODE_SET)].copy()
         self.episodes["spl"] = np.where(self.episodes["success"], self.episodes["l"] /
                                         np.maximum(self.episodes["p"], self.episodes["l"]), 0.0)
         self.specs = self.episodes[SPEC].drop_duplicates().sort_values(SPEC).reset_index(drop=True)
@@ -102,113 +98,58 @@ class Setup:
                                  pq.read_table(d / "visibility/visibility.parquet",
                                                columns=["scene", *NAV_SIGHT_COLUMNS]),
                                  self.queries, self.nav.visible_area_threshold, scene_names=names)
-        self.split = {n: s for n, _, s in self.tables.scenes}
         self.layouts = scene_layouts(self.tables.scenes, {c: objects.column(c).to_pylist()
                                                           for c in ("scene", *LAYOUT_COLUMNS)}, self.queries)
         self.envs = {n: self.tables.env(n) for n in names}
 
     def play(self, agent: Any) -> pd.DataFrame:
+        """The agent's SPL on every episode of :attr:`specs` (the same tasks nav_eval played)."""
         from nav_eval.task import make_task
 
-        tc = self.nav.task("objectnav")
+        tc = self.nav.task(PROTOCOL)
         rows = []
         for r in self.specs.itertuples(index=False):
             env = self.envs[r.scene]
             res = agent.run(env, make_task(env, r.query, int(r.start), tc), int(r.draw))
-            rows.append((r.scene, r.query, int(r.start), int(r.draw), res.success * res.l / max(res.p, res.l)
+            rows.append((r.scene, r.query, int(r.start), int(r.draw), res.l / max(res.p, res.l)
                          if res.success else 0.0))
         return pd.DataFrame(rows, columns=[*SPEC, "spl"])
 
-    def rows_of(self, agent: str) -> pd.DataFrame | None:
+    def play_model(self, model: Any) -> pd.DataFrame:
+        from models.context.model import ContextScorer
+        from nav_eval.context_agent import ContextAgent
+
+        return self.play(ContextAgent(CONTEXT, ContextScorer(model, self.layouts), self.nav.policy()))
+
+    def rows_of(self, agent: str) -> pd.DataFrame:
         got = self.episodes[self.episodes["embedding"] == agent]
-        return got[[*SPEC, "spl"]].sort_values(SPEC).reset_index(drop=True) if len(got) else None
+        return got[[*SPEC, "spl"]].sort_values(SPEC).reset_index(drop=True)
 
 
-def static_agent(name: str, values: np.ndarray, types: tuple[str, ...], queries: tuple[str, ...], policy: Any) -> Any:
-    from nav_eval.agents import EmbeddingScorer, SimilarityAgent, SimilarityMatrix
-
-    index = {t: i for i, t in enumerate(types)}
-
-    def sims(query: str, names: list[str]) -> np.ndarray:
-        if query not in index:
-            raise KeyError(query)
-        return np.asarray([values[index[query], index[n]] if n in index else np.nan for n in names])
-
-    matrix = SimilarityMatrix.of(sims, queries, sorted(set(queries) | set(types)))
-    return SimilarityAgent(name, EmbeddingScorer(matrix.similarity_to_many), policy)
+def scene_groups(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """nav_eval's hard/objectnav sets: every evaluated scene, then each scene group."""
+    proto = summary["benchmark"]["protocols"][PROTOCOL]
+    groups = {"evaluated": {"scenes": None, **proto["sets"][EPISODE_SET]}}
+    for name, g in sorted(proto.get("splits", {}).items()):
+        groups[name] = {"scenes": g["scenes"], **g["sets"][EPISODE_SET]}
+    return groups
 
 
-def type_oracle(setup: Setup) -> pd.DataFrame:
-    from models.context.tables import mean_geodesics
-    from nav_eval.context_agent import scene_type_geodesics
-
-    types = tuple(sorted(setup.queries))
-    table = -mean_geodesics(types, [scene_type_geodesics(e) for e in setup.envs.values()])
-    return setup.play(static_agent(CEILING, table, types, setup.queries, setup.nav.policy()))
-
-
-def fixed_random(setup: Setup, seeds: int) -> list[pd.DataFrame]:
-    types = tuple(sorted(setup.queries))
-    out = []
-    for s in range(seeds):
-        values = np.random.default_rng([setup.nav.seed, 24, s]).random((len(types), len(types)))
-        out.append(setup.play(static_agent(f"{FLOOR}-{s}", values, types, setup.queries, setup.nav.policy())))
+def headline(summary: dict[str, Any]) -> dict[str, Any]:
+    """The navigation figures of `context` as nav_eval's summary has them."""
+    roles = summary["benchmark"]["roles"]
+    out = {}
+    for name, s in scene_groups(summary).items():
+        agents = s["agents"]
+        out[name] = {"episodes": s["episodes"], "scenes": s["scenes"], "floor": roles["floor"],
+                     "ceiling": roles.get("static_ceiling", "type-oracle-prior"),
+                     "SPL": {a: v["SPL"] for a, v in agents.items()},
+                     "static_gain": {a: v.get("static_gain") for a, v in agents.items()},
+                     "comparisons": [{k: c.get(k) for k in ("a", "b", "kind", "scenes", "scene_mean_diff",
+                                                            "sign_flip_p", "sign_flip_p_holm")}
+                                     for c in s["comparisons"] if CONTEXT in (c["a"], c["b"])],
+                     "holm_family_size": s["holm_family_size"]}
     return out
-
-
-def context_rows(setup: Setup, model: Any) -> pd.DataFrame:
-    from models.context.model import ContextScorer
-    from nav_eval.context_agent import ContextAgent
-
-    return setup.play(ContextAgent("context", ContextScorer(model, setup.layouts), setup.nav.policy()))
-
-
-def sign_flip(diffs: np.ndarray, samples: int, seed: int) -> float:
-    rng = np.random.default_rng(seed)
-    obs = abs(diffs.mean())
-    flips = rng.choice([-1.0, 1.0], size=(samples, len(diffs)))
-    return float(((np.abs((flips * diffs).mean(axis=1)) >= obs - 1e-12).sum() + 1) / (samples + 1))
-
-
-def holm(p: list[float]) -> list[float]:
-    order = np.argsort(p)
-    adj = np.empty(len(p))
-    running = 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (len(p) - rank) * p[i]))
-        adj[i] = running
-    return adj.tolist()
-
-
-def per_scene(rows: pd.DataFrame) -> pd.Series:
-    return rows.groupby("scene")["spl"].mean()
-
-
-def table(agents: dict[str, pd.DataFrame], floors: list[pd.DataFrame], split: dict[str, str], which: tuple[str, ...],
-          samples: int, seed: int) -> dict[str, Any]:
-    keep = {n for n, s in split.items() if s in which}
-    pick = {a: r[r["scene"].isin(keep)] for a, r in agents.items()}
-    floor_rows = [f[f["scene"].isin(keep)] for f in floors]
-    spl = {a: float(r["spl"].mean()) for a, r in pick.items()}
-    if floor_rows:
-        spl[FLOOR] = float(np.mean([f["spl"].mean() for f in floor_rows]))
-    floor, ceiling = spl.get(FLOOR), spl.get(CEILING)
-    gains = {a: (v - floor) / (ceiling - floor) for a, v in spl.items()} if floor is not None and ceiling else {}
-    scene_means = {a: per_scene(r) for a, r in pick.items()}
-    if floor_rows:
-        scene_means[FLOOR] = pd.concat([per_scene(f) for f in floor_rows], axis=1).mean(axis=1)
-    comps = []
-    for other in COMPARED:
-        if other not in scene_means or "context" not in scene_means:
-            continue
-        d = (scene_means["context"] - scene_means[other]).dropna().to_numpy()
-        comps.append({"vs": other, "scenes": len(d), "mean_scene_diff": float(d.mean()),
-                      "sign_flip_p": sign_flip(d, samples, seed)})
-    for c, adj in zip(comps, holm([c["sign_flip_p"] for c in comps])):
-        c["holm_p"] = adj
-    return {"episodes": int(len(pick["context"])), "scenes": len(keep & set(pick["context"]["scene"])),
-            "SPL": spl, "static_gain": gains, "comparisons": comps,
-            "floor_seed_SPL": [float(f["spl"].mean()) for f in floor_rows]}
 
 
 def rank_time(setup: Setup, model: Any, decisions: int) -> dict[str, Any]:
@@ -218,7 +159,7 @@ def rank_time(setup: Setup, model: Any, decisions: int) -> dict[str, Any]:
     scorer = ContextScorer(model, setup.layouts)
     points = []
     for env in setup.envs.values():
-        points += [(env, p) for p in decision_points(env, setup.queries, 1, setup.nav.seed, setup.nav.task("objectnav"),
+        points += [(env, p) for p in decision_points(env, setup.queries, 1, setup.nav.seed, setup.nav.task(PROTOCOL),
                                                      setup.nav.policy(), 4)]
         if len(points) >= decisions:
             break
@@ -247,24 +188,64 @@ def train_variant(project: Path, params: dict[str, Any], groups: tuple[str, ...]
                  inputs["reachable"], inputs["sight"], inputs["vectors"], sorted(params["kg"]["scene_splits"])).model
 
 
+def ablation(summary: dict[str, Any], variants: dict[tuple[str, ...], pd.DataFrame], samples: int,
+             seed: int) -> list[dict[str, Any]]:
+    """Each variant's SPL (mean over scenes of per-scene means, nav_eval's estimand),
+    static_gain against the summary's floor and ceiling, and its paired comparison with
+    the full model on the same episodes (Holm over the variants, per scene group)."""
+    from nav_eval.stats import SceneMeans, holm, prior_gain, sign_flip_p
+
+    roles = summary["benchmark"]["roles"]
+    floor, ceiling = roles["floor"], roles.get("static_ceiling", "type-oracle-prior")
+    from models.context.spec import GROUPS
+
+    full = variants[tuple(GROUPS)]
+    out: list[dict[str, Any]] = [{"groups": list(g)} for g in variants]
+    for name, s in scene_groups(summary).items():
+        keep = full["scene"].isin(s["scenes"]) if s["scenes"] is not None else np.ones(len(full), bool)
+        means = SceneMeans(full["scene"][keep].tolist())
+        base = full["spl"][keep].to_numpy()
+        spl_floor, spl_ceiling = s["agents"][floor]["SPL"], s["agents"][ceiling]["SPL"]
+        pvals: list[float | None] = []
+        for row, rows in zip(out, variants.values()):
+            v = rows["spl"][keep].to_numpy()
+            spl = means.mean(v)
+            diff = means.scene_means(v - base)
+            p = sign_flip_p(diff, samples, np.random.default_rng([seed, len(pvals)]))
+            pvals.append(p)
+            row[name] = {"SPL": spl, "static_gain": prior_gain(spl, spl_floor, spl_ceiling),
+                         "vs_full_scene_mean_diff": float(diff.mean()), "sign_flip_p": p}
+        for row, adj in zip(out, holm(pvals)):
+            row[name]["sign_flip_p_holm"] = adj
+    return out
+
+
 def markdown(result: dict[str, Any]) -> str:
     lines = []
-    for split, t in result["navigation"].items():
-        lines += [f"\n### hard/objectnav, {split}: {t['episodes']} episodes, {t['scenes']} scenes\n",
-                  "| agent | SPL | static_gain |", "|---|---|---|"]
+    if "train_context" in result:
+        t = result["train_context"]
+        lines.append(f"train_context: median {t['wall_s_median']:.1f} s wall, {t['cpu_s_median']:.1f} s CPU")
+    r = result["rank"]
+    lines.append(f"one decision ranked in {r['median_us']:.0f} us (median, {r['decisions']} decisions, "
+                 f"p90 {r['p90_us']:.0f} us)")
+    for split, t in result.get("navigation", {}).items():
+        lines += [f"\n### {PROTOCOL}/{EPISODE_SET}, {split}: {t['episodes']} episodes, {t['scenes']} scenes "
+                  f"(nav_eval summary)\n", "| agent | SPL | static_gain |", "|---|---|---|"]
         for a, v in sorted(t["SPL"].items(), key=lambda kv: -kv[1]):
             g = t["static_gain"].get(a)
             lines.append(f"| {a} | {v:.3f} | {'' if g is None else f'{g:.2f}'} |")
-        lines += ["", "| context vs | scenes | mean per-scene ΔSPL | sign-flip p | Holm p |", "|---|---|---|---|---|"]
+        lines += ["", f"| a | b | scenes | mean per-scene ΔSPL | sign-flip p | Holm p (family of "
+                      f"{t['holm_family_size']}) |", "|---|---|---|---|---|---|"]
         for c in t["comparisons"]:
-            lines.append(f"| {c['vs']} | {c['scenes']} | {c['mean_scene_diff']:+.3f} | {c['sign_flip_p']:.4f} | "
-                         f"{c['holm_p']:.4f} |")
+            lines.append(f"| {c['a']} | {c['b']} | {c['scenes']} | {c['scene_mean_diff']:+.3f} | "
+                         f"{c['sign_flip_p']:.4f} | {c['sign_flip_p_holm']:.4f} |")
     if "ablation" in result:
-        lines += ["\n### ablation (context retrained per group set; hard/objectnav SPL, static_gain)\n",
-                  "| groups | unseen | static_gain | val | test |", "|---|---|---|---|---|"]
+        splits = [k for k in result["ablation"][0] if k != "groups"]
+        lines += ["\n### ablation (context retrained per group set; SPL, static_gain, Holm p vs the full model)\n",
+                  "| groups | " + " | ".join(splits) + " |", "|---|" + "---|" * len(splits)]
         for a in result["ablation"]:
-            lines.append(f"| {'+'.join(a['groups'])} | {a['unseen']:.3f} | {a['static_gain_unseen']:.2f} | "
-                         f"{a['val']:.3f} | {a['test']:.3f} |")
+            cells = [f"{a[s]['SPL']:.3f}, {a[s]['static_gain']:.2f}, p={a[s]['sign_flip_p_holm']:.3f}" for s in splits]
+            lines.append(f"| {'+'.join(a['groups'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -272,7 +253,6 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--project", type=Path, default=ROOT)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--floor-seeds", type=int, default=5)
     ap.add_argument("--decisions", type=int, default=2000)
     ap.add_argument("--samples", type=int, default=10000)
     ap.add_argument("--ablation", action="store_true")
@@ -280,6 +260,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--skip-navigation", action="store_true", help="only the times")
     args = ap.parse_args(argv)
     from models.context.model import read_model
+    from models.context.spec import ABLATION, GROUPS
 
     project = args.project.resolve()
     params = yaml.safe_load((project / "params.yaml").read_text())
@@ -289,35 +270,18 @@ def main(argv: list[str] | None = None) -> None:
     setup = Setup(project, params)
     model = read_model(project / "artifacts/models/context")
     result["rank"] = rank_time(setup, model, args.decisions)
-    if args.skip_navigation:
-        print(json.dumps(result, indent=1, sort_keys=True, default=float))
-        return
-    agents: dict[str, pd.DataFrame] = {}
-    for a in ("spatial", "cooccurrence-prior", "random", "scene-oracle-prior", "context", CEILING):
-        got = setup.rows_of(a)
-        if got is not None:
-            agents[a] = got
-    if "context" not in agents:
-        agents["context"] = context_rows(setup, model)
-    if CEILING not in agents:
-        agents[CEILING] = type_oracle(setup)
-    floors = [] if setup.rows_of(FLOOR) is not None else fixed_random(setup, args.floor_seeds)
-    if not floors:
-        agents[FLOOR] = setup.rows_of(FLOOR)  # type: ignore[assignment]
-    splits = {"unseen": ("val", "test"), "test": ("test",), "val": ("val",)}
-    result["navigation"] = {name: table(agents, floors, setup.split, which, args.samples, params["seed"])
-                            for name, which in splits.items()}
-    if args.ablation:
-        from models.context.spec import ABLATION
-
-        result["ablation"] = []
-        nav = result["navigation"]["unseen"]
-        for groups in ABLATION:
-            rows = context_rows(setup, train_variant(project, params, groups))
-            by = {s: float(rows[rows["scene"].map(setup.split).isin(w)]["spl"].mean()) for s, w in splits.items()}
-            floor, ceiling = nav["SPL"].get(FLOOR), nav["SPL"][CEILING]
-            result["ablation"].append({"groups": list(groups), **by,
-                                       "static_gain_unseen": (by["unseen"] - floor) / (ceiling - floor)})
+    if not args.skip_navigation:
+        summary = json.loads((project / "artifacts/nav_eval/summary.json").read_text())
+        result["navigation"] = headline(summary)
+        if args.ablation:
+            variants = {}
+            for groups in ABLATION:
+                variants[tuple(groups)] = setup.play_model(model if tuple(groups) == tuple(GROUPS) else
+                                                           train_variant(project, params, tuple(groups)))
+            played, recorded = variants[tuple(GROUPS)], setup.rows_of(CONTEXT)
+            result["replay_matches_nav_eval"] = bool(len(played) == len(recorded) and np.array_equal(
+                played[[*SPEC, "spl"]].to_numpy(), recorded[[*SPEC, "spl"]].to_numpy()))
+            result["ablation"] = ablation(summary, variants, args.samples, params["seed"])
     print(json.dumps(result, indent=1, sort_keys=True, default=float))
     print(markdown(result))
 
