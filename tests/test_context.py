@@ -37,7 +37,7 @@ def seeded_vectors(seed: int) -> tuple[list[str], np.ndarray]:
 @pytest.fixture(scope="module")
 def tables(ithor_scenes: Path) -> dict[str, pa.Table]:
     names = TRAIN_SCENES + EVAL_SCENES
-    scenes = pd.read_parquet(ithor_scenes / "scenes.parquet", columns=["scene", "room_type", "split"])
+    scenes = pd.read_parquet(ithor_scenes / "scenes.parquet", columns=["scene", "room_type", "split", "grid_size"])
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")
     reachable = pd.read_parquet(ithor_scenes / "reachable.parquet", columns=["scene", "x", "z"])
     scenes, objects, reachable = (f[f["scene"].isin(names)].reset_index(drop=True)
