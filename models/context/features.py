@@ -5,6 +5,11 @@ indices of the scene's layout), the mask of every object seen so far in the epis
 (this scan included). Nothing else of
 the scene is read: an object outside the mask enters no feature, except a candidate
 itself (it is seen).
+
+A decision's columns are filled by one compiled loop (numba, :func:`_fill`); the room
+posterior, which depends only on the distinct types seen, is computed with numpy and
+kept per scene for each set of types seen (the same floats as numpy throughout: the
+tests compare the bytes with a plain numpy computation).
 """
 from __future__ import annotations
 
