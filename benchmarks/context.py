@@ -129,9 +129,9 @@ class Setup:
 def scene_groups(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """nav_eval's hard/objectnav sets: every evaluated scene, then each scene group."""
     proto = summary["benchmark"]["protocols"][PROTOCOL]
-    groups = {"evaluated": {"scenes": None, **proto["sets"][EPISODE_SET]}}
+    groups = {"evaluated": {**proto["sets"][EPISODE_SET], "scene_names": None}}
     for name, g in sorted(proto.get("splits", {}).items()):
-        groups[name] = {"scenes": g["scenes"], **g["sets"][EPISODE_SET]}
+        groups[name] = {**g["sets"][EPISODE_SET], "scene_names": list(g["scenes"])}
     return groups
 
 
@@ -202,21 +202,26 @@ def ablation(summary: dict[str, Any], variants: dict[tuple[str, ...], pd.DataFra
     full = variants[tuple(GROUPS)]
     out: list[dict[str, Any]] = [{"groups": list(g)} for g in variants]
     for name, s in scene_groups(summary).items():
-        keep = full["scene"].isin(s["scenes"]) if s["scenes"] is not None else np.ones(len(full), bool)
+        names = s["scene_names"]
+        keep = full["scene"].isin(names).to_numpy() if names is not None else np.ones(len(full), bool)
         means = SceneMeans(full["scene"][keep].tolist())
         base = full["spl"][keep].to_numpy()
         spl_floor, spl_ceiling = s["agents"][floor]["SPL"], s["agents"][ceiling]["SPL"]
         pvals: list[float | None] = []
-        for row, rows in zip(out, variants.values()):
+        for row, (groups, rows) in zip(out, variants.items()):
             v = rows["spl"][keep].to_numpy()
             spl = means.mean(v)
+            row[name] = {"SPL": spl, "static_gain": prior_gain(spl, spl_floor, spl_ceiling)}
+            if groups == tuple(GROUPS):
+                pvals.append(None)  # the full model itself: not a comparison
+                continue
             diff = means.scene_means(v - base)
             p = sign_flip_p(diff, samples, np.random.default_rng([seed, len(pvals)]))
             pvals.append(p)
-            row[name] = {"SPL": spl, "static_gain": prior_gain(spl, spl_floor, spl_ceiling),
-                         "vs_full_scene_mean_diff": float(diff.mean()), "sign_flip_p": p}
+            row[name].update({"vs_full_scene_mean_diff": float(diff.mean()), "sign_flip_p": p})
         for row, adj in zip(out, holm(pvals)):
-            row[name]["sign_flip_p_holm"] = adj
+            if adj is not None:
+                row[name]["sign_flip_p_holm"] = adj
     return out
 
 
@@ -244,7 +249,8 @@ def markdown(result: dict[str, Any]) -> str:
         lines += ["\n### ablation (context retrained per group set; SPL, static_gain, Holm p vs the full model)\n",
                   "| groups | " + " | ".join(splits) + " |", "|---|" + "---|" * len(splits)]
         for a in result["ablation"]:
-            cells = [f"{a[s]['SPL']:.3f}, {a[s]['static_gain']:.2f}, p={a[s]['sign_flip_p_holm']:.3f}" for s in splits]
+            cells = [f"{a[s]['SPL']:.3f}, {a[s]['static_gain']:.2f}"
+                     + (f", p={a[s]['sign_flip_p_holm']:.3f}" if "sign_flip_p_holm" in a[s] else "") for s in splits]
             lines.append(f"| {'+'.join(a['groups'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
