@@ -189,9 +189,9 @@ def test_head_killed_after_results_came_back_fails_in_one_line_and_leaves_nothin
     project, expected, lock = local_run
     # One node: the driver's node is the head (docs/SCALING.md's simplest layout).
     with LoopbackCluster(tmp_path / "doomed", nodes=1, cpus=2) as doomed:
-        # Four times the views: a map of about a minute here, so that 12 s in some results
+        # Sixteen times the views: a map of about half a minute or more here, so that 12 s in some results
         # are back and others still running (a failed run replaces nothing, whatever its params).
-        proc = start_in(doomed, project, "run", "visibility", "--force", "--executor", "ray", "-P", "sight.views=16",
+        proc = start_in(doomed, project, "run", "visibility", "--force", "--executor", "ray", "-P", "sight.views=64",
                         "--address", doomed.address, PIPELINE_RAY_LOST_AFTER_S="5")
         wait_for_task(doomed, proc)
         time.sleep(12)

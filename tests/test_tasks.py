@@ -14,6 +14,7 @@ import pytest
 from kg.errors import InputError
 from kg.vocabulary import query_types
 from nav_eval.agents import EmbeddingScorer, PolicyConfig
+from nav_eval.controls import FIXED_RANDOM, TYPE_ORACLE_PRIOR
 from nav_eval.env import SceneEnv, build_scene_env, build_scene_envs
 from nav_eval.evaluate import NavConfig, evaluate
 from nav_eval.grid import build_grid
@@ -213,8 +214,14 @@ def test_one_target_is_exactly_the_single_object_episode(real: tuple[list[SceneE
     multi = task_table(records).to_pandas()
     assert set(multi["strategy"]) == {GREEDY, JOINT, "oracle"} and len(by) == len(SCENES)
     key = ["protocol", "embedding", "scene", "query", "draw"]
+    # The benchmark's static controls (the fixed-random floor's seeds, the type-oracle
+    # ceiling) are single-object agents only; every other prior and control, and the
+    # oracle, plays both.
+    static = {n for n in rows["embedding"] if n.startswith(FIXED_RANDOM) or n == TYPE_ORACLE_PRIOR}
+    assert static and not static & set(multi["embedding"])
+    rows = rows[~rows["embedding"].isin(static)]
     expected = rows.sort_values(key, kind="stable").reset_index(drop=True)
-    assert set(expected["embedding"]) == set(multi["embedding"])  # every prior and control, and the oracle
+    assert set(expected["embedding"]) == set(multi["embedding"])
     for strategy in (GREEDY, JOINT, "oracle"):
         got = multi[multi["strategy"] == strategy][COMMON].sort_values(key, kind="stable").reset_index(drop=True)
         if strategy == "oracle":
