@@ -195,6 +195,10 @@ def import_ref(ref: str, root: Path, what: str) -> Any:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
         raise ProjectError(f"{what}: cannot import module {module_name!r} ({exc})") from exc
+    return _attribute(module, module_name, attr, what)
+
+
+def _attribute(module: Any, module_name: str, attr: str, what: str) -> Any:
     try:
         return getattr(module, attr)
     except AttributeError:
@@ -208,10 +212,7 @@ def import_installed(ref: str, what: str) -> Any:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ProjectError(f"{what}: cannot import module {module_name!r} ({exc})") from exc
-    try:
-        return getattr(module, attr)
-    except AttributeError:
-        raise ProjectError(f"{what}: module {module_name!r} has no attribute {attr!r}") from None
+    return _attribute(module, module_name, attr, what)
 
 
 def load_project(

@@ -216,6 +216,21 @@ def _row_cumsum(indptr: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return cum
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _weighted_index(cum: np.ndarray, lo: int, hi: int, x: float) -> int:
+    """The edge of row ``[lo, hi)`` whose cumulative weight first exceeds ``x`` (a binary
+    search; the answer is in [lo, hi - 1], so the last edge catches rounding)."""
+    a = lo
+    b = hi - 1
+    while a < b:
+        mid = (a + b) >> 1
+        if cum[mid] > x:
+            b = mid
+        else:
+            a = mid + 1
+    return a
+
+
 @njit(parallel=True, cache=True, nogil=True)
 def _walk_weighted(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, starts: np.ndarray, key: np.uint64,
                    out: np.ndarray) -> None:
@@ -247,16 +262,7 @@ def _walk_weighted(indptr: np.ndarray, indices: np.ndarray, cum: np.ndarray, sta
                 lo = los[j]
                 hi = his[j]
                 if hi > lo:
-                    x = xs[j]
-                    a = lo
-                    b = hi - 1  # the answer is in [a, b]; the last edge catches rounding
-                    while a < b:
-                        mid = (a + b) >> 1
-                        if cum[mid] > x:
-                            b = mid
-                        else:
-                            a = mid + 1
-                    out[a0 + j, t] = indices[a]
+                    out[a0 + j, t] = indices[_weighted_index(cum, lo, hi, xs[j])]
                 else:
                     out[a0 + j, t] = out[a0 + j, t - 1]
 
@@ -283,16 +289,7 @@ def _candidate(indices: np.ndarray, cum: np.ndarray, weighted: bool, lo: int, hi
     """The neighbour DeepWalk's kernels draw from the random bits ``r`` (uniform, or by weight)."""
     if not weighted:
         return indices[lo + np.int64(((r >> _S32) * np.uint64(hi - lo)) >> _S32)]
-    x = np.float64(r >> _S11) * _INV53 * cum[hi - 1]
-    a = lo
-    b = hi - 1
-    while a < b:
-        mid = (a + b) >> 1
-        if cum[mid] > x:
-            b = mid
-        else:
-            a = mid + 1
-    return indices[a]
+    return indices[_weighted_index(cum, lo, hi, np.float64(r >> _S11) * _INV53 * cum[hi - 1])]
 
 
 @njit(parallel=True, cache=True, nogil=True)
