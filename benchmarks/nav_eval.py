@@ -154,13 +154,15 @@ def stage_work(repeats: int, cfg, frames, names, embs, relations) -> None:
     tc = TasksConfig.from_params(yaml.safe_load((ROOT / "params.yaml").read_text())["nav"])
     executor = LocalExecutor()
 
-    def mapper(fn, items, *, shared, workers=1, progress=None, processes=False):
-        return executor.map(fn, items, shared, workers, progress, processes=processes)
+    def bound(workers):
+        def mapper(fn, items, *, shared, progress=None):
+            return executor.map(fn, items, shared, workers, progress, processes=True)
+        return mapper
 
     outputs = {}
     for workers in (1, 2):
         totals, (single, more) = timed(repeats, lambda w=workers: evaluate_all(
-            tables, embs, cfg, tc, relations, mapper=mapper, workers=w, processes=True))
+            tables, embs, cfg, tc, relations, mapper=bound(w)))
         outputs[workers] = (single.episodes.to_pandas(), more.episodes.to_pandas() if more else None,
                             single.summary, more.summary if more else None)
         rows = single.episodes.num_rows + (more.episodes.num_rows if more else 0)
@@ -179,7 +181,7 @@ def single_object(repeats: int, cfg, envs, embs, relations) -> None:
     from nav_eval.agents import EmbeddingScorer, SimilarityAgent
     from nav_eval.controls import SceneOraclePriorAgent
     from nav_eval.episodes import make_episodes, make_hard_episodes, play
-    from nav_eval.evaluate import evaluate
+    from nav_eval.scene_eval import evaluate_all
 
     built = envs()
     specs = make_episodes(built, query_types(), cfg.starts_per_pair, cfg.seed)
@@ -202,7 +204,7 @@ def single_object(repeats: int, cfg, envs, embs, relations) -> None:
             print(f"policy loop ({label}, protocol {protocol}, {len(played):,} episodes with the hard "
                   f"supplement): median {statistics.median(rates):,.0f} episodes/s over {repeats} runs "
                   f"(goal >= 10,000)")
-    totals, res = timed(repeats, lambda: evaluate(envs(), embs, cfg, relations))
+    totals, (res, _) = timed(repeats, lambda: evaluate_all(envs(), embs, cfg, relations=relations))
     agents = res.episodes.to_pandas()["embedding"].nunique()
     print(f"whole evaluation ({agents} agents incl. every control x {len(cfg.protocols)} protocols = "
           f"{res.episodes.num_rows:,} episodes with strata and the hard supplement; summaries with "
@@ -219,7 +221,6 @@ def tasks(repeats: int, cfg, envs, embs, relations) -> None:
         SequentialConfig,
         TaskAgents,
         TasksConfig,
-        evaluate_tasks,
         make_agents,
         make_priors,
         make_target_specs,
@@ -247,10 +248,12 @@ def tasks(repeats: int, cfg, envs, embs, relations) -> None:
         print(f"{kind} task, n = {list(sizes)} ({len(specs):,} episodes x {n_agents} agents x {len(cfg.protocols)} "
               f"protocols = {len(specs) * n_agents * len(cfg.protocols):,}): median "
               f"{statistics.median(rates):,.0f} {unit}/s over {repeats} runs{goal}")
-    totals, res = timed(repeats, lambda: evaluate_tasks(envs(), embs, cfg, tc, relations))
-    print(f"both tasks' whole evaluation ({res.episodes.num_rows:,} rows of task_episodes.parquet, statistics with "
-          f"{cfg.bootstrap_samples} bootstrap samples and {cfg.permutation_samples} sign flips): median "
-          f"{statistics.median(totals):.1f} s over {len(totals)} runs (added to nav_eval when both are on)")
+    from nav_eval.scene_eval import evaluate_all
+
+    totals, (_, res) = timed(repeats, lambda: evaluate_all(envs(), embs, cfg, tc, relations))
+    print(f"the whole evaluation with both tasks ({res.episodes.num_rows:,} rows of task_episodes.parquet, "
+          f"statistics with {cfg.bootstrap_samples} bootstrap samples and {cfg.permutation_samples} sign flips; "
+          f"the single-object part included): median {statistics.median(totals):.1f} s over {len(totals)} runs")
 
 
 if __name__ == "__main__":

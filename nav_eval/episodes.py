@@ -52,6 +52,15 @@ def stable_seed(*parts: str) -> list[int]:
     return [zlib.crc32(p.encode("utf-8")) for p in parts]
 
 
+def scene_rng(seed: int, scene: str, *tags: str) -> np.random.Generator:
+    """The generator of one scene's draws of one kind (``tags``: the query type, the
+    task, the size...): seeded by (seed, scene, tags) alone, so a scene's episodes are
+    the same whichever scenes are evaluated with it, where and in which order. Every
+    episode sampler (single-object starts, the hard supplement, the tasks' target
+    sets) draws from one of these."""
+    return np.random.default_rng([int(seed), *stable_seed(scene, *tags)])
+
+
 @dataclass(frozen=True)
 class EpisodeSpec:
     scene: str
@@ -91,7 +100,7 @@ def draw_starts(env: SceneEnv, query: str, k: int, seed: int) -> list[int]:
     cells = eligible_starts(env, query)
     if len(cells) == 0:
         return []
-    rng = np.random.default_rng([int(seed), *stable_seed(env.scene, query)])
+    rng = scene_rng(seed, env.scene, query)
     pick = rng.choice(len(cells), size=min(k, len(cells)), replace=False)
     return [int(cells[i]) for i in pick]
 
@@ -121,7 +130,7 @@ def draw_hard_starts(env: SceneEnv, query: str, k: int, seed: int, task: TaskCon
     hard = cells[st.stratum == "hard"]
     if len(hard) == 0:
         return []
-    rng = np.random.default_rng([int(seed), *stable_seed(env.scene, query, "hard", task.protocol)])
+    rng = scene_rng(seed, env.scene, query, "hard", task.protocol)
     pick = rng.choice(len(hard), size=min(k, len(hard)), replace=False)
     return [int(hard[i]) for i in pick]
 

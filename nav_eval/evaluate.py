@@ -1,11 +1,12 @@
-"""The whole evaluation: every agent (embedding, baseline or control) × protocol on
-the same episodes, the per-episode table, the summary (the paper-layout part and
-the benchmark part), the coverage table, example trajectories and each model's
-nearest types. Pure library code: the stage only reads tables and writes results.
+"""The single-object evaluation: its config, one scene's play of every agent (embedding,
+baseline or control) × protocol on the same episodes (:func:`play_single_scene`, the
+single-object part of :func:`nav_eval.scene_eval.evaluate_scene`), and the gathering of
+every scene's rows into the per-episode table, the summary (the paper-layout part and
+the benchmark part), the coverage table, example trajectories and each model's nearest
+types (:func:`assemble_single`). The driver is :func:`nav_eval.scene_eval.evaluate_all`.
 
-- The paper-layout summary (``summary["protocols"]``, :func:`nav_eval.metrics.summarize`)
-  holds exactly what it always did: the embeddings and ``nav.baselines`` on the base
-  episodes.
+- The paper-layout summary (``summary["protocols"]``, :func:`nav_eval.metrics.summarize`):
+  the embeddings and ``nav.baselines`` on the base episodes.
 - The benchmark (``summary["benchmark"]``, :mod:`nav_eval.benchmark`), in the
   ``independent`` episode mode only (``chained`` episodes differ between agents,
   so nothing is paired): the controls of :mod:`nav_eval.controls`, the strata of
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -39,17 +40,12 @@ from nav_eval.context_agent import CONTEXT, DecisionScorer, context_agents
 from nav_eval.controls import (
     COOCCURRENCE_PRIOR,
     TYPE_ORACLE_PRIOR,
-    CooccurrencePrior,
     InvertedScorer,
     SceneOraclePriorAgent,
-    cooccurrence_prior,
     fixed_random_name,
-    fixed_random_similarity,
     inverted_name,
-    scene_type_geodesics,
-    type_oracle_prior,
 )
-from nav_eval.env import BuiltEnvs, SceneEnv, SceneSource
+from nav_eval.env import SceneEnv, SceneSource
 from nav_eval.episodes import (
     BASE_SET,
     EPISODE_MODES,
@@ -60,7 +56,6 @@ from nav_eval.episodes import (
     make_hard_episodes,
     play,
 )
-from nav_eval.mapping import Mapper, Progress, map_here
 from nav_eval.metrics import COVERAGE_SCHEMA, EPISODE_SCHEMA, episodes_table, summarize
 from nav_eval.strata import StrataConfig, start_strata
 from nav_eval.task import TASK_TYPES, Task, TaskConfig, make_task
@@ -196,15 +191,10 @@ def seen_types(env: SceneEnv) -> tuple[str, ...]:
     return tuple(env.objects.types[int(j)] for j in seen)
 
 
-def coverage_table(embeddings: Mapping[str, Embedding], envs: Iterable[SceneEnv], specs: list[EpisodeSpec]) -> pa.Table:
-    """Per embedding, every query type played and every candidate type seen (above
-    the threshold from some cell): whether the embedding has the name."""
-    return coverage_of(embeddings, {env.scene: seen_types(env) for env in envs}, specs)
-
-
 def coverage_of(embeddings: Mapping[str, Embedding], seen: Mapping[str, Sequence[str]],
                 specs: list[EpisodeSpec]) -> pa.Table:
-    """:func:`coverage_table` from each scene's :func:`seen_types`."""
+    """Per embedding, every query type played and every candidate type seen (each
+    scene's :func:`seen_types`): whether the embedding has the name."""
     q_scenes: dict[str, set[str]] = {}
     for s in specs:
         q_scenes.setdefault(s.query, set()).add(s.scene)
@@ -329,6 +319,23 @@ class SinglePlan:
     context: DecisionScorer | None = None
 
 
+def single_plan(config: NavConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
+                prior: SimilarityMatrix | None, cell_size: float,
+                static_controls: Mapping[str, SimilarityMatrix] | None = None,
+                context: DecisionScorer | None = None) -> SinglePlan:
+    """The plan of the single-object work on scenes of grid size ``cell_size``; the
+    cooccurrence prior, the static controls and the contextual prior only where the
+    benchmark plays them (the independent mode)."""
+    bench = config.episode_mode == "independent"
+    plan = SinglePlan(config, tuple(queries), dict(models), cell_size, prior if bench else None,
+                      dict(static_controls or {}) if bench else {}, context if bench else None)
+    names = [a.name for a in single_agents(plan).all]
+    clash = sorted({n for n in names if names.count(n) > 1})
+    if clash:
+        raise InputError(f"nav.models: agent name(s) {clash} would be played twice (a model named like a control?)")
+    return plan
+
+
 @dataclass(frozen=True)
 class SingleAgents:
     """Every agent of the single-object evaluation, in table order."""
@@ -408,11 +415,6 @@ def play_single_scene(env: SceneEnv, plan: SinglePlan) -> SceneEpisodes:
     return SceneEpisodes(env.scene, tuple(specs), rows, tuple(blocks), extra_counts, seen_types(env), env.split)
 
 
-def single_scene(scene: str, *, scenes: SceneSource, plan: SinglePlan) -> SceneEpisodes:
-    """:func:`play_single_scene` of the scene named (the function :func:`evaluate` maps)."""
-    return play_single_scene(scenes.env(scene), plan)
-
-
 def episodes_in_order(results: Sequence[SceneEpisodes]) -> pa.Table:
     """The episode table of every scene's rows: protocol, agent, episode set, then
     scene order (the order of one loop over the agents playing every scene)."""
@@ -430,68 +432,7 @@ def episodes_in_order(results: Sequence[SceneEpisodes]) -> pa.Table:
     return table.take(pa.array(np.concatenate(take) if take else np.zeros(0, np.int64))).combine_chunks()
 
 
-# -- the whole evaluation ------------------------------------------------------------------
-def scene_source(envs: Sequence[SceneEnv] | SceneSource) -> SceneSource:
-    """A list of environments as a :class:`nav_eval.env.SceneSource` (a source as itself)."""
-    if isinstance(envs, Sequence):
-        return BuiltEnvs(tuple(envs))
-    return envs
-
-
-def split_scenes(source: SceneSource, split: str) -> list[str]:
-    """The source's scenes of the evaluated split ``nav.split``, in order."""
-    keep = EVALUATED_SPLITS[split]
-    return [name for name, _, s in source.scenes if s in keep]
-
-
-def candidate_types(source: SceneSource, queries: Sequence[str]) -> list[str]:
-    """Every type a scene's objects may have (the source's) and every query type:
-    the columns of the similarity matrices."""
-    return sorted(set(queries) | source.object_types)
-
-
-def similarity_matrices(embeddings: Mapping[str, Embedding], queries: Sequence[str], names: Sequence[str],
-                        ) -> dict[str, SimilarityMatrix]:
-    return {name: SimilarityMatrix.of(embeddings[name].similarity_to_many, queries, names)
-            for name in sorted(embeddings)}
-
-
-def control_matrices(config: NavConfig, source: SceneSource, names: Sequence[str], queries: Sequence[str],
-                     mapper: Mapper | None = None, workers: int = 1, processes: bool = False,
-                     ) -> dict[str, SimilarityMatrix]:
-    """The static controls' similarities (the independent mode only, else none): the
-    fixed-random floor's ``nav.floor_seeds`` tables and the type-oracle prior, measured
-    on the evaluated scenes ``names`` (their type geodesics mapped per scene like the
-    episodes: the same values on any mapper). In report order."""
-    if config.episode_mode != "independent":
-        return {}
-    columns = candidate_types(source, queries)
-    out = {fixed_random_name(k): SimilarityMatrix.of(fixed_random_similarity(config.seed, k), queries, columns)
-           for k in range(config.floor_seeds)}
-    geodesics = (mapper or map_here)(scene_type_geodesics, list(names), shared={"scenes": source},
-                                     workers=workers, processes=processes)
-    oracle = type_oracle_prior(dict(zip(names, geodesics)))
-    out[TYPE_ORACLE_PRIOR] = SimilarityMatrix.of(oracle.similarity_to_many, queries, columns)
-    return out
-
-
-def single_plan(config: NavConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
-                prior: SimilarityMatrix | None, cell_size: float,
-                static_controls: Mapping[str, SimilarityMatrix] | None = None,
-                context: DecisionScorer | None = None) -> SinglePlan:
-    """The plan of the single-object work on scenes of grid size ``cell_size``; the
-    cooccurrence prior, the static controls and the contextual prior only where the
-    benchmark plays them (the independent mode)."""
-    bench = config.episode_mode == "independent"
-    plan = SinglePlan(config, tuple(queries), dict(models), cell_size, prior if bench else None,
-                      dict(static_controls or {}) if bench else {}, context if bench else None)
-    names = [a.name for a in single_agents(plan).all]
-    clash = sorted({n for n in names if names.count(n) > 1})
-    if clash:
-        raise InputError(f"nav.models: agent name(s) {clash} would be played twice (a model named like a control?)")
-    return plan
-
-
+# -- gathering -------------------------------------------------------------------------
 class LazyEnvs(dict[str, SceneEnv]):
     """The source's environments, each built on first use (the examples replay a few)."""
 
@@ -502,43 +443,6 @@ class LazyEnvs(dict[str, SceneEnv]):
     def __missing__(self, name: str) -> SceneEnv:
         env = self[name] = self.source.env(name)
         return env
-
-
-def evaluate(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str, Embedding], config: NavConfig,
-             relations: pd.DataFrame | None = None, *, mapper: Mapper | None = None, workers: int = 1,
-             processes: bool = False, progress: Progress | None = None) -> NavResult:
-    """Play every agent on every protocol: one :class:`SimilarityAgent` per
-    embedding (by name) and the baselines of ``config.baselines``; in the
-    independent mode also the controls (``relations``: the rows of
-    relations.parquet, for the cooccurrence prior; without them that control is
-    left out) on the base episodes and the hard supplement.
-
-    ``all_envs``: the environments, or a :class:`nav_eval.env.SceneSource` (the
-    stage's :class:`nav_eval.env.NavTables`). Each scene is played by
-    :func:`play_single_scene` through ``mapper`` (default :func:`nav_eval.mapping.map_here`;
-    ``workers``, ``processes`` and ``progress`` are handed to it); the statistics are
-    computed here from the gathered rows, so the result does not depend on where
-    the scenes ran."""
-    source = scene_source(all_envs)
-    queries = tuple(vocabulary.query_types())
-    matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
-    prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) \
-        if relations is not None and config.episode_mode == "independent" else None
-    names = split_scenes(source, config.split)
-    plan = single_plan(config, matrices, queries, prior_matrix(prior, queries, source), source.cell_size,
-                       control_matrices(config, source, names, queries, mapper, workers, processes))
-    results: list[SceneEpisodes] = (mapper or map_here)(
-        single_scene, names, shared={"scenes": source, "plan": plan}, workers=workers, progress=progress,
-        processes=processes)
-    return assemble_single(results, plan, embeddings, LazyEnvs(source), prior is not None)
-
-
-def prior_matrix(prior: CooccurrencePrior | None, queries: Sequence[str],
-                 source: SceneSource) -> SimilarityMatrix | None:
-    """The cooccurrence prior's :class:`nav_eval.agents.SimilarityMatrix` (None without one)."""
-    if prior is None:
-        return None
-    return SimilarityMatrix.of(prior.similarity_to_many, queries, candidate_types(source, queries))
 
 
 def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddings: Mapping[str, Embedding],

@@ -1,21 +1,24 @@
-"""The whole nav_eval evaluation, one scene at a time: the single-object episodes and
-the multi-object and sequential tasks of a scene in one pure function
-(:func:`evaluate_scene`), mapped over the scenes, and the driver that gathers them
-(:func:`evaluate_all`).
+"""The nav_eval driver: the whole evaluation, one scene at a time. One plan for every
+scene (:func:`scene_plan`), one pure work item per scene that plays its single-object
+episodes and its multi-object and sequential tasks (:func:`evaluate_scene`), mapped
+over the scenes, and the driver that gathers them (:func:`evaluate_all`).
 
 Work items are scenes: a scene's environment (its grids and all-pairs shortest
 paths) is built once and serves every agent, protocol and task of the scene, and
-the episodes, supplements and task draws are seeded per scene, so a scene's
-results do not depend on which other scenes ran, where, or in which order. The
-inputs every scene reads go to the mapper as ``shared``: the scene tables and the
-sight table (:class:`nav_eval.env.NavTables`, Arrow) and a plan holding the
-configs and every prior's similarities (numpy matrices computed here once; the
-type-oracle control's from every evaluated scene's type geodesics, themselves a
-first mapped pass over the scenes, :func:`nav_eval.evaluate.control_matrices`). Each
-scene returns its rows as Arrow tables; the driver puts them in the evaluation's
-order and computes every statistic that draws random numbers (bootstrap,
-sign-flip) itself, with the seeds it always used: the outputs are the same bytes
-for any mapper, executor and number of workers.
+the episodes, supplements and task draws are seeded per scene
+(:func:`nav_eval.episodes.scene_rng`), so a scene's results do not depend on which
+other scenes ran, where, or in which order. The inputs every scene reads go to the
+mapper as ``shared``: the scene tables and the sight table
+(:class:`nav_eval.env.NavTables`, Arrow) and a plan holding the configs and every
+prior's similarities (numpy matrices computed here once; the type-oracle control's
+from every evaluated scene's type geodesics, themselves a first mapped pass over the
+scenes, :func:`control_matrices`). Each scene returns its rows as Arrow tables; the
+driver puts them in the evaluation's order and computes every statistic that draws
+random numbers (bootstrap, sign-flip) itself, with fixed seeds: the outputs are the
+same bytes for any mapper, executor and number of workers.
+
+The mapper comes bound to where and on how many workers it runs
+(:mod:`nav_eval.mapping`): the library never chooses a worker count.
 """
 from __future__ import annotations
 
@@ -23,12 +26,22 @@ import logging
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from kg import vocabulary
+from nav_eval.agents import SimilarityMatrix
 from nav_eval.context_agent import DecisionScorer
-from nav_eval.controls import cooccurrence_prior
-from nav_eval.env import SceneEnv, SceneSource
+from nav_eval.controls import (
+    TYPE_ORACLE_PRIOR,
+    CooccurrencePrior,
+    cooccurrence_prior,
+    fixed_random_name,
+    fixed_random_similarity,
+    scene_type_geodesics,
+    type_oracle_prior,
+)
+from nav_eval.env import BuiltEnvs, SceneEnv, SceneSource
+from nav_eval.episodes import EVALUATED_SPLITS
 from nav_eval.evaluate import (
     Embedding,
     LazyEnvs,
@@ -37,22 +50,67 @@ from nav_eval.evaluate import (
     SceneEpisodes,
     SinglePlan,
     assemble_single,
-    candidate_types,
-    control_matrices,
     play_single_scene,
-    prior_matrix,
-    scene_source,
-    similarity_matrices,
     single_plan,
-    split_scenes,
 )
 from nav_eval.mapping import Mapper, Progress, map_here
-from nav_eval.task_eval import SceneTasks, TaskPlan, TaskResult, TasksConfig, assemble_tasks, play_task_scene, task_plan
+from nav_eval.task_eval import SceneTasks, TaskPlan, TaskResult, TasksConfig, assemble_tasks, play_task_scene
 
 if TYPE_CHECKING:
     import pandas as pd
 
 log = logging.getLogger(__name__)
+
+
+# -- the plan ------------------------------------------------------------------------------
+def scene_source(envs: Sequence[SceneEnv] | SceneSource) -> SceneSource:
+    """A list of environments as a :class:`nav_eval.env.SceneSource` (a source as itself)."""
+    if isinstance(envs, Sequence):
+        return BuiltEnvs(tuple(envs))
+    return envs
+
+
+def split_scenes(source: SceneSource, split: str) -> list[str]:
+    """The source's scenes of the evaluated split ``nav.split``, in order."""
+    keep = EVALUATED_SPLITS[split]
+    return [name for name, _, s in source.scenes if s in keep]
+
+
+def candidate_types(source: SceneSource, queries: Sequence[str]) -> list[str]:
+    """Every type a scene's objects may have (the source's) and every query type:
+    the columns of the similarity matrices."""
+    return sorted(set(queries) | source.object_types)
+
+
+def similarity_matrices(embeddings: Mapping[str, Embedding], queries: Sequence[str], names: Sequence[str],
+                        ) -> dict[str, SimilarityMatrix]:
+    return {name: SimilarityMatrix.of(embeddings[name].similarity_to_many, queries, names)
+            for name in sorted(embeddings)}
+
+
+def prior_matrix(prior: CooccurrencePrior | None, queries: Sequence[str],
+                 source: SceneSource) -> SimilarityMatrix | None:
+    """The cooccurrence prior's :class:`nav_eval.agents.SimilarityMatrix` (None without one)."""
+    if prior is None:
+        return None
+    return SimilarityMatrix.of(prior.similarity_to_many, queries, candidate_types(source, queries))
+
+
+def control_matrices(config: NavConfig, source: SceneSource, names: Sequence[str], queries: Sequence[str],
+                     mapper: Mapper | None = None) -> dict[str, SimilarityMatrix]:
+    """The static controls' similarities (the independent mode only, else none): the
+    fixed-random floor's ``nav.floor_seeds`` tables and the type-oracle prior, measured
+    on the evaluated scenes ``names`` (their type geodesics mapped per scene like the
+    episodes: the same values on any mapper). In report order."""
+    if config.episode_mode != "independent":
+        return {}
+    columns = candidate_types(source, queries)
+    out = {fixed_random_name(k): SimilarityMatrix.of(fixed_random_similarity(config.seed, k), queries, columns)
+           for k in range(config.floor_seeds)}
+    geodesics = list((mapper or map_here)(scene_type_geodesics, list(names), shared={"scenes": source}))
+    oracle = type_oracle_prior(dict(zip(names, geodesics)))
+    out[TYPE_ORACLE_PRIOR] = SimilarityMatrix.of(oracle.similarity_to_many, queries, columns)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +122,25 @@ class ScenePlan:
     tasks: TaskPlan | None = None
 
 
+def scene_plan(source: SceneSource, names: Sequence[str], embeddings: Mapping[str, Embedding], config: NavConfig,
+               tasks: TasksConfig | None = None, relations: pd.DataFrame | None = None, *,
+               mapper: Mapper | None = None, context: DecisionScorer | None = None) -> ScenePlan:
+    """The plan of the evaluation of the scenes ``names`` of ``source``: every
+    embedding's similarities over the query types and the source's types, the
+    cooccurrence prior's (``relations``: the rows of relations.parquet; without them
+    that control is left out), the static controls' (:func:`control_matrices`, mapped
+    over ``names``) and, when ``tasks`` has one enabled, the tasks' plan."""
+    queries = tuple(vocabulary.query_types())
+    matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
+    prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) if relations is not None else None
+    prior_sims = prior_matrix(prior, queries, source)
+    single = single_plan(config, matrices, queries, prior_sims, source.cell_size,
+                         control_matrices(config, source, names, queries, mapper), context)
+    more = TaskPlan(config, tasks, queries, matrices, prior_sims) if tasks is not None and tasks.enabled else None
+    return ScenePlan(single, more)
+
+
+# -- one scene -----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SceneResult:
     single: SceneEpisodes
@@ -80,32 +157,34 @@ def evaluate_scene(scene: str, *, scenes: SceneSource, plan: ScenePlan) -> Scene
                        play_task_scene(env, plan.tasks) if plan.tasks is not None else None)
 
 
+# -- the driver ----------------------------------------------------------------------------
 def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str, Embedding], config: NavConfig,
                  tasks: TasksConfig | None = None, relations: pd.DataFrame | None = None, *,
-                 mapper: Mapper | None = None, workers: int = 1, processes: bool = False,
-                 progress: Progress | None = None, context: DecisionScorer | None = None,
-                 ) -> tuple[NavResult, TaskResult | None]:
-    """:func:`nav_eval.evaluate.evaluate` and, when ``tasks`` has one enabled,
-    :func:`nav_eval.task_eval.evaluate_tasks`, with the same results, from one pass
-    over the scenes through ``mapper`` (default :func:`nav_eval.mapping.map_here`;
-    ``workers``, ``processes`` and ``progress`` are handed to it); ``context``: the
-    contextual prior's scorer, played with its inversion beside the controls."""
+                 mapper: Mapper | None = None, progress: Progress | None = None,
+                 context: DecisionScorer | None = None) -> tuple[NavResult, TaskResult | None]:
+    """Play every agent on every protocol on the scenes of ``config.split``: one
+    :class:`nav_eval.agents.SimilarityAgent` per embedding (by name) and the
+    baselines of ``config.baselines``; in the independent mode also the controls
+    (``relations`` for the cooccurrence prior; ``context``: the contextual prior's
+    scorer, played with its inversion) on the base episodes and the hard
+    supplement; and, when ``tasks`` has one enabled, the multi-object and
+    sequential tasks (else the second result is None).
+
+    ``all_envs``: the environments, or a :class:`nav_eval.env.SceneSource` (the
+    stage's :class:`nav_eval.env.NavTables`). Each scene is one
+    :func:`evaluate_scene` through ``mapper`` (default :func:`nav_eval.mapping.map_here`;
+    ``progress`` is handed to it); the statistics are computed here from the
+    gathered rows, so the result does not depend on where the scenes ran."""
     t0 = time.perf_counter()
     source = scene_source(all_envs)
-    queries = tuple(vocabulary.query_types())
-    matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
-    prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) if relations is not None else None
-    prior_sims = prior_matrix(prior, queries, source)
     names = split_scenes(source, config.split)
-    single = single_plan(config, matrices, queries, prior_sims, source.cell_size,
-                         control_matrices(config, source, names, queries, mapper, workers, processes), context)
-    plan = ScenePlan(single, task_plan(config, tasks, matrices, queries, prior_sims)
-                     if tasks is not None and tasks.enabled else None)
-    shared: dict[str, Any] = {"scenes": source, "plan": plan}
+    plan = scene_plan(source, names, embeddings, config, tasks, relations, mapper=mapper, context=context)
     t1 = time.perf_counter()
-    results: list[SceneResult] = (mapper or map_here)(evaluate_scene, names, shared=shared, workers=workers,
-                                                      progress=progress, processes=processes)
+    results: list[SceneResult] = list((mapper or map_here)(evaluate_scene, names,
+                                                            shared={"scenes": source, "plan": plan},
+                                                            progress=progress))
     t2 = time.perf_counter()
+    single = plan.single
     nav = assemble_single([r.single for r in results], single, embeddings, LazyEnvs(source), single.prior is not None)
     t3 = time.perf_counter()
     more = None

@@ -1,6 +1,7 @@
-"""The multi-object and sequential evaluations: episodes, every agent, the table and the statistics.
+"""The multi-object and sequential evaluations: episodes, every agent, the table and the
+statistics; the driver that maps them is :func:`nav_eval.scene_eval.evaluate_all`.
 
-Episodes (:func:`draw_target_sets`, the same for every agent and both protocols):
+Episodes (:func:`scene_target_specs`, the same for every agent and both protocols):
 per scene and size (``nav.multi.n`` targets, ``nav.sequential.k`` legs),
 ``episodes_per_scene`` draws, each n distinct query types present in the scene
 (in the order drawn: the given order), drawn from a generator seeded with
@@ -32,7 +33,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -49,18 +50,9 @@ from nav_eval.controls import (
     cooccurrence_prior,
     inverted_name,
 )
-from nav_eval.env import SceneEnv, SceneSource
-from nav_eval.episodes import stable_seed
-from nav_eval.evaluate import (
-    NavConfig,
-    candidate_types,
-    json_safe,
-    prior_matrix,
-    scene_source,
-    similarity_matrices,
-    split_scenes,
-)
-from nav_eval.mapping import Mapper, Progress, map_here
+from nav_eval.env import SceneEnv
+from nav_eval.episodes import scene_rng, stable_seed
+from nav_eval.evaluate import NavConfig, json_safe
 from nav_eval.metrics import EXCLUDED_REASONS, spl_terms
 from nav_eval.multi import GREEDY, JOINT, MultiObjectAgent, MultiObjectTask, MultiOracle, MultiResult, SegmentCache
 from nav_eval.priors import JOINT_SCORES, Prior, RandomPrior, SceneOraclePrior, SimilarityPrior
@@ -115,6 +107,15 @@ class SequentialConfig:
             raise InputError(f"nav.sequential.episodes_per_scene must be at least 1, got {self.episodes_per_scene}")
 
 
+class TaskDraw(NamedTuple):
+    """One kind of a scene's task episodes: the task (``multi`` / ``sequential``), its
+    size (targets / legs) and the draws per scene."""
+
+    episode_type: str
+    size: int
+    per_scene: int
+
+
 @dataclass(frozen=True)
 class TasksConfig:
     multi: MultiConfig = field(default_factory=MultiConfig)
@@ -139,6 +140,14 @@ class TasksConfig:
                 kw["n"] = tuple(int(v) for v in (kw["n"] or ()))
             out[key] = kind(**kw)
         return cls(**out)
+
+    def draws(self) -> tuple[TaskDraw, ...]:
+        """The kinds of episodes each scene draws: every multi-object size, then the sequences."""
+        out = [TaskDraw(MULTI, int(n), self.multi.episodes_per_scene) for n in self.multi.n] if self.multi.enabled \
+            else []
+        if self.sequential.enabled:
+            out.append(TaskDraw(SEQUENTIAL, int(self.sequential.k), self.sequential.episodes_per_scene))
+        return tuple(out)
 
     def as_dict(self) -> dict[str, Any]:
         return {"multi": {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.multi.__dict__.items()},
@@ -167,16 +176,20 @@ def feasible_components(env: SceneEnv, query: str, success_distance: float) -> f
     return frozenset(inst & success)
 
 
-def draw_target_sets(env: SceneEnv, queries: Sequence[str], size: int, count: int, seed: int, tag: str,
-                     success_distance: float) -> list[tuple[tuple[str, ...], int]]:
-    """Up to ``count`` (target types in the given order, start cell) of one scene (module docstring)."""
+def feasible_types(env: SceneEnv, queries: Sequence[str], success_distance: float,
+                   ) -> tuple[list[str], dict[str, frozenset[int]]]:
+    """The query types (in ``queries`` order) present in the scene with a component
+    holding an instance and a success cell, and each present type's such components."""
     present = set(env.objects.types)
     comps = {q: feasible_components(env, q, success_distance) for q in queries if q in present}
-    types = [q for q in queries if comps.get(q)]
+    return [q for q in queries if comps.get(q)], comps
+
+
+def _target_sets(env: SceneEnv, types: Sequence[str], comps: Mapping[str, frozenset[int]], size: int, count: int,
+                 rng: np.random.Generator) -> list[tuple[tuple[str, ...], int]]:
     if len(types) < size:
         return []
     component = env.grids["metric"].component
-    rng = np.random.default_rng([int(seed), *stable_seed(env.scene, tag, str(size))])
     out = []
     for _ in range(count):
         for _ in range(MAX_DRAWS):
@@ -191,16 +204,40 @@ def draw_target_sets(env: SceneEnv, queries: Sequence[str], size: int, count: in
     return out
 
 
+def draw_target_sets(env: SceneEnv, queries: Sequence[str], size: int, count: int, seed: int, tag: str,
+                     success_distance: float) -> list[tuple[tuple[str, ...], int]]:
+    """Up to ``count`` (target types in the given order, start cell) of one scene (module docstring)."""
+    types, comps = feasible_types(env, queries, success_distance)
+    return _target_sets(env, types, comps, size, count, scene_rng(seed, env.scene, tag, str(size)))
+
+
+def scene_target_specs(env: SceneEnv, draws: Sequence[TaskDraw], seed: int, success_distance: float,
+                       queries: Sequence[str]) -> list[TargetsSpec]:
+    """One scene's episodes of every kind in ``draws`` (in that order, then draw):
+    the feasible types found once, each kind's sets from its own generator
+    (:func:`nav_eval.episodes.scene_rng` of (seed, scene, task, size)); each task's
+    ``episode_id`` numbered from 0 within the scene."""
+    types, comps = feasible_types(env, queries, success_distance)
+    out: list[TargetsSpec] = []
+    ids: dict[str, int] = {}
+    for d in draws:
+        rng = scene_rng(seed, env.scene, d.episode_type, str(d.size))
+        for k, (targets, start) in enumerate(_target_sets(env, types, comps, d.size, d.per_scene, rng)):
+            i = ids[d.episode_type] = ids.get(d.episode_type, -1) + 1
+            out.append(TargetsSpec(d.episode_type, i, env.scene, env.room_type, targets, start, k))
+    return out
+
+
 def make_target_specs(envs: Iterable[SceneEnv], episode_type: str, sizes: Sequence[int], per_scene: int, seed: int,
                       success_distance: float, queries: Sequence[str] | None = None) -> list[TargetsSpec]:
-    """Every scene's draws of every size (scene order, then size, then draw)."""
+    """Every scene's draws of every size (scene order, then size, then draw), the
+    ``episode_id`` numbered across the scenes."""
     qs = list(vocabulary.query_types() if queries is None else queries)
+    draws = [TaskDraw(episode_type, int(size), per_scene) for size in sizes]
     out: list[TargetsSpec] = []
     for env in envs:
-        for size in sizes:
-            for d, (targets, start) in enumerate(draw_target_sets(env, qs, size, per_scene, seed, episode_type,
-                                                                  success_distance)):
-                out.append(TargetsSpec(episode_type, len(out), env.scene, env.room_type, targets, start, d))
+        out += [replace(spec, episode_id=len(out) + i)
+                for i, spec in enumerate(scene_target_specs(env, draws, seed, success_distance, qs))]
     return out
 
 
@@ -377,22 +414,11 @@ def play_task_scene(env: SceneEnv, plan: TaskPlan) -> SceneTasks:
     under every protocol: a pure function of the environment and the plan."""
     nav, config = plan.nav, plan.config
     success_distance = float(nav.success_distance)
-    specs: list[TargetsSpec] = []
-    if config.multi.enabled:
-        specs += make_target_specs([env], MULTI, config.multi.n, config.multi.episodes_per_scene, nav.seed,
-                                   success_distance, plan.queries)
-    n_multi = len(specs)
-    if config.sequential.enabled:
-        specs += make_target_specs([env], SEQUENTIAL, (config.sequential.k,), config.sequential.episodes_per_scene,
-                                   nav.seed, success_distance, plan.queries)
+    specs = scene_target_specs(env, config.draws(), nav.seed, success_distance, plan.queries)
+    n_multi = sum(1 for spec in specs if spec.episode_type == MULTI)
     agents = make_agents(plan.priors(), config, nav.policy())
     records = play_scene(env, specs, agents, nav.protocols, nav.task)
     return SceneTasks(task_table(records), n_multi, len(specs) - n_multi)
-
-
-def tasks_scene(scene: str, *, scenes: SceneSource, plan: TaskPlan) -> SceneTasks:
-    """:func:`play_task_scene` of the scene named (the function :func:`evaluate_tasks` maps)."""
-    return play_task_scene(scenes.env(scene), plan)
 
 
 def tasks_in_order(results: Sequence[SceneTasks]) -> pa.Table:
@@ -411,31 +437,6 @@ def tasks_in_order(results: Sequence[SceneTasks]) -> pa.Table:
         multi += r.multi
         sequential += r.sequential
     return pa.concat_tables(tables).combine_chunks() if tables else task_table([])
-
-
-def task_plan(nav: NavConfig, config: TasksConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
-              prior: SimilarityMatrix | None) -> TaskPlan:
-    return TaskPlan(nav, config, tuple(queries), dict(models), prior)
-
-
-def evaluate_tasks(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str, Any], nav: NavConfig,
-                   config: TasksConfig, relations: pd.DataFrame | None = None, *, mapper: Mapper | None = None,
-                   workers: int = 1, processes: bool = False, progress: Progress | None = None) -> TaskResult:
-    """Both tasks (those enabled) on the scenes of ``nav.split`` (``nav``: the
-    :class:`nav_eval.evaluate.NavConfig` of the single-object evaluation, whose
-    policy, protocols, seed and statistics settings they share). Each scene is
-    played by :func:`play_task_scene` through ``mapper`` (default
-    :func:`nav_eval.mapping.map_here`); the statistics are computed here."""
-    source = scene_source(all_envs)
-    queries = tuple(vocabulary.query_types())
-    matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
-    prior = cooccurrence_prior(relations, nav.cooccurrence_room_weight) if relations is not None else None
-    plan = task_plan(nav, config, matrices, queries, prior_matrix(prior, queries, source))
-    names = split_scenes(source, nav.split)
-    results: list[SceneTasks] = (mapper or map_here)(
-        tasks_scene, names, shared={"scenes": source, "plan": plan}, workers=workers, progress=progress,
-        processes=processes)
-    return assemble_tasks(results, plan)
 
 
 def assemble_tasks(results: Sequence[SceneTasks], plan: TaskPlan) -> TaskResult:

@@ -5,8 +5,8 @@ training scenes' rows make the cooccurrence-prior control) and the embedding sto
 (the `current` version of every model, or of those in ``nav.models``) and the
 contextual prior (``artifacts/models/context/model.json``, played with its inversion
 beside the controls), calls
-:func:`nav_eval.scene_eval.evaluate_all` with ``ctx.map`` (the scenes on the run's
-executor: ``nav.workers`` local processes, or a Ray cluster), writes
+:func:`nav_eval.scene_eval.evaluate_all` with ``ctx.map`` bound to the worker count (the
+scenes on the run's executor: ``nav.workers`` local processes, or a Ray cluster), writes
 ``artifacts/nav_eval/``:
 ``episodes.parquet``, ``summary.json``, ``metrics.json`` (the headline numbers),
 ``coverage.parquet``, ``examples.json``, ``similar.json``; with ``nav.multi.enabled``
@@ -15,6 +15,7 @@ or ``nav.sequential.enabled`` also the multi-object and sequential tasks
 """
 from __future__ import annotations
 
+import functools
 import json
 
 from pipeline.stage import StageContext
@@ -89,10 +90,11 @@ def run(ctx: StageContext) -> None:
     ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
 
     # The policy loop is pure Python: local workers are processes (threads would take
-    # turns under the GIL); the outputs are the same for any number of them.
+    # turns under the GIL); the outputs are the same for any number of them. The one
+    # place the worker count is read: the library gets the mapper bound to it.
+    mapper = functools.partial(ctx.map, workers=int(ctx.param("nav.workers", 1)), processes=True)
     result, more = evaluate_all(
-        tables, embeddings, config, tasks, relations, mapper=ctx.map, workers=int(ctx.param("nav.workers", 1)),
-        processes=True,
+        tables, embeddings, config, tasks, relations, mapper=mapper,
         progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"), context=context)
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
 

@@ -189,8 +189,9 @@ def test_type_oracle_reads_the_evaluated_scenes_only(ithor_scenes: Path) -> None
     from kg.vocabulary import query_types
     from nav_eval.controls import TYPE_ORACLE_PRIOR, type_oracle_prior
     from nav_eval.env import build_scene_envs
-    from nav_eval.evaluate import NavConfig, control_matrices, split_scenes
-    from nav_eval.evaluate import scene_source as as_source
+    from nav_eval.evaluate import NavConfig
+    from nav_eval.scene_eval import control_matrices, split_scenes
+    from nav_eval.scene_eval import scene_source as as_source
 
     scenes = pd.read_parquet(ithor_scenes / "scenes.parquet")
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")

@@ -21,26 +21,15 @@ from kg.vocabulary import query_types
 from nav_eval.controls import cooccurrence_prior
 from nav_eval.env import SceneEnv, build_scene_envs, nav_tables
 from nav_eval.episodes import make_episodes, make_hard_episodes, play
-from nav_eval.evaluate import (
-    NavConfig,
-    _strata_column,
-    control_matrices,
-    evaluate,
-    prior_matrix,
-    similarity_matrices,
-    single_agents,
-    single_plan,
-    split_scenes,
-)
+from nav_eval.evaluate import NavConfig, _strata_column, single_agents, single_plan
 from nav_eval.metrics import episodes_table
-from nav_eval.scene_eval import evaluate_all
+from nav_eval.scene_eval import control_matrices, evaluate_all, prior_matrix, similarity_matrices, split_scenes
 from nav_eval.task_eval import (
     MULTI,
     SEQUENTIAL,
     MultiConfig,
     SequentialConfig,
     TasksConfig,
-    evaluate_tasks,
     make_agents,
     make_priors,
     make_target_specs,
@@ -75,8 +64,11 @@ def real(ithor_scenes: Path, ithor_relations: Path, shared_data: Path, tmp_path_
             "embs": {n: load_embeddings(n, root=root) for n in ("reference-graph", "reference-robocse")}}
 
 
-def _processes(fn, items, *, shared, workers=1, progress=None, processes=False):  # noqa: ANN001, ANN202
-    return LocalExecutor().map(fn, items, shared, workers, progress, processes=processes)
+def _on_two(processes: bool) -> Any:
+    """The pipeline's local executor bound to 2 workers: threads, or processes."""
+    def mapper(fn, items, *, shared, progress=None):  # noqa: ANN001, ANN202
+        return LocalExecutor().map(fn, items, shared, 2, progress, processes=processes)
+    return mapper
 
 
 def test_scene_tables_build_the_same_environments(real: dict[str, Any]) -> None:
@@ -132,7 +124,7 @@ def real_source(envs: list[SceneEnv]) -> Any:
 def test_scene_by_scene_is_the_loop_over_every_agent_and_scene(real: dict[str, Any], mode: str) -> None:
     nav = NavConfig(split="all", episode_mode=mode, bootstrap_samples=30, permutation_samples=30)
     expected = _loop_over_agents(real["envs"], real["embs"], nav, real["relations"])
-    got = evaluate(real["envs"], real["embs"], nav, real["relations"])
+    got, _ = evaluate_all(real["envs"], real["embs"], nav, relations=real["relations"])
     assert _same(got.episodes, expected)
     assert got.episodes.num_rows > 0 and got.summary["scenes"] == len(SCENES)
 
@@ -148,7 +140,8 @@ def test_task_scenes_are_the_loop_over_every_scene(real: dict[str, Any]) -> None
     records = []
     for env in envs:
         records += play_scene(env, [s for s in specs if s.scene == env.scene], agents, nav.protocols, nav.task)
-    got = evaluate_tasks(envs, embs, nav, TASKS, relations)
+    _, got = evaluate_all(envs, embs, nav, TASKS, relations)
+    assert got is not None
     assert _same(got.episodes, task_table(records))
     ids = got.episodes.to_pandas().groupby("episode_type")["episode_id"].agg(["min", "max", "nunique"])
     # numbered across scenes
@@ -156,15 +149,13 @@ def test_task_scenes_are_the_loop_over_every_scene(real: dict[str, Any]) -> None
 
 
 @pytest.mark.parametrize("how", ["here", "threads", "processes"])
-def test_one_pass_gives_both_evaluations_on_any_mapper(real: dict[str, Any], how: str) -> None:
+def test_the_driver_gives_the_same_results_on_any_mapper(real: dict[str, Any], how: str) -> None:
     embs, relations = real["embs"], real["relations"]
     nav = NavConfig(split="all", bootstrap_samples=40, permutation_samples=40)
-    single = evaluate(real["envs"], embs, nav, relations)
-    tasks = evaluate_tasks(real["envs"], embs, nav, TASKS, relations)
-    mapper = None if how == "here" else _processes
-    a, b = evaluate_all(real["tables"], embs, nav, TASKS, relations, mapper=mapper, workers=2,
-                        processes=how == "processes")
-    assert b is not None
+    single, tasks = evaluate_all(real["envs"], embs, nav, TASKS, relations)  # built environments, one by one
+    mapper = None if how == "here" else _on_two(how == "processes")
+    a, b = evaluate_all(real["tables"], embs, nav, TASKS, relations, mapper=mapper)
+    assert b is not None and tasks is not None
     assert _same(a.episodes, single.episodes) and _same(a.coverage, single.coverage)
     assert (a.summary, a.metrics, a.examples, a.similar) == (single.summary, single.metrics, single.examples,
                                                              single.similar)

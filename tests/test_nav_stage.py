@@ -17,7 +17,8 @@ import yaml
 from kg.vocabulary import query_types
 from nav_eval.env import SceneEnv, build_scene_envs
 from nav_eval.episodes import split_scene_names
-from nav_eval.evaluate import NavConfig, evaluate
+from nav_eval.evaluate import NavConfig, NavResult
+from nav_eval.scene_eval import evaluate_all
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
 from tests.support.nav_standin import standin_visibility
@@ -54,6 +55,11 @@ def test_objectnav_reachability_of_the_real_scenes(tables: Tables) -> None:
     pairs = [(e, t) for e in envs for t in sorted(set(e.objects.types))]
     far = sum(1 for e, t in pairs if (e.obj_dist2[e.type_indices(t)] > 1.0).all())
     assert (len(pairs), far) == (3615, 253)
+
+
+def evaluate(envs: list[SceneEnv], embs: dict, cfg: NavConfig) -> NavResult:
+    """The driver's single-object result (no tasks)."""
+    return evaluate_all(envs, embs, cfg)[0]
 
 
 def _subset(tables: Tables, names: list[str]) -> list[SceneEnv]:

@@ -16,10 +16,11 @@ import yaml
 
 from kg.vocabulary import query_types
 from nav_eval.env import build_scene_envs
-from nav_eval.evaluate import NavConfig, evaluate
+from nav_eval.evaluate import NavConfig
 from nav_eval.report.document import inline_html
 from nav_eval.report.paper import PAPER_TABLE1, paper_counterpart
 from nav_eval.report.tables import table1
+from nav_eval.scene_eval import evaluate_all
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
 from tests.support.nav_standin import standin_visibility
@@ -52,7 +53,8 @@ def nav_dir(tmp_path_factory: pytest.TempPathFactory, ithor_scenes: Path, ithor_
     vis = standin_visibility(objects, reachable, query_types())
     names = ["FloorPlan26", "FloorPlan227", "FloorPlan328", "FloorPlan429", "FloorPlan22", "FloorPlan223"]
     envs = build_scene_envs(scenes, objects, reachable, vis, query_types(), 0.01, scene_names=names)
-    res = evaluate(envs, embs, NavConfig(split="all", bootstrap_samples=100, permutation_samples=500), relations)
+    res, _ = evaluate_all(envs, embs, NavConfig(split="all", bootstrap_samples=100, permutation_samples=500),
+                          relations=relations)
     nav = root / "artifacts" / "nav_eval"
     nav.mkdir(parents=True)
     pq.write_table(res.episodes, nav / "episodes.parquet")
@@ -137,7 +139,7 @@ def test_report_stage(nav_dir: tuple[Path, dict[str, Any]]) -> None:
 def test_report_gains_a_section_per_task_and_nothing_else_changes(
         nav_dir: tuple[Path, dict[str, Any]], ithor_scenes: Path, ithor_relations: Path) -> None:
     from models.store import load_embeddings
-    from nav_eval.task_eval import MultiConfig, SequentialConfig, TasksConfig, evaluate_tasks
+    from nav_eval.task_eval import MultiConfig, SequentialConfig, TasksConfig
     from stages.report import run
 
     root, _ = nav_dir
@@ -151,9 +153,10 @@ def test_report_gains_a_section_per_task_and_nothing_else_changes(
     vis = standin_visibility(objects, reachable, query_types())
     names = ["FloorPlan26", "FloorPlan227", "FloorPlan328", "FloorPlan429", "FloorPlan22", "FloorPlan223"]
     envs = build_scene_envs(scenes, objects, reachable, vis, query_types(), 0.01, scene_names=names)
-    tasks = evaluate_tasks(envs, embs, NavConfig(split="all", bootstrap_samples=100, permutation_samples=500),
-                           TasksConfig(MultiConfig(True, (2, 3), 5), SequentialConfig(True, 3, 5)),
-                           pd.read_parquet(ithor_relations / "relations.parquet"))
+    _, tasks = evaluate_all(envs, embs, NavConfig(split="all", bootstrap_samples=100, permutation_samples=500),
+                            TasksConfig(MultiConfig(True, (2, 3), 5), SequentialConfig(True, 3, 5)),
+                            pd.read_parquet(ithor_relations / "relations.parquet"))
+    assert tasks is not None
     summary_path = root / "artifacts" / "nav_eval" / "task_summary.json"
     summary_path.write_text(json.dumps(tasks.summary, sort_keys=True))
     try:

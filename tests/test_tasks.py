@@ -16,10 +16,11 @@ from kg.vocabulary import query_types
 from nav_eval.agents import EmbeddingScorer, PolicyConfig
 from nav_eval.controls import FIXED_RANDOM, TYPE_ORACLE_PRIOR
 from nav_eval.env import SceneEnv, build_scene_env, build_scene_envs
-from nav_eval.evaluate import NavConfig, evaluate
+from nav_eval.evaluate import NavConfig
 from nav_eval.grid import build_grid
 from nav_eval.multi import GREEDY, JOINT, MultiObjectAgent, MultiObjectTask, leg_lengths, shortest_tour
 from nav_eval.priors import SimilarityPrior, joint_scores
+from nav_eval.scene_eval import evaluate_all
 from nav_eval.sequential import MEMORY, NO_MEMORY, SequentialAgent, SequentialTask
 from nav_eval.task import TaskConfig
 from nav_eval.task_eval import (
@@ -30,7 +31,6 @@ from nav_eval.task_eval import (
     TargetsSpec,
     TasksConfig,
     draw_target_sets,
-    evaluate_tasks,
     make_agents,
     make_priors,
     play_scene,
@@ -199,7 +199,7 @@ COMMON = ["scene", "room_type", "query", "start", "draw", "embedding", "protocol
 def test_one_target_is_exactly_the_single_object_episode(real: tuple[list[SceneEnv], dict, pd.DataFrame]) -> None:
     envs, embs, relations = real
     nav = NavConfig(split="all", bootstrap_samples=20, permutation_samples=20, hard_starts_per_pair=0)
-    single = evaluate(envs, embs, nav, relations)
+    single, _ = evaluate_all(envs, embs, nav, relations=relations)
     rows = single.episodes.to_pandas()
     rows = rows[rows["episode_set"] == "base"][COMMON].reset_index(drop=True)
     agents = make_agents(make_priors(embs, nav.seed, relations, nav.cooccurrence_room_weight), TasksConfig(),
@@ -235,8 +235,9 @@ def test_sequential_legs_start_where_the_previous_leg_ended(real: tuple[list[Sce
     envs, embs, relations = real
     nav = NavConfig(split="all", bootstrap_samples=50, permutation_samples=50)
     cfg = TasksConfig(MultiConfig(True, (2, 3), 4), SequentialConfig(True, 3, 4))
-    a = evaluate_tasks(envs, embs, nav, cfg, relations)
-    b = evaluate_tasks(envs, embs, nav, cfg, relations)
+    _, a = evaluate_all(envs, embs, nav, cfg, relations)
+    _, b = evaluate_all(envs, embs, nav, cfg, relations)
+    assert a is not None and b is not None
     assert a.episodes.equals(b.episodes) and a.summary == b.summary  # deterministic
     df = a.episodes.to_pandas()
     seq = df[df["episode_type"] == SEQUENTIAL]
