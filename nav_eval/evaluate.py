@@ -221,12 +221,15 @@ def _example(envs: Mapping[str, SceneEnv], df: pd.DataFrame, agent: Agent, confi
     """A typical successful episode with several sub-goals, replayed with its
     trajectory recorded: from the ``hard`` stratum of ``objectnav`` (else of the
     first protocol; else any stratum), among those with 3..``max_steps`` moves, the
-    one whose SPL term is closest to their median (then table order) whose replay
-    shows at least ``min_subgoals`` distinct sub-goals."""
+    one whose SPL term is closest to their median (then the base episodes in scene
+    order before the supplement's) whose replay shows at least ``min_subgoals``
+    distinct sub-goals."""
     protocol = "objectnav" if "objectnav" in config.protocols else config.protocols[0]
     tc = config.task(protocol)
     mine = df[(df["embedding"] == agent.name) & (df["protocol"] == protocol) & df["success"]
               & (df["steps"] >= min_subgoals) & (df["steps"] <= max_steps)]
+    # the table holds each scene's base and supplement rows together
+    mine = mine.iloc[np.argsort((mine["episode_set"] != BASE_SET).to_numpy(), kind="stable")]
     for pool in (mine[mine["stratum"] == "hard"], mine):
         if len(pool) == 0:
             continue
@@ -374,14 +377,13 @@ def single_agents(plan: SinglePlan) -> SingleAgents:
 @dataclass(frozen=True)
 class SceneEpisodes:
     """One scene's single-object work (:func:`play_single_scene`): its base episodes,
-    its rows of the episode table (strata included) in blocks of (protocol, agent,
-    episode set: base, then the hard supplement), each block's number of rows, the
-    hard supplement's size per protocol, and the types it shows (for the coverage)."""
+    its rows of the episode table (strata included) by protocol, agent, episode set
+    (base, then the hard supplement), the hard supplement's size per protocol, and the
+    types it shows (for the coverage)."""
 
     scene: str
     specs: tuple[EpisodeSpec, ...]
     rows: pa.Table
-    blocks: tuple[int, ...]
     hard_extra: Mapping[str, int]
     seen: tuple[str, ...]
     split: str = ""
@@ -398,7 +400,6 @@ def play_single_scene(env: SceneEnv, plan: SinglePlan) -> SceneEpisodes:
     specs = make_episodes([env], plan.queries, config.starts_per_pair, config.seed)
     bench = config.episode_mode == "independent"
     records: list[EpisodeRecord] = []
-    blocks: list[int] = []
     tasks: dict[tuple[str, str, int, TaskConfig], Task] = {}
     extra_counts: dict[str, int] = {}
     for protocol in config.protocols:
@@ -408,28 +409,17 @@ def play_single_scene(env: SceneEnv, plan: SinglePlan) -> SceneEpisodes:
         extra_counts[protocol] = len(extra)
         for agent in agents:
             for group in (specs, extra):
-                before = len(records)
                 records.extend(play(envs, group, agent, tc, config.episode_mode, tasks))
-                blocks.append(len(records) - before)
     rows = episodes_table(records, _strata_column(envs, records, config))
-    return SceneEpisodes(env.scene, tuple(specs), rows, tuple(blocks), extra_counts, seen_types(env), env.split)
+    return SceneEpisodes(env.scene, tuple(specs), rows, extra_counts, seen_types(env), env.split)
 
 
 def episodes_in_order(results: Sequence[SceneEpisodes]) -> pa.Table:
-    """The episode table of every scene's rows: protocol, agent, episode set, then
-    scene order (the order of one loop over the agents playing every scene)."""
+    """The episode table: every scene's rows in scene order (the order
+    ``episodes.parquet`` is written in, scene by scene)."""
     if not results:
         return EPISODE_SCHEMA.empty_table()
-    counts = np.asarray([r.blocks for r in results], dtype=np.int64)  # (scenes, blocks)
-    if counts.ndim != 2 or (counts.sum(axis=1) != [r.rows.num_rows for r in results]).any():
-        raise ValueError("nav_eval: the scenes' episode blocks do not match their rows")
-    scene_start = np.concatenate([[0], np.cumsum(counts.sum(axis=1))[:-1]])
-    block_start = scene_start[:, None] + np.concatenate([np.zeros((len(results), 1), np.int64),
-                                                         np.cumsum(counts, axis=1)[:, :-1]], axis=1)
-    take = [np.arange(block_start[i, k], block_start[i, k] + counts[i, k], dtype=np.int64)
-            for k in range(counts.shape[1]) for i in range(len(results))]
-    table = pa.concat_tables([r.rows for r in results])
-    return table.take(pa.array(np.concatenate(take) if take else np.zeros(0, np.int64))).combine_chunks()
+    return pa.concat_tables([r.rows for r in results]).combine_chunks()
 
 
 # -- gathering -------------------------------------------------------------------------

@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
+
+import pyarrow as pa
 
 from kg import vocabulary
 from nav_eval.agents import SimilarityMatrix
@@ -54,12 +56,28 @@ from nav_eval.evaluate import (
     single_plan,
 )
 from nav_eval.mapping import Mapper, Progress, map_here
-from nav_eval.task_eval import SceneTasks, TaskPlan, TaskResult, TasksConfig, assemble_tasks, play_task_scene
+from nav_eval.task_eval import (
+    EpisodeIds,
+    SceneTasks,
+    TaskPlan,
+    TaskResult,
+    TasksConfig,
+    assemble_tasks,
+    play_task_scene,
+    task_table,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
 
 log = logging.getLogger(__name__)
+#: rows of a row group of ``episodes.parquet`` and ``task_episodes.parquet`` (the last
+#: row group: the rest), so the files' bytes do not depend on how the scenes arrived
+ROW_GROUP_ROWS = 1 << 17
+#: ``sink(episode_rows, task_rows)``: one scene's rows of ``episodes.parquet`` and of
+#: ``task_episodes.parquet`` (None: the tasks are not played), handed over in scene
+#: order as the scenes arrive (the stage writes them away: the library writes no file)
+RowSink = Callable[[pa.Table, "pa.Table | None"], None]
 
 
 # -- the plan ------------------------------------------------------------------------------
@@ -161,7 +179,8 @@ def evaluate_scene(scene: str, *, scenes: SceneSource, plan: ScenePlan) -> Scene
 def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping[str, Embedding], config: NavConfig,
                  tasks: TasksConfig | None = None, relations: pd.DataFrame | None = None, *,
                  mapper: Mapper | None = None, progress: Progress | None = None,
-                 context: DecisionScorer | None = None) -> tuple[NavResult, TaskResult | None]:
+                 context: DecisionScorer | None = None, sink: RowSink | None = None,
+                 ) -> tuple[NavResult, TaskResult | None]:
     """Play every agent on every protocol on the scenes of ``config.split``: one
     :class:`nav_eval.agents.SimilarityAgent` per embedding (by name) and the
     baselines of ``config.baselines``; in the independent mode also the controls
@@ -173,23 +192,36 @@ def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping
     ``all_envs``: the environments, or a :class:`nav_eval.env.SceneSource` (the
     stage's :class:`nav_eval.env.NavTables`). Each scene is one
     :func:`evaluate_scene` through ``mapper`` (default :func:`nav_eval.mapping.map_here`;
-    ``progress`` is handed to it); the statistics are computed here from the
-    gathered rows, so the result does not depend on where the scenes ran."""
+    ``progress`` is handed to it); each scene's rows of both tables go to ``sink`` as
+    they arrive, in scene order (the tables are those rows one scene after the
+    other); the statistics are computed here from the gathered rows, so the result
+    does not depend on where the scenes ran."""
     t0 = time.perf_counter()
     source = scene_source(all_envs)
     names = split_scenes(source, config.split)
     plan = scene_plan(source, names, embeddings, config, tasks, relations, mapper=mapper, context=context)
     t1 = time.perf_counter()
-    results: list[SceneResult] = list((mapper or map_here)(evaluate_scene, names,
-                                                            shared={"scenes": source, "plan": plan},
-                                                            progress=progress))
+    scenes: list[SceneEpisodes] = []
+    tasks_of: list[SceneTasks] = []
+    task_rows: list[pa.Table] = []
+    ids = EpisodeIds()
+    for r in (mapper or map_here)(evaluate_scene, names, shared={"scenes": source, "plan": plan}, progress=progress):
+        scenes.append(r.single)
+        numbered = None
+        if r.tasks is not None:
+            tasks_of.append(r.tasks)
+            numbered = ids(r.tasks)
+            task_rows.append(numbered)
+        if sink is not None:
+            sink(r.single.rows, numbered)
     t2 = time.perf_counter()
     single = plan.single
-    nav = assemble_single([r.single for r in results], single, embeddings, LazyEnvs(source), single.prior is not None)
+    nav = assemble_single(scenes, single, embeddings, LazyEnvs(source), single.prior is not None)
     t3 = time.perf_counter()
     more = None
     if plan.tasks is not None:
-        more = assemble_tasks([r.tasks for r in results if r.tasks is not None], plan.tasks)
+        table = pa.concat_tables(task_rows).combine_chunks() if task_rows else task_table([])
+        more = assemble_tasks(tasks_of, plan.tasks, table)
     log.info("nav_eval: plan %.1f s, %d scenes played in %.1f s, gathered and summarised in %.1f s "
              "(single-object %.1f s, tasks %.1f s)", t1 - t0, len(names), t2 - t1, time.perf_counter() - t2,
              t3 - t2, time.perf_counter() - t3)

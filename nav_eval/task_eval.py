@@ -421,29 +421,40 @@ def play_task_scene(env: SceneEnv, plan: TaskPlan) -> SceneTasks:
     return SceneTasks(task_table(records), n_multi, len(specs) - n_multi)
 
 
-def tasks_in_order(results: Sequence[SceneTasks]) -> pa.Table:
-    """The task table of every scene's rows, in scene order, each type's
+class EpisodeIds:
+    """Numbers each task's episodes across the scenes: called on every scene's
+    :class:`SceneTasks` in scene order, it returns the scene's rows with each type's
     ``episode_id`` shifted by the episodes of that type in the scenes before."""
-    tables = []
-    field_index = TASK_EPISODE_SCHEMA.get_field_index("episode_id")
-    multi = sequential = 0
-    for r in results:
-        t = r.rows
+
+    def __init__(self) -> None:
+        self.multi = self.sequential = 0
+
+    def __call__(self, result: SceneTasks) -> pa.Table:
+        t = result.rows
         if t.num_rows:
+            field_index = TASK_EPISODE_SCHEMA.get_field_index("episode_id")
             kind = np.asarray(t.column("episode_type").to_numpy(zero_copy_only=False))
-            ids = t.column("episode_id").to_numpy() + np.where(kind == MULTI, multi, sequential)
+            ids = t.column("episode_id").to_numpy() + np.where(kind == MULTI, self.multi, self.sequential)
             t = t.set_column(field_index, TASK_EPISODE_SCHEMA.field(field_index), pa.array(ids, pa.int32()))
-        tables.append(t)
-        multi += r.multi
-        sequential += r.sequential
+        self.multi += result.multi
+        self.sequential += result.sequential
+        return t
+
+
+def tasks_in_order(results: Sequence[SceneTasks]) -> pa.Table:
+    """The task table of every scene's rows, in scene order, the ``episode_id`` numbered
+    across the scenes (:class:`EpisodeIds`)."""
+    ids = EpisodeIds()
+    tables = [ids(r) for r in results]
     return pa.concat_tables(tables).combine_chunks() if tables else task_table([])
 
 
-def assemble_tasks(results: Sequence[SceneTasks], plan: TaskPlan) -> TaskResult:
+def assemble_tasks(results: Sequence[SceneTasks], plan: TaskPlan, table: pa.Table | None = None) -> TaskResult:
     """The :class:`TaskResult` of every scene's :class:`SceneTasks` (in scene order):
-    the task table and its scene-clustered statistics."""
+    the task table (``table``: already made of them, else :func:`tasks_in_order`)
+    and its scene-clustered statistics."""
     nav, config = plan.nav, plan.config
-    table = tasks_in_order(results)
+    table = tasks_in_order(results) if table is None else table
     log.info("nav_eval tasks: %d multi-object episodes, %d sequences per agent and protocol",
              sum(r.multi for r in results), sum(r.sequential for r in results))
     df = table.to_pandas()

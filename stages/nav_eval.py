@@ -5,10 +5,11 @@ training scenes' rows make the cooccurrence-prior control) and the embedding sto
 (the `current` version of every model, or of those in ``nav.models``) and the
 contextual prior (``artifacts/models/context/model.json``, played with its inversion
 beside the controls), calls
-:func:`nav_eval.scene_eval.evaluate_all` with ``ctx.map`` bound to the worker count (the
-scenes on the run's executor: ``nav.workers`` local processes, or a Ray cluster), writes
-``artifacts/nav_eval/``:
-``episodes.parquet``, ``summary.json``, ``metrics.json`` (the headline numbers),
+:func:`nav_eval.scene_eval.evaluate_all` with ``ctx.imap`` bound to the worker count (the
+scenes on the run's executor: ``nav.workers`` local processes, or a Ray cluster, streamed
+in scene order), writes ``artifacts/nav_eval/``:
+``episodes.parquet`` (each scene's rows written as it arrives: :class:`RowGroupWriter`),
+``summary.json``, ``metrics.json`` (the headline numbers),
 ``coverage.parquet``, ``examples.json``, ``similar.json``; with ``nav.multi.enabled``
 or ``nav.sequential.enabled`` also the multi-object and sequential tasks
 (:mod:`nav_eval.task_eval`): ``task_episodes.parquet``, ``task_summary.json``.
@@ -17,13 +18,52 @@ from __future__ import annotations
 
 import functools
 import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from pipeline.stage import StageContext
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 OUT = "artifacts/nav_eval/"
 STORE = "artifacts/embeddings/"
 RELATIONS = "data/relations/relations.parquet"
 CONTEXT_MODEL = "artifacts/models/context/model.json"
+
+
+class RowGroupWriter:
+    """A Parquet file written as its rows arrive, in row groups of exactly ``rows``
+    rows (the last one: the rest). At most one row group plus the last arrival are
+    held; every row group is written from one contiguous array per column, so the
+    bytes are those of the whole table written at once with this row-group size,
+    however the rows were split when they arrived."""
+
+    def __init__(self, path: Path, schema: pa.Schema, rows: int) -> None:
+        import pyarrow.parquet as pq
+
+        self.rows = rows
+        self.held: list[pa.Table] = []
+        self.held_rows = 0
+        self.writer = pq.ParquetWriter(path, schema)
+
+    def write(self, table: pa.Table) -> None:
+        import pyarrow as pa
+
+        self.held.append(table)
+        self.held_rows += table.num_rows
+        if self.held_rows >= self.rows:
+            block = pa.concat_tables(self.held).combine_chunks()
+            full = self.held_rows - self.held_rows % self.rows
+            self.writer.write_table(block.slice(0, full), row_group_size=self.rows)
+            self.held, self.held_rows = [block.slice(full)], self.held_rows - full
+
+    def close(self) -> None:
+        import pyarrow as pa
+
+        if self.held_rows:
+            self.writer.write_table(pa.concat_tables(self.held).combine_chunks(), row_group_size=self.rows)
+        self.writer.close()
 
 
 def run(ctx: StageContext) -> None:
@@ -38,8 +78,9 @@ def run(ctx: StageContext) -> None:
     from nav_eval.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
     from nav_eval.episodes import split_scene_names
     from nav_eval.evaluate import NavConfig
-    from nav_eval.scene_eval import evaluate_all
-    from nav_eval.task_eval import TasksConfig
+    from nav_eval.metrics import EPISODE_SCHEMA
+    from nav_eval.scene_eval import ROW_GROUP_ROWS, evaluate_all
+    from nav_eval.task_eval import TASK_EPISODE_SCHEMA, TasksConfig
 
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
     tasks = TasksConfig.from_params(ctx.param("nav"))
@@ -89,23 +130,36 @@ def run(ctx: StageContext) -> None:
     embeddings = {name: load_embeddings(name, "current", root=root) for name in sorted(models)}
     ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
 
+    out = ctx.out(OUT)
+    # Each scene's rows are written as the scenes arrive, in scene order.
+    writers = {"episodes": RowGroupWriter(out / "episodes.parquet", EPISODE_SCHEMA, ROW_GROUP_ROWS)}
+    if tasks.enabled:
+        writers["tasks"] = RowGroupWriter(out / "task_episodes.parquet", TASK_EPISODE_SCHEMA, ROW_GROUP_ROWS)
+
+    def sink(episodes: pa.Table, task_rows: pa.Table | None) -> None:
+        writers["episodes"].write(episodes)
+        if task_rows is not None:
+            writers["tasks"].write(task_rows)
+
     # The policy loop is pure Python: local workers are processes (threads would take
     # turns under the GIL); the outputs are the same for any number of them. The one
     # place the worker count is read: the library gets the mapper bound to it.
-    mapper = functools.partial(ctx.map, workers=int(ctx.param("nav.workers", 1)), processes=True)
-    result, more = evaluate_all(
-        tables, embeddings, config, tasks, relations, mapper=mapper,
-        progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"), context=context)
+    mapper: Any = functools.partial(ctx.imap, workers=int(ctx.param("nav.workers", 1)), processes=True)
+    try:
+        result, more = evaluate_all(
+            tables, embeddings, config, tasks, relations, mapper=mapper,
+            progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"),
+            context=context, sink=sink)
+    finally:  # a failed run's outputs are discarded by the engine, never swapped in
+        for writer in writers.values():
+            writer.close()
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
 
-    out = ctx.out(OUT)
-    pq.write_table(result.episodes, out / "episodes.parquet")
     pq.write_table(result.coverage, out / "coverage.parquet")
     (out / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     (out / "examples.json").write_text(json.dumps(result.examples, indent=1, sort_keys=True) + "\n", encoding="utf-8")
     (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     (out / "similar.json").write_text(json.dumps(result.similar, indent=1, sort_keys=True) + "\n", encoding="utf-8")
     if more is not None:
-        pq.write_table(more.episodes, out / "task_episodes.parquet")
         (out / "task_summary.json").write_text(json.dumps(more.summary, indent=1, sort_keys=True) + "\n",
                                                encoding="utf-8")

@@ -31,6 +31,10 @@ def _figures(folder: Path) -> dict[str, Any] | None:
     return None
 
 
+#: the columns of episodes.parquet the report reads (the SPL-by-length curves)
+EPISODE_COLUMNS = ("scene", "embedding", "protocol", "reason", "episode_set", "stratum", "l", "spl")
+
+
 def run(ctx: StageContext) -> None:
     import pandas as pd
 
@@ -38,7 +42,7 @@ def run(ctx: StageContext) -> None:
 
     nav = ctx.dep("artifacts/nav_eval")
     summary = json.loads((nav / "summary.json").read_text(encoding="utf-8"))
-    episodes = pd.read_parquet(nav / "episodes.parquet")
+    episodes = pd.read_parquet(nav / "episodes.parquet", columns=list(EPISODE_COLUMNS))
     examples = _json(nav / "examples.json")
     similar = _json(nav / "similar.json")
     cov_path = nav / "coverage.parquet"

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
 from kg.vocabulary import query_types
@@ -88,7 +89,8 @@ def test_scene_tables_build_the_same_environments(real: dict[str, Any]) -> None:
 
 
 def _loop_over_agents(envs: list[SceneEnv], embs: dict, nav: NavConfig, relations: pd.DataFrame) -> pa.Table:
-    """The single-object episode table as one loop over the agents playing every scene."""
+    """The single-object episode table as one loop over the agents playing every scene,
+    its rows then put scene by scene (a stable sort on the scene's place)."""
     queries = tuple(query_types())
     names = sorted(set(queries))
     prior = cooccurrence_prior(relations, nav.cooccurrence_room_weight) if nav.episode_mode == "independent" else None
@@ -105,7 +107,10 @@ def _loop_over_agents(envs: list[SceneEnv], embs: dict, nav: NavConfig, relation
             if nav.episode_mode == "independent" else []
         for agent in single_agents(plan).all:
             records.extend(play(by_name, specs + extra, agent, tc, nav.episode_mode, tasks))
-    return episodes_table(records, _strata_column(by_name, records, nav))
+    table = episodes_table(records, _strata_column(by_name, records, nav))
+    place = {e.scene: i for i, e in enumerate(envs)}
+    order = np.argsort([place[str(s)] for s in table.column("scene").to_pylist()], kind="stable")
+    return table.take(pa.array(order))
 
 
 def _same(a: pa.Table, b: pa.Table) -> bool:
@@ -163,3 +168,46 @@ def test_the_driver_gives_the_same_results_on_any_mapper(real: dict[str, Any], h
     assert _same(b.episodes, tasks.episodes) and b.summary == tasks.summary
     none, off = evaluate_all(real["tables"], embs, nav, TasksConfig(), relations)
     assert off is None and _same(none.episodes, single.episodes)
+
+
+def _written(real: dict[str, Any], tmp: Path, workers: int) -> dict[str, str]:
+    """The two episode files as the stage's writer writes them from the driver's
+    sink (row groups of 1,000 rows: several a scene, and scenes split between them),
+    the scenes on the local executor's ``workers`` processes; each file's sha256."""
+    import hashlib
+
+    from nav_eval.metrics import EPISODE_SCHEMA
+    from nav_eval.task_eval import TASK_EPISODE_SCHEMA
+    from stages.nav_eval import RowGroupWriter
+
+    nav = NavConfig(split="all", bootstrap_samples=20, permutation_samples=20)
+    tmp.mkdir()
+    single = RowGroupWriter(tmp / "episodes.parquet", EPISODE_SCHEMA, 1000)
+    tasks = RowGroupWriter(tmp / "task_episodes.parquet", TASK_EPISODE_SCHEMA, 1000)
+    calls: list[str] = []
+
+    def sink(rows: pa.Table, task_rows: pa.Table | None) -> None:
+        calls.append(str(rows.column("scene")[0]))
+        single.write(rows)
+        assert task_rows is not None
+        tasks.write(task_rows)
+
+    def mapper(fn, items, *, shared, progress=None):  # noqa: ANN001, ANN202
+        return LocalExecutor().imap(fn, items, shared, workers, progress, processes=True)
+
+    a, b = evaluate_all(real["tables"], real["embs"], nav, TASKS, real["relations"], mapper=mapper, sink=sink)
+    single.close()
+    tasks.close()
+    assert calls == SCENES and b is not None  # one call a scene, in scene order
+    for name, table in (("episodes.parquet", a.episodes), ("task_episodes.parquet", b.episodes)):
+        meta = pq.ParquetFile(tmp / name).metadata
+        sizes = [meta.row_group(i).num_rows for i in range(meta.num_row_groups)]
+        assert sizes[:-1] == [1000] * (len(sizes) - 1) and 0 < sizes[-1] <= 1000 and sum(sizes) == table.num_rows
+        assert _same(pq.read_table(tmp / name), table)  # the file is the driver's table
+    return {name: hashlib.sha256((tmp / name).read_bytes()).hexdigest()
+            for name in ("episodes.parquet", "task_episodes.parquet")}
+
+
+def test_streamed_episode_files_are_the_same_bytes_on_one_or_two_workers(real: dict[str, Any],
+                                                                         tmp_path: Path) -> None:
+    assert _written(real, tmp_path / "one", 1) == _written(real, tmp_path / "two", 2)
