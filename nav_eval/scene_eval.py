@@ -13,9 +13,10 @@ mapper as ``shared``: the scene tables and the sight table
 prior's similarities (numpy matrices computed here once; the type-oracle control's
 from every evaluated scene's type geodesics, themselves a first mapped pass over the
 scenes, :func:`control_matrices`). Each scene returns its rows as Arrow tables; the
-driver puts them in the evaluation's order and computes every statistic that draws
-random numbers (bootstrap, sign-flip) itself, with fixed seeds: the outputs are the
-same bytes for any mapper, executor and number of workers.
+driver hands them to the stage's sink in scene order as they arrive (the episode
+tables are those rows one scene after the other) and computes every statistic that
+draws random numbers (bootstrap, sign-flip) itself, with fixed seeds: the outputs are
+the same bytes for any mapper, executor and number of workers.
 
 The mapper comes bound to where and on how many workers it runs
 (:mod:`nav_eval.mapping`): the library never chooses a worker count.
