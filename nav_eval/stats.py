@@ -27,6 +27,19 @@ too narrow. Here the scene is the unit:
   per-scene linearisation. :class:`SceneBootstrap`'s percentile interval of the
   episode-weighted mean covers about 0.93 with 33 scenes; this one covers 0.95
   (tests/test_stats.py, on synthetic two-level data with the real scene sizes).
+- Retraining seeds: a trained model is played once per training seed on the same
+  episodes; its values are then a (seeds, episodes) array, its episode value the mean
+  over the seeds. :class:`SceneMeans` takes such arrays wherever it takes per-episode
+  values: the estimand stays the mean over scenes of the per-scene means (of the
+  pooled values), and the interval respects both levels (:func:`two_level_interval`:
+  scenes and seeds crossed, every seed playing every scene, as random effects; the
+  variance components of the two-way table of per-scene, per-seed means, and the
+  generalised pivotal interval, since three seeds give the seed term 2 degrees of
+  freedom). A difference of two seeded models pairs
+  seed k with seed k (independent trainings, so the difference carries both models'
+  seed variances); one unseeded side broadcasts. With one seed it is the scene-level
+  t interval exactly. The paired tests keep the scene-level pairing on the pooled
+  values (they test the scene means given the trained tables).
 - :func:`holm`: Holm's step-down adjustment of a family of p-values.
 """
 from __future__ import annotations
@@ -134,18 +147,26 @@ class SceneMeans:
     def n_scenes(self) -> int:
         return len(self.names)
 
+    def seed_scene_means(self, values: np.ndarray) -> np.ndarray:
+        """(S, K) per-scene means of each seed's values: ``values`` is (episodes,) (one
+        seed) or (K, episodes) (module docstring)."""
+        v = np.asarray(values, dtype=np.float64)
+        rows = v.reshape(1, -1) if v.ndim == 1 else v
+        sums = np.stack([np.bincount(self.codes, weights=r, minlength=self.n_scenes) for r in rows], axis=1)
+        return sums / np.maximum(self.counts, 1.0)[:, None]
+
     def scene_means(self, values: np.ndarray) -> np.ndarray:
-        """(S,) per-scene means."""
-        sums = np.bincount(self.codes, weights=np.asarray(values, dtype=np.float64), minlength=self.n_scenes)
-        return sums / np.maximum(self.counts, 1.0)
+        """(S,) per-scene means (of the values pooled over the seeds)."""
+        return self.seed_scene_means(values).mean(axis=1)
 
     def mean(self, values: np.ndarray) -> float:
         """The mean over scenes of the per-scene means (nan without episodes)."""
         return float(self.scene_means(values).mean()) if self.n_scenes else float("nan")
 
     def mean_ci(self, values: np.ndarray) -> list[float | None]:
-        """Student's t interval of :meth:`mean` (None, None below 2 scenes)."""
-        return t_interval(self.scene_means(values), self.confidence)
+        """The t interval of :meth:`mean` over scenes and seeds (:func:`two_level_interval`;
+        one seed: Student's t on the scene means); None, None below 2 scenes."""
+        return two_level_interval(self.seed_scene_means(values), self.confidence)
 
     def ratio(self, numerator: np.ndarray, denominator: np.ndarray) -> float:
         """mean(numerator) / mean(denominator), both scene means (nan when the denominator is 0)."""
@@ -153,15 +174,15 @@ class SceneMeans:
         return self.mean(numerator) / den if den != 0 else float("nan")
 
     def ratio_ci(self, numerator: np.ndarray, denominator: np.ndarray) -> list[float | None]:
-        """Delta-method t interval of :meth:`ratio`: R +- t * sd(z) / sqrt(S) with the
-        per-scene linearisation z_s = (a_s - R b_s) / mean(b)."""
-        a, b = self.scene_means(numerator), self.scene_means(denominator)
-        s = len(a)
-        if s < 2 or b.mean() == 0:
+        """Delta-method t interval of :meth:`ratio`: the interval of the per-scene (and
+        per-seed) linearisation z = (a - R b) / mean(b), centred on R."""
+        a, b = self.seed_scene_means(numerator), self.seed_scene_means(denominator)
+        if len(a) < 2 or b.mean() == 0:
             return [None, None]
         r = a.mean() / b.mean()
-        z = (a - r * b) / b.mean()
-        half = _t_quantile(self.confidence, s - 1) * float(z.std(ddof=1)) / math.sqrt(s)
+        half = two_level_half_width((a - r * b) / b.mean(), self.confidence)
+        if half is None:
+            return [None, None]
         return [float(r - half), float(r + half)]
 
 
@@ -179,6 +200,62 @@ def t_interval(values: np.ndarray, confidence: float = 0.95) -> list[float | Non
         return [None, None]
     half = _t_quantile(confidence, len(v) - 1) * float(v.std(ddof=1)) / math.sqrt(len(v))
     return [float(v.mean() - half), float(v.mean() + half)]
+
+
+def two_level_interval(y: np.ndarray, confidence: float = 0.95) -> list[float | None]:
+    """t interval of the grand mean of a (scenes, seeds) table of per-scene means, scenes
+    and seeds crossed random effects (:func:`two_level_half_width`); None, None below 2
+    scenes."""
+    m = np.asarray(y, dtype=np.float64)
+    m = m.reshape(-1, 1) if m.ndim == 1 else m
+    half = two_level_half_width(m, confidence)
+    if half is None:
+        return [None, None]
+    grand = float(m[:, 0].mean()) if m.shape[1] == 1 else float(m.mean())
+    return [grand - half, grand + half]
+
+
+#: draws of the generalised pivot of :func:`two_level_half_width` (fixed: the same
+#: numbers give the same interval)
+PIVOT_DRAWS = 20000
+PIVOT_SEED = 20240
+
+
+@functools.lru_cache(maxsize=64)
+def _pivot_draws(scenes: int, seeds: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """df / chi2(df) for the rows', columns' and residual mean squares, and |Z|."""
+    rng = np.random.default_rng([PIVOT_SEED, scenes, seeds])
+    dfs = (scenes - 1, seeds - 1, (scenes - 1) * (seeds - 1))
+    out = tuple(df / rng.chisquare(df, PIVOT_DRAWS) for df in dfs) + (np.abs(rng.standard_normal(PIVOT_DRAWS)),)
+    for a in out:
+        a.setflags(write=False)
+    return out  # type: ignore[return-value]
+
+
+def two_level_half_width(m: np.ndarray, confidence: float = 0.95) -> float | None:
+    """The half width of :func:`two_level_interval` of an (S, K) table. Var(grand mean)
+    = (var_e + K var_scene + S var_seed) / (S K) - var_e terms as the two-way mean
+    squares give them: E MS_r = K var_scene + var_e, E MS_c = S var_seed + var_e,
+    E MS_e = var_e (the interaction and the episodes' noise), so Var = (MS_r + MS_c -
+    MS_e) / (S K). With K = 3 seeds the seed term has 2 degrees of freedom, where
+    Satterthwaite's t under-covers (about 0.93 when the seeds' share is large), so the
+    interval is the generalised pivotal one (Weerahandi 1993): each mean square drawn
+    as MS * df / chi2(df), the seed part max(MS_c* - MS_e*, 0), and the half width the
+    ``confidence`` quantile of |Z| sqrt(Var*) (tests/test_stats.py: >= 0.94 in every
+    regime checked). One seed (K = 1): Student's t on the scene means, S - 1 degrees
+    of freedom, exactly."""
+    s, k = m.shape
+    if s < 2:
+        return None
+    if k == 1:
+        return _t_quantile(confidence, s - 1) * float(m[:, 0].std(ddof=1)) / math.sqrt(s)
+    grand, rows, cols = m.mean(), m.mean(axis=1), m.mean(axis=0)
+    ms_r = k * float(((rows - grand) ** 2).sum()) / (s - 1)
+    ms_c = s * float(((cols - grand) ** 2).sum()) / (k - 1)
+    ms_e = float(((m - rows[:, None] - cols[None, :] + grand) ** 2).sum()) / ((s - 1) * (k - 1))
+    r, c, e, z = _pivot_draws(s, k)
+    var = (ms_r * r + np.maximum(ms_c * c - ms_e * e, 0.0)) / (s * k)
+    return float(np.quantile(z * np.sqrt(var), confidence))
 
 
 def holm(pvalues: Sequence[float | None]) -> list[float | None]:
@@ -271,12 +348,16 @@ def episode_normal_ci(values: np.ndarray, confidence: float = 0.95) -> list[floa
 def paired_scene_test(bootstrap: SceneBootstrap | SceneMeans, a: np.ndarray, b: np.ndarray,
                       permutation_samples: int, rng: np.random.Generator, power: float = 0.8) -> dict[str, object]:
     """Agent a against agent b on the same episodes (per-episode values in the order
-    of ``bootstrap.scenes``): the mean difference with its scene-clustered interval
+    of ``bootstrap.scenes``; with :class:`SceneMeans` either may be (seeds, episodes),
+    seed k of a paired with seed k of b): the mean difference with its scene-clustered interval
     (``SPL_diff``: the episode-weighted mean with a :class:`SceneBootstrap`, the mean
     of the per-scene means with :class:`SceneMeans`, the quantity the tests test),
     the sign-flip and Wilcoxon p-values on per-scene mean differences, the power
     line, and the per-episode interval for the appendix."""
-    diff = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    seeded = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    if seeded.ndim == 2 and not isinstance(bootstrap, SceneMeans):
+        raise ValueError("paired_scene_test: seeded values need SceneMeans")
+    diff = seeded.mean(axis=0) if seeded.ndim == 2 else seeded
     per_scene = bootstrap.scene_means(diff)
     alpha = 1.0 - bootstrap.confidence
     return {
@@ -284,7 +365,7 @@ def paired_scene_test(bootstrap: SceneBootstrap | SceneMeans, a: np.ndarray, b: 
         "scenes": bootstrap.n_scenes,
         "SPL_diff": (bootstrap.mean(diff) if isinstance(bootstrap, SceneMeans) else float(diff.mean()))
         if len(diff) else float("nan"),
-        "SPL_diff_ci": bootstrap.mean_ci(diff),
+        "SPL_diff_ci": bootstrap.mean_ci(seeded) if isinstance(bootstrap, SceneMeans) else bootstrap.mean_ci(diff),
         "scene_mean_diff": float(per_scene.mean()) if len(per_scene) else float("nan"),
         "scenes_a_better": int((per_scene > 1e-12).sum()),
         "scenes_b_better": int((per_scene < -1e-12).sum()),

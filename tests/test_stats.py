@@ -150,3 +150,58 @@ def test_prior_gain() -> None:
     assert prior_gain(0.6, 0.4, 0.8) == pytest.approx(0.5)
     assert prior_gain(0.4, 0.4, 0.8) == 0.0 and prior_gain(0.8, 0.4, 0.8) == 1.0
     assert np.isnan(prior_gain(0.5, 0.4, 0.4))
+
+
+def scenes_by_seeds(rng: np.random.Generator, sizes: tuple[int, ...], seeds: int, mu: float, scene_sd: float,
+                    seed_sd: float, interaction_sd: float, within_sd: float) -> tuple[np.ndarray, list[str]]:
+    """(seeds, episodes): y = mu + u_scene + b_seed + w_scene,seed + e, every seed on the
+    same episodes (a model retrained with each seed, played on the benchmark's episodes)."""
+    codes = np.repeat(np.arange(len(sizes)), sizes)
+    u = rng.normal(0.0, scene_sd, len(sizes))
+    b = rng.normal(0.0, seed_sd, seeds)
+    w = rng.normal(0.0, interaction_sd, (seeds, len(sizes)))
+    y = mu + u[codes][None, :] + b[:, None] + w[:, codes] + rng.normal(0.0, within_sd, (seeds, len(codes)))
+    return y, [f"S{s:02d}" for s in codes]
+
+
+@pytest.mark.parametrize("seed_sd, interaction_sd", [(0.02, 0.02), (0.03, 0.02), (0.0, 0.03)])
+def test_two_level_interval_covers_over_scenes_and_seeds(seed_sd: float, interaction_sd: float) -> None:
+    """Three retraining seeds on the real scene sizes: the interval over scenes and
+    seeds covers the population mean (over scenes and training seeds) at >= 0.94, where
+    the scene-level interval of the seed-pooled values, blind to the seed level, under-
+    covers once the seed variance matters. A difference of two seeded models (seed k
+    paired with seed k: independent trainings) carries both variances."""
+    reps, hit, hit_scene_only, hit_diff = 1500, 0, 0, 0
+    for rep in range(reps):
+        rng = np.random.default_rng(20_000 + rep)
+        y, scenes = scenes_by_seeds(rng, REAL_HARD_SIZES, 3, 0.5, 0.12, seed_sd, interaction_sd, 0.3)
+        sm = SceneMeans(scenes, 0.95)
+        lo, hi = sm.mean_ci(y)
+        assert lo is not None and hi is not None
+        hit += lo <= 0.5 <= hi
+        slo, shi = sm.mean_ci(y.mean(axis=0))
+        assert slo is not None and shi is not None
+        hit_scene_only += slo <= 0.5 <= shi
+        # a second model on the same scenes (shared scene effects), its own seed effects
+        z, _ = scenes_by_seeds(rng, REAL_HARD_SIZES, 3, 0.1, 0.0, seed_sd, interaction_sd, 0.1)
+        dlo, dhi = sm.mean_ci(y - (y + z))
+        assert dlo is not None and dhi is not None
+        hit_diff += dlo <= -0.1 <= dhi
+    # binomial sd of 1500 repeats at 0.95: 0.0056
+    assert 0.94 <= hit / reps <= 0.985
+    assert 0.94 <= hit_diff / reps <= 0.995  # no seed effect at all: the pivot is conservative
+    if seed_sd >= 0.03:
+        assert hit_scene_only / reps < 0.92
+
+
+def test_seeded_means_pool_the_seeds_and_one_seed_is_the_scene_interval() -> None:
+    rng = np.random.default_rng(3)
+    y, scenes = scenes_by_seeds(rng, (20, 30, 40, 25), 3, 0.5, 0.1, 0.05, 0.02, 0.2)
+    sm = SceneMeans(scenes, 0.95)
+    assert sm.mean(y) == pytest.approx(sm.mean(y.mean(axis=0)))
+    assert sm.mean_ci(y[:1]) == sm.mean_ci(y[0])
+    assert sm.ratio_ci(y[:1], y[1]) == sm.ratio_ci(y[0], y[1])
+    lo, hi = sm.mean_ci(y)
+    plo, phi = sm.mean_ci(y.mean(axis=0))
+    assert lo is not None and hi is not None and plo is not None and phi is not None
+    assert lo + hi == pytest.approx(plo + phi)
