@@ -25,6 +25,12 @@ episodes for all, see :mod:`nav_eval.episodes`), per protocol, *scene group* and
   positive (the headroom's interval above 0; else null). The headroom decomposition:
   ``generalisation_gap`` = SPL_type-oracle − SPL (what a static table could still
   win), ``context_gap`` = SPL_scene-oracle − SPL_type-oracle (what needs the scene).
+- retraining seeds (``bench.seeds``): a trained model retrained with each seed is
+  played once per seed on the same episodes (its main seed's agent under its own name,
+  ``Roles.model_seeds``) and pooled as one agent, each episode's value the mean over
+  its seeds, the seeds' spread shown (``model_seeds``); its intervals and those of
+  its differences resample scenes and seeds together
+  (:func:`nav_eval.stats.two_level_interval`), the paired tests stay on the scenes.
 - paired comparisons (each embedding against its inversion, the cooccurrence prior,
   the floor and the type-oracle prior; every pair of embeddings; the cooccurrence
   prior against the floor; the floor against the per-scan ``random``; the scene
@@ -71,6 +77,16 @@ STATISTICS_NOTE = (
 )
 
 
+def seed_agent_name(model: str, seed: int) -> str:
+    """The agent of a retraining seed of ``model`` (its main seed plays as ``model``)."""
+    return f"{model}-seed{seed}"
+
+
+def model_seed_agents(seeds: Mapping[str, Sequence[int]]) -> dict[str, tuple[str, ...]]:
+    """:attr:`Roles.model_seeds` of each model's retraining seeds (the main seed apart)."""
+    return {m: (m, *(seed_agent_name(m, s) for s in more)) for m, more in seeds.items() if more}
+
+
 @dataclass(frozen=True)
 class Roles:
     """Which agent plays which part: embeddings, their inversions, the controls.
@@ -87,6 +103,9 @@ class Roles:
     floor_seeds: tuple[str, ...] = ()
     static_ceiling: str | None = TYPE_ORACLE_PRIOR
     floor_name: str = FIXED_RANDOM
+    #: a model retrained with several seeds: its name -> the agents of its seeds (the
+    #: main seed's first, under the model's own name), pooled as the model
+    model_seeds: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
     @property
     def floor(self) -> str:
@@ -105,8 +124,11 @@ class Roles:
         return [*out, self.ceiling, self.oracle]
 
     def played(self) -> list[str]:
-        """The agents of the episode table this benchmark reads (the floor's seeds apart)."""
-        return [a for a in self.agents() if a != self.floor_name or not self.floor_seeds] + list(self.floor_seeds)
+        """The agents of the episode table this benchmark reads (the floor's seeds and the
+        retrained models' other seeds apart)."""
+        more = [a for seeds in self.model_seeds.values() for a in seeds[1:]]
+        return [a for a in self.agents() if a != self.floor_name or not self.floor_seeds] + list(self.floor_seeds) \
+            + more
 
     def comparisons(self) -> list[tuple[str, str, str]]:
         """(a, b, kind) of every paired comparison reported."""
@@ -131,7 +153,8 @@ class Roles:
     def as_dict(self) -> dict[str, Any]:
         return {"embeddings": list(self.embeddings), "inverted": dict(self.inverted), "random": self.random,
                 "scene_oracle_prior": self.ceiling, "cooccurrence_prior": self.cooccurrence, "oracle": self.oracle,
-                "floor": self.floor, "floor_seeds": list(self.floor_seeds), "type_oracle_prior": self.static_ceiling}
+                "floor": self.floor, "floor_seeds": list(self.floor_seeds), "type_oracle_prior": self.static_ceiling,
+                **({"model_seeds": {m: list(a) for m, a in self.model_seeds.items()}} if self.model_seeds else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Roles:
@@ -139,7 +162,8 @@ class Roles:
         return cls(tuple(d["embeddings"]), dict(d["inverted"]), random=d["random"], ceiling=d["scene_oracle_prior"],
                    cooccurrence=d.get("cooccurrence_prior"), oracle=d["oracle"],
                    floor_seeds=tuple(d.get("floor_seeds") or ()), static_ceiling=d.get("type_oracle_prior"),
-                   floor_name=d.get("floor") or FIXED_RANDOM)
+                   floor_name=d.get("floor") or FIXED_RANDOM,
+                   model_seeds={m: tuple(a) for m, a in (d.get("model_seeds") or {}).items()})
 
 
 @dataclass(frozen=True)
@@ -197,6 +221,13 @@ def _set_summary(d: pd.DataFrame, roles: Roles, cfg: BenchmarkConfig, protocol: 
     sm = SceneMeans(keys["scene"].tolist(), cfg.confidence)
     spl = {a: per[a]["spl"].to_numpy(np.float64) for a in per}
     sr = {a: per[a]["success"].to_numpy(np.float64) for a in per}
+    # a retrained model: (seeds, episodes) for the intervals over scenes and seeds, its
+    # per-episode mean over the seeds as its value (nav_eval.stats)
+    seeded_spl = {m: np.stack([spl[a] for a in seeds]) for m, seeds in roles.model_seeds.items() if len(seeds) > 1}
+    seeded_sr = {m: np.stack([sr[a] for a in seeds]) for m, seeds in roles.model_seeds.items() if len(seeds) > 1}
+    seed_agent_spl = {a: sm.mean(spl[a]) for seeds in roles.model_seeds.values() if len(seeds) > 1 for a in seeds}
+    for m in seeded_spl:
+        spl[m], sr[m] = seeded_spl[m].mean(axis=0), seeded_sr[m].mean(axis=0)
     if roles.floor_seeds:
         spl[roles.floor] = np.mean([spl[a] for a in roles.floor_seeds], axis=0)
         sr[roles.floor] = np.mean([sr[a] for a in roles.floor_seeds], axis=0)
@@ -208,26 +239,33 @@ def _set_summary(d: pd.DataFrame, roles: Roles, cfg: BenchmarkConfig, protocol: 
     has_headroom = _clearly_positive(headroom_ci)
     static_ci = sm.mean_ci(t - f) if t is not None else [None, None]
     has_static = t is not None and _clearly_positive(static_ci)
+    def spl_of(a: str) -> np.ndarray:
+        """An agent's per-episode SPL for the intervals: (seeds, episodes) when retrained."""
+        return seeded_spl.get(a, spl[a])
+
     out_agents: dict[str, Any] = {}
     for a in agents:
-        ci = sm.mean_ci(spl[a])
+        y = spl_of(a)
+        ci = sm.mean_ci(y)
         ci_ep = episode_normal_ci(spl[a], cfg.confidence)
         v: dict[str, Any] = {
-            "SR": sm.mean(sr[a]), "SR_ci": sm.mean_ci(sr[a]),
+            "SR": sm.mean(sr[a]), "SR_ci": sm.mean_ci(seeded_sr.get(a, sr[a])),
             "SPL": sm.mean(spl[a]), "SPL_ci": ci, "SPL_episode_weighted": float(spl[a].mean()),
             "SPL_ci_episodes": ci_ep, "design_effect": _width_ratio(ci, ci_ep),
             "prior_gain": sm.ratio(spl[a] - f, c - f) if has_headroom else None,
-            "prior_gain_ci": sm.ratio_ci(spl[a] - f, c - f) if has_headroom else [None, None],
+            "prior_gain_ci": sm.ratio_ci(y - f, c - f) if has_headroom else [None, None],
             "static_gain": sm.ratio(spl[a] - f, t - f) if has_static and t is not None else None,
-            "static_gain_ci": sm.ratio_ci(spl[a] - f, t - f) if has_static and t is not None else [None, None],
+            "static_gain_ci": sm.ratio_ci(y - f, t - f) if has_static and t is not None else [None, None],
         }
         if t is not None:
             v["generalisation_gap"] = sm.mean(t - spl[a])
-            v["generalisation_gap_ci"] = sm.mean_ci(t - spl[a])
+            v["generalisation_gap_ci"] = sm.mean_ci(t - y)
+        if a in seeded_spl:
+            v["seeds"] = len(seeded_spl[a])
         out_agents[a] = v
     comparisons: list[dict[str, Any]] = []
     for a, b, kind in roles.comparisons():
-        test = paired_scene_test(sm, spl[a], spl[b], cfg.permutation_samples,
+        test = paired_scene_test(sm, spl_of(a), spl_of(b), cfg.permutation_samples,
                                  _rng(cfg.seed, "sign-flip", protocol, group, name, a, b), cfg.power)
         comparisons.append({"a": a, "b": b, "kind": kind, **test})
     for key in ("sign_flip_p", "wilcoxon_scene_p"):
@@ -241,6 +279,14 @@ def _set_summary(d: pd.DataFrame, roles: Roles, cfg: BenchmarkConfig, protocol: 
     if t is not None:
         out.update(static_headroom=sm.mean(t - f), static_headroom_ci=static_ci,
                    context_gap=sm.mean(c - t), context_gap_ci=sm.mean_ci(c - t))
+    if seeded_spl:
+        spread = {}
+        for m in seeded_spl:
+            per_seed = {a: seed_agent_spl[a] for a in roles.model_seeds[m]}
+            arr = np.asarray(list(per_seed.values()))
+            spread[m] = {"SPL": per_seed, "SPL_sd": float(arr.std(ddof=1)), "SPL_min": float(arr.min()),
+                         "SPL_max": float(arr.max())}
+        out["model_seeds"] = spread
     if roles.floor_seeds:
         seed_spl = {a: sm.mean(spl[a]) for a in roles.floor_seeds}
         values = np.asarray(list(seed_spl.values()))

@@ -327,6 +327,9 @@ class SinglePlan:
     static_controls: Mapping[str, SimilarityMatrix] = field(default_factory=dict)
     #: the contextual prior's scorer (:mod:`nav_eval.context_agent`), else None
     context: DecisionScorer | None = None
+    #: a retrained model -> its retraining seeds' agents (their matrices in
+    #: ``static_controls``; :func:`nav_eval.benchmark.model_seed_agents`)
+    model_seeds: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -478,13 +481,15 @@ def control_matrices(config: NavConfig, source: SceneSource, names: Sequence[str
 def single_plan(config: NavConfig, models: Mapping[str, SimilarityMatrix], queries: Sequence[str],
                 prior: SimilarityMatrix | None, cell_size: float,
                 static_controls: Mapping[str, SimilarityMatrix] | None = None,
-                context: DecisionScorer | None = None) -> SinglePlan:
+                context: DecisionScorer | None = None,
+                model_seeds: Mapping[str, tuple[str, ...]] | None = None) -> SinglePlan:
     """The plan of the single-object work on scenes of grid size ``cell_size``; the
     cooccurrence prior, the static controls and the contextual prior only where the
     benchmark plays them (the independent mode)."""
     bench = config.episode_mode == "independent"
     plan = SinglePlan(config, tuple(queries), dict(models), cell_size, prior if bench else None,
-                      dict(static_controls or {}) if bench else {}, context if bench else None)
+                      dict(static_controls or {}) if bench else {}, context if bench else None,
+                      dict(model_seeds or {}) if bench else {})
     names = [a.name for a in single_agents(plan).all]
     clash = sorted({n for n in names if names.count(n) > 1})
     if clash:
@@ -572,7 +577,8 @@ def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddin
                       cooccurrence=COOCCURRENCE_PRIOR if with_prior else None,
                       floor_seeds=tuple(n for n in map(fixed_random_name, range(config.floor_seeds))
                                         if n in plan.static_controls),
-                      static_ceiling=TYPE_ORACLE_PRIOR if TYPE_ORACLE_PRIOR in plan.static_controls else None)
+                      static_ceiling=TYPE_ORACLE_PRIOR if TYPE_ORACLE_PRIOR in plan.static_controls else None,
+                      model_seeds={m: a for m, a in plan.model_seeds.items() if m in priors})
         strata_definition = {
             "hard_min_nodes": config.hard_min_nodes, "hard_min_metres": config.hard_min_metres,
             "hard_starts_per_pair": config.hard_starts_per_pair, "starts_per_pair": config.starts_per_pair,

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from kg import vocabulary
+from nav_eval.benchmark import model_seed_agents, seed_agent_name
 from nav_eval.context_agent import DecisionScorer
 from nav_eval.controls import cooccurrence_prior
 from nav_eval.env import SceneEnv, SceneSource
@@ -84,12 +85,16 @@ def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping
                  tasks: TasksConfig | None = None, relations: pd.DataFrame | None = None, *,
                  mapper: Mapper | None = None, workers: int = 1, processes: bool = False,
                  progress: Progress | None = None, context: DecisionScorer | None = None,
+                 seed_embeddings: Mapping[str, Mapping[int, Embedding]] | None = None,
                  ) -> tuple[NavResult, TaskResult | None]:
     """:func:`nav_eval.evaluate.evaluate` and, when ``tasks`` has one enabled,
     :func:`nav_eval.task_eval.evaluate_tasks`, with the same results, from one pass
     over the scenes through ``mapper`` (default :func:`nav_eval.mapping.map_here`;
     ``workers``, ``processes`` and ``progress`` are handed to it); ``context``: the
-    contextual prior's scorer, played with its inversion beside the controls."""
+    contextual prior's scorer, played with its inversion beside the controls;
+    ``seed_embeddings``: a retrained model's tables of its retraining seeds (model ->
+    seed -> table), each played as an agent of the single-object benchmark on the same
+    episodes and pooled with the model (:func:`nav_eval.benchmark.model_seed_agents`)."""
     t0 = time.perf_counter()
     source = scene_source(all_envs)
     queries = tuple(vocabulary.query_types())
@@ -97,8 +102,12 @@ def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping
     prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) if relations is not None else None
     prior_sims = prior_matrix(prior, queries, source)
     names = split_scenes(source, config.split)
-    single = single_plan(config, matrices, queries, prior_sims, source.cell_size,
-                         control_matrices(config, source, names, queries, mapper, workers, processes), context)
+    seeds = {m: t for m, t in (seed_embeddings or {}).items() if m in embeddings and t}
+    seed_tables = {seed_agent_name(m, s): table for m, t in seeds.items() for s, table in t.items()}
+    statics = {**control_matrices(config, source, names, queries, mapper, workers, processes),
+               **similarity_matrices(seed_tables, queries, candidate_types(source, queries))}
+    single = single_plan(config, matrices, queries, prior_sims, source.cell_size, statics, context,
+                         model_seed_agents({m: list(t) for m, t in seeds.items()}))
     plan = ScenePlan(single, task_plan(config, tasks, matrices, queries, prior_sims)
                      if tasks is not None and tasks.enabled else None)
     shared: dict[str, Any] = {"scenes": source, "plan": plan}

@@ -4,7 +4,8 @@ Thin glue over :func:`models.store.export.export_all`. Its outs are the store
 ``artifacts/embeddings/``, a persisted out (the engine hands over a copy of the
 current store: versions imported with `pipeline embeddings import` stay, the export
 checks and repairs the copy and adds to it), and ``artifacts/export_manifest.json``:
-the versions this run stands for, with the language-coverage report. No wall-clock
+the versions this run stands for, with the language-coverage report (and, with
+``bench.seeds``, each trained model's version per training seed). No wall-clock
 time in either, so an unchanged run leaves both byte-identical.
 """
 from __future__ import annotations
@@ -13,7 +14,7 @@ import json
 from pathlib import Path
 
 from pipeline.stage import StageContext
-from stages.trained import trained_models
+from stages.trained import seed_vectors, trained_models, training_seeds
 
 MANIFEST = "artifacts/export_manifest.json"
 STORE = "artifacts/embeddings/"
@@ -24,16 +25,24 @@ def run(ctx: StageContext) -> None:
     from models.store.export import export_all
 
     trained = {}
+    seeds = training_seeds(ctx.params)
+    seeded: dict[str, dict[int, Path]] = {}
     for model, where in trained_models(ctx.params).items():
         path = ctx.dep(f"{where.folder}vectors.parquet")
         if not path.is_file():
             raise InputError(f"export: {path} is missing (run {where.stage} first)")
         trained[model] = path
+        for seed in seeds[1:]:
+            seed_path = ctx.dep(seed_vectors(where.folder, seed, seeds[0]))
+            if not seed_path.is_file():
+                raise InputError(f"export: {seed_path} (bench.seeds {seed}) is missing (run {where.stage} first)")
+            seeded.setdefault(model, {})[seed] = seed_path
     baselines = list(ctx.param("export.language_baselines", []) or [])
     ref = ctx.param("export.reference_path", None)
     ref_path = None
     if ref:
         ref_path = Path(ref) if Path(ref).is_absolute() else ctx.root / ref
-    manifest = export_all(trained, baselines, ref_path, ctx.out(STORE), code_hash=ctx.code_hash)
+    manifest = export_all(trained, baselines, ref_path, ctx.out(STORE), code_hash=ctx.code_hash, seeded=seeded,
+                          main_seed=seeds[0])
     out = ctx.out(MANIFEST)
     out.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")

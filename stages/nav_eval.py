@@ -23,6 +23,7 @@ OUT = "artifacts/nav_eval/"
 STORE = "artifacts/embeddings/"
 RELATIONS = "data/relations/relations.parquet"
 CONTEXT_MODEL = "artifacts/models/context/model.json"
+MANIFEST = "artifacts/export_manifest.json"
 
 
 def run(ctx: StageContext) -> None:
@@ -87,13 +88,21 @@ def run(ctx: StageContext) -> None:
     # still the dim-32 table); an imported model's last import.
     embeddings = {name: load_embeddings(name, "current", root=root) for name in sorted(models)}
     ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
+    # the retraining seeds' versions of the trained models (bench.seeds; export's manifest)
+    manifest = json.loads(ctx.dep(MANIFEST).read_text(encoding="utf-8")) if ctx.dep(MANIFEST).is_file() else {}
+    # (pooled only with the main seed's version they were trained beside, the one played)
+    main_seed = str((manifest.get("seeds") or {}).get("main"))
+    seeds = {m: {int(s): load_embeddings(m, v, root=root) for s, v in by_seed.items() if s != main_seed}
+             for m, by_seed in ((manifest.get("seeds") or {}).get("models") or {}).items()
+             if m in embeddings and by_seed.get(main_seed) == embeddings[m].version}
 
     # The policy loop is pure Python: local workers are processes (threads would take
     # turns under the GIL); the outputs are the same for any number of them.
     result, more = evaluate_all(
         tables, embeddings, config, tasks, relations, mapper=ctx.map, workers=int(ctx.param("nav.workers", 1)),
         processes=True,
-        progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"), context=context)
+        progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"), context=context,
+        seed_embeddings=seeds)
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
 
     out = ctx.out(OUT)

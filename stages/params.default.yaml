@@ -282,3 +282,12 @@ report:
   # "What the models learned": these query types' KG neighbourhoods beside each
   # model's 5 most similar types.
   kg_queries: [CreditCard, Toilet, Knife]
+
+bench:
+  # Retraining seeds beside the global `seed`: every trained model (stages/trained.py:
+  # deepwalk, analogy, spatial, kge.models) is also trained with each of these, each seed's
+  # table a store version of the model (its seed in the params), `current` the global
+  # seed's; nav_eval plays every seed on the same episodes, pools them as one agent and
+  # resamples scenes and seeds in the intervals. [] (the default run: one seed, within
+  # the 120 s budget); the benchmark: -P 'bench.seeds=[34,35]' (3 seeds; README, headline).
+  seeds: []

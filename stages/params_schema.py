@@ -190,6 +190,9 @@ SCHEMA = Section({
             "remembered_candidates": Bool(),
         }),
     }),
+    "bench": Section({
+        "seeds": List(Int(min=0, max=2**32 - 1), unique=True),
+    }),
     "report": Section({
         "example_agent": Str(nullable=True),
         "main_protocol": Choice("seed", "objectnav"),

@@ -7,7 +7,7 @@ code reads. Keep paths here in sync with docs/CONTRACTS.md.
 """
 from pipeline.stage import Plot, StageSpec
 from stages.trained import FOLDERS as MODEL_FOLDERS
-from stages.trained import KGE_FOLDER, NATIVE
+from stages.trained import KGE_FOLDER, NATIVE, SEEDS_PARAM
 from stages.trained import PARAMS as MODEL_LIST_PARAMS
 
 #: acquire's tables (not its summary.json/metrics.json: a param that changes only
@@ -50,7 +50,7 @@ STAGES = [
         entry="stages.train_deepwalk:run",
         deps=("data/kg/", "data/relations/", "data/scenes/objects.parquet"),
         outs=("artifacts/models/deepwalk/",),
-        params=("deepwalk", "seed"),
+        params=("deepwalk", "seed", SEEDS_PARAM),
         metrics=("artifacts/models/deepwalk/metrics.json",),
         description="DeepWalk (CSR random walks + gensim skip-gram)",
     ),
@@ -59,7 +59,7 @@ STAGES = [
         entry="stages.train_analogy:run",
         deps=("data/kg/",),
         outs=("artifacts/models/analogy/",),
-        params=("analogy", "seed"),
+        params=("analogy", "seed", SEEDS_PARAM),
         metrics=("artifacts/models/analogy/metrics.json",),
         description="ANALOGY multi-relational embeddings with filtered link-prediction evaluation",
     ),
@@ -68,7 +68,7 @@ STAGES = [
         entry="stages.train_kge:run",
         deps=("data/kg/",),
         outs=(KGE_FOLDER,),
-        params=("kge", "seed"),
+        params=("kge", "seed", SEEDS_PARAM),
         description="The kge.models list (PyKEEN's model zoo) on the same split, both evaluators' filtered ranks",
     ),
     StageSpec(
@@ -78,7 +78,7 @@ STAGES = [
         deps=(*SCENE_TABLES, "data/kg/", "artifacts/models/deepwalk/vectors.parquet",
               "artifacts/models/analogy/vectors.parquet"),
         outs=("artifacts/models/spatial/",),
-        params=("spatial", "seed", "kg.scene_splits"),
+        params=("spatial", "seed", "kg.scene_splits", SEEDS_PARAM),
         metrics=("artifacts/models/spatial/metrics.json",),
         description="Vectors fitted to the object types' distances in the training scenes (geodesic, box gap)",
     ),
@@ -90,7 +90,7 @@ STAGES = [
         # so versions made by `pipeline embeddings import` stay.
         outs=("artifacts/embeddings/", "artifacts/export_manifest.json"),
         persist=("artifacts/embeddings/",),
-        params=("export", *MODEL_LIST_PARAMS),
+        params=("export", "seed", SEEDS_PARAM, *MODEL_LIST_PARAMS),
         path_params=("export.reference_path",),
         data=("kg/data/thor_types.txt",),
         description="Versioned, append-only embedding tables + language baselines",
@@ -122,7 +122,8 @@ STAGES = [
         entry="stages.nav_eval:run",
         # Only the table: visibility's metrics.json may change without the sight changing.
         deps=(*SCENE_TABLES, "data/visibility/visibility.parquet", "artifacts/embeddings/",
-              "data/relations/relations.parquet", "artifacts/models/context/model.json"),
+              "artifacts/export_manifest.json", "data/relations/relations.parquet",
+              "artifacts/models/context/model.json"),
         outs=("artifacts/nav_eval/",),
         params=("nav", "seed"),
         data=("kg/data/query_types.txt", "kg/data/thor_types.txt"),

@@ -51,6 +51,7 @@ def run(ctx: StageContext) -> None:
     from models.kge.experiment import make_config, run_experiment
     from models.kge.training import entity_matrix
     from models.vectors import EntityVectors, write_vectors
+    from stages.trained import seed_vectors, training_seeds
 
     config = make_config(ctx.param("analogy"), seed=int(ctx.param("seed")))
     ds = read_openke(ctx.dep("data/kg/openke"))
@@ -92,3 +93,15 @@ def run(ctx: StageContext) -> None:
     headline = {"dim": config.dim, "best_epoch": exp.result.best_epoch, "epochs_run": exp.result.epochs_run,
                 **{f"{split}_{k}": metrics[split].get(k) for split in ("valid", "test") for k in HEADLINE}}
     (out / "metrics.json").write_text(json.dumps(headline, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    for seed in training_seeds(ctx.params)[1:]:  # the retraining seeds: their vectors only
+        seeded = make_config(ctx.param("analogy"), seed=seed)
+        run = run_experiment(data, seeded, progress=False)
+        path = out / seed_vectors("", seed, config.seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_vectors(path, EntityVectors(
+            list(ds.entities), vectors.kinds, entity_matrix(run.result),
+            metadata={**vectors.metadata, "params": seeded.to_dict(),
+                      "metrics": {s: {k: figures(m).get(k) for k in HEADLINE}
+                                  for s, m in (("valid", run.valid), ("test", run.test))}},
+        ))
+        ctx.log.info("train_analogy: retraining seed %d -> %s (test MRR %.4f)", seed, path, run.test.get("mrr"))

@@ -23,6 +23,7 @@ def run(ctx: StageContext) -> None:
     from models.deepwalk.skipgram import train_skipgram
     from models.deepwalk.walks import random_walks
     from models.vectors import EntityVectors, write_vectors
+    from stages.trained import seed_vectors, training_seeds
 
     logging.getLogger("gensim").setLevel(max(logging.WARNING, logging.getLogger("gensim").getEffectiveLevel()))
     cfg = DeepWalkConfig.from_params(dict(ctx.param("deepwalk")), seed=ctx.param("seed"))
@@ -70,5 +71,17 @@ def run(ctx: StageContext) -> None:
                 "receptacle_hit_rate": check.get("hit_rate"), "receptacle_chance": check.get("chance"),
                 "receptacle_random_vectors": check.get("random_vectors", {}).get("mean")}
     (out / "metrics.json").write_text(json.dumps(headline, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    for seed in training_seeds(ctx.params)[1:]:  # the retraining seeds: their vectors only
+        seeded = DeepWalkConfig.from_params(dict(ctx.param("deepwalk")), seed=seed)
+        walks = random_walks(g, seeded.num_walks, seeded.walk_length, seeded.seed, weighted=seeded.weighted,
+                             workers=seeded.workers, p=seeded.p, q=seeded.q)
+        path = out / seed_vectors("", seed, cfg.seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_vectors(path, EntityVectors(
+            list(kg.entities), list(kg.kinds), train_skipgram(walks, g.num_nodes, seeded),
+            metadata={"model": "deepwalk", "params": seeded.to_dict(), "metrics": {},
+                      "input_hash": content_hash(ctx.dep("data/kg")), "code_hash": ctx.code_hash},
+        ))
+        ctx.log.info("train_deepwalk: retraining seed %d -> %s", seed, path)
     ctx.log.info("train_deepwalk: receptacle top-%d hit rate %s (random vectors %s)",
                  check["k"], check.get("hit_rate"), check.get("random_vectors", {}).get("mean"))

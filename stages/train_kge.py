@@ -16,7 +16,7 @@ import json
 from typing import Any
 
 from pipeline.stage import StageContext
-from stages.trained import KGE_FOLDER, trained_models
+from stages.trained import KGE_FOLDER, seed_vectors, trained_models, training_seeds
 
 #: Our evaluator and PyKEEN's must agree this closely on the same model, else the stage fails.
 AGREEMENT = 1e-6
@@ -43,15 +43,16 @@ def run(ctx: StageContext) -> None:
         return
     from models.kge import pykeen_backend as pk
 
-    seed = int(ctx.param("seed"))
+    seeds = training_seeds(ctx.params)
     ds = read_openke(ctx.dep("data/kg/openke"))
     data = TripleSplits.from_openke(ds)
     factory = pk.triples_factory(data)
-    runs = [pk.build_model(name, spec.pykeen, factory, seed) for name in spec.models]
     kinds = entity_kinds(ctx, list(ds.entities), "train_kge")
     input_hash = content_hash(ctx.dep("data/kg"))
     version = pk.pykeen_version()
-    for run_ in runs:
+    # the global seed's tables and figures first; a retraining seed's vectors under seeds/<seed>/
+    for seed, run_ in ((seed, pk.build_model(name, spec.pykeen, factory, seed))
+                       for seed in seeds for name in spec.models):
         name = run_.name
         pk.train_model(run_, factory, spec.pykeen, seed)
         ours = {s: pk.ours(run_.model, data, s) for s in ("valid", "test") if len(data.splits.get(s, ())) > 0}
@@ -80,6 +81,11 @@ def run(ctx: StageContext) -> None:
                       "params": params,
                       "metrics": {s: {k: summary[s].get(k) for k in HEADLINE} for s in ours}},
         )
+        if seed != seeds[0]:
+            path = folder / seed_vectors("", seed, seeds[0])
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_vectors(path, vectors)
+            continue
         write_vectors(folder / "vectors.parquet", vectors)
         (folder / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
         headline = {"dim": int(matrix.shape[1]), **{f"{s}_{k}": summary[s].get(k) for s in ours for k in HEADLINE}}

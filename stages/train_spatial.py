@@ -116,6 +116,7 @@ def run(ctx: StageContext) -> None:
     from models.spatial.intrinsic import measured_pairs, spearman_check
     from models.spatial.stats import aggregate, pair_table
     from models.vectors import EntityVectors, write_vectors
+    from stages.trained import seed_vectors, training_seeds
 
     cfg = SpatialConfig.from_params(dict(ctx.param("spatial")), seed=ctx.param("seed"))
     train_splits = sorted(ctx.param("kg.scene_splits"))
@@ -173,6 +174,18 @@ def run(ctx: StageContext) -> None:
                "heldout_splits": sorted({s.split for s in per_scene} - set(train_splits))}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     (out / "intrinsic.json").write_text(json.dumps(details, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    for seed in training_seeds(ctx.params)[1:]:  # the retraining seeds: their vectors only
+        seeded = SpatialConfig.from_params(dict(ctx.param("spatial")), seed=seed)
+        fitted = fit(train, seeded)
+        refit = complete(entities, fitted.types, fitted.vectors, edges, seeded.seed)
+        path = out / seed_vectors("", seed, cfg.seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_vectors(path, EntityVectors(
+            refit.entities, nodes.column("kind").to_pylist(), refit.vectors.astype(np.float32),
+            metadata={"model": "spatial", "params": {**seeded.to_dict(), "train_splits": train_splits},
+                      "metrics": {}, "input_hash": input_hash, "code_hash": ctx.code_hash},
+        ))
+        ctx.log.info("train_spatial: retraining seed %d -> %s", seed, path)
     ctx.log.info("train_spatial: statistics of %d scenes %.2f s, fit of %d types %.2f s (%d iterations), "
                  "intrinsic check %.2f s", len(per_scene), t1 - t0, len(result.types), t2 - t1,
                  result.iterations, t3 - t2)

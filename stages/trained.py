@@ -19,6 +19,10 @@ KGE_FOLDER = "artifacts/models/kge/"
 FOLDERS = (*(f"artifacts/models/{m}/" for m in NATIVE), KGE_FOLDER)
 #: The params that decide the list.
 PARAMS = ("kge.models",)
+#: The param of the retraining seeds beside the global seed (each trained model's stage reads it).
+SEEDS_PARAM = "bench.seeds"
+#: Where a model's stage writes the vectors of a retraining seed, under its folder.
+SEED_FOLDER = "seeds/"
 
 
 @dataclass(frozen=True)
@@ -38,3 +42,18 @@ def trained_models(params: Mapping[str, Any]) -> dict[str, Trained]:
         raise ValueError(f"kge.models: {clash} clash with the native models' names {list(NATIVE)}")
     return {**{m: Trained(f"artifacts/models/{m}/", f"train_{m}") for m in NATIVE},
             **{m: Trained(f"{KGE_FOLDER}{m}/", "train_kge") for m in kge}}
+
+
+def training_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
+    """The seeds every trained model is trained with: the global ``seed`` (its table is
+    the model's ``current``) first, then ``bench.seeds`` in their order (the global seed
+    listed again counts once)."""
+    main = int(params["seed"])
+    more = [int(s) for s in ((params.get("bench") or {}).get("seeds") or [])]
+    return (main, *dict.fromkeys(s for s in more if s != main))
+
+
+def seed_vectors(folder: str, seed: int, main: int) -> str:
+    """The vectors.parquet of ``seed`` in a model's ``folder``: the main seed's at the top
+    (as with one seed), a retraining seed's under :data:`SEED_FOLDER`."""
+    return f"{folder}vectors.parquet" if seed == main else f"{folder}{SEED_FOLDER}{seed}/vectors.parquet"

@@ -51,8 +51,9 @@ def _entry_dict(sv: StoredVersion) -> dict[str, Any]:
 
 
 def export_trained(model: str, vectors_path: Path, root: str | os.PathLike[str] | None,
-                   code_hash: str | None = None) -> StoredVersion:
-    """One trained ``vectors.parquet`` (:mod:`models.vectors` format) -> a store version of ``model``.
+                   code_hash: str | None = None, make_current: bool = True) -> StoredVersion:
+    """One trained ``vectors.parquet`` (:mod:`models.vectors` format) -> a store version of
+    ``model`` (pinned as its ``current`` with ``make_current``; a retraining seed's is not).
 
     Provenance comes from the vectors' metadata (``input_hash``, ``code_hash`` of the
     training code); where it lacks one, the file's content hash and ``code_hash``
@@ -68,7 +69,7 @@ def export_trained(model: str, vectors_path: Path, root: str | os.PathLike[str] 
     return write_version(
         model, ev.entities, ev.kinds, ev.vectors, params=params, input_hash=input_hash,
         code_hash=meta.get("code_hash") or code_hash, metrics=meta.get("metrics", {}) or {}, alias=None,
-        source=f"train:{meta.get('model', model)}", origin=EXPORTED, root=root,
+        source=f"train:{meta.get('model', model)}", origin=EXPORTED, root=root, make_current=make_current,
     )
 
 
@@ -77,8 +78,13 @@ def _made_by_export(origin: Mapping[str, Any] | None) -> bool:
 
 
 def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_path: Path | None,
-               root: str | os.PathLike[str], code_hash: str | None = None) -> dict[str, Any]:
-    """Check and repair the store at ``root``, then store the trained models, the
+               root: str | os.PathLike[str], code_hash: str | None = None,
+               seeded: Mapping[str, Mapping[int, Path]] | None = None, main_seed: int | None = None,
+               ) -> dict[str, Any]:
+    """Check and repair the store at ``root``, then store the trained models (and, in
+    ``seeded``, each model's retraining seeds' vectors: versions of the same model, not
+    ``current``; the manifest's ``seeds`` maps model -> seed -> version, the main seed's
+    included), the
     language ``baselines`` of the union of their entities, and the paper's vectors from
     ``reference_path`` (skipped, and said so in the manifest, when it is not a folder).
     ``code_hash`` is the export code's, recorded with the baseline tables. Returns the
@@ -101,11 +107,18 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
     skipped: dict[str, str] = {}
     coverage: dict[str, Any] = {}
     entity_kinds: dict[str, str] = {}
+    seeds: dict[str, dict[str, str]] = {}
     for model, path in trained.items():
         sv = export_trained(model, path, root, code_hash)
         versions.append(_entry_dict(sv))
         for e, k in _read_entities(root, sv):
             entity_kinds.setdefault(e, k)
+        if seeded and seeded.get(model):
+            seeds[model] = {str(main_seed): sv.entry.version}
+            for seed, seed_path in seeded[model].items():
+                extra = export_trained(model, seed_path, root, code_hash, make_current=False)
+                versions.append(_entry_dict(extra))
+                seeds[model][str(seed)] = extra.entry.version
     names = sorted(entity_kinds)
     for base in baselines:
         if base not in BASELINES:
@@ -150,7 +163,11 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
                 log.warning("export: removed %s: damaged, and the current inputs do not make it "
                             "(an export with the params that made it would make it again)", entry.ref)
             write_index(root, index)
-    return {"versions": versions, "language_coverage": coverage, "skipped": skipped, "entities": len(names)}
+    manifest: dict[str, Any] = {"versions": versions, "language_coverage": coverage, "skipped": skipped,
+                                "entities": len(names)}
+    if seeds:
+        manifest["seeds"] = {"main": main_seed, "models": seeds}
+    return manifest
 
 
 def _read_entities(root: str | os.PathLike[str], sv: StoredVersion) -> list[tuple[str, str]]:
