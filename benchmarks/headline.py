@@ -91,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     work = args.work or Path(tempfile.mkdtemp(prefix=f"headline-{args.source}-"))
     project = copy_checkout(work / "project")
     set_params(project, {"data.wheelhouse": str(SHARED_DATA / "wheels")} if (SHARED_DATA / "wheels").is_dir() else {})
-    set_nested(project, {**LEAN, **source_params(args), **({"bench.seeds": list(args.seeds)} if args.seeds else {})})
+    seeds = {"bench.seeds": list(args.seeds)} if args.seeds else {}
+    set_nested(project, {**LEAN, **source_params(args), **seeds})
     if args.from_baseline is not None and args.source == "ithor":
         for part in ("data", "artifacts", "reports"):
             if (args.from_baseline / part).is_dir() and not (project / part).exists():
@@ -99,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     cmd = [str(pipeline_command()), "--project", str(project), "run", "nav_eval"]
     log(f"{' '.join(cmd)}  (params: {json.dumps({**LEAN, 'bench.seeds': args.seeds})})")
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, text=True, capture_output=True, env={**os.environ, "XDG_CACHE_HOME": str(work / "cache")})
+    env = {**os.environ, "XDG_CACHE_HOME": str(work / "cache")}
+    proc = subprocess.run(cmd, text=True, capture_output=True, env=env)
     wall = time.perf_counter() - t0
     out = proc.stdout + proc.stderr
     if proc.returncode != 0:

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from pipeline.stage import StageContext
-from stages.trained import seed_vectors, trained_models, training_seeds
+from stages.trained import retraining_seeds, seed_vectors, trained_models
 
 MANIFEST = "artifacts/export_manifest.json"
 STORE = "artifacts/embeddings/"
@@ -25,15 +25,16 @@ def run(ctx: StageContext) -> None:
     from models.store.export import export_all
 
     trained = {}
-    seeds = training_seeds(ctx.params)
+    more = retraining_seeds(ctx.params)
+    main = int(ctx.params["seed"]) if more else None
     seeded: dict[str, dict[int, Path]] = {}
     for model, where in trained_models(ctx.params).items():
         path = ctx.dep(f"{where.folder}vectors.parquet")
         if not path.is_file():
             raise InputError(f"export: {path} is missing (run {where.stage} first)")
         trained[model] = path
-        for seed in seeds[1:]:
-            seed_path = ctx.dep(seed_vectors(where.folder, seed, seeds[0]))
+        for seed in more:
+            seed_path = ctx.dep(seed_vectors(where.folder, seed, int(ctx.params["seed"])))
             if not seed_path.is_file():
                 raise InputError(f"export: {seed_path} (bench.seeds {seed}) is missing (run {where.stage} first)")
             seeded.setdefault(model, {})[seed] = seed_path
@@ -43,6 +44,6 @@ def run(ctx: StageContext) -> None:
     if ref:
         ref_path = Path(ref) if Path(ref).is_absolute() else ctx.root / ref
     manifest = export_all(trained, baselines, ref_path, ctx.out(STORE), code_hash=ctx.code_hash, seeded=seeded,
-                          main_seed=seeds[0])
+                          main_seed=main)
     out = ctx.out(MANIFEST)
     out.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")

@@ -44,13 +44,17 @@ def trained_models(params: Mapping[str, Any]) -> dict[str, Trained]:
             **{m: Trained(f"{KGE_FOLDER}{m}/", "train_kge") for m in kge}}
 
 
+def retraining_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
+    """``bench.seeds`` in their order, less the global ``seed`` (listed again it counts once)."""
+    main = params.get("seed")
+    more = (int(s) for s in ((params.get("bench") or {}).get("seeds") or []))
+    return tuple(dict.fromkeys(s for s in more if main is None or s != int(main)))
+
+
 def training_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
     """The seeds every trained model is trained with: the global ``seed`` (its table is
-    the model's ``current``) first, then ``bench.seeds`` in their order (the global seed
-    listed again counts once)."""
-    main = int(params["seed"])
-    more = [int(s) for s in ((params.get("bench") or {}).get("seeds") or [])]
-    return (main, *dict.fromkeys(s for s in more if s != main))
+    the model's ``current``) first, then :func:`retraining_seeds`."""
+    return (int(params["seed"]), *retraining_seeds(params))
 
 
 def seed_vectors(folder: str, seed: int, main: int) -> str:

@@ -78,3 +78,40 @@ def test_without_floor_seeds_the_per_scan_random_is_the_floor() -> None:
     s = benchmark_summary(df, roles, {}, BenchmarkConfig(permutation_samples=500), {})["protocols"]["objectnav"]
     assert roles.floor == "random" and s["sets"]["hard"]["agents"]["random"]["prior_gain"] == 0
     assert "static_headroom" not in s["sets"]["hard"] and s["splits"] == {}
+
+
+def test_a_retrained_model_is_its_seeds_pooled_per_episode() -> None:
+    """A model played once per training seed on the same episodes: the pooled agent's
+    episode value is the mean over its seeds, the seeds' spread is shown, its interval
+    covers scenes and seeds (no narrower than the scene-only interval of its pooled
+    values when the seeds differ), and the tests stay on the scenes."""
+    df, splits = episodes(2)
+    good = df[df["embedding"] == "good"]
+    shifted = [good.assign(embedding=f"good-seed{s}", spl=np.clip(good["spl"] + d, 0, 1))
+               for s, d in ((34, -0.08), (35, 0.05))]
+    df = pd.concat([df, *shifted], ignore_index=True)
+    roles = Roles(("good", "poor"), {"good": "inverted-good", "poor": "inverted-poor"}, floor_seeds=SEEDS,
+                  model_seeds={"good": ("good", "good-seed34", "good-seed35")})
+    assert roles.agents() == ROLES.agents() and roles.comparisons() == ROLES.comparisons()
+    assert set(roles.played()) == set(ROLES.played()) | {"good-seed34", "good-seed35"}
+    bench = benchmark_summary(df, roles, {"objectnav": "metres"}, BenchmarkConfig(permutation_samples=500), {},
+                              splits)
+    s = bench["protocols"]["objectnav"]["sets"]["hard"]
+    plain = benchmark_summary(df[~df["embedding"].str.contains("-seed")], ROLES, {"objectnav": "metres"},
+                              BenchmarkConfig(permutation_samples=500), {}, splits)["protocols"]["objectnav"]
+    rows = df[df["stratum"] == "hard"]
+    per_episode = rows[rows["embedding"].isin(roles.model_seeds["good"])].groupby(["scene", "query", "draw"])["spl"]
+    pooled = per_episode.mean().groupby(level="scene").mean().mean()
+    assert s["agents"]["good"]["SPL"] == pytest.approx(pooled)
+    spread = s["model_seeds"]["good"]
+    assert set(spread["SPL"]) == {"good", "good-seed34", "good-seed35"} and s["agents"]["good"]["seeds"] == 3
+    assert spread["SPL"]["good"] == pytest.approx(plain["sets"]["hard"]["agents"]["good"]["SPL"])
+    assert spread["SPL_min"] < s["agents"]["good"]["SPL"] < spread["SPL_max"] and spread["SPL_sd"] > 0.03
+    lo, hi = s["agents"]["good"]["SPL_ci"]
+    plo, phi = plain["sets"]["hard"]["agents"]["good"]["SPL_ci"]
+    assert hi - lo > phi - plo
+    # every other agent as without the seeds; a comparison with the model carries its seeds
+    assert s["agents"]["poor"] == plain["sets"]["hard"]["agents"]["poor"]
+    c = next(c for c in s["comparisons"] if (c["a"], c["b"]) == ("good", "poor"))
+    assert c["SPL_diff"] == pytest.approx(c["scene_mean_diff"]) and c["SPL_diff_ci"][0] < c["SPL_diff"]
+    assert Roles.from_dict(bench["roles"]) == roles and "model_seeds" not in ROLES.as_dict()

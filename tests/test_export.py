@@ -159,3 +159,38 @@ def test_stage_and_cli_imports_agree(project: Path, shared_data: Path) -> None:
                                         str(shared_data / "spatialembeddings"), "--name", "reference-graph"])
     assert r.exit_code == 0 and "already stored" in r.output
     assert len(list_versions("reference-graph", store)) == 1
+
+
+def test_each_retraining_seed_is_a_version_of_the_model(project: Path) -> None:
+    """bench.seeds: each seed's vectors (under seeds/<seed>/) become a version of the same
+    model with its seed in the params; `current` stays the global seed's table, and the
+    manifest maps model -> seed -> version (the stage then fails naming a missing seed)."""
+    from stages.trained import seed_vectors, training_seeds
+
+    seeded = {"seed": 33, "bench": {"seeds": [34, 33, 35]}}
+    assert training_seeds(seeded) == (33, 34, 35)
+    for model in ("deepwalk", "analogy", "spatial"):
+        folder = project / "artifacts" / "models" / model
+        main = read_vectors(folder / "vectors.parquet")
+        write_vectors(folder / "vectors.parquet", EntityVectors(
+            main.entities, main.kinds, main.vectors, {**main.metadata, "params": {"dim": 25, "seed": 33}}))
+        for seed in (34, 35):
+            path = project / seed_vectors(f"artifacts/models/{model}/", seed, 33)
+            path.parent.mkdir(parents=True)
+            rng = np.random.default_rng(seed)
+            write_vectors(path, EntityVectors(main.entities, main.kinds,
+                                              main.vectors + rng.normal(0, 0.1, main.vectors.shape).astype("f4"),
+                                              {"model": model, "params": {"dim": 25, "seed": seed}}))
+    run(StageContext(root=project, params={**params(language_baselines=[]), **seeded}))
+    store = project / "artifacts" / "embeddings"
+    manifest = json.loads((project / "artifacts" / "export_manifest.json").read_text())
+    assert manifest["seeds"]["main"] == 33 and set(manifest["seeds"]["models"]) == {"deepwalk", "analogy", "spatial"}
+    for model, by_seed in manifest["seeds"]["models"].items():
+        assert list(by_seed) == ["33", "34", "35"] and len(set(by_seed.values())) == 3
+        assert len(list_versions(model, store)) == 3
+        assert load_embeddings(model, root=store).version == by_seed["33"]
+        for seed, version in by_seed.items():
+            assert load_embeddings(model, version, root=store).meta.params["seed"] == int(seed)
+    (project / seed_vectors("artifacts/models/spatial/", 35, 33)).unlink()
+    with pytest.raises(InputError, match=r"spatial/seeds/35/vectors.parquet \(bench.seeds 35\)"):
+        run(StageContext(root=project, params={**params(language_baselines=[]), **seeded}))
