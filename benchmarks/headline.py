@@ -15,8 +15,10 @@ control.
   train.jsonl.gz; nav_eval plays the ``--val-houses`` first houses of val.jsonl.gz
   (``nav.split=unseen``). procthor_1k has no test file, so these val houses are the
   headline's scene group ("evaluated"): nothing was trained or tuned on them.
-- ``ithor``: the default project; ``--from-baseline`` copies a finished run's data/,
-  artifacts/ and reports/ in first, so only what the params change reruns.
+- ``ithor``: the default project, with the paper's released vectors
+  (``export.reference_path``: ../shared/data/spatialembeddings) beside the models; the
+  headline is on the 18 test scenes. ``--from-baseline`` copies a finished run's data/
+  (the scenes, the sight) in first.
 - ``--seeds``: retraining seeds beside the global seed (``bench.seeds``): every trained
   model is trained once per seed and played as one agent pooled over its seeds; the
   intervals then resample scenes and seeds (nav_eval.stats).
@@ -51,7 +53,9 @@ def log(msg: str) -> None:
 
 def source_params(args: argparse.Namespace) -> dict[str, object]:
     if args.source == "ithor":
-        return {}
+        # the paper's released vectors beside the models, as in the README's headline
+        reference = SHARED_DATA / "spatialembeddings"
+        return {"export.reference_path": str(reference.resolve())} if reference.is_dir() else {}
     houses = SHARED_DATA / "procthor_1k"
     if not houses.is_dir():
         raise SystemExit(f"{houses} not found (set SPATIAL_SHARED_DATA to the folder holding procthor_1k/)")
@@ -83,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="*", default=[], help="bench.seeds: retraining seeds beside `seed`")
     ap.add_argument("--work", type=Path, default=None, help="scratch project folder (default: a new temp folder)")
     ap.add_argument("--from-baseline", type=Path, default=None,
-                    help="ithor: copy this finished run's data/, artifacts/, reports/ in first")
+                    help="ithor: copy this finished run's data/ in first")
     ap.add_argument("--stratum", default="hard")
     args = ap.parse_args(argv)
     if not 1 <= args.train_houses <= 500 or not 2 <= args.val_houses <= 100:
@@ -94,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = {"bench.seeds": list(args.seeds)} if args.seeds else {}
     set_nested(project, {**LEAN, **source_params(args), **seeds})
     if args.from_baseline is not None and args.source == "ithor":
-        for part in ("data", "artifacts", "reports"):
+        for part in ("data",):
             if (args.from_baseline / part).is_dir() and not (project / part).exists():
                 shutil.copytree(args.from_baseline / part, project / part, symlinks=True)
     cmd = [str(pipeline_command()), "--project", str(project), "run", "nav_eval"]
