@@ -10,10 +10,26 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from nav_eval.report.document import verdict
-from nav_eval.report.tables import comparisons_table, headline_table
+from nav_eval.report.tables import benchmark_set, comparisons_table, headline_table
+
+
+def seeds_lines(summary: Mapping[str, Any], protocol: str, stratum: str, group: str | None) -> list[str]:
+    """The retrained models' seeds (bench.seeds): each one's SPL per seed and spread, and
+    what the intervals then cover (empty with one seed)."""
+    s = benchmark_set(summary, protocol, stratum, group) or {}
+    spread = s.get("model_seeds") or {}
+    if not spread:
+        return []
+    parts = [f"`{m}` {len(v['SPL'])} seeds, SPL {v['SPL_min']:.3f}–{v['SPL_max']:.3f} (sd {v['SPL_sd']:.3f})"
+             for m, v in spread.items()]
+    return ["Retraining seeds: " + "; ".join(parts) + ". Each such model is its seeds pooled per episode; "
+            "its intervals, and those of every comparison with it, are over scenes and seeds (two-level, "
+            "nav_eval.stats.two_level_interval); the tests stay on the scenes."]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     group = bench.get("headline_split") if args.scenes is None else (None if args.scenes == "evaluated"
                                                                       else args.scenes)
-    for line in verdict(summary, args.protocol, args.stratum, group):
+    for line in [*verdict(summary, args.protocol, args.stratum, group),
+                 *seeds_lines(summary, args.protocol, args.stratum, group)]:
         print(line + "\n")
     print(headline_table(summary, args.protocol, args.stratum, group).markdown())
     print(comparisons_table(summary, args.protocol, args.stratum, group=group).markdown())
