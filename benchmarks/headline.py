@@ -1,7 +1,7 @@
 """The benchmark's headline on iTHOR or on ProcTHOR houses, from one command.
 
     .venv/bin/python benchmarks/headline.py --source procthor [--train-houses 150] [--seeds 34 35]
-    .venv/bin/python benchmarks/headline.py --source ithor --seeds 34 35 [--from-baseline /tmp/baseline]
+    .venv/bin/python benchmarks/headline.py --source ithor --seeds 34 35
 
 In a scratch project (a copy of this checkout under ``--work``; the repository's own
 artifacts are untouched) the real ``pipeline`` runs up to ``nav_eval`` and the
@@ -17,8 +17,7 @@ control.
   headline's scene group ("evaluated"): nothing was trained or tuned on them.
 - ``ithor``: the default project, with the paper's released vectors
   (``export.reference_path``: ../shared/data/spatialembeddings) beside the models; the
-  headline is on the 18 test scenes. ``--from-baseline`` copies a finished run's data/
-  (the scenes, the sight) in first.
+  headline is on the 18 test scenes.
 - ``--seeds``: retraining seeds beside the global seed (``bench.seeds``): every trained
   model is trained once per seed and played as one agent pooled over its seeds; the
   intervals then resample scenes and seeds (nav_eval.stats).
@@ -30,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -86,8 +84,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--val-houses", type=int, default=100, help="procthor: evaluated val houses (of 100)")
     ap.add_argument("--seeds", type=int, nargs="*", default=[], help="bench.seeds: retraining seeds beside `seed`")
     ap.add_argument("--work", type=Path, default=None, help="scratch project folder (default: a new temp folder)")
-    ap.add_argument("--from-baseline", type=Path, default=None,
-                    help="ithor: copy this finished run's data/ in first")
     ap.add_argument("--stratum", default="hard")
     args = ap.parse_args(argv)
     if not 1 <= args.train_houses <= 500 or not 2 <= args.val_houses <= 100:
@@ -97,10 +93,6 @@ def main(argv: list[str] | None = None) -> int:
     set_params(project, {"data.wheelhouse": str(SHARED_DATA / "wheels")} if (SHARED_DATA / "wheels").is_dir() else {})
     seeds = {"bench.seeds": list(args.seeds)} if args.seeds else {}
     set_nested(project, {**LEAN, **source_params(args), **seeds})
-    if args.from_baseline is not None and args.source == "ithor":
-        for part in ("data",):
-            if (args.from_baseline / part).is_dir() and not (project / part).exists():
-                shutil.copytree(args.from_baseline / part, project / part, symlinks=True)
     cmd = [str(pipeline_command()), "--project", str(project), "run", "nav_eval"]
     log(f"{' '.join(cmd)}  (params: {json.dumps({**LEAN, 'bench.seeds': args.seeds})})")
     t0 = time.perf_counter()
