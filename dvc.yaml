@@ -92,12 +92,14 @@ stages:
     - models/deepwalk/walks.py
     - models/vectors.py
     - stages/train_deepwalk.py
+    - stages/trained.py
     - data/kg
     - data/relations
     - data/scenes/objects.parquet
     params:
     - deepwalk
     - seed
+    - bench.seeds
     outs:
     - artifacts/models/deepwalk
   train_analogy:
@@ -117,10 +119,12 @@ stages:
     - models/kge/training.py
     - models/vectors.py
     - stages/train_analogy.py
+    - stages/trained.py
     - data/kg
     params:
     - analogy
     - seed
+    - bench.seeds
     outs:
     - artifacts/models/analogy
   train_kge:
@@ -148,6 +152,7 @@ stages:
     params:
     - kge
     - seed
+    - bench.seeds
     outs:
     - artifacts/models/kge
   train_spatial:
@@ -175,6 +180,7 @@ stages:
     - nav_eval/geodesics.py
     - nav_eval/grid.py
     - stages/train_spatial.py
+    - stages/trained.py
     - data/scenes/scenes.parquet
     - data/scenes/objects.parquet
     - data/scenes/reachable.parquet
@@ -185,6 +191,7 @@ stages:
     - spatial
     - seed
     - kg.scene_splits
+    - bench.seeds
     outs:
     - artifacts/models/spatial
   export:
@@ -215,6 +222,8 @@ stages:
     - artifacts/models/kge
     params:
     - export
+    - seed
+    - bench.seeds
     - kge.models
     outs:
     - artifacts/embeddings:
@@ -338,6 +347,7 @@ stages:
     - data/scenes/reachable.parquet
     - data/visibility/visibility.parquet
     - artifacts/embeddings
+    - artifacts/export_manifest.json
     - data/relations/relations.parquet
     - artifacts/models/context/model.json
     params:
