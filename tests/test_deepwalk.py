@@ -284,3 +284,23 @@ def test_node2vec_biases_must_be_positive_numbers(value: object) -> None:
         DeepWalkConfig(p=value)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"deepwalk\.q: .* must be a number > 0"):
         DeepWalkConfig(q=value)  # type: ignore[arg-type]
+
+
+def test_retraining_seeds_train_other_vectors_beside_the_same_main_table(tmp_path: Path) -> None:
+    """bench.seeds: each seed's vectors under seeds/<seed>/, trained with that seed (other
+    vectors, the seed in their params); the main table is the same file as without them."""
+    from stages.train_deepwalk import run
+    from stages.trained import seed_vectors
+
+    make_root(tmp_path)
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    seeded = {**params, "bench": {"seeds": [34, params["seed"]]}}
+    for name, ps in (("one", params), ("seeded", seeded)):
+        run(StageContext(root=tmp_path, params=ps, out_paths={"artifacts/models/deepwalk/": tmp_path / name}))
+    assert (tmp_path / "one" / "vectors.parquet").read_bytes() == (tmp_path / "seeded" / "vectors.parquet").read_bytes()
+    assert not (tmp_path / "one" / "seeds").exists()
+    assert sorted(p.name for p in (tmp_path / "seeded" / "seeds").iterdir()) == ["34"]
+    main = read_vectors(tmp_path / "seeded" / "vectors.parquet")
+    other = read_vectors(tmp_path / "seeded" / seed_vectors("", 34, params["seed"]))
+    assert other.entities == main.entities and not np.allclose(other.vectors, main.vectors)
+    assert other.metadata["params"] == {**main.metadata["params"], "seed": 34}
