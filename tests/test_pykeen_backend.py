@@ -201,3 +201,20 @@ def test_the_trained_model_list_has_one_owner() -> None:
     assert by_name["train_kge"].outs == (KGE_FOLDER,)
     with pytest.raises(ValueError, match=r"kge\.models: \['analogy'\] clash"):
         trained_models({"kge": {"models": ["analogy"]}})
+
+
+def test_stage_trains_each_retraining_seed_beside_the_main_tables(kg_root: Path, tmp_path: Path) -> None:
+    """bench.seeds: each model once more per seed, its vectors under seeds/<seed>/ with
+    that seed in their params; the main tables are the bytes of a run without seeds."""
+    from stages.train_kge import run
+    from stages.trained import seed_vectors, trained_models
+
+    params = _stage_params(backend="pykeen", models=["transe"])
+    folder = kg_root / trained_models(params)["transe"].folder
+    run(StageContext(root=kg_root, params=params, code_hash="c"))
+    main = (folder / "vectors.parquet").read_bytes()
+    run(StageContext(root=kg_root, params={**params, "bench": {"seeds": [34]}}, code_hash="c"))
+    assert (folder / "vectors.parquet").read_bytes() == main
+    seeded = read_vectors(folder / seed_vectors("", 34, int(params["seed"])))
+    assert seeded.metadata["params"]["seed"] == 34
+    assert not np.allclose(seeded.vectors, read_vectors(folder / "vectors.parquet").vectors)
