@@ -86,6 +86,13 @@ def model_seed_agents(seeds: Mapping[str, Sequence[int]]) -> dict[str, tuple[str
     """:attr:`Roles.model_seeds` of each model's retraining seeds (the main seed apart)."""
     return {m: (m, *(seed_agent_name(m, s) for s in more)) for m, more in seeds.items() if more}
 
+#: how a retrained model's intervals differ (summary.json, with retraining seeds only)
+SEEDS_NOTE = (
+    "A model retrained with several seeds (roles.model_seeds) is its seeds pooled per episode; its intervals and "
+    "those of every comparison with it are over scenes and seeds (crossed random effects, the generalised "
+    "pivotal interval of nav_eval.stats.two_level_interval); its tests stay on the per-scene differences."
+)
+
 
 @dataclass(frozen=True)
 class Roles:
@@ -331,6 +338,8 @@ def benchmark_summary(episodes: pd.DataFrame, roles: Roles, units: Mapping[str, 
         "confidence": config.confidence, "permutation_samples": config.permutation_samples, "power": config.power,
         "protocols": {},
     }
+    if roles.model_seeds:
+        out["interval_seeds"] = SEEDS_NOTE
     for protocol in sorted(episodes["protocol"].unique()):
         dp = episodes[episodes["protocol"] == protocol]
         by_group = {}

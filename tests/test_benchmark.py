@@ -115,3 +115,5 @@ def test_a_retrained_model_is_its_seeds_pooled_per_episode() -> None:
     c = next(c for c in s["comparisons"] if (c["a"], c["b"]) == ("good", "poor"))
     assert c["SPL_diff"] == pytest.approx(c["scene_mean_diff"]) and c["SPL_diff_ci"][0] < c["SPL_diff"]
     assert Roles.from_dict(bench["roles"]) == roles and "model_seeds" not in ROLES.as_dict()
+    assert "interval_seeds" in bench and "interval_seeds" not in benchmark_summary(
+        df[~df["embedding"].str.contains("-seed")], ROLES, {}, BenchmarkConfig(permutation_samples=50), {})
