@@ -33,6 +33,7 @@ import pyarrow as pa
 
 from kg import vocabulary
 from nav_eval.agents import SimilarityMatrix
+from nav_eval.benchmark import model_seed_agents, seed_agent_name
 from nav_eval.context_agent import DecisionScorer
 from nav_eval.controls import (
     TYPE_ORACLE_PRIOR,
@@ -143,18 +144,24 @@ class ScenePlan:
 
 def scene_plan(source: SceneSource, names: Sequence[str], embeddings: Mapping[str, Embedding], config: NavConfig,
                tasks: TasksConfig | None = None, relations: pd.DataFrame | None = None, *,
-               mapper: Mapper | None = None, context: DecisionScorer | None = None) -> ScenePlan:
+               mapper: Mapper | None = None, context: DecisionScorer | None = None,
+               seed_embeddings: Mapping[str, Mapping[int, Embedding]] | None = None) -> ScenePlan:
     """The plan of the evaluation of the scenes ``names`` of ``source``: every
     embedding's similarities over the query types and the source's types, the
     cooccurrence prior's (``relations``: the rows of relations.parquet; without them
     that control is left out), the static controls' (:func:`control_matrices`, mapped
-    over ``names``) and, when ``tasks`` has one enabled, the tasks' plan."""
+    over ``names``), the retraining seeds' tables of ``seed_embeddings`` (single-object
+    only) and, when ``tasks`` has one enabled, the tasks' plan."""
     queries = tuple(vocabulary.query_types())
     matrices = similarity_matrices(embeddings, queries, candidate_types(source, queries))
     prior = cooccurrence_prior(relations, config.cooccurrence_room_weight) if relations is not None else None
     prior_sims = prior_matrix(prior, queries, source)
-    single = single_plan(config, matrices, queries, prior_sims, source.cell_size,
-                         control_matrices(config, source, names, queries, mapper), context)
+    seeds = {m: t for m, t in (seed_embeddings or {}).items() if m in embeddings and t}
+    seed_tables = {seed_agent_name(m, s): table for m, t in seeds.items() for s, table in t.items()}
+    statics = {**control_matrices(config, source, names, queries, mapper),
+               **similarity_matrices(seed_tables, queries, candidate_types(source, queries))}
+    single = single_plan(config, matrices, queries, prior_sims, source.cell_size, statics, context,
+                         model_seed_agents({m: list(t) for m, t in seeds.items()}))
     more = TaskPlan(config, tasks, queries, matrices, prior_sims) if tasks is not None and tasks.enabled else None
     return ScenePlan(single, more)
 
@@ -181,6 +188,7 @@ def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping
                  tasks: TasksConfig | None = None, relations: pd.DataFrame | None = None, *,
                  mapper: Mapper | None = None, progress: Progress | None = None,
                  context: DecisionScorer | None = None, sink: RowSink | None = None,
+                 seed_embeddings: Mapping[str, Mapping[int, Embedding]] | None = None,
                  ) -> tuple[NavResult, TaskResult | None]:
     """Play every agent on every protocol on the scenes of ``config.split``: one
     :class:`nav_eval.agents.SimilarityAgent` per embedding (by name) and the
@@ -196,11 +204,15 @@ def evaluate_all(all_envs: Sequence[SceneEnv] | SceneSource, embeddings: Mapping
     ``progress`` is handed to it); each scene's rows of both tables go to ``sink`` as
     they arrive, in scene order (the tables are those rows one scene after the
     other); the statistics are computed here from the gathered rows, so the result
-    does not depend on where the scenes ran."""
+    does not depend on where the scenes ran. ``seed_embeddings``: a retrained model's
+    tables of its retraining seeds (model -> seed -> table), each played as an agent of
+    the single-object benchmark on the same episodes and pooled with the model
+    (:func:`nav_eval.benchmark.model_seed_agents`)."""
     t0 = time.perf_counter()
     source = scene_source(all_envs)
     names = split_scenes(source, config.split)
-    plan = scene_plan(source, names, embeddings, config, tasks, relations, mapper=mapper, context=context)
+    plan = scene_plan(source, names, embeddings, config, tasks, relations, mapper=mapper, context=context,
+                      seed_embeddings=seed_embeddings)
     t1 = time.perf_counter()
     scenes: list[SceneEpisodes] = []
     tasks_of: list[SceneTasks] = []

@@ -19,6 +19,10 @@ KGE_FOLDER = "artifacts/models/kge/"
 FOLDERS = (*(f"artifacts/models/{m}/" for m in NATIVE), KGE_FOLDER)
 #: The params that decide the list.
 PARAMS = ("kge.models",)
+#: The param of the retraining seeds beside the global seed (each trained model's stage reads it).
+SEEDS_PARAM = "bench.seeds"
+#: Where a model's stage writes the vectors of a retraining seed, under its folder.
+SEED_FOLDER = "seeds/"
 
 
 @dataclass(frozen=True)
@@ -38,3 +42,22 @@ def trained_models(params: Mapping[str, Any]) -> dict[str, Trained]:
         raise ValueError(f"kge.models: {clash} clash with the native models' names {list(NATIVE)}")
     return {**{m: Trained(f"artifacts/models/{m}/", f"train_{m}") for m in NATIVE},
             **{m: Trained(f"{KGE_FOLDER}{m}/", "train_kge") for m in kge}}
+
+
+def retraining_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
+    """``bench.seeds`` in their order, less the global ``seed`` (listed again it counts once)."""
+    main = params.get("seed")
+    more = (int(s) for s in ((params.get("bench") or {}).get("seeds") or []))
+    return tuple(dict.fromkeys(s for s in more if main is None or s != int(main)))
+
+
+def training_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
+    """The seeds every trained model is trained with: the global ``seed`` (its table is
+    the model's ``current``) first, then :func:`retraining_seeds`."""
+    return (int(params["seed"]), *retraining_seeds(params))
+
+
+def seed_vectors(folder: str, seed: int, main: int) -> str:
+    """The vectors.parquet of ``seed`` in a model's ``folder``: the main seed's at the top
+    (as with one seed), a retraining seed's under :data:`SEED_FOLDER`."""
+    return f"{folder}vectors.parquet" if seed == main else f"{folder}{SEED_FOLDER}{seed}/vectors.parquet"
