@@ -5,25 +5,7 @@ stages:
     cmd: pipeline run acquire --force --no-upstream
     desc: Real AI2-THOR scene metadata and reachable cells -> scenes/objects/reachable tables
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/scenes/lattice.py
-    - kg/scenes/mapping.py
-    - kg/scenes/model.py
-    - kg/scenes/parsing.py
-    - kg/scenes/sanity.py
-    - kg/scenes/tables.py
-    - kg/scenes/validation.py
-    - kg/sources/base.py
-    - kg/sources/derived_cells.py
-    - kg/sources/ithor.py
-    - kg/sources/layouts.py
-    - kg/sources/metadata_dir.py
-    - kg/sources/procthor.py
-    - kg/sources/procthor_geometry.py
-    - kg/sources/wheels.py
-    - kg/vocabulary.py
-    - stages/acquire.py
+    - .dvc-code/acquire
     params:
     - data
     outs:
@@ -32,20 +14,7 @@ stages:
     cmd: pipeline run extract --force --no-upstream
     desc: Typed spatial relations (on/in/near/in_room) per scene
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/relations/extract.py
-    - kg/relations/model.py
-    - kg/relations/near.py
-    - kg/relations/parents.py
-    - kg/relations/tables.py
-    - kg/scenes/lattice.py
-    - kg/scenes/model.py
-    - kg/scenes/sanity.py
-    - kg/scenes/tables.py
-    - kg/scenes/validation.py
-    - kg/vocabulary.py
-    - stages/extract.py
+    - .dvc-code/extract
     - data/scenes/scenes.parquet
     - data/scenes/objects.parquet
     - data/scenes/reachable.parquet
@@ -57,16 +26,7 @@ stages:
     cmd: pipeline run build_kg --force --no-upstream
     desc: Multi-relational knowledge graph, triples and link-prediction splits
     deps:
-    - kg/errors.py
-    - kg/graph/build.py
-    - kg/graph/config.py
-    - kg/graph/io.py
-    - kg/graph/metrics.py
-    - kg/graph/model.py
-    - kg/graph/split.py
-    - kg/openke.py
-    - kg/vocabulary.py
-    - stages/build_kg.py
+    - .dvc-code/build_kg
     - data/relations
     params:
     - kg
@@ -77,21 +37,7 @@ stages:
     cmd: pipeline run train_deepwalk --force --no-upstream
     desc: DeepWalk (CSR random walks + gensim skip-gram)
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/graph/config.py
-    - kg/graph/io.py
-    - kg/graph/metrics.py
-    - kg/graph/model.py
-    - kg/openke.py
-    - kg/vocabulary.py
-    - models/deepwalk/config.py
-    - models/deepwalk/graph.py
-    - models/deepwalk/intrinsic.py
-    - models/deepwalk/skipgram.py
-    - models/deepwalk/walks.py
-    - models/vectors.py
-    - stages/train_deepwalk.py
+    - .dvc-code/train_deepwalk
     - data/kg
     - data/relations
     - data/scenes/objects.parquet
@@ -104,19 +50,7 @@ stages:
     cmd: pipeline run train_analogy --force --no-upstream
     desc: ANALOGY multi-relational embeddings with filtered link-prediction evaluation
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/openke.py
-    - kg/vocabulary.py
-    - models/kge/analogy.py
-    - models/kge/data.py
-    - models/kge/evaluation.py
-    - models/kge/experiment.py
-    - models/kge/losses.py
-    - models/kge/presets.py
-    - models/kge/training.py
-    - models/vectors.py
-    - stages/train_analogy.py
+    - .dvc-code/train_analogy
     - data/kg
     params:
     - analogy
@@ -127,23 +61,7 @@ stages:
     cmd: pipeline run train_kge --force --no-upstream
     desc: The kge.models list (PyKEEN's model zoo) on the same split, both evaluators' filtered ranks
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/openke.py
-    - kg/vocabulary.py
-    - models/kge/analogy.py
-    - models/kge/data.py
-    - models/kge/evaluation.py
-    - models/kge/experiment.py
-    - models/kge/losses.py
-    - models/kge/presets.py
-    - models/kge/pykeen_backend.py
-    - models/kge/training.py
-    - models/kge/zoo.py
-    - models/vectors.py
-    - stages/train_analogy.py
-    - stages/train_kge.py
-    - stages/trained.py
+    - .dvc-code/train_kge
     - data/kg
     params:
     - kge
@@ -154,27 +72,7 @@ stages:
     cmd: pipeline run train_spatial --force --no-upstream
     desc: Vectors fitted to the object types' distances in the training scenes (geodesic, box gap)
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/vocabulary.py
-    - models/spatial/config.py
-    - models/spatial/fallback.py
-    - models/spatial/fit.py
-    - models/spatial/intrinsic.py
-    - models/spatial/stats.py
-    - models/store/__init__.py
-    - models/store/errors.py
-    - models/store/index.py
-    - models/store/integrity.py
-    - models/store/language.py
-    - models/store/names.py
-    - models/store/parquet.py
-    - models/store/table.py
-    - models/store/versions.py
-    - models/vectors.py
-    - nav_eval/geodesics.py
-    - nav_eval/grid.py
-    - stages/train_spatial.py
+    - .dvc-code/train_spatial
     - data/scenes/scenes.parquet
     - data/scenes/objects.parquet
     - data/scenes/reachable.parquet
@@ -191,24 +89,7 @@ stages:
     cmd: pipeline run export --force --no-upstream
     desc: Versioned, append-only embedding tables + language baselines
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/vocabulary.py
-    - models/store/__init__.py
-    - models/store/errors.py
-    - models/store/export.py
-    - models/store/formats.py
-    - models/store/index.py
-    - models/store/integrity.py
-    - models/store/language.py
-    - models/store/names.py
-    - models/store/parquet.py
-    - models/store/table.py
-    - models/store/versions.py
-    - models/vectors.py
-    - stages/export.py
-    - stages/trained.py
-    - kg/data/thor_types.txt
+    - .dvc-code/export
     - artifacts/models/deepwalk
     - artifacts/models/analogy
     - artifacts/models/spatial
@@ -224,16 +105,7 @@ stages:
     cmd: pipeline run visibility --force --no-upstream
     desc: Per (scene, cell, view) visible-bbox area fraction of every object (box ray casting)
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/vocabulary.py
-    - nav_eval/sight/boxes.py
-    - nav_eval/sight/camera.py
-    - nav_eval/sight/occlusion.py
-    - nav_eval/sight/raycast.py
-    - nav_eval/sight/table.py
-    - stages/visibility.py
-    - kg/data/query_types.txt
+    - .dvc-code/visibility
     - data/scenes/scenes.parquet
     - data/scenes/objects.parquet
     - data/scenes/reachable.parquet
@@ -245,32 +117,7 @@ stages:
     cmd: pipeline run train_context --force --no-upstream
     desc: 'Contextual sub-goal prior: boosted trees scoring seen instances, from training-scene decisions'
     deps:
-    - kg/errors.py
-    - kg/vocabulary.py
-    - models/context/features.py
-    - models/context/layout.py
-    - models/context/model.py
-    - models/context/spec.py
-    - models/context/tables.py
-    - models/context/trees.py
-    - models/vectors.py
-    - nav_eval/agents.py
-    - nav_eval/benchmark.py
-    - nav_eval/context_agent.py
-    - nav_eval/controls.py
-    - nav_eval/env.py
-    - nav_eval/episodes.py
-    - nav_eval/evaluate.py
-    - nav_eval/geodesics.py
-    - nav_eval/grid.py
-    - nav_eval/mapping.py
-    - nav_eval/metrics.py
-    - nav_eval/stats.py
-    - nav_eval/strata.py
-    - nav_eval/task.py
-    - stages/train_context.py
-    - stages/trained.py
-    - kg/data/query_types.txt
+    - .dvc-code/train_context
     - data/scenes/scenes.parquet
     - data/scenes/objects.parquet
     - data/scenes/reachable.parquet
@@ -294,45 +141,7 @@ stages:
     cmd: pipeline run nav_eval --force --no-upstream
     desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding, strata, controls, prior_gain'
     deps:
-    - kg/errors.py
-    - kg/files.py
-    - kg/vocabulary.py
-    - models/context/features.py
-    - models/context/layout.py
-    - models/context/model.py
-    - models/context/spec.py
-    - models/context/tables.py
-    - models/context/trees.py
-    - models/store/__init__.py
-    - models/store/errors.py
-    - models/store/index.py
-    - models/store/integrity.py
-    - models/store/names.py
-    - models/store/parquet.py
-    - models/store/table.py
-    - models/store/versions.py
-    - nav_eval/agents.py
-    - nav_eval/benchmark.py
-    - nav_eval/context_agent.py
-    - nav_eval/controls.py
-    - nav_eval/env.py
-    - nav_eval/episodes.py
-    - nav_eval/evaluate.py
-    - nav_eval/geodesics.py
-    - nav_eval/grid.py
-    - nav_eval/mapping.py
-    - nav_eval/metrics.py
-    - nav_eval/multi.py
-    - nav_eval/priors.py
-    - nav_eval/scene_eval.py
-    - nav_eval/sequential.py
-    - nav_eval/stats.py
-    - nav_eval/strata.py
-    - nav_eval/task.py
-    - nav_eval/task_eval.py
-    - stages/nav_eval.py
-    - kg/data/query_types.txt
-    - kg/data/thor_types.txt
+    - .dvc-code/nav_eval
     - data/scenes/scenes.parquet
     - data/scenes/objects.parquet
     - data/scenes/reachable.parquet
@@ -349,25 +158,7 @@ stages:
     cmd: pipeline run report --force --no-upstream
     desc: 'HTML + Markdown report: prior_gain headline, the paper''s Table 1 beside ours, strata, controls'
     deps:
-    - kg/errors.py
-    - kg/vocabulary.py
-    - nav_eval/agents.py
-    - nav_eval/env.py
-    - nav_eval/episodes.py
-    - nav_eval/grid.py
-    - nav_eval/metrics.py
-    - nav_eval/report/document.py
-    - nav_eval/report/paper.py
-    - nav_eval/report/plots.py
-    - nav_eval/report/tables.py
-    - nav_eval/report/tasks.py
-    - nav_eval/stats.py
-    - nav_eval/strata.py
-    - nav_eval/task.py
-    - stages/report.py
-    - stages/trained.py
-    - nav_eval/report/templates/index.html.j2
-    - nav_eval/report/templates/nav_eval.md.j2
+    - .dvc-code/report
     - artifacts/nav_eval
     - data/kg
     - artifacts/models/deepwalk

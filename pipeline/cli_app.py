@@ -271,11 +271,13 @@ def params(ctx: click.Context, keys: tuple[str, ...], overrides: tuple[str, ...]
 
 
 @cli.command()
-@click.option("--check", is_flag=True, help="Do not write; exit 1 if dvc.yaml differs from the registry.")
+@click.option("--check", is_flag=True,
+              help="Do not write; exit 1 if dvc.yaml or its code folders differ from the registry.")
 @click.pass_context
 def dvc(ctx: click.Context, check: bool) -> None:
-    """Write dvc.yaml from the stage list (the same DAG for `dvc repro`)."""
-    from pipeline.dvcgen import render_dvc_yaml
+    """Write dvc.yaml from the stage list (the same DAG for `dvc repro`) and the code
+    folders it names (.dvc-code/<stage>/: a link to each code file of the stage)."""
+    from pipeline.dvcgen import CODE_DIR, code_links_drift, render_dvc_yaml, write_code_links
     from pipeline.errors import PipelineError
     from pipeline.lock import write_text_atomic
 
@@ -287,9 +289,14 @@ def dvc(ctx: click.Context, check: bool) -> None:
     text = render_dvc_yaml(project)
     path = project.root / "dvc.yaml"
     current = path.read_text(encoding="utf-8") if path.exists() else None
+    folders = project.root / CODE_DIR
     if check:
+        drift = code_links_drift(project)
         if current != text:
             click.echo(f"{path} is out of date: run `pipeline dvc`", err=True)
+        if drift:
+            click.echo(f"{folders} is out of date ({len(drift)} links, e.g. {drift[0]}): run `pipeline dvc`", err=True)
+        if current != text or drift:
             sys.exit(EXIT_STALE_OR_FAILED)
         click.echo(f"{path} is up to date")
         return
@@ -298,6 +305,13 @@ def dvc(ctx: click.Context, check: bool) -> None:
     else:
         write_text_atomic(path, text)
         click.echo(f"wrote {path}")
+    try:
+        changed = write_code_links(project)
+    except OSError as exc:
+        click.echo(f"error: cannot write {folders}: {exc.strerror or exc}", err=True)
+        sys.exit(EXIT_STALE_OR_FAILED)
+    if changed:
+        click.echo(f"wrote {changed} links in {folders}")
 
 
 TEMPLATE_GROUP = "pipeline.templates"

@@ -4,16 +4,22 @@ Each stage's ``cmd`` is ``pipeline run NAME --force --no-upstream``: DVC has alr
 decided the stage is stale and run its upstream, so the engine must run exactly that
 stage (it still writes outputs atomically and records pipeline.lock). The stage's
 code (its import closure inside the project root, plus declared code and data files)
-is listed as DVC deps, but only files of the project: in a project whose code is an
-installed package (a ``pipeline init`` folder) the package's files are not the
-project's to track (the lock records the package's version), and an empty file
-(a package's ``__init__.py``) has nothing to track (DVC warns about each). A
+is one DVC dep per stage: the folder ``.dvc-code/<stage>/``, which holds a symbolic
+link to each of those files (DVC follows them when it hashes the folder, so an edit
+of any of them, in place or by a rename, changes the folder's hash). `dvc exp show`
+then has one column per stage for code instead of one per file. Only files of the
+project are linked: in a project whose code is an installed package (a ``pipeline
+init`` folder) the package's files are not the project's to track (the lock records
+the package's version), and an empty file (a package's ``__init__.py``) has nothing
+to track. ``pipeline dvc`` writes the folders beside dvc.yaml (both are committed;
+``--check`` compares both, so a new import that is not linked yet is caught). A
 metrics/plots file that is itself an out is a stage ``metrics``/``plots`` out
 (``cache: false``); one inside an out folder is listed at the top level (DVC forbids
 an out inside another out), with the axes and template its :class:`Plot` names.
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +34,10 @@ HEADER = (
 )
 
 
+#: The folder of the per-stage code folders (links to the stage's code files).
+CODE_DIR = ".dvc-code"
+
+
 def _strip(path: str) -> str:
     return path.rstrip("/")
 
@@ -38,6 +48,66 @@ def code_deps(project: Project, spec: StageSpec) -> list[str]:
     found = [(key, Path(path)) for key, path in closure.files]
     found += [(rel, project.code.data_file(rel)) for rel in (*spec.code, *spec.data)]
     return [key for key, path in found if path.is_relative_to(project.root) and not _is_empty_file(path)]
+
+
+def code_folder(spec: StageSpec) -> str:
+    return f"{CODE_DIR}/{spec.name}"
+
+
+def code_links(project: Project) -> dict[str, str]:
+    """Every link of the code folders: its path -> its target, both relative (the link's
+    target relative to the link's folder, so a clone resolves it to its own files)."""
+    links: dict[str, str] = {}
+    for spec in project.ordered:
+        for rel in code_deps(project, spec):
+            link = f"{code_folder(spec)}/{rel}"
+            links[link] = os.path.relpath(rel, Path(link).parent)
+    return links
+
+
+def _existing_links(root: Path) -> dict[str, str]:
+    base = root / CODE_DIR
+    found: dict[str, str] = {}
+    if not base.is_dir():
+        return found
+    for dirpath, dirnames, filenames in os.walk(base):
+        for name in (*filenames, *dirnames):
+            path = Path(dirpath) / name
+            if path.is_symlink():
+                found[path.relative_to(root).as_posix()] = os.readlink(path)
+            elif path.is_file():
+                found[path.relative_to(root).as_posix()] = ""  # not a link: to be replaced
+    return found
+
+
+def code_links_drift(project: Project) -> list[str]:
+    """The links that are missing, wrong or not wanted (empty: the folders are up to date)."""
+    want, have = code_links(project), _existing_links(project.root)
+    return sorted(k for k in want.keys() | have.keys() if want.get(k) != have.get(k))
+
+
+def write_code_links(project: Project) -> int:
+    """Make the code folders exactly :func:`code_links` (stale links and emptied folders
+    removed); returns how many links were changed."""
+    root = project.root
+    want, have = code_links(project), _existing_links(root)
+    changed = 0
+    for rel, target in have.items():
+        if want.get(rel) != target:
+            (root / rel).unlink()
+            changed += 1
+    for rel, target in want.items():
+        if have.get(rel) != target:
+            path = root / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(target, path)
+            changed += int(rel not in have)
+    base = root / CODE_DIR
+    if base.is_dir():
+        for dirpath, _, _ in sorted(os.walk(base), key=lambda w: -len(w[0])):
+            if not os.listdir(dirpath):
+                os.rmdir(dirpath)
+    return changed
 
 
 def _is_empty_file(path: Path) -> bool:
@@ -55,7 +125,8 @@ def dvc_document(project: Project) -> dict[str, Any]:
         entry: dict[str, Any] = {"cmd": f"pipeline run {spec.name} --force --no-upstream"}
         if spec.description:
             entry["desc"] = spec.description
-        deps = list(dict.fromkeys(_strip(p) for p in (*code_deps(project, spec), *spec.deps)))
+        code = [code_folder(spec)] if code_deps(project, spec) else []
+        deps = list(dict.fromkeys(_strip(p) for p in (*code, *spec.deps)))
         if deps:
             entry["deps"] = deps
         if spec.params:

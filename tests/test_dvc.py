@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.dvcgen import dvc_document, render_dvc_yaml
+from pipeline.dvcgen import CODE_DIR, code_deps, code_links, code_links_drift, dvc_document, render_dvc_yaml
 from pipeline.project import load_project
 from pipeline.testing import write_toy_project
 from tests.test_report import nav_dir  # noqa: F401  (the real report, for `dvc plots show`)
@@ -46,6 +46,7 @@ def _dvc_repo(folder: Path) -> None:
 def test_committed_dvc_yaml_equals_the_generated_one():
     committed = (ROOT / "dvc.yaml").read_text()
     assert committed == render_dvc_yaml(load_project(ROOT)), "dvc.yaml is out of date: run `pipeline dvc`"
+    assert code_links_drift(load_project(ROOT)) == [], f"{CODE_DIR}/ is out of date: run `pipeline dvc`"
 
 
 def test_dvc_document_mirrors_the_registry():
@@ -57,8 +58,13 @@ def test_dvc_document_mirrors_the_registry():
         assert stage["cmd"] == f"pipeline run {spec.name} --force --no-upstream"
         code = {key for key, path in project.code.closure(spec.entry.partition(":")[0]).files
                 if Path(path).stat().st_size}  # an empty __init__.py has nothing to track
-        assert set(stage.get("deps", [])) == {p.rstrip("/") for p in (*code, *spec.code, *spec.data, *spec.deps)}
-        assert not any(p.endswith("__init__.py") and not (ROOT / p).stat().st_size for p in stage.get("deps", []))
+        # The code is one dep, the stage's folder of links to exactly those files.
+        folder = f"{CODE_DIR}/{spec.name}"
+        assert set(stage.get("deps", [])) == {folder, *(p.rstrip("/") for p in spec.deps)}
+        linked = {link.removeprefix(folder + "/") for link in code_links(project) if link.startswith(folder + "/")}
+        assert linked == code | set(spec.code) | set(spec.data) == set(code_deps(project, spec))
+        for rel in linked:
+            assert (ROOT / folder / rel).resolve() == (ROOT / rel).resolve()
         assert stage.get("params", []) == list(spec.params)
         plain = {o if isinstance(o, str) else next(iter(o)) for o in stage.get("outs", [])}
         outs = plain | {k for m in stage.get("metrics", []) + stage.get("plots", []) for k in m}
@@ -138,6 +144,7 @@ def test_real_dvc_accepts_the_projects_dvc_yaml(tmp_path: Path):
     repo.mkdir()
     for name in ("dvc.yaml", "params.yaml"):
         shutil.copy(ROOT / name, repo / name)
+    shutil.copytree(ROOT / CODE_DIR, repo / CODE_DIR, symlinks=True)  # relative links: to the copy's files
     project = load_project(ROOT)
     for spec in project.stages:
         code = (*(key for key, _ in project.code.closure(spec.entry.partition(":")[0]).files), *spec.code, *spec.data)
@@ -185,6 +192,63 @@ def test_dvc_repro_runs_the_engine_and_both_agree_on_staleness(tmp_path: Path):
     assert ours.returncode == 1 and "prepare: stale" in ours.stdout and "dep raw/input.txt changed" in ours.stdout
     theirs = _sh([DVC, "status"], toy).stdout
     assert "prepare:" in theirs and "other:" in theirs
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
+def test_exp_show_has_params_and_metrics_and_a_code_change_is_still_a_change(tmp_path: Path):
+    """`dvc exp show`: one code column per stage (its folder of links), none per file;
+    an edit of a code file, in place or by writing a new file over it, makes DVC rerun
+    exactly the stages whose code it is (and their downstream), as the engine says."""
+    toy = write_toy_project(tmp_path / "toy")
+    _sh([sys.executable, "-m", "pipeline", "dvc"], toy)
+    _dvc_repo(toy)
+    _sh([DVC, "repro", "-q"], toy)
+    _commit_all(toy, "toy")
+    header = _sh([DVC, "exp", "show", "--csv"], toy).stdout.splitlines()[0].split(",")
+    shown = json.loads(_sh([DVC, "exp", "show", "--json"], toy).stdout)[0]["data"]
+    specs = load_project(toy).stages
+    assert not [c for c in header if c.endswith(".py")]
+    code_folders = {f"{CODE_DIR}/{s.name}" for s in specs}
+    assert set(shown["deps"]) == code_folders | {d.rstrip("/") for s in specs for d in s.deps}
+    assert code_folders <= set(header) and "total" in header and "a.scale" in header  # metrics, params
+    assert "up to date" in _sh([DVC, "status"], toy).stdout
+
+    other = toy / "toystages" / "other.py"
+    other.write_text(other.read_text() + "\n# an edit in place\n")
+    theirs = _sh([DVC, "status"], toy).stdout
+    assert f"{CODE_DIR}/other" in theirs and "prepare:" not in theirs
+    ours = _sh([sys.executable, "-m", "pipeline", "status"], toy, check=False).stdout
+    assert "other: stale" in ours and "prepare: stale" not in ours
+    _sh([DVC, "repro", "-q"], toy)
+    assert "up to date" in _sh([DVC, "status"], toy).stdout
+    # An editor that saves by renaming a new file over the old one: still seen.
+    fresh = other.with_name("other.py.new")
+    fresh.write_text(other.read_text() + "# saved by rename\n")
+    os.replace(fresh, other)
+    assert f"{CODE_DIR}/other" in _sh([DVC, "status"], toy).stdout
+    _sh([DVC, "repro", "-q"], toy)
+    # A file every stage imports: every stage's folder changes.
+    common = toy / "toystages" / "common.py"
+    common.write_text(common.read_text() + "\n# shared\n")
+    theirs = _sh([DVC, "status"], toy).stdout
+    assert all(f"{s.name}:" in theirs for s in specs), theirs
+    assert _sh([sys.executable, "-m", "pipeline", "dvc", "--check"], toy).returncode == 0
+
+
+def test_pipeline_dvc_check_names_a_missing_or_wrong_link(tmp_path: Path):
+    toy = write_toy_project(tmp_path / "toy")
+    _sh([sys.executable, "-m", "pipeline", "dvc"], toy)
+    link = next((toy / CODE_DIR / "other").rglob("other.py"))
+    assert link.is_symlink() and link.resolve() == (toy / "toystages" / "other.py").resolve()
+    link.unlink()
+    (toy / CODE_DIR / "stray").mkdir()
+    os.symlink("../toystages/common.py", toy / CODE_DIR / "stray" / "common.py")
+    check = _sh([sys.executable, "-m", "pipeline", "dvc", "--check"], toy, check=False)
+    assert check.returncode == 1 and f"{CODE_DIR} is out of date (2 links" in check.stderr, check.stderr
+    again = _sh([sys.executable, "-m", "pipeline", "dvc"], toy)
+    assert "wrote 2 links" in again.stdout and link.is_symlink() and not (toy / CODE_DIR / "stray").exists()
+    assert _sh([sys.executable, "-m", "pipeline", "dvc", "--check"], toy).returncode == 0
 
 
 def _commit_all(repo: Path, message: str) -> None:

@@ -1,0 +1,1 @@
+../../../../kg/scenes/validation.py

@@ -1,0 +1,1 @@
+../../../../kg/sources/derived_cells.py

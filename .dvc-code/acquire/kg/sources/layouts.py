@@ -1,0 +1,1 @@
+../../../../kg/sources/layouts.py

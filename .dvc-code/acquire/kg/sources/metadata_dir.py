@@ -1,0 +1,1 @@
+../../../../kg/sources/metadata_dir.py

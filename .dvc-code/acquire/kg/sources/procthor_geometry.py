@@ -1,0 +1,1 @@
+../../../../kg/sources/procthor_geometry.py

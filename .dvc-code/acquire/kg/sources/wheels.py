@@ -1,0 +1,1 @@
+../../../../kg/sources/wheels.py

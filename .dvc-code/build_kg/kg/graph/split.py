@@ -1,0 +1,1 @@
+../../../../kg/graph/split.py

@@ -1,0 +1,1 @@
+../../../stages/build_kg.py

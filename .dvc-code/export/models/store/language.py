@@ -1,0 +1,1 @@
+../../../../models/store/language.py

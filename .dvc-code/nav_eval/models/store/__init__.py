@@ -1,0 +1,1 @@
+../../../../models/store/__init__.py

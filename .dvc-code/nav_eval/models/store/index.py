@@ -1,0 +1,1 @@
+../../../../models/store/index.py

@@ -1,0 +1,1 @@
+../../../nav_eval/context_agent.py

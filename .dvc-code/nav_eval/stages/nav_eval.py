@@ -1,0 +1,1 @@
+../../../stages/nav_eval.py

@@ -1,0 +1,1 @@
+../../../../models/deepwalk/config.py

@@ -1,0 +1,1 @@
+../../../../models/kge/pykeen_backend.py

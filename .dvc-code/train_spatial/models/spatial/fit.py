@@ -1,0 +1,1 @@
+../../../../models/spatial/fit.py

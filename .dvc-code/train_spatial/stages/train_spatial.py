@@ -1,0 +1,1 @@
+../../../stages/train_spatial.py
