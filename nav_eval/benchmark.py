@@ -317,17 +317,16 @@ def scene_group(benchmark: Mapping[str, Any], protocol: str, group: str | None =
 
 def headline_metrics(benchmark: Mapping[str, Any], protocol: str = "objectnav", episode_set: str = "hard",
                      ) -> dict[str, Any]:
-    """The numbers of metrics.json, on the headline scene group (the ``test`` scenes
-    when there are any): prior_gain and static_gain of each embedding and of the
-    cooccurrence prior, the floor's, the static and the scene ceilings' SPL, the
-    above-the-floor and inverted-control p-values (raw and Holm-adjusted), and how
-    many episodes, scenes and unreachable episodes there are."""
+    """The few numbers of metrics.json (what `dvc metrics show` lists; summary.json has
+    every figure), on the headline scene group (the ``test`` scenes when there are
+    any): prior_gain of each embedding and of the cooccurrence prior with the
+    Holm-adjusted p-value of its test above the floor, the floor's and the scene
+    ceiling's SPL, and how many episodes and scenes there are."""
     protocols = benchmark.get("protocols", {})
     if not protocols:
         return {}
     if protocol not in protocols:
         protocol = sorted(protocols)[0]
-    proto = protocols[protocol]
     group = benchmark.get("headline_split")
     s = scene_group(benchmark, protocol, group)[episode_set]
     roles = benchmark["roles"]
@@ -335,22 +334,11 @@ def headline_metrics(benchmark: Mapping[str, Any], protocol: str = "objectnav", 
     scored = [e for e in roles["embeddings"] if e in agents]
     if roles.get("cooccurrence_prior") in agents:
         scored.append(roles["cooccurrence_prior"])
-
-    def p_of(kind: str) -> dict[str, Any]:
-        return {c["a"]: {"p": c["sign_flip_p"], "p_holm": c["sign_flip_p_holm"]}
-                for c in s["comparisons"] if c["kind"] == kind}
-
     return {
         "protocol": protocol, "episode_set": episode_set, "scene_group": group or "evaluated",
         "episodes": s["episodes"], "scenes": s["scenes"],
-        "unreachable_episodes": proto["strata_counts"]["base"]["unreachable"],
         "prior_gain": {e: agents[e]["prior_gain"] for e in scored},
-        "static_gain": {e: agents[e].get("static_gain") for e in scored},
-        "SPL": {e: agents[e]["SPL"] for e in scored},
+        "above_floor_p_holm": {c["a"]: c["sign_flip_p_holm"] for c in s["comparisons"] if c["kind"] == "floor"},
         "SPL_floor": agents.get(roles.get("floor", roles["random"]), {}).get("SPL"),
-        "SPL_random": agents.get(roles["random"], {}).get("SPL"),
-        "SPL_type_oracle_prior": agents.get(roles.get("type_oracle_prior") or "", {}).get("SPL"),
         "SPL_scene_oracle_prior": agents.get(roles["scene_oracle_prior"], {}).get("SPL"),
-        "above_floor_sign_flip_p": p_of("floor"),
-        "inverted_sign_flip_p": p_of("inverted"),
     }

@@ -11,7 +11,9 @@ the KG is built from) and completed for every KG entity
 Writes ``artifacts/models/spatial/``: ``vectors.parquet`` (only training data and
 params go into it, so adding a held-out scene leaves it byte-identical),
 ``pairs.parquet`` (the pair statistics of the training and the held-out scenes),
-``metrics.json`` (headline figures) and ``intrinsic.json`` (the details): the
+``summary.json`` (every figure of the fit and the check), ``metrics.json`` (its
+headline: :func:`headline`, what `dvc metrics show` lists) and ``intrinsic.json``
+(the details): the
 Spearman correlation between cosine and mean geodesic distance on the held-out
 scenes' pairs, for this model, DeepWalk, ANALOGY (their ``vectors.parquet``) and
 GloVe 50-d (:mod:`models.store.language`).
@@ -104,6 +106,14 @@ def _compared(ctx: StageContext, names: list[str]) -> tuple[dict[str, Any], dict
     return models, missing
 
 
+def headline(summary: dict[str, Any]) -> dict[str, Any]:
+    """The few figures of metrics.json: what was fitted, how well (the loss), and the
+    held-out check (Spearman of cosine and walking distance, per model: negative is good)."""
+    fit = summary.get("fit") or {}
+    return {"dim": summary["dim"], "distance": summary["distance"], "fit_loss": fit.get("loss"),
+            "heldout_spearman": summary["heldout_spearman"]}
+
+
 def run(ctx: StageContext) -> None:
     import numpy as np
     import pyarrow.parquet as pq
@@ -171,7 +181,9 @@ def run(ctx: StageContext) -> None:
     details = {"heldout_geodesic": check, f"train_{cfg.distance}": own, "missing_models": missing,
                "not_fitted": filled.not_fitted(), "train_splits": train_splits,
                "heldout_splits": sorted({s.split for s in per_scene} - set(train_splits))}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    (out / "metrics.json").write_text(json.dumps(headline(metrics), indent=2, sort_keys=True) + "\n",
+                                      encoding="utf-8")
     (out / "intrinsic.json").write_text(json.dumps(details, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     ctx.log.info("train_spatial: statistics of %d scenes %.2f s, fit of %d types %.2f s (%d iterations), "
                  "intrinsic check %.2f s", len(per_scene), t1 - t0, len(result.types), t2 - t1,

@@ -67,7 +67,8 @@ def test_floor_gains_headroom_and_holm() -> None:
     m = headline_metrics(bench)
     assert m["scene_group"] == "test" and m["episodes"] == test["sets"]["hard"]["episodes"]
     assert m["SPL_floor"] == test["sets"]["hard"]["agents"]["fixed-random"]["SPL"]
-    assert set(m["above_floor_sign_flip_p"]) == {"good", "poor", "cooccurrence-prior"}
+    assert set(m["above_floor_p_holm"]) == set(m["prior_gain"]) == {"good", "poor", "cooccurrence-prior"}
+    assert "SPL" not in m and "static_gain" not in m  # the headline; summary.json has the rest
     assert Roles.from_dict(bench["roles"]) == ROLES
 
 

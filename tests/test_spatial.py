@@ -28,7 +28,7 @@ from tests.conftest import ROOT
 from tests.support.scenes import obj, scene
 
 OUT = "artifacts/models/spatial"
-FILES = ("vectors.parquet", "pairs.parquet", "metrics.json", "intrinsic.json")
+FILES = ("vectors.parquet", "pairs.parquet", "summary.json", "metrics.json", "intrinsic.json")
 
 
 def params() -> dict:
@@ -188,7 +188,12 @@ def run_spatial(root: Path, **spatial: object) -> dict:
     p = params()
     p["spatial"].update(spatial)
     stages.train_spatial.run(StageContext(root=root, params=p))
-    return json.loads((root / OUT / "metrics.json").read_text())
+    summary = json.loads((root / OUT / "summary.json").read_text())
+    # metrics.json (what `dvc metrics show` lists) is the summary's few headline figures
+    headline = json.loads((root / OUT / "metrics.json").read_text())
+    assert headline == stages.train_spatial.headline(summary)
+    assert headline["heldout_spearman"] == summary["heldout_spearman"] and "train" not in headline
+    return summary
 
 
 def similarity(root: Path, a: str, b: str) -> float:
