@@ -24,9 +24,9 @@ def copy_checkout(dest: Path) -> Path:
     ).stdout.decode().split("\0")
     for rel in filter(None, files):
         src = ROOT / rel
-        if src.is_file():
+        if src.is_file() or src.is_symlink():
             (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dest / rel)
+            shutil.copy2(src, dest / rel, follow_symlinks=False)  # a link stays a link, as in a clone
     (dest / "pipeline.lock").unlink(missing_ok=True)
     return dest
 
