@@ -79,8 +79,8 @@ class Setup:
 
         from kg import vocabulary
         from models.context.layout import LAYOUT_COLUMNS, scene_layouts
+        from nav_eval.config import NavConfig
         from nav_eval.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
-        from nav_eval.evaluate import NavConfig
 
         self.nav = NavConfig.from_params(params["nav"], params["seed"])
         ep = pd.read_parquet(project / "artifacts/nav_eval/episodes.parquet")

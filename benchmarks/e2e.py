@@ -1,4 +1,4 @@
-"""End-to-end checks as a new user would run them (issue 9), printing their figures.
+"""End-to-end checks as a new user would run them, printing their figures.
 
     python benchmarks/e2e.py fresh        # fresh clone: README's two commands, timed; then a no-op rerun
     python benchmarks/e2e.py determinism  # two runs from scratch in two clones -> every artifact hash-equal?

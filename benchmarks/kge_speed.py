@@ -33,8 +33,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from kg.openke import read_openke  # noqa: E402
+from models.kge.config import TrainConfig  # noqa: E402
 from models.kge.data import TripleSplits  # noqa: E402
-from models.kge.training import TrainConfig, train  # noqa: E402
+from models.kge.training import train  # noqa: E402
 
 DEFAULT_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data")) / "robocse_thor_u"
 PYKEEN_PY = ROOT / ".bench-venvs" / "pykeen" / "bin" / "python"

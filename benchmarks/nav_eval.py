@@ -98,9 +98,9 @@ def main() -> None:
     args = ap.parse_args()
 
     from kg.vocabulary import query_types
+    from nav_eval.config import NavConfig
     from nav_eval.env import build_scene_envs
     from nav_eval.episodes import make_episodes, split_scene_names
-    from nav_eval.evaluate import NavConfig
 
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
@@ -144,14 +144,15 @@ def stage_work(repeats: int, cfg, frames, names, embs, relations) -> None:
     import yaml
 
     from kg.vocabulary import query_types
+    from nav_eval.config import NavConfig
     from nav_eval.env import nav_tables
     from nav_eval.scene_eval import evaluate_all
-    from nav_eval.task_eval import TasksConfig
     from pipeline.executor import LocalExecutor
 
     arrow = [pa.Table.from_pandas(f, preserve_index=False) for f in frames]
     tables = nav_tables(*arrow, query_types(), cfg.visible_area_threshold, scene_names=names)
-    tc = TasksConfig.from_params(yaml.safe_load((ROOT / "params.yaml").read_text())["nav"])
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    tc = NavConfig.from_params(params["nav"], params["seed"]).tasks
     executor = LocalExecutor()
 
     def mapper(fn, items, *, shared, workers=1, progress=None, processes=False):
@@ -212,13 +213,11 @@ def single_object(repeats: int, cfg, envs, embs, relations) -> None:
 
 def tasks(repeats: int, cfg, envs, embs, relations) -> None:
     """The multi-object and sequential tasks at their params.yaml defaults, switched on."""
+    from nav_eval.config import MultiConfig, SequentialConfig, TasksConfig
     from nav_eval.task_eval import (
         MULTI,
         SEQUENTIAL,
-        MultiConfig,
-        SequentialConfig,
         TaskAgents,
-        TasksConfig,
         evaluate_tasks,
         make_agents,
         make_priors,

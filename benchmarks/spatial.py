@@ -1,4 +1,4 @@
-"""The `spatial` model (issue 15): train_spatial's time, the intrinsic Spearman
+"""The `spatial` model: train_spatial's time, the intrinsic Spearman
 figures of the trained and language models, and navigation against the others.
 
     .venv/bin/python benchmarks/spatial.py [--project .] [--repeats 3] [--samples 2000]

@@ -131,8 +131,7 @@ def gathered_stage(ctx) -> None:
                      horizon_deg=float(sight["horizon_deg"]), eye_above_floor_top=float(sight["eye_above_floor_top"]),
                      views=int(sight["views"]))
     params = SightParams(camera=cam, render_size=int(sight["render_size"]), use_obb=sight["boxes"] == "obb")
-    table, facts = visibility_table(objects, reachable, params, scenes=sight["scenes"],
-                                    workers=int(sight.get("workers", 1)), mapper=ctx.map)
+    table, facts = visibility_table(objects, reachable, params, scenes=sight["scenes"], mapper=ctx.map)
     out = ctx.out("data/visibility/")
     pq.write_table(table, out / "visibility.parquet", compression="zstd")
     summary = visibility_summary(table.to_pandas(), objects, scenes, float(sight["summary_threshold"]),

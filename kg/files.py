@@ -43,9 +43,10 @@ def content_hash(*paths: str | Path) -> str:
     return digest.hexdigest()
 
 
-def write_json(obj: Any, path: str | Path) -> None:
-    """``obj`` as indented JSON (keys in the order given) with a final newline."""
-    Path(path).write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+def write_json(obj: Any, path: str | Path, *, indent: int = 2, sort_keys: bool = False) -> None:
+    """``obj`` as indented JSON with a final newline: the one writer of the project's JSON
+    files (keys in the order given, or sorted with ``sort_keys``)."""
+    Path(path).write_text(json.dumps(obj, indent=indent, sort_keys=sort_keys) + "\n", encoding="utf-8")
 
 
 #: The environment variable that names a fault point (the engine reads the same one).

@@ -43,6 +43,7 @@ from typing import Protocol
 import numpy as np
 
 from kg.errors import InputError
+from nav_eval.choices import BASELINES, MOVE_MODES
 from nav_eval.env import SceneEnv
 from nav_eval.grid import Grid, tie_rounded
 from nav_eval.task import Finish, Task
@@ -113,8 +114,7 @@ def move_cells(grid: Grid, cell: int, goal: int, step_multiple: int, seed_units:
     return nxt, k, float(k) if seed_units else grid.dist_view[cell, nxt], nxt == goal
 
 
-MOVES = {"fraction": move_fraction, "cells": move_cells}
-MOVE_MODES = tuple(MOVES)
+MOVES = dict(zip(MOVE_MODES, (move_fraction, move_cells), strict=True))
 
 
 def run_episode(env: SceneEnv, task: Task, choose: Choose, config: PolicyConfig, record: bool = False, *,
@@ -359,7 +359,6 @@ class OracleAgent:
         return EpisodeResult(True, task.l, task.l, 1, "success", task.oracle_cell())
 
 
-BASELINES = ("random", "oracle")
 
 
 def baseline_agent(name: str, seed: int, policy: PolicyConfig) -> Agent:

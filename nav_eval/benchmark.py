@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from nav_eval.choices import PLAYABLE_STRATA
 from nav_eval.controls import (
     COOCCURRENCE_PRIOR,
     FIXED_RANDOM,
@@ -53,7 +54,6 @@ from nav_eval.controls import (
 )
 from nav_eval.episodes import BASE_SET, stable_seed
 from nav_eval.stats import SceneMeans, episode_normal_ci, holm, paired_scene_test
-from nav_eval.strata import PLAYABLE_STRATA
 
 EPISODE_SETS = ("all", *PLAYABLE_STRATA)
 #: the scene splits reported apart (each a scene group of its own); the headline's is the first

@@ -15,7 +15,8 @@ import numpy as np
 import pyarrow as pa
 
 from kg.errors import InputError
-from nav_eval.grid import ACCOUNTINGS, Grid, build_grid, tie_argmin
+from nav_eval.choices import ACCOUNTINGS
+from nav_eval.grid import Grid, build_grid, tie_argmin
 
 if TYPE_CHECKING:
     import pandas as pd

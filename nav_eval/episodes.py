@@ -30,8 +30,8 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from kg.errors import InputError
-from kg.vocabulary import SCENE_SPLITS
 from nav_eval.agents import Agent, EpisodeResult
+from nav_eval.choices import EPISODE_MODES, EVALUATED_SPLITS
 from nav_eval.env import SceneEnv
 from nav_eval.strata import StrataConfig, start_strata
 from nav_eval.task import Task, TaskConfig, make_task
@@ -39,9 +39,6 @@ from nav_eval.task import Task, TaskConfig, make_task
 if TYPE_CHECKING:
     import pandas as pd
 
-#: ``nav.split`` -> the scene splits evaluated (``unseen``: the scenes no embedding was trained on).
-EVALUATED_SPLITS: dict[str, tuple[str, ...]] = {"unseen": SCENE_SPLITS[1:], "all": SCENE_SPLITS}
-EPISODE_MODES = ("independent", "chained")
 #: ``episode_set`` of the base draws and of the hard supplement.
 BASE_SET = "base"
 HARD_EXTRA_SET = "hard_extra"

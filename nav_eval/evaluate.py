@@ -29,12 +29,12 @@ from nav_eval.agents import (
     BASELINES,
     Agent,
     EmbeddingScorer,
-    PolicyConfig,
     SimilarityAgent,
     SimilarityMatrix,
     baseline_agent,
 )
-from nav_eval.benchmark import BenchmarkConfig, Roles, benchmark_summary, headline_metrics
+from nav_eval.benchmark import Roles, benchmark_summary, headline_metrics
+from nav_eval.config import NavConfig
 from nav_eval.context_agent import CONTEXT, DecisionScorer, context_agents
 from nav_eval.controls import (
     COOCCURRENCE_PRIOR,
@@ -52,7 +52,6 @@ from nav_eval.controls import (
 from nav_eval.env import BuiltEnvs, SceneEnv, SceneSource
 from nav_eval.episodes import (
     BASE_SET,
-    EPISODE_MODES,
     EVALUATED_SPLITS,
     EpisodeRecord,
     EpisodeSpec,
@@ -62,8 +61,8 @@ from nav_eval.episodes import (
 )
 from nav_eval.mapping import Mapper, Progress, map_here
 from nav_eval.metrics import COVERAGE_SCHEMA, EPISODE_SCHEMA, episodes_table, summarize
-from nav_eval.strata import StrataConfig, start_strata
-from nav_eval.task import TASK_TYPES, Task, TaskConfig, make_task
+from nav_eval.strata import start_strata
+from nav_eval.task import Task, TaskConfig, make_task
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -71,9 +70,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 #: nearest types per model and query in ``similar.json``.
 SIMILAR_K = 5
-#: keys of params ``nav`` that NavConfig does not hold (``workers``: the stage's processes,
-#: which change no result)
-OTHER_KEYS = frozenset({"models", "multi", "sequential", "workers"})
 
 
 class Embedding(Protocol):
@@ -82,99 +78,6 @@ class Embedding(Protocol):
     def similarity_to_many(self, query: str, names: list[str]) -> np.ndarray: ...
 
     def has(self, name: str) -> bool: ...
-
-
-@dataclass(frozen=True)
-class NavConfig:
-    visible_area_threshold: float = 0.01
-    step_multiple: int = 5
-    move_mode: str = "fraction"
-    accounting: str = "seed"
-    protocols: tuple[str, ...] = ("seed", "objectnav")
-    success_distance: float = 1.0
-    objectnav_auto_stop: bool = True
-    seed_success_sq_distance: float = 5.0
-    max_path_factor: float = 10.0
-    episode_mode: str = "independent"
-    starts_per_pair: int = 5
-    split: str = "unseen"
-    baselines: tuple[str, ...] = ("random", "oracle")
-    bootstrap_samples: int = 1000
-    confidence: float = 0.95
-    #: the ``hard`` stratum: l of at least this many A* nodes (seed lengths) / metres
-    hard_min_nodes: float = 10.0
-    hard_min_metres: float = 2.5
-    #: the hard supplement: more start cells per (scene, query type), among hard ones
-    hard_starts_per_pair: int = 3
-    cooccurrence_room_weight: float = 0.25
-    #: sign-flip permutations of the scene-level paired tests
-    permutation_samples: int = 10000
-    #: the power line: power of the smallest detectable difference
-    power: float = 0.8
-    #: seeds of the fixed-random floor (each an agent; pooled in the benchmark)
-    floor_seeds: int = 5
-    seed: int = 33
-
-    def __post_init__(self) -> None:
-        """Every value checked here, so a typo fails before any episode is played."""
-        for key, value, known in (("episode_mode", self.episode_mode, EPISODE_MODES),
-                                  ("split", self.split, tuple(EVALUATED_SPLITS))):
-            if value not in known:
-                raise InputError(f"nav.{key} must be one of {known}, got {value!r}")
-        unknown = [b for b in self.baselines if b not in BASELINES]
-        if unknown:
-            raise InputError(f"nav.baselines: unknown baseline(s) {unknown}; known: {BASELINES}")
-        checks: tuple[tuple[str, float, bool], ...] = (
-            ("hard_starts_per_pair", self.hard_starts_per_pair, self.hard_starts_per_pair >= 0),
-            ("permutation_samples", self.permutation_samples, self.permutation_samples >= 1),
-            ("power", self.power, 0.0 < self.power < 1.0),
-            ("floor_seeds", self.floor_seeds, self.floor_seeds >= 1),
-            ("cooccurrence_room_weight", self.cooccurrence_room_weight, self.cooccurrence_room_weight >= 0))
-        for name, number, ok in checks:
-            if not ok:
-                raise InputError(f"nav.{name}: invalid value {number!r}")
-        self.policy()
-        self.strata()
-        for protocol in self.protocols:
-            self.task(protocol)
-
-    @classmethod
-    def from_params(cls, nav: Mapping[str, Any], seed: int) -> NavConfig:
-        known = {f for f in cls.__dataclass_fields__}
-        # `models` is read by the stage, `multi` and `sequential` by
-        # nav_eval.task_eval.TasksConfig; any other unknown key is a typo that would
-        # silently leave a setting at its default.
-        unknown = sorted(set(nav) - known - {"seed", *OTHER_KEYS})
-        if unknown:
-            raise InputError(f"params nav: unknown key(s) {unknown}; known: {sorted(known - {'seed'} | OTHER_KEYS)}")
-        kw = {k: v for k, v in nav.items() if k in known}
-        for k in ("protocols", "baselines"):
-            if k in kw:
-                kw[k] = tuple(kw[k] or ())
-        return cls(**kw, seed=int(seed))
-
-    def policy(self) -> PolicyConfig:
-        return PolicyConfig(int(self.step_multiple), self.move_mode, float(self.max_path_factor))
-
-    def task(self, protocol: str) -> TaskConfig:
-        return TaskConfig(protocol, self.accounting, float(self.success_distance), float(self.seed_success_sq_distance),
-                          bool(self.objectnav_auto_stop))
-
-    def strata(self) -> StrataConfig:
-        return StrataConfig(float(self.hard_min_nodes), float(self.hard_min_metres))
-
-    def benchmark(self) -> BenchmarkConfig:
-        return BenchmarkConfig(int(self.bootstrap_samples), float(self.confidence), int(self.permutation_samples),
-                               float(self.power), int(self.seed))
-
-    def unit(self, protocol: str, cell_size: float) -> float:
-        """Length of one node-step in the protocol's unit (for the l buckets) on a
-        grid of ``cell_size`` metres."""
-        return TASK_TYPES[protocol].length_unit(self.accounting, cell_size)
-
-    def unit_name(self, protocol: str) -> str:
-        """What the protocol's lengths count: ``nodes`` or ``metres``."""
-        return TASK_TYPES[protocol].length_name(self.accounting)
 
 
 @dataclass
@@ -561,7 +464,7 @@ def assemble_single(results: Sequence[SceneEpisodes], plan: SinglePlan, embeddin
     units = {p: config.unit(p, plan.cell_size) for p in config.protocols}
     summary = summarize(paper.drop(columns=["episode_set", "stratum"]), units, config.bootstrap_samples,
                         config.confidence, config.seed)
-    summary["config"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()}
+    summary["config"] = config.recorded()
     summary["grid_size"] = plan.cell_size
     summary["episodes_per_agent_protocol"] = len(specs)
     summary["scenes"] = len(results)

@@ -27,8 +27,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from kg.errors import InputError
+from nav_eval.choices import ACCOUNTINGS
 
-ACCOUNTINGS = ("seed", "metric")
 #: 8-neighbour offsets in a fixed order (dx, dz): orthogonal first.
 OFFSETS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
 #: seed accounting: cost = weight * _HOP_SCALE + hops, exact in float64.

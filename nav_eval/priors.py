@@ -32,12 +32,11 @@ import numpy as np
 
 from kg.errors import InputError
 from nav_eval.agents import Choose, SubgoalScorer, rank_chooser, score_ranks
+from nav_eval.choices import JOINT_SCORES
 from nav_eval.controls import RANDOM, SCENE_ORACLE_PRIOR, SceneOraclePriorAgent
 from nav_eval.env import SceneEnv
 from nav_eval.grid import tie_rounded
 from nav_eval.task import Task
-
-JOINT_SCORES = ("max", "softmax")
 
 #: ``chooser(segment task, the per-target tasks it searches for) -> Choose``
 ChooserFor = Callable[[Task, Sequence[Task]], Choose]

@@ -26,13 +26,13 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from kg import vocabulary
+from nav_eval.config import NavConfig, TasksConfig
 from nav_eval.context_agent import DecisionScorer
 from nav_eval.controls import cooccurrence_prior
 from nav_eval.env import SceneEnv, SceneSource
 from nav_eval.evaluate import (
     Embedding,
     LazyEnvs,
-    NavConfig,
     NavResult,
     SceneEpisodes,
     SinglePlan,
@@ -47,7 +47,7 @@ from nav_eval.evaluate import (
     split_scenes,
 )
 from nav_eval.mapping import Mapper, Progress, map_here
-from nav_eval.task_eval import SceneTasks, TaskPlan, TaskResult, TasksConfig, assemble_tasks, play_task_scene, task_plan
+from nav_eval.task_eval import SceneTasks, TaskPlan, TaskResult, assemble_tasks, play_task_scene, task_plan
 
 if TYPE_CHECKING:
     import pandas as pd

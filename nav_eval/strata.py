@@ -33,9 +33,6 @@ from kg.errors import InputError
 from nav_eval.env import SceneEnv
 from nav_eval.task import TaskConfig
 
-STRATA = ("trivial", "medium", "hard", "unreachable")
-#: strata whose episodes count in SR/SPL denominators.
-PLAYABLE_STRATA = ("trivial", "medium", "hard")
 _EPS = 1e-9
 
 

@@ -33,8 +33,9 @@ from typing import ClassVar, Protocol
 import numpy as np
 
 from kg.errors import InputError
+from nav_eval.choices import ACCOUNTINGS, PROTOCOLS
 from nav_eval.env import SceneEnv
-from nav_eval.grid import ACCOUNTINGS, Grid, tie_argmin
+from nav_eval.grid import Grid, tie_argmin
 
 
 @dataclass(frozen=True)
@@ -250,7 +251,6 @@ class ObjectNavTask:
 #: protocol name -> task type.
 TASK_TYPES: dict[str, type[SeedTask] | type[ObjectNavTask]] = {SeedTask.protocol: SeedTask,
                                                                 ObjectNavTask.protocol: ObjectNavTask}
-PROTOCOLS: tuple[str, ...] = tuple(TASK_TYPES)
 
 
 def make_task(env: SceneEnv, query: str, start: int, config: TaskConfig) -> Task:

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -40,9 +40,9 @@ import pandas as pd
 import pyarrow as pa
 
 from kg import vocabulary
-from kg.errors import InputError
 from nav_eval.agents import EmbeddingScorer, SimilarityMatrix
 from nav_eval.benchmark import BenchmarkConfig
+from nav_eval.config import NavConfig, TasksConfig
 from nav_eval.controls import (
     COOCCURRENCE_PRIOR,
     InvertedScorer,
@@ -52,7 +52,6 @@ from nav_eval.controls import (
 from nav_eval.env import SceneEnv, SceneSource
 from nav_eval.episodes import stable_seed
 from nav_eval.evaluate import (
-    NavConfig,
     candidate_types,
     json_safe,
     prior_matrix,
@@ -63,7 +62,7 @@ from nav_eval.evaluate import (
 from nav_eval.mapping import Mapper, Progress, map_here
 from nav_eval.metrics import EXCLUDED_REASONS, spl_terms
 from nav_eval.multi import GREEDY, JOINT, MultiObjectAgent, MultiObjectTask, MultiOracle, MultiResult, SegmentCache
-from nav_eval.priors import JOINT_SCORES, Prior, RandomPrior, SceneOraclePrior, SimilarityPrior
+from nav_eval.priors import Prior, RandomPrior, SceneOraclePrior, SimilarityPrior
 from nav_eval.sequential import MEMORY, NO_MEMORY, SequenceResult, SequentialAgent, SequentialOracle, SequentialTask
 from nav_eval.stats import SceneBootstrap, paired_scene_test, sign_flip_p
 
@@ -76,73 +75,6 @@ ORACLE = "oracle"
 MAX_DRAWS = 100
 #: reasons left out of every mean (the episode has no target to reach)
 INVALID_REASONS = (*EXCLUDED_REASONS, "no_success_cell")
-
-
-@dataclass(frozen=True)
-class MultiConfig:
-    """``nav.multi``: the multi-object task (module docstring)."""
-
-    enabled: bool = False
-    n: tuple[int, ...] = (2, 3)
-    episodes_per_scene: int = 20
-    joint_score: str = "max"
-    temperature: float = 0.1
-
-    def __post_init__(self) -> None:
-        if not self.n or any(not 1 <= int(k) <= 3 for k in self.n) or len(set(self.n)) != len(self.n):
-            raise InputError(f"nav.multi.n must be distinct sizes in 1..3 (the tour is exact up to 3), got {self.n}")
-        if self.episodes_per_scene < 1:
-            raise InputError(f"nav.multi.episodes_per_scene must be at least 1, got {self.episodes_per_scene}")
-        if self.joint_score not in JOINT_SCORES:
-            raise InputError(f"nav.multi.joint_score must be one of {JOINT_SCORES}, got {self.joint_score!r}")
-        if not self.temperature > 0:
-            raise InputError(f"nav.multi.temperature must be positive, got {self.temperature!r}")
-
-
-@dataclass(frozen=True)
-class SequentialConfig:
-    """``nav.sequential``: the sequential task (module docstring)."""
-
-    enabled: bool = False
-    k: int = 3
-    episodes_per_scene: int = 20
-    remembered_candidates: bool = True
-
-    def __post_init__(self) -> None:
-        if self.k < 1:
-            raise InputError(f"nav.sequential.k must be at least 1, got {self.k}")
-        if self.episodes_per_scene < 1:
-            raise InputError(f"nav.sequential.episodes_per_scene must be at least 1, got {self.episodes_per_scene}")
-
-
-@dataclass(frozen=True)
-class TasksConfig:
-    multi: MultiConfig = field(default_factory=MultiConfig)
-    sequential: SequentialConfig = field(default_factory=SequentialConfig)
-
-    @property
-    def enabled(self) -> bool:
-        return self.multi.enabled or self.sequential.enabled
-
-    @classmethod
-    def from_params(cls, nav: Mapping[str, Any]) -> TasksConfig:
-        """From params ``nav`` (its ``multi`` and ``sequential`` sections; absent = defaults)."""
-        out: dict[str, Any] = {}
-        for key, kind in (("multi", MultiConfig), ("sequential", SequentialConfig)):
-            section = nav.get(key) or {}
-            known = set(kind.__dataclass_fields__)
-            unknown = sorted(set(section) - known)
-            if unknown:
-                raise InputError(f"params nav.{key}: unknown key(s) {unknown}; known: {sorted(known)}")
-            kw = dict(section)
-            if "n" in kw:
-                kw["n"] = tuple(int(v) for v in (kw["n"] or ()))
-            out[key] = kind(**kw)
-        return cls(**out)
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"multi": {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.multi.__dict__.items()},
-                "sequential": dict(self.sequential.__dict__)}
 
 
 # -- episodes -------------------------------------------------------------------------

@@ -10,7 +10,10 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from pipeline.engine import RunOptions
 
 EXIT_OK = 0
 EXIT_STALE_OR_FAILED = 1
@@ -69,14 +72,12 @@ def do_status(project_dir: Path | None, stages: Sequence[str] = (), overrides: S
     return EXIT_STALE_OR_FAILED if any(not s.fresh for s in shown) else EXIT_OK
 
 
-def do_run(project_dir: Path | None, stages: Sequence[str] = (), overrides: Sequence[str] = (), *,
-           downstream: bool = False, force: bool = False, dry_run: bool = False, no_upstream: bool = False,
-           wait: bool = False, quiet: int = 0, executor: str | None = None, address: str | None = None) -> int:
+def do_run(project_dir: Path | None, options: RunOptions, overrides: Sequence[str] = (), quiet: int = 0) -> int:
     """Run the selected stale stages; print the timing table (unless quiet) or the dry-run plan."""
     import signal
 
-    from pipeline.engine import RunOptions, timing_table
     from pipeline.engine import run as run_engine
+    from pipeline.engine import timing_table
     from pipeline.errors import PipelineError
     from pipeline.project import load_project
 
@@ -86,13 +87,11 @@ def do_run(project_dir: Path | None, stages: Sequence[str] = (), overrides: Sequ
 
     signal.signal(signal.SIGTERM, _terminate)
     try:
-        project = load_project(project_dir, overrides, use_parse_cache=not dry_run)
-        options = RunOptions(targets=tuple(stages), downstream=downstream, force=force, dry_run=dry_run,
-                             upstream=not no_upstream, wait=wait, executor=executor, address=address)
+        project = load_project(project_dir, overrides, use_parse_cache=not options.dry_run)
         report = run_engine(project, options)
     except PipelineError as exc:
         return fail(exc)
-    if dry_run:
+    if options.dry_run:
         for r in report.results:
             out(f"would run {r.name}: " + "; ".join(r.reasons) if r.action == "would run" else f"fresh     {r.name}")
         out("(dry run: nothing was changed)")

@@ -56,7 +56,9 @@ def _fast_path(args: Sequence[str]) -> int | None:
     try:
         if command == "status":
             return actions.do_status(project, rest)
-        return actions.do_run(project, rest, quiet=quiet)
+        from pipeline.engine import RunOptions
+
+        return actions.do_run(project, RunOptions(targets=tuple(rest)), quiet=quiet)
     except KeyboardInterrupt:
         actions.err("interrupted")
         return actions.EXIT_INTERRUPTED

@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from pipeline.project import Project
 
 from pipeline.actions import EXIT_STALE_OR_FAILED, EXIT_USAGE, do_run, do_status, fail
+from pipeline.executor import MAX_WORKERS
 from pipeline.logs import setup_logging
 
 
@@ -187,16 +188,23 @@ def cli(ctx: click.Context, project: Path | None, verbose: int, quiet: int) -> N
 @click.option("--address", default=None, metavar="HOST:PORT",
               help="The Ray cluster's head (implies --executor ray). Default: $PIPELINE_RAY_ADDRESS, or a Ray "
                    "instance started on this machine for the run.")
+@click.option("--workers", type=click.IntRange(1, MAX_WORKERS), default=None, metavar="N",
+              help="Threads or processes of the local executor. Default: $PIPELINE_WORKERS, or the CPUs this "
+                   "process may use. Never changes an output, so never makes a stage stale.")
 @click.pass_context
 def run(ctx: click.Context, stages: tuple[str, ...], overrides: tuple[str, ...], downstream: bool, force: bool,
-        dry_run: bool, no_upstream: bool, wait: bool, executor: str | None, address: str | None) -> None:
+        dry_run: bool, no_upstream: bool, wait: bool, executor: str | None, address: str | None,
+        workers: int | None) -> None:
     """Run STAGES (default: all) that are stale, in DAG order, with their stale upstream.
 
     A failed stage skips only the stages below it. Exit status: 0 success, 1 a stage
     failed, 2 bad usage or project, 3 another run holds the project, 130 interrupted.
     """
-    sys.exit(do_run(ctx.obj["project"], stages, overrides, downstream=downstream, force=force, dry_run=dry_run,
-                    no_upstream=no_upstream, wait=wait, quiet=ctx.obj["quiet"], executor=executor, address=address))
+    from pipeline.engine import RunOptions
+
+    options = RunOptions(targets=tuple(stages), downstream=downstream, force=force, dry_run=dry_run,
+                         upstream=not no_upstream, wait=wait, executor=executor, address=address, workers=workers)
+    sys.exit(do_run(ctx.obj["project"], options, overrides, quiet=ctx.obj["quiet"]))
 
 
 @cli.command()

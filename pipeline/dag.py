@@ -81,46 +81,61 @@ def _depends_on(dep: str, out: str) -> bool:
 def validate_specs(stages: Sequence[StageSpec]) -> None:
     seen: set[str] = set()
     for spec in stages:
-        if not isinstance(spec, StageSpec):
-            raise DagError(f"the stage list holds {spec!r}, which is not a pipeline.stage.StageSpec")
-        if not _NAME.fullmatch(spec.name or ""):
-            raise DagError(f"stage name {spec.name!r} must be an identifier (letters, digits, _ or -)")
-        if spec.name in seen:
-            raise DagError(f"two stages are named {spec.name!r}")
+        _check_identity(spec, seen)
         seen.add(spec.name)
-        if spec.name == "all":
-            raise DagError("'all' is reserved (`pipeline run all`) and cannot name a stage")
-        if ":" not in spec.entry:
-            raise DagError(f"stage {spec.name!r}: entry {spec.entry!r} must be 'module:function'")
-        for field in ("deps", "outs", "code", "metrics", "plots"):
-            values = getattr(spec, field)
-            if isinstance(values, str):
-                raise DagError(f"stage {spec.name!r}: {field} must be a tuple of paths, got the string {values!r}")
-            for path in values:
-                check_path(path.path if isinstance(path, Plot) else path, spec.name, field)
-        if isinstance(spec.params, str):
-            raise DagError(f"stage {spec.name!r}: params must be a tuple of keys, got the string {spec.params!r}")
-        for i, a in enumerate(spec.outs):
-            for b in spec.outs[i + 1 :]:
-                if overlaps(a, b):
-                    raise DagError(f"stage {spec.name!r} declares overlapping outputs {a!r} and {b!r}")
-        if isinstance(spec.persist, str):
-            raise DagError(f"stage {spec.name!r}: persist must be a tuple of outs, got the string {spec.persist!r}")
-        for path in spec.persist:
-            if path not in spec.outs:
-                raise DagError(f"stage {spec.name!r}: persist entry {path!r} is not one of its outs")
-        for path in spec.metrics + tuple(p.path for p in spec.plot_entries):
-            if not any(contains(out, path) for out in spec.outs):
+        _check_paths(spec)
+        _check_outs(spec)
+
+
+def _check_identity(spec: object, seen: set[str]) -> None:
+    """A StageSpec with a fresh, usable name and a ``module:function`` entry."""
+    if not isinstance(spec, StageSpec):
+        raise DagError(f"the stage list holds {spec!r}, which is not a pipeline.stage.StageSpec")
+    if not _NAME.fullmatch(spec.name or ""):
+        raise DagError(f"stage name {spec.name!r} must be an identifier (letters, digits, _ or -)")
+    if spec.name in seen:
+        raise DagError(f"two stages are named {spec.name!r}")
+    if spec.name == "all":
+        raise DagError("'all' is reserved (`pipeline run all`) and cannot name a stage")
+    if ":" not in spec.entry:
+        raise DagError(f"stage {spec.name!r}: entry {spec.entry!r} must be 'module:function'")
+
+
+def _check_paths(spec: StageSpec) -> None:
+    """Every declared path a tuple of project paths, the params a tuple of keys."""
+    for field in ("deps", "outs", "code", "metrics", "plots"):
+        values = getattr(spec, field)
+        if isinstance(values, str):
+            raise DagError(f"stage {spec.name!r}: {field} must be a tuple of paths, got the string {values!r}")
+        for path in values:
+            check_path(path.path if isinstance(path, Plot) else path, spec.name, field)
+    if isinstance(spec.params, str):
+        raise DagError(f"stage {spec.name!r}: params must be a tuple of keys, got the string {spec.params!r}")
+    if isinstance(spec.persist, str):
+        raise DagError(f"stage {spec.name!r}: persist must be a tuple of outs, got the string {spec.persist!r}")
+
+
+def _check_outs(spec: StageSpec) -> None:
+    """Outs apart from each other and from the deps; persist, metrics and plots among them."""
+    for i, a in enumerate(spec.outs):
+        for b in spec.outs[i + 1 :]:
+            if overlaps(a, b):
+                raise DagError(f"stage {spec.name!r} declares overlapping outputs {a!r} and {b!r}")
+    for path in spec.persist:
+        if path not in spec.outs:
+            raise DagError(f"stage {spec.name!r}: persist entry {path!r} is not one of its outs")
+    for path in spec.metrics + tuple(p.path for p in spec.plot_entries):
+        if not any(contains(out, path) for out in spec.outs):
+            raise DagError(
+                f"stage {spec.name!r}: metrics/plots entry {path!r} is not one of its outs "
+                "nor inside an out folder"
+            )
+    for dep in spec.deps:
+        for out in spec.outs:
+            if overlaps(dep, out):
                 raise DagError(
-                    f"stage {spec.name!r}: metrics/plots entry {path!r} is not one of its outs "
-                    "nor inside an out folder"
+                    f"cycle: stage {spec.name!r} depends on its own output ({dep!r} overlaps {out!r})"
                 )
-        for dep in spec.deps:
-            for out in spec.outs:
-                if overlaps(dep, out):
-                    raise DagError(
-                        f"cycle: stage {spec.name!r} depends on its own output ({dep!r} overlaps {out!r})"
-                    )
 
 
 def build_dag(stages: Sequence[StageSpec]) -> Dag:

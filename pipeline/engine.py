@@ -29,7 +29,7 @@ from typing import Any
 
 from pipeline import audit
 from pipeline.errors import PipelineError, ProjectError, RunLockedError, is_user_error
-from pipeline.executor import Executor, choose_executor
+from pipeline.executor import Executor, ExecutorChoice, choose_executor
 from pipeline.executors import open_executor
 from pipeline.faults import fault_point
 from pipeline.hashing import HashCache
@@ -61,6 +61,9 @@ class RunOptions:
     #: The Ray cluster (HOST:PORT) for the ray executor; None = $PIPELINE_RAY_ADDRESS, or
     #: a Ray instance started on this machine for the run.
     address: str | None = None
+    #: The local executor's threads or processes; None = $PIPELINE_WORKERS, or the CPUs
+    #: this process may use. Like the executor, never in the lock: it changes no output.
+    workers: int | None = None
 
 
 @dataclass(frozen=True)
@@ -129,13 +132,13 @@ class EngineContext(StageContext):
             )
         return super().out(rel)
 
-    def param(self, dotted: str, default: Any = ...) -> Any:
+    def param(self, dotted: str) -> Any:
         if not any(dotted == k or dotted.startswith(k + ".") for k in self.stage.params):
             raise KeyError(
                 f"stage {self.stage.name!r} reads param {dotted!r}, which it does not declare "
                 f"(its params: {list(self.stage.params)}; declare it in the stage list)"
             )
-        return super().param(dotted, default)
+        return super().param(dotted)
 
 
 def _named_targets(options: RunOptions) -> list[str]:
@@ -335,7 +338,7 @@ def open_policy(project: Project, spec: StageSpec, stage_tmp: Path) -> audit.Ope
 
 def execute_stage(
     project: Project, spec: StageSpec, cache: HashCache, lock: dict[str, StageLock],
-    executor: Executor | None = None,
+    executor: Executor | None = None, workers: int = 1,
 ) -> StageLock:
     """Run one stage atomically; on success update ``lock`` (in memory and on disk)."""
     inputs = current_inputs(project, spec, cache)  # recorded as what the stage saw
@@ -360,6 +363,7 @@ def execute_stage(
         log=logging.getLogger(f"pipeline.stage.{spec.name}"),
         code_hash=inputs.code_hash(),
         executor=executor,
+        workers=workers,
         stage=spec,
     )
     try:
@@ -425,94 +429,109 @@ def run(project: Project, options: RunOptions = RunOptions()) -> RunReport:
     Raises RunLockedError when another run holds the project; returns a report
     otherwise (a failed or interrupted stage is recorded in it, not raised).
     """
-    choice = choose_executor(options.executor, options.address)
+    choice = choose_executor(options.executor, options.address, options.workers)
     if options.dry_run:
         return dry_run(project, options)
     started = time.perf_counter()
-    report = RunReport()
     held = ExitStack()
     try:
         held.enter_context(run_lock(project, wait=options.wait))
     except ReadOnlyProjectError as exc:
-        # Nothing can be written; when nothing needs to be, a run is just a status.
-        plan = dry_run(project, options)
-        stale = [r.name for r in plan.results if r.action == "would run"]
-        if stale:
-            raise ReadOnlyProjectError(
-                f"{exc}: the project is read-only, and {', '.join(stale)} would need to run"
-            ) from None
-        plan.seconds = time.perf_counter() - started
-        return plan
+        return _read_only_run(project, options, exc, started)
     with held:
-        _require_folder(tmp_root(project))
-        executor = open_executor(choice, project.root)
-        clean_tmp(project)
-        cache = HashCache(project.root, project.state_dir / "state.json")
-        lock = read_lock(project.lock_path, project.parse_cache)
-        selected = select_stages(project, options)
-        forced = forced_stages(project, options)
-        stopped = False  # Ctrl-C: nothing more runs
-        failed: set[str] = set()  # a failure skips only what depends on it
-        try:
-            for name in selected:
-                blocked = [u for u in project.dag.ancestors([name]) if u in failed]
-                if stopped or blocked:
-                    why = ("interrupted",) if stopped else tuple(
-                        f"upstream {u} failed" for u in project.dag.sort(blocked)
-                    )
-                    report.results.append(StageResult(name, "not run", reasons=why))
-                    continue
-                spec = project.stage(name)
-                reasons = _own_reasons(project, spec, cache, lock)
-                if not reasons and name not in forced:
-                    log.debug("%s: fresh", name)
-                    report.results.append(StageResult(name, "fresh"))
-                    continue
-                reasons = reasons or ("forced (--force)",)
-                log.info("running %s (%s)", name, "; ".join(reasons))
-                t0 = time.perf_counter()
-                try:
-                    execute_stage(project, spec, cache, lock, executor)
-                except KeyboardInterrupt:
-                    report.results.append(
-                        StageResult(name, "interrupted", time.perf_counter() - t0, reasons, "interrupted (Ctrl-C)")
-                    )
-                    log.error("%s: interrupted; its old outputs and lock entry are unchanged", name)
-                    stopped = True
-                    continue
-                except StageNotImplemented as exc:
-                    error = f"not implemented: {exc}"
-                    log.error("%s: %s", name, error)
-                except PipelineError as exc:
-                    error = str(exc)
-                    log.error("%s: %s", name, error)
-                except Exception as exc:
-                    resource = _resource_error(exc)
-                    if resource is not None:  # the machine's limit, not a bug: no traceback
-                        error = resource
-                        log.error("%s: %s", name, error)
-                    elif is_user_error(exc):  # bad input, named by the message: no traceback
-                        error = str(exc)
-                        log.error("%s: %s", name, error)
-                    else:  # the stage's own bug: show where
-                        import traceback
-
-                        error = f"{type(exc).__name__}: {exc}"
-                        log.error("%s failed:\n%s", name, traceback.format_exc().rstrip())
-                else:
-                    seconds = time.perf_counter() - t0
-                    log.info("%s: done in %.2f s", name, seconds)
-                    report.results.append(StageResult(name, "ran", seconds, reasons))
-                    cache.save()
-                    continue
-                report.results.append(StageResult(name, "failed", time.perf_counter() - t0, reasons, error))
-                failed.add(name)
-        finally:
-            executor.close()
-            cache.save()
-            project.save_caches()
+        report = _run_stages(project, options, choice)
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _read_only_run(project: Project, options: RunOptions, exc: ReadOnlyProjectError, started: float) -> RunReport:
+    """Nothing can be written; when nothing needs to be, a run is just a status."""
+    plan = dry_run(project, options)
+    stale = [r.name for r in plan.results if r.action == "would run"]
+    if stale:
+        raise ReadOnlyProjectError(
+            f"{exc}: the project is read-only, and {', '.join(stale)} would need to run"
+        ) from None
+    plan.seconds = time.perf_counter() - started
+    return plan
+
+
+def _run_stages(project: Project, options: RunOptions, choice: ExecutorChoice) -> RunReport:
+    """The selected stages in DAG order, each run when stale or forced, under the run lock."""
+    report = RunReport()
+    _require_folder(tmp_root(project))
+    executor = open_executor(choice, project.root)
+    clean_tmp(project)
+    cache = HashCache(project.root, project.state_dir / "state.json")
+    lock = read_lock(project.lock_path, project.parse_cache)
+    selected = select_stages(project, options)
+    forced = forced_stages(project, options)
+    stopped = False  # Ctrl-C: nothing more runs
+    failed: set[str] = set()  # a failure skips only what depends on it
+    try:
+        for name in selected:
+            blocked = [u for u in project.dag.ancestors([name]) if u in failed]
+            if stopped or blocked:
+                why = ("interrupted",) if stopped else tuple(
+                    f"upstream {u} failed" for u in project.dag.sort(blocked)
+                )
+                report.results.append(StageResult(name, "not run", reasons=why))
+                continue
+            spec = project.stage(name)
+            reasons = _own_reasons(project, spec, cache, lock)
+            if not reasons and name not in forced:
+                log.debug("%s: fresh", name)
+                report.results.append(StageResult(name, "fresh"))
+                continue
+            result = _run_one(project, spec, cache, lock, (executor, choice.workers), reasons or ("forced (--force)",))
+            report.results.append(result)
+            stopped = result.action == "interrupted"
+            if result.action == "failed":
+                failed.add(name)
+    finally:
+        executor.close()
+        cache.save()
+        project.save_caches()
+    return report
+
+
+def _run_one(project: Project, spec: StageSpec, cache: HashCache, lock: dict[str, StageLock],
+             where: tuple[Executor, int], reasons: tuple[str, ...]) -> StageResult:
+    """One stale stage run (on ``where``: the executor and its workers) and what became of it."""
+    name = spec.name
+    log.info("running %s (%s)", name, "; ".join(reasons))
+    t0 = time.perf_counter()
+    try:
+        execute_stage(project, spec, cache, lock, *where)
+    except KeyboardInterrupt:
+        log.error("%s: interrupted; its old outputs and lock entry are unchanged", name)
+        return StageResult(name, "interrupted", time.perf_counter() - t0, reasons, "interrupted (Ctrl-C)")
+    except Exception as exc:
+        return StageResult(name, "failed", time.perf_counter() - t0, reasons, _failure(name, exc))
+    seconds = time.perf_counter() - t0
+    log.info("%s: done in %.2f s", name, seconds)
+    cache.save()
+    return StageResult(name, "ran", seconds, reasons)
+
+
+def _failure(name: str, exc: Exception) -> str:
+    """The error line of a failed stage, logged: a traceback only for the stage's own bug."""
+    if isinstance(exc, StageNotImplemented):
+        error = f"not implemented: {exc}"
+    elif isinstance(exc, PipelineError):
+        error = str(exc)
+    elif (resource := _resource_error(exc)) is not None:  # the machine's limit, not a bug: no traceback
+        error = resource
+    elif is_user_error(exc):  # bad input, named by the message: no traceback
+        error = str(exc)
+    else:  # the stage's own bug: show where
+        import traceback
+
+        error = f"{type(exc).__name__}: {exc}"
+        log.error("%s failed:\n%s", name, traceback.format_exc().rstrip())
+        return error
+    log.error("%s: %s", name, error)
+    return error
 
 
 def _resource_error(exc: BaseException) -> str | None:

@@ -18,9 +18,10 @@ Two executors:
 - ``ray``: tasks on a Ray cluster (pipeline/ray_executor.py): an existing one at
   ``--address HOST:PORT``, or a Ray instance started on this machine for the run.
 
-Which executor runs a stage is chosen per run (``pipeline run --executor``,
-``PIPELINE_EXECUTOR``, ``PIPELINE_RAY_ADDRESS``), is no param and is not in the lock:
-it never changes a result, so it never makes a stage stale.
+Which executor runs a stage, and on how many local workers, is chosen per run
+(``pipeline run --executor``, ``--workers``, ``PIPELINE_EXECUTOR``,
+``PIPELINE_RAY_ADDRESS``, ``PIPELINE_WORKERS``), is no param and is not in the lock: it
+never changes a result, so it never makes a stage stale.
 
 This module imports nothing beyond the standard library: the no-op run imports it.
 """
@@ -47,7 +48,10 @@ Progress = Callable[[Iterable[Any]], Iterable[Any]]
 
 EXECUTOR_ENV = "PIPELINE_EXECUTOR"
 ADDRESS_ENV = "PIPELINE_RAY_ADDRESS"
+WORKERS_ENV = "PIPELINE_WORKERS"
 KINDS = ("local", "ray")
+#: the most local workers a run takes (threads or processes of this machine)
+MAX_WORKERS = 256
 RAY_INSTALL_HINT = "pip install '.[ray]' (or pip install 'ray>=2.40')"
 
 
@@ -82,10 +86,12 @@ class Executor(Protocol):
 @dataclass(frozen=True)
 class ExecutorChoice:
     """The executor a run uses: ``local``, or ``ray`` at ``address`` (None: a Ray
-    instance started on this machine for the run)."""
+    instance started on this machine for the run); ``workers``: the threads or
+    processes of the local executor (a cluster schedules by its own CPUs)."""
 
     kind: str = "local"
     address: str | None = None
+    workers: int = 1
 
     def describe(self) -> str:
         if self.kind != "ray":
@@ -93,14 +99,42 @@ class ExecutorChoice:
         return f"ray at {self.address}" if self.address else "ray (a local instance for this run)"
 
 
-def choose_executor(kind: str | None = None, address: str | None = None,
+def choose_executor(kind: str | None = None, address: str | None = None, workers: int | None = None,
                     environ: Mapping[str, str] | None = None) -> ExecutorChoice:
-    """The executor from the command line (``kind``, ``address``; None = not given),
-    falling back on ``PIPELINE_EXECUTOR`` and ``PIPELINE_RAY_ADDRESS``.
+    """The executor from the command line (``kind``, ``address``, ``workers``; None = not
+    given), falling back on ``PIPELINE_EXECUTOR``, ``PIPELINE_RAY_ADDRESS`` and
+    ``PIPELINE_WORKERS`` (default: the CPUs this process may use).
 
     An address given on the command line selects ``ray`` by itself; the address
     from the environment is used only when the executor is ``ray``."""
     env = os.environ if environ is None else environ
+    place = _choose_place(kind, address, env)
+    return ExecutorChoice(place.kind, place.address, choose_workers(workers, env))
+
+
+def choose_workers(given: int | None, env: Mapping[str, str]) -> int:
+    """The run's local workers: ``given`` (``--workers``), else ``PIPELINE_WORKERS``, else
+    the CPUs this process may use (at most :data:`MAX_WORKERS`)."""
+    if given is None:
+        text = env.get(WORKERS_ENV, "").strip()
+        if not text:
+            return max(1, min(_usable_cpus(), MAX_WORKERS))
+        if not text.isdigit():
+            raise ExecutorError(f"{WORKERS_ENV}: {text!r} is not a number of workers (1 to {MAX_WORKERS})")
+        given, where = int(text), WORKERS_ENV
+    else:
+        where = "--workers"
+    if not 1 <= given <= MAX_WORKERS:
+        raise ExecutorError(f"{where}: {given} workers: expected 1 to {MAX_WORKERS}")
+    return given
+
+
+def _usable_cpus() -> int:
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+
+
+def _choose_place(kind: str | None, address: str | None, env: Mapping[str, str]) -> ExecutorChoice:
     if kind is None and address is not None:
         kind = "ray"
     where = "--executor"

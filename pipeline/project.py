@@ -149,24 +149,23 @@ def engine_config(root: Path, cache: ParseCache = NO_CACHE) -> dict[str, Any]:
     return dict(config)
 
 
-def _schema_files(root: Path, config: dict[str, Any]) -> list[Path]:
-    """params.yaml, the schema's module and the schema language: what a schema check
-    depends on (empty when the module is not a file in the root: always checked)."""
+def _schema_files(root: Path, config: dict[str, Any], code: CodeIndex) -> list[Path]:
+    """params.yaml, the schema's module with the project files it imports (a schema may
+    be derived from the project's config classes) and the schema language: what a
+    schema check depends on (empty when the module is not a file in the root: always
+    checked)."""
     module = str(config["params-schema"]).partition(":")[0]
     path = root.joinpath(*module.split("."))
     source = path.with_suffix(".py") if path.with_suffix(".py").is_file() else path / "__init__.py"
     if not source.is_file():
         return []
-    return [root / PARAMS_FILE, source, Path(__file__).with_name("schema.py")]
+    imported = [Path(p) for _, p in code.closure(module).files]
+    return [root / PARAMS_FILE, source, *imported, Path(__file__).with_name("schema.py")]
 
 
 def own_packages(config: dict[str, Any]) -> tuple[str, ...] | None:
     packages = config.get("packages")
     return tuple(packages) if packages else None
-
-
-def stage_list_ref(root: Path, cache: ParseCache = NO_CACHE) -> str:
-    return str(engine_config(root, cache)["stages"])
 
 
 def _purge_foreign_modules(top: str, root: Path) -> None:
@@ -237,7 +236,9 @@ def load_project(
     dag = build_dag(stages)
     params = apply_overrides(load_params(root / PARAMS_FILE, cache), overrides, source=str(root / PARAMS_FILE),
                              check_kinds=not config.get("params-schema"))
-    schema_files = _schema_files(root, config) if config.get("params-schema") else []
+    state = root / STATE_DIR
+    code_index = CodeIndex(root, state / "codedeps.json", own_packages(config))
+    schema_files = _schema_files(root, config, code_index) if config.get("params-schema") else []
     if schema_files and not overrides and cache.checked("params-schema", schema_files):
         pass  # this params.yaml was checked against this schema before: nothing to import
     elif config.get("params-schema"):
@@ -256,10 +257,9 @@ def load_project(
 
     SHOWN_LOGGERS.update(own_packages(config) or ())
     # The code caches are read even on a dry run; only the commands that may write call save_caches().
-    state = root / STATE_DIR
     return Project(
         root=root, stages=stages, dag=dag, params=params, overrides=tuple(overrides), parse_cache=cache,
         config=config,
-        code_index=CodeIndex(root, state / "codedeps.json", own_packages(config)),
+        code_index=code_index,
         package_versions=PackageVersions(state / "packages.json"),
     )

@@ -51,7 +51,7 @@ class StageSpec:
     #: Files or folders the stage writes; each must be written through ctx.out().
     #: A folder is declared with a trailing "/" ("data/kg/").
     outs: tuple[str, ...] = ()
-    #: Dotted keys of params.yaml whose values the stage depends on ("kg.near_gap").
+    #: Dotted keys of params.yaml whose values the stage depends on ("extract.near_gap").
     params: tuple[str, ...] = ()
     #: Dotted params keys whose value names an input file or folder (relative to the
     #: project root, or absolute; null = none): hashed like deps, so editing the
@@ -103,9 +103,12 @@ class StageContext:
     #: Where ``map`` runs work items: the run's executor under the engine (local
     #: threads, or a Ray cluster); None on a hand-built context (this process).
     executor: Executor | None = None
+    #: The local executor's threads or processes: the run's choice (``pipeline run
+    #: --workers``, ``PIPELINE_WORKERS``), no param; 1 on a hand-built context.
+    workers: int = 1
 
     def map(self, fn: Callable[..., R], items: Iterable[Any], *, shared: Mapping[str, Any] | None = None,
-            workers: int = 1, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+            workers: int | None = None, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
             processes: bool = False) -> list[R]:
         """``[fn(item, **shared) for item in items]``, run on the run's executor.
 
@@ -114,19 +117,21 @@ class StageContext:
         independent work items (one per scene), ``shared`` the inputs every call
         reads (sent once per machine, not once per item). The results are in the
         order of ``items`` whatever the executor; it writes nothing: the stage
-        assembles the results and writes its outs through ``out()``. ``workers``:
-        threads of the local executor (a cluster schedules by its own CPUs), or its
-        processes with ``processes=True`` (for pure-Python work, which threads would
-        run one at a time under the GIL; ``shared`` is then sent once per process);
+        assembles the results and writes its outs through ``out()``. The local
+        executor runs them on the run's :attr:`workers` threads (``workers``: another
+        count; a cluster schedules by its own CPUs), or processes with
+        ``processes=True`` (for pure-Python work, which threads would run one at a
+        time under the GIL; ``shared`` is then sent once per process);
         ``progress`` wraps the in-order iterator of results (a progress bar).
         """
         from pipeline.executor import LocalExecutor
 
         executor = self.executor if self.executor is not None else LocalExecutor()
-        return executor.map(fn, list(items), dict(shared or {}), max(int(workers), 1), progress, processes=processes)
+        return executor.map(fn, list(items), dict(shared or {}), self._workers(workers), progress,
+                            processes=processes)
 
     def imap(self, fn: Callable[..., R], items: Iterable[Any], *, shared: Mapping[str, Any] | None = None,
-             workers: int = 1, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+             workers: int | None = None, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
              processes: bool = False, window: int | None = None) -> Iterator[R]:
         """``map`` as a stream: an iterator of the results in the order of ``items``, each
         yielded as soon as it and those before it are done, with at most ``window`` items
@@ -138,8 +143,11 @@ class StageContext:
         from pipeline.executor import LocalExecutor
 
         executor = self.executor if self.executor is not None else LocalExecutor()
-        return executor.imap(fn, list(items), dict(shared or {}), max(int(workers), 1), progress,
+        return executor.imap(fn, list(items), dict(shared or {}), self._workers(workers), progress,
                              processes=processes, window=window)
+
+    def _workers(self, workers: int | None) -> int:
+        return max(int(self.workers if workers is None else workers), 1)
 
     def dep(self, rel: str) -> Path:
         """Absolute path of an input (deps are read in place)."""
@@ -170,13 +178,13 @@ class StageContext:
                 return temp / rel[len(declared):]
         return None
 
-    def param(self, dotted: str, default: Any = ...) -> Any:
+    def param(self, dotted: str) -> Any:
+        """The value of the params key ``dotted`` (a section is a mapping). No default:
+        each key's default is params.yaml's, which the engine checked before the run."""
         node: Any = self.params
         for key in dotted.split("."):
             if not isinstance(node, Mapping) or key not in node:
-                if default is ...:
-                    raise KeyError(f"params.yaml has no key {dotted!r}")
-                return default
+                raise KeyError(f"params.yaml has no key {dotted!r}")
             node = node[key]
         return node
 

@@ -2,40 +2,26 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 from pipeline.stage import StageContext
 
 OUT = "data/scenes/"
 
 
-def _opt_path(value: object) -> Path | None:
-    return None if value in (None, "") else Path(str(value)).expanduser()
-
-
 def run(ctx: StageContext) -> None:
-    from kg.scenes.lattice import THOR_GRID_SIZE
+    from kg.params import from_section
     from kg.scenes.model import select_scenes
     from kg.scenes.sanity import box_outliers, outlier_metrics
     from kg.scenes.tables import write_scenes
     from kg.scenes.validation import validate_navigable, validate_scene
-    from kg.sources.base import SourceError, SourceOptions, load_source
+    from kg.sources.base import SourceError, load_source
+    from kg.sources.config import DataConfig
 
     t0 = time.perf_counter()
-    path = _opt_path(ctx.param("data.path", None))
-    if path is not None and not path.is_absolute():
-        path = ctx.root / path
-    opts = SourceOptions(
-        source=str(ctx.param("data.source", "ithor")),
-        path=path,
-        wheelhouse=_opt_path(ctx.param("data.wheelhouse", None)),
-        max_houses=ctx.param("data.max_houses", None),
-        grid_size=float(ctx.param("data.grid_size", THOR_GRID_SIZE)),
-        cache_dir=_opt_path(ctx.param("data.cache_dir", None)),
-        reachable=str(ctx.param("data.reachable", "given")),
-    )
+    data: DataConfig = from_section(DataConfig, ctx.param("data"), "data")
+    opts = data.options(ctx.root)
     result = load_source(opts)
-    wanted = ctx.param("data.scenes", None)
+    wanted = None if data.scenes is None else list(data.scenes)
     skipped = {s: c for s, c in result.skipped.items() if wanted is None or s in {str(n) for n in wanted}}
     for name, cause in skipped.items():
         ctx.log.warning("acquire: scene %s left out: %s (file %s)", name, cause, result.files.get(name, "?"))

@@ -11,19 +11,17 @@ def run(ctx: StageContext) -> None:
     from kg.graph.config import KGConfig, KGInputError
     from kg.graph.io import read_relations, write_kg
 
-    source = ctx.param("kg.source", "relations")
+    cfg = KGConfig.from_params(ctx.param("kg"), seed=ctx.param("seed"))
+    source = cfg.source
     if source == "relations":
-        cfg = KGConfig.from_params(dict(ctx.param("kg")), seed=ctx.param("seed"))
         kg = kg_from_relations(read_relations(ctx.dep("data/relations/relations.parquet")), cfg)
-    elif source == "openke":
-        raw = ctx.param("kg.openke_path", None)
+    else:
+        raw = cfg.openke_path
         if not raw:
             raise KGInputError("params.yaml: kg.openke_path must name the OpenKE folder when kg.source is 'openke'")
         folder = Path(raw) if Path(raw).is_absolute() else ctx.root / raw
-        rels = ctx.param("kg.openke_relations", None)
+        rels = cfg.openke_relations
         kg = kg_from_openke(folder, relations=None if rels is None else list(rels))
-    else:
-        raise KGInputError(f"params.yaml: kg.source must be 'relations' or 'openke', got {source!r}")
     metrics = write_kg(ctx.out("data/kg/"), kg)
     ctx.log.info(
         "build_kg: %d nodes, %d triples (%s) from %s",

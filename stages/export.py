@@ -9,7 +9,6 @@ time in either, so an unchanged run leaves both byte-identical.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from pipeline.stage import StageContext
@@ -21,6 +20,9 @@ STORE = "artifacts/embeddings/"
 
 def run(ctx: StageContext) -> None:
     from kg.errors import InputError
+    from kg.files import write_json
+    from kg.params import from_section
+    from models.store.config import ExportConfig
     from models.store.export import export_all
 
     trained = {}
@@ -29,11 +31,12 @@ def run(ctx: StageContext) -> None:
         if not path.is_file():
             raise InputError(f"export: {path} is missing (run {where.stage} first)")
         trained[model] = path
-    baselines = list(ctx.param("export.language_baselines", []) or [])
-    ref = ctx.param("export.reference_path", None)
+    config: ExportConfig = from_section(ExportConfig, ctx.param("export"), "export")
+    baselines = list(config.language_baselines)
+    ref = config.reference_path
     ref_path = None
     if ref:
         ref_path = Path(ref) if Path(ref).is_absolute() else ctx.root / ref
     manifest = export_all(trained, baselines, ref_path, ctx.out(STORE), code_hash=ctx.code_hash)
     out = ctx.out(MANIFEST)
-    out.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(manifest, out, sort_keys=True)

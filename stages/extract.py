@@ -10,17 +10,14 @@ OUT = "data/relations/"
 
 
 def run(ctx: StageContext) -> None:
+    from kg.params import from_section
+    from kg.relations.config import ExtractOptions
     from kg.relations.extract import extract_relations
-    from kg.relations.model import ExtractOptions
     from kg.relations.tables import write_relations
     from kg.scenes.tables import OBJECTS_FILE, REACHABLE_FILE, SCENES_FILE, load_scenes
 
     t0 = time.perf_counter()
-    opts = ExtractOptions(
-        near_gap=float(ctx.param("extract.near_gap", 0.25)),
-        keep_floor=bool(ctx.param("extract.keep_floor", True)),
-        skip_invalid=bool(ctx.param("extract.skip_invalid", False)),
-    )
+    opts: ExtractOptions = from_section(ExtractOptions, ctx.param("extract"), "extract")
     # the tables only (the stage's deps), read from their folder
     src = [ctx.dep(DEP + name) for name in (SCENES_FILE, OBJECTS_FILE, REACHABLE_FILE)][0].parent
     scenes = load_scenes(src)

@@ -6,7 +6,7 @@ training scenes' rows make the cooccurrence-prior control) and the embedding sto
 contextual prior (``artifacts/models/context/model.json``, played with its inversion
 beside the controls), calls
 :func:`nav_eval.scene_eval.evaluate_all` with ``ctx.map`` (the scenes on the run's
-executor: ``nav.workers`` local processes, or a Ray cluster), writes
+executor: the run's workers as local processes, or a Ray cluster), writes
 ``artifacts/nav_eval/``:
 ``episodes.parquet``, ``summary.json``, ``metrics.json`` (the headline numbers),
 ``coverage.parquet``, ``examples.json``, ``similar.json``; with ``nav.multi.enabled``
@@ -34,14 +34,13 @@ def run(ctx: StageContext) -> None:
     from models.context.layout import LAYOUT_COLUMNS, scene_layouts
     from models.context.model import ContextScorer, read_model
     from models.store import list_models, load_embeddings
+    from nav_eval.config import NavConfig
     from nav_eval.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
     from nav_eval.episodes import split_scene_names
-    from nav_eval.evaluate import NavConfig
     from nav_eval.scene_eval import evaluate_all
-    from nav_eval.task_eval import TasksConfig
 
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
-    tasks = TasksConfig.from_params(ctx.param("nav"))
+    tasks = config.tasks
     scenes = pq.read_table(ctx.dep("data/scenes/scenes.parquet"))
     objects = pq.read_table(ctx.dep("data/scenes/objects.parquet"),
                             columns=sorted({"scene", *NAV_OBJECT_COLUMNS, *LAYOUT_COLUMNS}))
@@ -80,8 +79,8 @@ def run(ctx: StageContext) -> None:
     relations = pq.read_table(ctx.dep(RELATIONS), columns=["head", "relation", "tail", "scene", "split"]).to_pandas()
 
     root = ctx.dep(STORE)
-    wanted = ctx.param("nav.models", "all")
-    models = list_models(root) if wanted in (None, "all") else list(wanted)
+    wanted = config.models
+    models = list_models(root) if wanted == "all" else list(wanted)
     # Each model's `current` version: the one this run's export made, not the store's
     # newest (the store is append-only: after `-P deepwalk.dim=32` and back, `latest` is
     # still the dim-32 table); an imported model's last import.
@@ -91,7 +90,7 @@ def run(ctx: StageContext) -> None:
     # The policy loop is pure Python: local workers are processes (threads would take
     # turns under the GIL); the outputs are the same for any number of them.
     result, more = evaluate_all(
-        tables, embeddings, config, tasks, relations, mapper=ctx.map, workers=int(ctx.param("nav.workers", 1)),
+        tables, embeddings, config, tasks, relations, mapper=ctx.map, workers=ctx.workers,
         processes=True,
         progress=lambda items: tqdm(items, total=len(tables.scenes), desc="nav_eval", unit="scene"), context=context)
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}

@@ -1,22 +1,93 @@
-"""The schema of params.yaml: every key's type and range, checked by the engine
-before any stage runs (``[tool.pipeline] params-schema``), so that a bad value
-fails at once with its key named instead of deep inside a stage.
+"""The params of the project, derived from the config dataclasses that own each key.
 
-A new key in params.yaml needs its line here (an unknown key is an error). Every
-integer has both bounds (a test checks): past them a value is either meaningless or
-more than a machine holds (a walk count sizes the walk array before any check of
+:class:`Params` names the sections; each section is the config dataclass of the code
+that reads it, and each of its fields (``kg.params.setting``) carries the key's type,
+default, range or choices and doc line. From these the module derives
+
+- :data:`SCHEMA`, the schema the engine checks params against before any stage runs
+  (``[tool.pipeline] params-schema``; an unknown key fails there, with a did-you-mean),
+- :func:`default_params`, the params a project starts from (tests build theirs from it),
+- :func:`render_params_yaml`, params.yaml with its comments; ``python -m
+  stages.params_schema --write`` writes it and its copy ``stages/params.default.yaml``
+  (the ``pipeline init`` template), and a test checks that both equal the rendering.
+
+Every integer has both bounds (a test checks): past them a value is either meaningless
+or more than a machine holds (a walk count sizes the walk array before any check of
 memory could run), so it fails here, not as a traceback inside a library.
 """
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import types
+import typing
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-from models.kge.zoo import BACKENDS, OPTIMIZERS, TRAINING_LOOPS, check_kge
-from pipeline.schema import Any_, Bool, Choice, Float, Int, List, OneOf, Section, Str
+from kg.graph.config import KGConfig
+from kg.params import as_params, field_types, param_fields, plain_value, section, setting
+from kg.relations.config import ExtractOptions
+from kg.sources.config import DataConfig
+from models.context.spec import ContextConfig
+from models.deepwalk.config import DeepWalkConfig
+from models.kge.config import TrainConfig
+from models.kge.zoo import KgeSpec, check_kge
+from models.spatial.config import SpatialConfig
+from models.store.config import ExportConfig
+from nav_eval.config import NavConfig
+from nav_eval.report.config import ReportConfig
+from nav_eval.sight.config import SightConfig
+from pipeline.schema import Any_, Bool, Choice, Field, Float, Int, List, OneOf, Section, Str
 
-_SCENE_SPLIT = Choice("train", "val", "test")
-_LP_SPLIT = Choice("train", "valid", "test")
-_FRACTION = Float(min=0.0, max=1.0)
-_PATH = Str(nullable=True)
+ROOT = Path(__file__).resolve().parents[1]
+#: params.yaml and the template ``pipeline init`` copies: both the rendering of :class:`Params`
+PARAMS_FILES = (ROOT / "params.yaml", ROOT / "stages" / "params.default.yaml")
+
+#: a one-line doc stands beside its key (from this column on) when the line fits LINE_WIDTH
+INLINE_COLUMN = 28
+LINE_WIDTH = 100
+HEADER = """\
+# Every hyper-parameter of the pipeline, with the paper's values as defaults.
+# Override any key on the command line: `pipeline run all -P deepwalk.dim=32`.
+# Each stage declares which top-level sections it reads (stages/registry.py);
+# changing a key only makes the stages that read it stale.
+# Generated from the config dataclasses (stages/params_schema.py): edit them, then run
+# `python -m stages.params_schema --write`.
+"""
+
+
+@dataclass(frozen=True)
+class Params:
+    seed: int = setting(33, "Global seed (the paper: \"Random Seed: 33\"). Used by every stochastic stage.",
+                        min=0, max=2**32 - 1)
+    data: DataConfig = section(DataConfig, "")
+    extract: ExtractOptions = section(ExtractOptions, "")
+    kg: KGConfig = section(KGConfig, "")
+    deepwalk: DeepWalkConfig = section(DeepWalkConfig, "")
+    analogy: TrainConfig = section(
+        TrainConfig, "Defaults = the tuned protocol (models.kge.presets \"thor_u\"): on RoboCSE's THOR_U\n"
+        "it gives test MRR 0.754 / Hits@10 0.913 (5 seeds) vs 0.602 / 0.842 for the paper's\n"
+        "softplus protocol (preset \"robocse\": loss softplus, negatives 50, l2 1e-4); on the\n"
+        "project KG (iTHOR train scenes) 0.316 vs 0.243 (3 seeds).")
+    kge: KgeSpec = section(
+        KgeSpec, "More knowledge-graph embeddings beside ANALOGY (stage train_analogy, section `analogy`):\n"
+        "stage train_kge trains each of `models` on the same train-scene KG and link-prediction\n"
+        "split into artifacts/models/kge/<name>/, export stores it as <name> and nav_eval\n"
+        "scores it like the others (README, \"Model families\").")
+    spatial: SpatialConfig = section(
+        SpatialConfig, "Object-type vectors fitted to how far apart the types are in the training scenes\n"
+        "(kg.scene_splits): per scene the minimum distance between two types' instances,\n"
+        "averaged over the scenes they share (models/spatial/).")
+    context: ContextConfig = section(
+        ContextConfig, "The contextual sub-goal prior (models/context/, stage train_context): boosted trees\n"
+        "scoring a visible candidate instance for a query type from what the agent has seen\n"
+        "in this episode, trained on decision points of the training scenes (kg.scene_splits).")
+    export: ExportConfig = section(ExportConfig, "")
+    sight: SightConfig = section(SightConfig, "")
+    nav: NavConfig = section(NavConfig, "")
+    report: ReportConfig = section(ReportConfig, "")
 
 
 @dataclass(frozen=True)
@@ -28,173 +99,110 @@ class _KgeSection(Section):
         return super()._check(value, key) or check_kge(value)
 
 
-SCHEMA = Section({
-    "seed": Int(min=0, max=2**32 - 1),
-    "data": Section({
-        "source": Choice("ithor", "metadata_dir", "procthor"),
-        "path": _PATH,
-        "wheelhouse": _PATH,
-        "max_houses": Int(min=1, max=100_000, nullable=True),
-        "scenes": List(Str(), min_len=1, unique=True, nullable=True),
-        "grid_size": Float(min=0.0, min_open=True, max=5.0),
-        "cache_dir": _PATH,
-        "reachable": Choice("given", "derive", "derive_all"),
-    }),
-    "extract": Section({
-        "near_gap": Float(min=0.0, max=10.0),
-        "keep_floor": Bool(),
-        "skip_invalid": Bool(),
-    }),
-    "kg": Section({
-        "source": Choice("relations", "openke"),
-        "openke_path": _PATH,
-        "scene_splits": List(_SCENE_SPLIT, min_len=1, unique=True),
-        "relations": List(Choice("on", "in", "near", "in_room"), min_len=1, unique=True),
-        "min_support": Int(min=1, max=1_000_000),
-        "valid_fraction": Float(min=0.0, max=0.5),
-        "test_fraction": Float(min=0.0, max=0.5),
-        "openke_relations": List(Str(), min_len=1, unique=True, nullable=True),
-    }),
-    "deepwalk": Section({
-        "num_walks": Int(min=1, max=1_000),
-        "walk_length": Int(min=2, max=1_000),
-        "window": Int(min=1, max=100),
-        "dim": Int(min=1, max=4096),
-        "weighted": Bool(),
-        "p": Float(min=0.0, min_open=True),
-        "q": Float(min=0.0, min_open=True),
-        "triple_splits": List(_LP_SPLIT, min_len=1, unique=True),
-        "small_volume": Float(min=0.0),
-        "intrinsic_exclude": List(Str()),
-        "intrinsic_k": Int(min=1, max=1_000),
-        "intrinsic_random_trials": Int(min=1, max=100_000),
-        "epochs": Int(min=1, max=10_000),
-        "negative": Int(min=0, max=100),
-        "min_count": Int(min=0, max=1_000_000),
-    }),
-    "analogy": Section({
-        "dim": Int(min=4, max=4096),
-        "epochs": Int(min=1, max=100_000),
-        "batch_size": Int(min=1, max=1 << 20),
-        "lr": Float(min=0.0, min_open=True),
-        "optimizer": Choice("adagrad", "adam"),
-        "loss": Choice("softplus", "cross_entropy"),
-        "negatives": Int(min=1, max=10_000),
-        "regularizer": Choice("l2", "n3", "none"),
-        "reg_weight": Float(min=0.0),
-        "reciprocal": Bool(),
-        "label_smoothing": Float(min=0.0, max=1.0),
-        "init": Choice("xavier", "normal"),
-        "init_scale": Float(min=0.0, min_open=True),
-        "eval_every": Int(min=1, max=100_000),
-        "patience": Int(min=1, max=100_000),
-        "threads": Int(min=1, max=256),
-        "filter_splits": List(_LP_SPLIT, unique=True),
-        "ties": Choice("mean", "optimistic", "pessimistic"),
-    }),
-    "kge": _KgeSection({
-        "backend": Choice(*BACKENDS),
-        "models": List(Str(), unique=True),
-        "pykeen": Section({
-            "epochs": Int(min=1, max=100_000),
-            "batch_size": Int(min=1, max=1 << 20),
-            "lr": Float(min=0.0, min_open=True),
-            "optimizer": Choice(*OPTIMIZERS),
-            "training_loop": Choice(*TRAINING_LOOPS),
-            "negatives": Int(min=1, max=10_000),
-            "embedding_dim": Int(min=1, max=4096),
-            "threads": Int(min=1, max=256),
-            "model_kwargs": Any_(nullable=False),
-        }),
-    }),
-    "spatial": Section({
-        "dim": Int(min=1, max=4096),
-        "method": Choice("cosine", "glove"),
-        "distance": Choice("geodesic", "gap"),
-        "offset": Float(min=0.0, min_open=True),
-        "x_max": Float(min=0.0, min_open=True),
-        "alpha": Float(min=0.0, min_open=True),
-        "far_distance": Float(min=0.0, min_open=True),
-        "unseen_weight": Float(min=0.0),
-        "exclude_types": List(Str(), unique=True),
-        "max_iter": Int(min=1, max=1_000_000),
-    }),
-    "context": Section({
-        "embeddings": List(Choice("spatial", "deepwalk", "analogy", "train-geodesic"), min_len=1, unique=True),
-        "groups": List(Choice("base", "embedding", "object", "seen", "geometry"), min_len=1, unique=True),
-        "related_k": Int(min=1, max=20),
-        "bag_size": Int(min=1, max=200),
-        "target": Choice("relative", "distance"),
-        "oracle_share": _FRACTION,
-        "starts_per_pair": Int(min=1, max=1_000),
-        "max_decisions": Int(min=1, max=10_000),
-        "max_iter": Int(min=1, max=100_000),
-        "learning_rate": Float(min=0.0, min_open=True, max=1.0),
-        "max_leaf_nodes": Int(min=2, max=1 << 16),
-        "min_samples_leaf": Int(min=1, max=1 << 20),
-        "l2_regularization": Float(min=0.0),
-        "threads": Int(min=1, max=256),
-    }),
-    "export": Section({
-        "language_baselines": List(Choice("glove50", "minilm"), unique=True),
-        "reference_path": _PATH,
-    }),
-    "sight": Section({
-        "image_size": Int(min=1, max=4096),
-        "fov_deg": Float(min=1.0, max=179.0),
-        "horizon_deg": Float(min=-89.0, max=89.0),
-        "eye_above_floor_top": Float(min=0.0, min_open=True, max=5.0),
-        "views": Int(min=1, max=360),
-        "boxes": Choice("aabb", "obb"),
-        "render_size": Int(min=1, max=4096),
-        "summary_threshold": _FRACTION,
-        "scenes": List(Str(), min_len=1, unique=True, nullable=True),
-        "workers": Int(min=1, max=256),
-    }),
-    "nav": Section({
-        "visible_area_threshold": _FRACTION,
-        "step_multiple": Int(min=1, max=100),
-        "move_mode": Choice("fraction", "cells"),
-        "accounting": Choice("seed", "metric"),
-        "protocols": List(Choice("seed", "objectnav"), min_len=1, unique=True),
-        "success_distance": Float(min=0.0, min_open=True),
-        "objectnav_auto_stop": Bool(),
-        "seed_success_sq_distance": Float(min=0.0),
-        "max_path_factor": Float(min=1.0),
-        "episode_mode": Choice("independent", "chained"),
-        "starts_per_pair": Int(min=1, max=1_000),
-        "split": Choice("unseen", "all"),
-        "baselines": List(Choice("random", "oracle"), unique=True),
-        "models": OneOf(Choice("all"), List(Str(), min_len=1, unique=True)),
-        "bootstrap_samples": Int(min=1, max=1_000_000),
-        "confidence": Float(min=0.0, min_open=True, max=0.999),
-        "hard_min_nodes": Float(min=0.0, min_open=True),
-        "hard_min_metres": Float(min=0.0, min_open=True),
-        "hard_starts_per_pair": Int(min=0, max=1_000),
-        "cooccurrence_room_weight": Float(min=0.0),
-        "permutation_samples": Int(min=1, max=1_000_000),
-        "power": Float(min=0.0, min_open=True, max=0.999),
-        "floor_seeds": Int(min=1, max=100),
-        "workers": Int(min=1, max=256),
-        "multi": Section({
-            "enabled": Bool(),
-            "n": List(Int(min=1, max=3), min_len=1, unique=True),
-            "episodes_per_scene": Int(min=1, max=100_000),
-            "joint_score": Choice("max", "softmax"),
-            "temperature": Float(min=0.0, min_open=True),
-        }),
-        "sequential": Section({
-            "enabled": Bool(),
-            "k": Int(min=1, max=100),
-            "episodes_per_scene": Int(min=1, max=100_000),
-            "remembered_candidates": Bool(),
-        }),
-    }),
-    "report": Section({
-        "example_agent": Str(nullable=True),
-        "main_protocol": Choice("seed", "objectnav"),
-        "headline_protocol": Choice("seed", "objectnav"),
-        "headline_stratum": Choice("all", "trivial", "medium", "hard"),
-        "kg_queries": List(Str(), unique=True),
-    }),
-})
+def schema_of(kind: type) -> Section:
+    """The schema of a config dataclass: one field per params key of it."""
+    hints = field_types(kind)
+    fields = {f.name: _field(hints[f.name], dict(f.metadata)) for f in param_fields(kind)}
+    return _KgeSection(fields) if kind is KgeSpec else Section(fields)
+
+
+def _field(annotation: Any, rules: dict[str, Any]) -> Field:
+    args = typing.get_args(annotation)
+    if _is_union(annotation):
+        options = [a for a in args if a is not type(None)]
+        nullable = len(options) < len(args)
+        if len(options) == 1:
+            return _field(options[0], {**rules, "nullable": nullable or rules.get("nullable", False)})
+        return OneOf(*(_field(o, {**rules, "nullable": False}) for o in options), nullable=nullable)
+    nullable = bool(rules.get("nullable", False))
+    doc = str(rules.get("doc", ""))
+    if rules.get("any"):
+        return Any_(nullable=nullable, doc=doc)
+    if dataclasses.is_dataclass(annotation) and isinstance(annotation, type):
+        return schema_of(annotation)
+    if annotation is bool:
+        return Bool(nullable=nullable, doc=doc)
+    if annotation is int:
+        return Int(min=rules.get("min"), max=rules.get("max"), nullable=nullable, doc=doc)
+    if annotation is float:
+        return Float(min=rules.get("min"), max=rules.get("max"), min_open=bool(rules.get("min_open", False)),
+                     nullable=nullable, doc=doc)
+    if annotation is str:
+        if "choices" in rules:
+            return Choice(*rules["choices"], nullable=nullable, doc=doc)
+        return Str(nullable=nullable, doc=doc)
+    if typing.get_origin(annotation) is tuple:
+        return List(_field(args[0], dict(rules.get("item", {}))), min_len=int(rules.get("min_len", 0)),
+                    unique=bool(rules.get("unique", False)), nullable=nullable, doc=doc)
+    raise TypeError(f"no params field for the annotation {annotation!r}")
+
+
+def _is_union(annotation: Any) -> bool:
+    return typing.get_origin(annotation) in (typing.Union, types.UnionType)
+
+
+SCHEMA = schema_of(Params)
+
+
+def default_params() -> dict[str, Any]:
+    """The default params, as params.yaml holds them (a fresh copy each call)."""
+    return as_params(Params())
+
+
+def render_params_yaml() -> str:
+    """params.yaml: every key at its default, each under its doc line(s)."""
+    lines = HEADER.splitlines()
+    _render(Params(), 0, lines)
+    return "\n".join(lines) + "\n"
+
+
+def _render(config: Any, indent: int, lines: list[str]) -> None:
+    pad = " " * indent
+    for f in param_fields(type(config)):
+        value = getattr(config, f.name)
+        doc = str(f.metadata.get("doc", ""))
+        if indent == 0:
+            lines.append("")
+        if dataclasses.is_dataclass(value):
+            lines.extend(f"{pad}# {line}".rstrip() for line in doc.splitlines())
+            lines.append(f"{pad}{f.name}:")
+            _render(value, indent + 2, lines)
+            continue
+        entry = f"{pad}{f.name}: {_scalar(value)}"
+        inline = f"{entry:<{INLINE_COLUMN}}  # {doc}" if doc else entry
+        if "\n" not in doc and len(inline) <= LINE_WIDTH:
+            lines.append(inline)
+        else:
+            lines.extend(f"{pad}# {line}".rstrip() for line in doc.splitlines())
+            lines.append(entry)
+
+
+def _scalar(value: Any) -> str:
+    import yaml
+
+    plain = plain_value(value)
+    text = yaml.safe_dump(plain, default_flow_style=True, width=10_000, sort_keys=False)
+    return text.removesuffix("\n").removesuffix("\n...")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m stages.params_schema",
+                                     description="Write params.yaml and stages/params.default.yaml from the config "
+                                                 "dataclasses, or check that they are current.")
+    parser.add_argument("--write", action="store_true", help="write both files (default: check them)")
+    args = parser.parse_args(argv)
+    text = render_params_yaml()
+    stale = [p for p in PARAMS_FILES if not p.is_file() or p.read_text(encoding="utf-8") != text]
+    if args.write:
+        for path in stale:
+            path.write_text(text, encoding="utf-8")
+            print(f"wrote {path.relative_to(ROOT)}")
+        return 0
+    for path in stale:
+        print(f"{path.relative_to(ROOT)} is not the rendering of the config dataclasses: run "
+              "`python -m stages.params_schema --write`", file=sys.stderr)
+    return 1 if stale else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

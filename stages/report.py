@@ -34,6 +34,8 @@ def _figures(folder: Path) -> dict[str, Any] | None:
 def run(ctx: StageContext) -> None:
     import pandas as pd
 
+    from kg.params import from_section
+    from nav_eval.report.config import ReportConfig
     from nav_eval.report.document import build_report
 
     nav = ctx.dep("artifacts/nav_eval")
@@ -54,13 +56,8 @@ def run(ctx: StageContext) -> None:
         models["kg"] = kg_figures
     triples = pd.read_parquet(kg / "triples.parquet") if (kg / "triples.parquet").is_file() else None
     out = ctx.out(OUT)
-    md, page = build_report(summary, episodes, examples, models, out,
-                            main_protocol=ctx.param("report.main_protocol", "seed"),
-                            example_agent=ctx.param("report.example_agent", None), coverage=coverage,
-                            similar=similar, triples=triples,
-                            headline_protocol=ctx.param("report.headline_protocol", "objectnav"),
-                            headline_stratum=ctx.param("report.headline_stratum", "hard"),
-                            kg_queries=tuple(ctx.param("report.kg_queries", ("CreditCard", "Toilet", "Knife")) or ()),
-                            tasks=tasks)
+    config: ReportConfig = from_section(ReportConfig, ctx.param("report"), "report")
+    md, page = build_report(summary, episodes, examples, models, out, config, coverage=coverage, similar=similar,
+                            triples=triples, tasks=tasks)
     (out / "nav_eval.md").write_text(md, encoding="utf-8")
     (out / "index.html").write_text(page, encoding="utf-8")

@@ -63,9 +63,9 @@ def train(config: ContextConfig, nav: Mapping[str, Any], scenes: Any, objects: A
     from models.context.layout import scene_layouts
     from models.context.model import ContextModel, fit_forest, training_set
     from models.context.tables import type_tables
+    from nav_eval.config import NavConfig
     from nav_eval.context_agent import decision_points
     from nav_eval.env import nav_tables
-    from nav_eval.evaluate import NavConfig
     from nav_eval.geodesics import type_geodesics
 
     t0 = time.perf_counter()

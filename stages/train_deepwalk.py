@@ -25,7 +25,7 @@ def run(ctx: StageContext) -> None:
     from models.vectors import EntityVectors, write_vectors
 
     logging.getLogger("gensim").setLevel(max(logging.WARNING, logging.getLogger("gensim").getEffectiveLevel()))
-    cfg = DeepWalkConfig.from_params(dict(ctx.param("deepwalk")), seed=ctx.param("seed"))
+    cfg = DeepWalkConfig.from_params(ctx.param("deepwalk"), seed=ctx.param("seed"))
     kg = load_kg(ctx.dep("data/kg"))
     g = kg_walk_graph(kg, cfg.triple_splits)
     t0 = time.perf_counter()
@@ -41,14 +41,8 @@ def run(ctx: StageContext) -> None:
         raise FileNotFoundError(f"{objects_path}: needed for the intrinsic check (pickupable types and sizes)")
     objects = pd.read_parquet(objects_path, columns=["object_type", "pickupable", "aabb_sx", "aabb_sy", "aabb_sz"])
     relations = read_relations(ctx.dep("data/relations/relations.parquet"))
-    small = small_pickupable_types(objects, float(ctx.param("deepwalk.small_volume", 0.001)))
-    check = receptacle_check(
-        vectors, kg.entities, relations, small,
-        exclude=ctx.param("deepwalk.intrinsic_exclude", ["Floor"]) or [],
-        k=int(ctx.param("deepwalk.intrinsic_k", 3)),
-        random_trials=int(ctx.param("deepwalk.intrinsic_random_trials", 100)),
-        seed=cfg.seed,
-    )
+    small = small_pickupable_types(objects, cfg.small_volume)
+    check = receptacle_check(vectors, kg.entities, relations, small, cfg)
     metrics = {
         "model": "deepwalk",
         "kg_source": kg.source,

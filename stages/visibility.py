@@ -14,26 +14,17 @@ def run(ctx: StageContext) -> None:
     import pandas as pd
     from tqdm import tqdm
 
-    from kg.errors import InputError
     from kg.files import write_json
-    from nav_eval.sight.camera import CameraSpec
-    from nav_eval.sight.table import SightParams, cast_scenes, summary_from_best, write_visibility
+    from kg.params import from_section
+    from nav_eval.sight.config import SightConfig
+    from nav_eval.sight.table import cast_scenes, summary_from_best, write_visibility
 
     scenes = pd.read_parquet(ctx.dep("data/scenes/scenes.parquet"))
     objects = pd.read_parquet(ctx.dep("data/scenes/objects.parquet"))
     reachable = pd.read_parquet(ctx.dep("data/scenes/reachable.parquet"))
-    cam = CameraSpec(
-        image_size=int(ctx.param("sight.image_size")),
-        fov_deg=float(ctx.param("sight.fov_deg")),
-        horizon_deg=float(ctx.param("sight.horizon_deg")),
-        eye_above_floor_top=float(ctx.param("sight.eye_above_floor_top")),
-        views=int(ctx.param("sight.views")),
-    )
-    boxes = ctx.param("sight.boxes")
-    if boxes not in ("aabb", "obb"):
-        raise InputError(f"sight.boxes must be aabb or obb, not {boxes!r}")
-    params = SightParams(camera=cam, render_size=int(ctx.param("sight.render_size")), use_obb=boxes == "obb")
-    only = ctx.param("sight.scenes", None)
+    config: SightConfig = from_section(SightConfig, ctx.param("sight"), "sight")
+    cam, params, boxes = config.camera(), config.params(), config.boxes
+    only = None if config.scenes is None else list(config.scenes)
 
     out = ctx.out("data/visibility/")
     t0 = time.perf_counter()
@@ -41,12 +32,12 @@ def run(ctx: StageContext) -> None:
         objects, reachable, params, scenes=only,
         progress=lambda items: tqdm(items, total=len(only or reachable["scene"].unique()), desc="visibility",
                                     unit="scene"),
-        workers=int(ctx.param("sight.workers", 1)), imapper=ctx.imap,
+        imapper=ctx.imap,
     )
     written = write_visibility(out / "visibility.parquet", sight)
     seconds = time.perf_counter() - t0
 
-    threshold = float(ctx.param("sight.summary_threshold"))
+    threshold = float(config.summary_threshold)
     summary = summary_from_best(written.best, objects, scenes, threshold, rendered=sight.scenes,
                                 never_seen_rows=written.never_seen)
     metrics = {

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from stages.params_schema import default_params
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
@@ -50,12 +52,11 @@ def ithor_scenes(tmp_path_factory, wheelhouse: Path) -> Path:
 def ithor_relations(ithor_scenes: Path) -> Path:
     """A data/relations/ folder made from `ithor_scenes` by the real `extract` stage
     (params.yaml's extract section)."""
-    import yaml
 
     from pipeline.stage import StageContext
     from stages.extract import run
 
     root = ithor_scenes.parent.parent
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = default_params()
     run(StageContext(root=root, params={"extract": params["extract"]}))
     return root / "data" / "relations"

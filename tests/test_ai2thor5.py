@@ -15,8 +15,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from kg.relations.config import ExtractOptions
 from kg.relations.extract import extract_relations
-from kg.relations.model import ExtractOptions
 from kg.sources.metadata_dir import load_metadata_dir
 from tests.support.project import copy_checkout, run_in_process, run_subprocess, set_params
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from models.kge.analogy import Analogy, check_dim, dense_relation, n3_penalty
+from models.kge.analogy import Analogy, dense_relation, n3_penalty
+from models.kge.config import check_dim
 
 
 @pytest.fixture()

@@ -10,13 +10,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-import yaml
 from click.testing import CliRunner
 
 from app.cli.kge_eval import kge_eval
 from kg.openke import read_openke
 from models.vectors import read_vectors
 from pipeline.stage import StageContext
+from stages.params_schema import default_params
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = {"dim": 16, "epochs": 4, "eval_every": 2, "negatives": 5, "batch_size": 256}
@@ -40,7 +40,7 @@ def kg_root(shared_data: Path, tmp_path: Path) -> Path:
 
 
 def _params(**analogy: Any) -> dict[str, Any]:
-    params: dict[str, Any] = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params: dict[str, Any] = default_params()
     params["analogy"] = {**params["analogy"], **FAST, **analogy}
     return params
 

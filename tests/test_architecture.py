@@ -21,7 +21,7 @@ from pipeline.codedeps import module_imports
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("pipeline", "kg", "models", "nav_eval", "stages", "app")
 #: The base modules of kg/ that the other libraries may share.
-KG_BASE = ("kg.vocabulary", "kg.errors", "kg.files")
+KG_BASE = ("kg.vocabulary", "kg.errors", "kg.files", "kg.params")
 #: The stage contract of the engine, and the schema language params_schema declares params.yaml in
 #: (the package itself first: ``from pipeline import stage``).
 STAGE_CONTRACT = ("pipeline", "pipeline.stage", "pipeline.schema")

@@ -8,19 +8,19 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
 
 from kg.graph.config import KGInputError
 from kg.graph.io import load_kg
 from pipeline.stage import StageContext
 from stages.build_kg import run
+from stages.params_schema import default_params
 from tests.support.relations import random_table
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def params(**kg: Any) -> dict[str, Any]:
-    p: dict[str, Any] = yaml.safe_load((ROOT / "params.yaml").read_text())
+    p: dict[str, Any] = default_params()
     p["kg"].update(kg)
     return p
 
@@ -81,7 +81,7 @@ def test_stage_from_openke(tmp_path: Path, shared_data: Path) -> None:
 
 
 def test_params_yaml_relations_are_strings() -> None:
-    rels = yaml.safe_load((ROOT / "params.yaml").read_text())["kg"]["relations"]
+    rels = default_params()["kg"]["relations"]
     assert rels == ["on", "in", "near", "in_room"]
 
 

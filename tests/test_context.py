@@ -17,9 +17,9 @@ from models.context.layout import LAYOUT_COLUMNS, SceneLayout, scene_layouts
 from models.context.model import ContextScorer, read_model
 from models.context.spec import GROUPS, ContextConfig
 from models.context.trees import forest_of
+from nav_eval.config import NavConfig
 from nav_eval.context_agent import ContextAgent, context_agents
 from nav_eval.env import nav_tables
-from nav_eval.evaluate import NavConfig
 from nav_eval.task import make_task
 from stages.train_context import TRAINED, train
 from tests.support.nav_standin import standin_visibility

@@ -13,9 +13,9 @@ from models.context.features import SceneFeatures
 from models.context.layout import LAYOUT_COLUMNS, scene_layouts
 from models.context.spec import ABLATION, ContextConfig
 from models.context.tables import type_tables
+from nav_eval.config import NavConfig
 from nav_eval.context_agent import decision_points
 from nav_eval.env import nav_tables
-from nav_eval.evaluate import NavConfig
 from tests.test_context import EVAL_SCENES, TRAIN_SCENES, tables, vectors
 
 __all__ = ["tables"]

@@ -187,9 +187,10 @@ def test_type_oracle_reads_the_evaluated_scenes_only(ithor_scenes: Path) -> None
     """The type oracle of the evaluation is the mean over the evaluated scenes of their
     per-scene minimum geodesics; a training scene changes nothing, an evaluated one does."""
     from kg.vocabulary import query_types
+    from nav_eval.config import NavConfig
     from nav_eval.controls import TYPE_ORACLE_PRIOR, type_oracle_prior
     from nav_eval.env import build_scene_envs
-    from nav_eval.evaluate import NavConfig, control_matrices, split_scenes
+    from nav_eval.evaluate import control_matrices, split_scenes
     from nav_eval.evaluate import scene_source as as_source
 
     scenes = pd.read_parquet(ithor_scenes / "scenes.parquet")

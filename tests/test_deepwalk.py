@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
 
 from kg.graph.build import kg_from_relations
 from kg.graph.config import KGConfig
@@ -23,6 +22,7 @@ from models.deepwalk.skipgram import deepwalk, train_skipgram
 from models.deepwalk.walks import CSRGraph
 from models.vectors import read_vectors
 from pipeline.stage import StageContext
+from stages.params_schema import default_params
 from tests.conftest import ROOT
 
 
@@ -50,9 +50,9 @@ def test_skipgram_separates_communities() -> None:
 
 
 def test_config_validation_and_params() -> None:
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = default_params()
     cfg = DeepWalkConfig.from_params(params["deepwalk"], params["seed"])
-    assert (cfg.num_walks, cfg.walk_length, cfg.window, cfg.dim, cfg.seed) == (20, 8, 3, 25, 33)
+    assert cfg == DeepWalkConfig(seed=params["seed"])  # params.yaml holds the dataclass's defaults
     with pytest.raises(ValueError, match="walk_length"):
         DeepWalkConfig(walk_length=1)
     with pytest.raises(ValueError, match="triple_splits"):
@@ -113,13 +113,15 @@ def test_small_types_and_receptacle_check_on_known_vectors() -> None:
     # put every query exactly on one true held-out receptacle of it
     for q, r in (("Egg", "Fridge"), ("Fork", "Drawer"), ("SoapBar", "Sink")):
         vec[ents.index(q)] = vec[ents.index(r)]
-    res = receptacle_check(vec, ents, rel, ["Egg", "Fork", "Knife", "SoapBar"], k=1, random_trials=50, seed=1)
+    res = receptacle_check(vec, ents, rel, ["Egg", "Fork", "Knife", "SoapBar"],
+                           DeepWalkConfig(intrinsic_k=1, intrinsic_random_trials=50, seed=1))
     assert res["queries"] == 4  # Knife sits on CounterTop in FloorPlan21
     assert res["hits"]["Egg"] and res["hits"]["Fork"] and res["hits"]["SoapBar"]
     assert res["hit_rate"] >= 0.75 and "Floor" not in sum(res["top"].values(), [])
     assert 0.0 <= res["random_vectors"]["mean"] <= 1.0 and 0.0 < res["chance"] < 1.0
     # chance = expected top-1 hit rate of a random ranking; random vectors agree on average
-    many = receptacle_check(vec, ents, rel, ["Egg", "Fork", "Knife", "SoapBar"], k=1, random_trials=2000, seed=2)
+    many = receptacle_check(vec, ents, rel, ["Egg", "Fork", "Knife", "SoapBar"],
+                            DeepWalkConfig(intrinsic_k=1, intrinsic_random_trials=2000, seed=2))
     assert abs(many["random_vectors"]["mean"] - many["chance"]) < 0.03
 
 
@@ -169,7 +171,7 @@ def test_stage_errors_name_the_missing_file(tmp_path: Path) -> None:
 
     make_root(tmp_path)
     (tmp_path / "data/scenes/objects.parquet").unlink()
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = default_params()
     with pytest.raises(FileNotFoundError, match="objects.parquet"):
         run(StageContext(root=tmp_path, params=params))
     with pytest.raises(Exception, match="nodes.parquet"):
@@ -184,7 +186,7 @@ def test_real_ithor_kg_deepwalk(tmp_path: Path, ithor_relations: Path, ithor_sce
     (tmp_path / "data").mkdir()
     (tmp_path / "data/relations").symlink_to(ithor_relations)
     (tmp_path / "data/scenes").symlink_to(ithor_scenes)
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = default_params()
     stages.build_kg.run(StageContext(root=tmp_path, params=params))
     stages.train_deepwalk.run(StageContext(root=tmp_path, params=params))
     out = tmp_path / "artifacts/models/deepwalk"
@@ -239,7 +241,7 @@ def test_thor_u_deepwalk_rebuilds_the_papers_graph_embedding(shared_data: Path) 
     from kg.graph.build import kg_from_openke
 
     kg = kg_from_openke(shared_data / "robocse_thor_u")
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = default_params()
     vec, _ = deepwalk(kg_walk_graph(kg), DeepWalkConfig.from_params(params["deepwalk"], params["seed"]))
     names = (shared_data / "spatialembeddings" / "graph_columns.tsv").read_text().split()
     ref = np.loadtxt(shared_data / "spatialembeddings" / "graph_vectors.tsv")
@@ -262,7 +264,7 @@ def test_p_q_one_gives_deepwalks_vectors_file_byte_for_byte(tmp_path: Path) -> N
     from stages.train_deepwalk import run
 
     make_root(tmp_path)
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = default_params()
     assert (params["deepwalk"]["p"], params["deepwalk"]["q"]) == (1.0, 1.0)
     plain = {**params, "deepwalk": {k: v for k, v in params["deepwalk"].items() if k not in ("p", "q")}}
     biased = {**params, "deepwalk": {**params["deepwalk"], "p": 0.25, "q": 4.0}}

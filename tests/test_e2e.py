@@ -1,4 +1,4 @@
-"""End to end, as a user would (issue 9), on a small real subset of the iTHOR scenes.
+"""End to end, as a user would, on a small real subset of the iTHOR scenes.
 
 A copy of this checkout (tracked and untracked-but-not-ignored files: what a clone
 holds) is run with the real `pipeline` console script in subprocesses. The subset

@@ -236,7 +236,9 @@ def test_context_out_maps_files_inside_folder_outs_to_the_temporary_copy(tmp_pat
     assert ctx.out("x.txt") == tmp_path / "tmp/x.txt"
     hand_built = StageContext(tmp_path, {})
     assert hand_built.out("data/kg/m.json") == tmp_path / "data/kg/m.json"  # no engine: final path
-    assert ctx.param("a.b") == 1 and ctx.param("a.c", None) is None
+    assert ctx.param("a.b") == 1
+    with pytest.raises(KeyError, match="no key .a.c."):  # no default: params.yaml holds every key
+        ctx.param("a.c")
     with pytest.raises(KeyError, match="no key 'a.c'"):
         ctx.param("a.c")
 

@@ -86,13 +86,20 @@ def test_unpicklable_shared_inputs_are_named(tmp_path):
 
 
 def test_choice_defaults_environment_and_command_line():
-    assert choose_executor(environ={}) == ExecutorChoice("local")
-    assert choose_executor(environ={"PIPELINE_EXECUTOR": "ray"}) == ExecutorChoice("ray")
-    env = {"PIPELINE_EXECUTOR": "ray", "PIPELINE_RAY_ADDRESS": "10.0.0.5:6379"}
+    one = {"PIPELINE_WORKERS": "1"}
+    assert choose_executor(environ=one) == ExecutorChoice("local")
+    assert choose_executor(environ={**one, "PIPELINE_EXECUTOR": "ray"}) == ExecutorChoice("ray")
+    env = {**one, "PIPELINE_EXECUTOR": "ray", "PIPELINE_RAY_ADDRESS": "10.0.0.5:6379"}
     assert choose_executor(environ=env) == ExecutorChoice("ray", "10.0.0.5:6379")
     assert choose_executor("local", environ=env) == ExecutorChoice("local")  # the command line wins
-    assert choose_executor(address="h:1", environ={}) == ExecutorChoice("ray", "h:1")  # an address means ray
-    assert choose_executor(environ={"PIPELINE_RAY_ADDRESS": "h:1"}) == ExecutorChoice("local")
+    assert choose_executor(address="h:1", environ=one) == ExecutorChoice("ray", "h:1")  # an address means ray
+    assert choose_executor(environ={**one, "PIPELINE_RAY_ADDRESS": "h:1"}) == ExecutorChoice("local")
+
+
+def test_workers_come_from_the_command_line_the_environment_or_the_machine():
+    assert choose_executor(workers=3, environ={"PIPELINE_WORKERS": "2"}).workers == 3
+    assert choose_executor(environ={"PIPELINE_WORKERS": "2"}).workers == 2
+    assert choose_executor(environ={}).workers == len(os.sched_getaffinity(0))
 
 
 @pytest.mark.parametrize(("kind", "address", "env", "message"), [
@@ -101,8 +108,11 @@ def test_choice_defaults_environment_and_command_line():
     ("local", "h:1", {}, "--address h:1 is for the ray executor"),
     ("ray", "no-port", {}, "--address: 'no-port' is not a Ray cluster address HOST:PORT"),
     (None, None, {"PIPELINE_EXECUTOR": "ray", "PIPELINE_RAY_ADDRESS": "h:99999"}, "PIPELINE_RAY_ADDRESS: 'h:99999'"),
+    (None, None, {"PIPELINE_WORKERS": "two"}, "PIPELINE_WORKERS: 'two' is not a number of workers"),
+    (None, None, {"PIPELINE_WORKERS": "0"}, "PIPELINE_WORKERS: 0 workers: expected 1 to 256"),
 ])
 def test_bad_choices_name_what_set_them(kind, address, env, message):
+    env = {"PIPELINE_WORKERS": "1", **env}
     with pytest.raises(ExecutorError, match=message.replace("(", r"\(")):
         choose_executor(kind, address, environ=env)
 

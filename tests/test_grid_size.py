@@ -14,8 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from kg.errors import InputError
-from kg.scenes.lattice import THOR_GRID_SIZE, lattice_spacing
+from kg.scenes.lattice import lattice_spacing
 from kg.scenes.tables import load_scenes, write_scenes
+from kg.sources.config import THOR_GRID_SIZE
 from nav_eval.env import build_scene_env
 from nav_eval.grid import build_grid, tie_argmin, tie_rounded
 from tests.support.project import copy_checkout, run_in_process, set_params

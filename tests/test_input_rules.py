@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from kg.relations.config import ExtractOptions
 from kg.relations.extract import extract_relations, scene_relations
-from kg.relations.model import ExtractOptions
 from kg.relations.parents import check_parent_links, direct_parents
 from kg.scenes.model import SceneDataError
 from kg.scenes.sanity import box_outliers

@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from models.kge.analogy import Analogy
+from models.kge.config import EvalConfig
 from models.kge.data import FilterIndex, TripleSplits
-from models.kge.evaluation import EvalConfig, ReciprocalScorer, compute_ranks, evaluate, rank_of_target, summarize
+from models.kge.evaluation import ReciprocalScorer, compute_ranks, evaluate, rank_of_target, summarize
 
 
 def test_rank_ties_and_filter_by_hand() -> None:

@@ -11,10 +11,11 @@ import torch
 from kg.openke import read_openke
 from models.kge import training
 from models.kge.analogy import Analogy
+from models.kge.config import TrainConfig
 from models.kge.data import TripleSplits, corrupt, sample_negatives, with_reciprocals
 from models.kge.evaluation import evaluate
 from models.kge.losses import softplus_loss
-from models.kge.training import TrainConfig, _step_softplus, load_checkpoint, train
+from models.kge.training import _step_softplus, load_checkpoint, train
 
 
 @pytest.fixture(scope="module")

@@ -18,6 +18,7 @@ import pyarrow as pa
 import pytest
 
 from kg.vocabulary import query_types
+from nav_eval.config import MultiConfig, SequentialConfig, TasksConfig
 from nav_eval.controls import cooccurrence_prior
 from nav_eval.env import SceneEnv, build_scene_envs, nav_tables
 from nav_eval.episodes import make_episodes, make_hard_episodes, play
@@ -37,9 +38,6 @@ from nav_eval.scene_eval import evaluate_all
 from nav_eval.task_eval import (
     MULTI,
     SEQUENTIAL,
-    MultiConfig,
-    SequentialConfig,
-    TasksConfig,
     evaluate_tasks,
     make_agents,
     make_priors,

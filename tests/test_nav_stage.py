@@ -15,9 +15,10 @@ import pytest
 import yaml
 
 from kg.vocabulary import query_types
+from nav_eval.config import NavConfig
 from nav_eval.env import SceneEnv, build_scene_envs
 from nav_eval.episodes import split_scene_names
-from nav_eval.evaluate import NavConfig, evaluate
+from nav_eval.evaluate import evaluate
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
 from tests.support.nav_standin import standin_visibility

@@ -6,15 +6,14 @@ import sys
 from pathlib import Path
 
 import pytest
-import yaml
 
 from pipeline.errors import ParamsError
 from pipeline.params import apply_overrides, check_params
 from pipeline.schema import Bool, Choice, Float, Int, List, OneOf, Section, Str, validate
-from stages.params_schema import SCHEMA
+from stages.params_schema import SCHEMA, default_params
 
 ROOT = Path(__file__).resolve().parents[1]
-PARAMS = yaml.safe_load((ROOT / "params.yaml").read_text())
+PARAMS = default_params()
 
 
 def test_the_projects_params_yaml_satisfies_its_schema():

@@ -191,7 +191,7 @@ def test_protocols_and_agents_are_types() -> None:
 
 
 def test_bad_nav_params_are_input_errors() -> None:
-    from nav_eval.evaluate import NavConfig
+    from nav_eval.config import NavConfig
 
     for bad in ({"protocols": ("seed", "pointnav")}, {"move_mode": "half"}, {"accounting": "euclid"},
                 {"episode_mode": "loop"}, {"split": "val"}, {"baselines": ("random", "greedy")}, {"step_multiple": 0}):

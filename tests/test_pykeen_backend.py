@@ -79,7 +79,8 @@ def test_they_agree_on_tied_scores_with_realistic_ranks() -> None:
         weight[1:6] = weight[0]
     ours, theirs = pk.ours(model, data, "test"), pk.theirs(model, data, "test")
     assert pk.agreement(ours, theirs) <= 1e-6
-    from models.kge.evaluation import EvalConfig, evaluate
+    from models.kge.config import EvalConfig
+    from models.kge.evaluation import evaluate
 
     optimistic = evaluate(pk.PykeenScorer(model), data, "test", EvalConfig(ties="optimistic"))
     assert optimistic["mrr"] > ours["mrr"] + 1e-4

@@ -7,8 +7,9 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from kg.relations.config import ExtractOptions
 from kg.relations.extract import extract_relations, scene_relations
-from kg.relations.model import ExtractOptions, SceneRelations
+from kg.relations.model import SceneRelations
 from kg.relations.near import box_gaps
 from kg.relations.parents import direct_parents, in_or_on, plausible_link
 from kg.scenes.model import SceneDataError, SceneObject

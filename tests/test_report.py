@@ -15,8 +15,9 @@ import pytest
 import yaml
 
 from kg.vocabulary import query_types
+from nav_eval.config import NavConfig
 from nav_eval.env import build_scene_envs
-from nav_eval.evaluate import NavConfig, evaluate
+from nav_eval.evaluate import evaluate
 from nav_eval.report.document import inline_html
 from nav_eval.report.paper import PAPER_TABLE1, paper_counterpart
 from nav_eval.report.tables import table1
@@ -137,7 +138,8 @@ def test_report_stage(nav_dir: tuple[Path, dict[str, Any]]) -> None:
 def test_report_gains_a_section_per_task_and_nothing_else_changes(
         nav_dir: tuple[Path, dict[str, Any]], ithor_scenes: Path, ithor_relations: Path) -> None:
     from models.store import load_embeddings
-    from nav_eval.task_eval import MultiConfig, SequentialConfig, TasksConfig, evaluate_tasks
+    from nav_eval.config import MultiConfig, SequentialConfig, TasksConfig
+    from nav_eval.task_eval import evaluate_tasks
     from stages.report import run
 
     root, _ = nav_dir

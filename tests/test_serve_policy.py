@@ -96,8 +96,8 @@ def check(server: Server, scans: list[dict[str, Any]]) -> dict[str, int]:
 def test_rank_replays_the_scans_of_real_episodes(server: Server, tables: tuple[Path, dict[str, Any]],
                                                  ithor_scenes: Path, real_sight: pd.DataFrame) -> None:
     from kg.vocabulary import query_types
+    from nav_eval.config import NavConfig
     from nav_eval.env import build_scene_envs
-    from nav_eval.evaluate import NavConfig
     from tests.support.policy_scans import RECORDED_SCENES
 
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -121,8 +121,8 @@ def test_rank_replays_the_scans_of_real_episodes(server: Server, tables: tuple[P
 def test_rank_replays_scans_recorded_now(server: Server, tables: tuple[Path, dict[str, Any]],
                                          ithor_scenes: Path) -> None:
     from kg.vocabulary import query_types
+    from nav_eval.config import NavConfig
     from nav_eval.env import build_scene_envs
-    from nav_eval.evaluate import NavConfig
     from tests.support.nav_standin import standin_visibility
 
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")

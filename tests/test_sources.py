@@ -190,8 +190,8 @@ def test_procthor_rasterise_and_boxes() -> None:
 
 @pytest.mark.slow
 def test_procthor_1k(shared_data: Path, wheelhouse: Path, tmp_path: Path) -> None:
+    from kg.relations.config import ExtractOptions
     from kg.relations.extract import extract_relations
-    from kg.relations.model import ExtractOptions
     from stages.acquire import run
 
     root = tmp_path / "proj"

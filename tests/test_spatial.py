@@ -1,4 +1,4 @@
-"""The `spatial` model (issue 15): distance statistics, the fit, the KG fallback, the
+"""The `spatial` model: distance statistics, the fit, the KG fallback, the
 intrinsic check, and the `train_spatial` stage on hand-made and on the real iTHOR scenes."""
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ import pandas as pd
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
-import yaml
 
 from kg.errors import InputError
 from kg.scenes.model import Scene
@@ -24,7 +23,7 @@ from models.spatial.stats import SceneDistances, aggregate, type_box_gaps
 from models.vectors import read_vectors
 from nav_eval.geodesics import type_geodesics
 from pipeline.stage import StageContext
-from tests.conftest import ROOT
+from stages.params_schema import default_params
 from tests.support.scenes import obj, scene
 
 OUT = "artifacts/models/spatial"
@@ -32,7 +31,7 @@ FILES = ("vectors.parquet", "pairs.parquet", "metrics.json", "intrinsic.json")
 
 
 def params() -> dict:
-    return yaml.safe_load((ROOT / "params.yaml").read_text())
+    return default_params()
 
 
 def unit_rows(vectors: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The embedding store through a real DVC remote round trip (issue 16): it is the
+"""The embedding store through a real DVC remote round trip: it is the
 export stage's declared out, so `dvc push` sends it, a fresh clone's `dvc pull`
 brings it back whole, and both engines call the stage fresh there."""
 from __future__ import annotations

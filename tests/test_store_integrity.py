@@ -1,5 +1,5 @@
 """The store's integrity: what a scan finds, what a repair fixes, what the export does
-with damage in its copy of the store (issue 17, "The store"). Real tables: the
+with damage in its copy of the store. Real tables: the
 paper's released vectors (../shared/data/spatialembeddings)."""
 from __future__ import annotations
 

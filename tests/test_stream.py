@@ -101,9 +101,9 @@ def streamed(tmp_path: Path, scene_frames, name: str, row_group_rows: int, worke
     ctx = context(tmp_path)
 
     def imap(*args, **kwargs):
-        return ctx.imap(*args, processes=processes, **kwargs)
+        return ctx.imap(*args, processes=processes, workers=workers, **kwargs)
 
-    run = cast_scenes(objects, reachable, PARAMS, scenes=NAMES, workers=workers, imapper=imap)
+    run = cast_scenes(objects, reachable, PARAMS, scenes=NAMES, imapper=imap)
     path = tmp_path / name
     return path, write_visibility(path, run, row_group_rows=row_group_rows)
 

@@ -14,9 +14,10 @@ import pytest
 from kg.errors import InputError
 from kg.vocabulary import query_types
 from nav_eval.agents import EmbeddingScorer, PolicyConfig
+from nav_eval.config import MultiConfig, NavConfig, SequentialConfig, TasksConfig
 from nav_eval.controls import FIXED_RANDOM, TYPE_ORACLE_PRIOR
 from nav_eval.env import SceneEnv, build_scene_env, build_scene_envs
-from nav_eval.evaluate import NavConfig, evaluate
+from nav_eval.evaluate import evaluate
 from nav_eval.grid import build_grid
 from nav_eval.multi import GREEDY, JOINT, MultiObjectAgent, MultiObjectTask, leg_lengths, shortest_tour
 from nav_eval.priors import SimilarityPrior, joint_scores
@@ -25,10 +26,7 @@ from nav_eval.task import TaskConfig
 from nav_eval.task_eval import (
     MULTI,
     SEQUENTIAL,
-    MultiConfig,
-    SequentialConfig,
     TargetsSpec,
-    TasksConfig,
     draw_target_sets,
     evaluate_tasks,
     make_agents,

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from kg.errors import InputError
+from kg.params import derived, from_section, setting
 from kg.vocabulary import RELATIONS, SCENE_SPLITS
 
 
@@ -15,16 +16,27 @@ class KGInputError(InputError):
 
 @dataclass(frozen=True)
 class KGConfig:
-    #: Scene splits whose relation rows form the KG.
-    scene_splits: tuple[str, ...] = ("train",)
-    #: Relations kept, in this order (relation ids follow it).
-    relations: tuple[str, ...] = RELATIONS
-    #: Drop triples seen in fewer scenes than this.
-    min_support: int = 1
-    #: Link-prediction split fractions of the unique triples.
-    valid_fraction: float = 0.1
-    test_fraction: float = 0.1
-    seed: int = 33
+    """The ``kg`` params section (``seed``: the global seed)."""
+
+    source: str = setting("relations", "relations (the project's own extract stage) or openke (an OpenKE KB folder).",
+                          choices=("relations", "openke"))
+    openke_path: str | None = setting(
+        None, "For source=openke: the folder with train2id/valid2id/test2id/entity2id/relation2id.", nullable=True)
+    scene_splits: tuple[str, ...] = setting(
+        ("train",), "Which scene splits the KG is built from (navigation is scored on the others).",
+        item={"choices": SCENE_SPLITS}, min_len=1, unique=True)
+    relations: tuple[str, ...] = setting(RELATIONS, "Relations to keep (in this order: relation ids follow it).",
+                                         item={"choices": RELATIONS}, min_len=1, unique=True)
+    min_support: int = setting(1, "Drop triples seen in fewer scenes than this.", min=1, max=1_000_000)
+    valid_fraction: float = setting(
+        0.1, "Link-prediction split of the unique triples (fractions of valid and test), seeded\n"
+        "by the global seed; symmetric `near` pairs share a split, every entity keeps a\n"
+        "train triple. source=openke keeps the KB's own split.", min=0.0, max=0.5)
+    test_fraction: float = setting(0.1, "", min=0.0, max=0.5)
+    openke_relations: tuple[str, ...] | None = setting(
+        None, "For source=openke: relation names to keep (null = all of the KB's relations).",
+        min_len=1, unique=True, nullable=True)
+    seed: int = derived(33)
 
     def __post_init__(self) -> None:
         bad = [s for s in self.scene_splits if s not in SCENE_SPLITS]
@@ -54,11 +66,4 @@ class KGConfig:
 
     @classmethod
     def from_params(cls, kg: Mapping[str, Any], seed: int) -> KGConfig:
-        return cls(
-            scene_splits=tuple(kg.get("scene_splits", ("train",))),
-            relations=tuple(kg.get("relations", RELATIONS)),
-            min_support=int(kg.get("min_support", 1)),
-            valid_fraction=float(kg.get("valid_fraction", 0.1)),
-            test_fraction=float(kg.get("test_fraction", 0.1)),
-            seed=int(seed),
-        )
+        return from_section(cls, kg, "kg", seed=int(seed))

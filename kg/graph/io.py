@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from kg.files import write_json
 from kg.graph.config import KGInputError
 from kg.graph.metrics import kg_headline, kg_metrics
 from kg.graph.model import KnowledgeGraph
@@ -88,9 +89,8 @@ def write_kg(folder: Path, kg: KnowledgeGraph) -> dict[str, Any]:
     splits["gt"] = kg.triples  # every triple: the filter set of filtered ranking
     write_openke(folder / "openke", list(kg.entities), list(kg.relations), splits)
     metrics = kg_metrics(kg)
-    (folder / "summary.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    (folder / "metrics.json").write_text(json.dumps(kg_headline(metrics), indent=2, sort_keys=True) + "\n",
-                                         encoding="utf-8")
+    write_json(metrics, folder / "summary.json", sort_keys=True)
+    write_json(kg_headline(metrics), folder / "metrics.json", sort_keys=True)
     return metrics
 
 

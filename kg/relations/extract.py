@@ -19,7 +19,8 @@ import dataclasses
 from collections.abc import Collection, Sequence
 from pathlib import Path
 
-from kg.relations.model import ExtractOptions, ExtractResult, InvalidScene, Relation, SceneRelations
+from kg.relations.config import ExtractOptions
+from kg.relations.model import ExtractResult, InvalidScene, Relation, SceneRelations
 from kg.relations.near import near_pairs
 from kg.relations.parents import direct_parents
 from kg.relations.tables import relation_metrics, relations_table

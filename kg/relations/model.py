@@ -1,4 +1,4 @@
-"""The typed results of relation extraction and its options."""
+"""The typed results of relation extraction."""
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -9,16 +9,6 @@ from kg.relations.parents import LinkFix
 
 if TYPE_CHECKING:
     import pyarrow as pa
-
-
-@dataclass(frozen=True)
-class ExtractOptions:
-    #: Boxes closer than this (m, surface to surface) are ``near``.
-    near_gap: float = 0.25
-    #: False drops ``Floor`` objects (and links to them) before anything else.
-    keep_floor: bool = True
-    #: Skip an invalid scene (listed in :attr:`ExtractResult.invalid`) instead of raising.
-    skip_invalid: bool = False
 
 
 @dataclass(frozen=True)

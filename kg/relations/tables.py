@@ -9,7 +9,8 @@ from typing import Any
 import pyarrow as pa
 
 from kg.files import write_json
-from kg.relations.model import ExtractOptions, ExtractResult, InvalidScene, SceneRelations
+from kg.relations.config import ExtractOptions
+from kg.relations.model import ExtractResult, InvalidScene, SceneRelations
 from kg.scenes.model import Scene
 from kg.scenes.tables import write_table
 from kg.vocabulary import RELATIONS, ROOM_TYPES

@@ -11,9 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-#: AI2-THOR's default ``gridSize`` (the alfworld layouts' spacing, GetReachablePositions'
-#: default): the spacing of a scene whose cells cannot tell it (a lone cell).
-THOR_GRID_SIZE = 0.25
+from kg.sources.config import THOR_GRID_SIZE
+
 #: Coordinates closer than this are one (float noise of saved positions).
 COORD_RESOLUTION = 1e-4
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kg.scenes.model import Scene, SceneDataError
+from kg.scenes.model import Scene, SceneDataError, SceneObject
 from kg.vocabulary import FLOOR_TYPE, ROOM_TYPES, SCENE_SPLITS
 
 #: Coordinates and sizes beyond this (metres) are no AI2-THOR scene's.
@@ -43,27 +43,34 @@ def validate_scene(scene: Scene, *, file: str | Path | None = None) -> None:
             raise error("duplicate object id", "object_id", o.object_id)
         ids.add(o.object_id)
     for o in scene.objects:
-        if not o.object_type:
-            raise error("empty object type", "object_type", o.object_id)
-        for vec_name, vec in (("position", o.position), ("aabb_center", o.aabb_center), ("aabb_size", o.aabb_size)):
-            for axis, c in zip("xyz", vec):
-                if c is None or not math.isfinite(c):
-                    raise error(f"{c!r} is not a finite number", f"{vec_name}.{axis}", o.object_id)
-                if abs(c) > MAX_COORDINATE:
-                    raise error(f"{c!r} is beyond +-{MAX_COORDINATE:g} m, not a scene coordinate",
-                                f"{vec_name}.{axis}", o.object_id)
-        if any(s < 0 for s in o.aabb_size):
-            raise error(f"negative size {o.aabb_size}", "aabb_size", o.object_id)
-        if o.obb_corners is not None and not all(
-            math.isfinite(c) and abs(c) <= MAX_COORDINATE for p in o.obb_corners for c in p
-        ):
-            raise error(f"a corner is not finite or beyond +-{MAX_COORDINATE:g} m", "obb_corners", o.object_id)
-        for p in o.parent_ids:
-            if p not in ids:
-                raise error(f"parent id {p!r} is not an object of the scene", "parent_ids", o.object_id)
+        found = _object_error(o, ids)
+        if found is not None:
+            raise error(*found, o.object_id)
     if scene.reachable.size and not (np.isfinite(scene.reachable).all() and
                                      (np.abs(scene.reachable) <= MAX_COORDINATE).all()):
         raise error(f"a reachable cell is not finite or beyond +-{MAX_COORDINATE:g} m", "reachable")
+
+
+def _object_error(o: SceneObject, ids: set[str]) -> tuple[str, str] | None:
+    """(message, field) of the first thing wrong with one object, or None."""
+    if not o.object_type:
+        return "empty object type", "object_type"
+    for vec_name, vec in (("position", o.position), ("aabb_center", o.aabb_center), ("aabb_size", o.aabb_size)):
+        for axis, c in zip("xyz", vec):
+            if c is None or not math.isfinite(c):
+                return f"{c!r} is not a finite number", f"{vec_name}.{axis}"
+            if abs(c) > MAX_COORDINATE:
+                return f"{c!r} is beyond +-{MAX_COORDINATE:g} m, not a scene coordinate", f"{vec_name}.{axis}"
+    if any(s < 0 for s in o.aabb_size):
+        return f"negative size {o.aabb_size}", "aabb_size"
+    if o.obb_corners is not None and not all(
+        math.isfinite(c) and abs(c) <= MAX_COORDINATE for p in o.obb_corners for c in p
+    ):
+        return f"a corner is not finite or beyond +-{MAX_COORDINATE:g} m", "obb_corners"
+    for p in o.parent_ids:
+        if p not in ids:
+            return f"parent id {p!r} is not an object of the scene", "parent_ids"
+    return None
 
 
 def validate_navigable(

@@ -5,25 +5,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from kg.errors import InputError
-from kg.scenes.lattice import THOR_GRID_SIZE
 from kg.scenes.mapping import MappingCheck
 from kg.scenes.model import Scene
-
-SOURCES = ("ithor", "metadata_dir", "procthor")
-
-
-@dataclass(frozen=True)
-class SourceOptions:
-    source: str = "ithor"
-    #: metadata_dir / procthor: the file or folder to read.
-    path: Path | None = None
-    #: local wheel folder tried before the package registry.
-    wheelhouse: Path | None = None
-    max_houses: int | None = None
-    grid_size: float = THOR_GRID_SIZE
-    cache_dir: Path | None = None
-    #: ``data.reachable``: given | derive | derive_all (``kg.sources.metadata_dir.complete_cells``).
-    reachable: str = "given"
+from kg.sources.config import SOURCES, SourceOptions
 
 
 @dataclass(frozen=True)

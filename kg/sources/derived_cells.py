@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from kg.scenes.lattice import THOR_GRID_SIZE
 from kg.scenes.model import SceneDataError, SceneObject
 from kg.scenes.sanity import SLAB_HEIGHT
+from kg.sources.config import THOR_GRID_SIZE
 from kg.sources.procthor_geometry import Footprint, rasterise_floor
 from kg.vocabulary import FLOOR_TYPE
 

@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from kg.scenes.lattice import THOR_GRID_SIZE
 from kg.scenes.model import Scene, SceneDataError, sort_scenes
 from kg.scenes.parsing import finite_number, object_from_metadata, reachable_array
 from kg.scenes.sanity import box_outliers
 from kg.scenes.validation import validate_scene
+from kg.sources.config import THOR_GRID_SIZE
 from kg.sources.derived_cells import DERIVED_ORIGIN, SceneHints, all_skipped_error, derive_or_skip
 from kg.sources.layouts import LAYOUT_ORIGIN, read_layouts
 from kg.sources.procthor import proportional_split

@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from kg.scenes.lattice import THOR_GRID_SIZE
 from kg.scenes.model import Scene, SceneDataError, SceneObject, Vec3, sort_scenes
 from kg.scenes.parsing import reachable_array
+from kg.sources.config import THOR_GRID_SIZE
 from kg.sources.procthor_geometry import Footprint, polygon_area, rasterise_floor, rotated_box
 from kg.sources.wheels import read_member
 from kg.vocabulary import FLOOR_TYPE, normalise_room_type
@@ -121,25 +121,28 @@ def _vec(raw: Mapping[str, Any], key: str, *, file: Path, scene: str, oid: str) 
     return (out[0], out[1], out[2])
 
 
+def _floor_polygon(room: Any, k: int, name: str, file: Path) -> np.ndarray:
+    """Room ``k``'s floor polygon as (x, z) rows, or a SceneDataError naming the field."""
+    pts = room.get("floorPolygon") if isinstance(room, Mapping) else None
+    if not isinstance(pts, list) or len(pts) < 3:
+        raise SceneDataError("needs at least 3 points", file=file, scene=name, field=f"rooms[{k}].floorPolygon")
+    try:
+        poly = np.array([(float(p["x"]), float(p["z"])) for p in pts])
+    except (KeyError, TypeError, ValueError):
+        raise SceneDataError(
+            "points must be {x, z} numbers", file=file, scene=name, field=f"rooms[{k}].floorPolygon"
+        ) from None
+    if not np.isfinite(poly).all():
+        raise SceneDataError("non-finite point", file=file, scene=name, field=f"rooms[{k}].floorPolygon")
+    return poly
+
+
 def house_to_scene(house: Mapping[str, Any], name: str, split: str, assets: Mapping[str, Asset], *, file: Path,
                    grid_size: float = THOR_GRID_SIZE, agent_radius: float = AGENT_RADIUS) -> Scene:
     rooms = house.get("rooms")
     if not isinstance(rooms, list) or not rooms:
         raise SceneDataError("missing or empty", file=file, scene=name, field="rooms")
-    polys = []
-    for k, room in enumerate(rooms):
-        pts = room.get("floorPolygon") if isinstance(room, Mapping) else None
-        if not isinstance(pts, list) or len(pts) < 3:
-            raise SceneDataError("needs at least 3 points", file=file, scene=name, field=f"rooms[{k}].floorPolygon")
-        try:
-            poly = np.array([(float(p["x"]), float(p["z"])) for p in pts])
-        except (KeyError, TypeError, ValueError):
-            raise SceneDataError(
-                "points must be {x, z} numbers", file=file, scene=name, field=f"rooms[{k}].floorPolygon"
-            ) from None
-        if not np.isfinite(poly).all():
-            raise SceneDataError("non-finite point", file=file, scene=name, field=f"rooms[{k}].floorPolygon")
-        polys.append(poly)
+    polys = [_floor_polygon(room, k, name, file) for k, room in enumerate(rooms)]
     main = max(range(len(rooms)), key=lambda k: polygon_area(polys[k]))
     room_type = normalise_room_type(rooms[main].get("roomType", ""))
     if room_type is None:

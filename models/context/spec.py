@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from kg.errors import InputError
+from kg.params import derived, from_section, setting
 
 GROUPS = ("base", "embedding", "object", "seen", "geometry")
 #: the ablation steps, each adding one group to the previous
@@ -97,23 +98,30 @@ class FeatureSpec:
 class ContextConfig:
     """The ``context`` params section (every value checked here)."""
 
-    embeddings: tuple[str, ...] = ("spatial", "deepwalk")
-    groups: tuple[str, ...] = GROUPS
-    related_k: int = 3
-    #: types in the seen-type bag: those whose training-scene frequency differs most between rooms
-    bag_size: int = 16
-    target: str = "relative"
-    #: share of the decisions' moves that follow the target-nearest candidate (else random)
-    oracle_share: float = 0.0
-    starts_per_pair: int = 2
-    max_decisions: int = 8
-    max_iter: int = 150
-    learning_rate: float = 0.1
-    max_leaf_nodes: int = 31
-    min_samples_leaf: int = 40
-    l2_regularization: float = 0.0
-    threads: int = 1
-    seed: int = 33
+    embeddings: tuple[str, ...] = setting(
+        ("spatial", "deepwalk", "train-geodesic"),
+        "Similarity features: trained models among spatial, deepwalk, analogy, and\n"
+        "train-geodesic (the training scenes' mean per-scene minimum walk between the types).",
+        item={"choices": ("spatial", "deepwalk", "analogy", "train-geodesic")}, min_len=1, unique=True)
+    groups: tuple[str, ...] = setting(GROUPS, "Feature groups (base always; the ablation removes them from the end).",
+                                      item={"choices": GROUPS}, min_len=1, unique=True)
+    related_k: int = setting(3, "the query's most related types whose seen instances are measured to", min=1,
+                             max=20)
+    bag_size: int = setting(16, "seen-type bag: the types whose frequency differs most between rooms", min=1,
+                            max=200)
+    target: str = setting("relative", "relative (walk less the decision's best: a ranking) | distance (the walk)",
+                          choices=TARGETS)
+    oracle_share: float = setting(0.0, "share of moves that follow the target-nearest candidate while recording",
+                                  min=0.0, max=1.0)
+    starts_per_pair: int = setting(2, "seeded start cells per (training scene, query type)", min=1, max=1_000)
+    max_decisions: int = setting(8, "decisions recorded per episode at most", min=1, max=10_000)
+    max_iter: int = setting(100, "boosting iterations (trees)", min=1, max=100_000)
+    learning_rate: float = setting(0.1, "", min=0.0, min_open=True, max=1.0)
+    max_leaf_nodes: int = setting(31, "", min=2, max=1 << 16)
+    min_samples_leaf: int = setting(40, "", min=1, max=1 << 20)
+    l2_regularization: float = setting(0.0, "", min=0.0)
+    threads: int = setting(1, "fitting threads (one: the same bytes on any machine)", min=1, max=256)
+    seed: int = derived(33)
 
     def __post_init__(self) -> None:
         if self.target not in TARGETS:
@@ -131,15 +139,8 @@ class ContextConfig:
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any], seed: int) -> ContextConfig:
-        known = set(cls.__dataclass_fields__) - {"seed"}
-        unknown = sorted(set(params) - known)
-        if unknown:
-            raise InputError(f"params context: unknown key(s) {unknown}; known: {sorted(known)}")
-        kw: dict[str, Any] = dict(params)
-        for k in ("embeddings", "groups"):
-            if k in kw:
-                kw[k] = tuple(kw[k])
-        return cls(**kw, seed=int(seed))
+        """From params.yaml's ``context`` section and the top-level ``seed``."""
+        return from_section(cls, params, "context", seed=int(seed))
 
     def spec(self, types: Sequence[str], rooms: Sequence[str]) -> FeatureSpec:
         return FeatureSpec(tuple(self.embeddings), tuple(types), tuple(rooms), int(self.related_k),

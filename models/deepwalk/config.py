@@ -9,30 +9,46 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 from kg.errors import InputError
+from kg.params import derived, from_section, setting
 from kg.vocabulary import LP_SPLITS
+
+#: The settings recorded with the vectors, in this order (the intrinsic check's are not).
+RECORDED = ("num_walks", "walk_length", "window", "dim", "weighted", "epochs", "negative", "min_count", "seed",
+            "workers", "triple_splits", "p", "q")
 
 
 @dataclass(frozen=True)
 class DeepWalkConfig:
-    num_walks: int = 20
-    walk_length: int = 8
-    window: int = 3
-    dim: int = 25
-    weighted: bool = False
-    epochs: int = 5
-    negative: int = 5
-    min_count: int = 0
-    seed: int = 33
-    workers: int = 1
-    triple_splits: tuple[str, ...] = LP_SPLITS
-    #: node2vec's return parameter: a walker goes back to the node it came from with weight 1/p
-    p: float = 1.0
-    #: node2vec's in-out parameter: to a node two moves from the previous one with weight 1/q
-    q: float = 1.0
+    """The ``deepwalk`` params section (``seed``: the global seed)."""
+
+    num_walks: int = setting(20, "walks per node (paper appendix)", min=1, max=1_000)
+    walk_length: int = setting(8, "nodes per walk (paper appendix)", min=2, max=1_000)
+    window: int = setting(3, "skip-gram window (paper appendix)", min=1, max=100)
+    dim: int = setting(25, "embedding dimension (paper appendix)", min=1, max=4096)
+    weighted: bool = setting(False, "edge-weighted transitions (by instance count) instead of uniform")
+    p: float = setting(1.0, "node2vec's biases (both > 0): each move after the first goes back to the node it came\n"
+                       "from with weight 1/p, to a neighbour of that node with 1, further out with 1/q.\n"
+                       "p = q = 1 is DeepWalk (the same walks and vectors, byte for byte).", min=0.0, min_open=True)
+    q: float = setting(1.0, "", min=0.0, min_open=True)
+    triple_splits: tuple[str, ...] = setting(
+        LP_SPLITS, "Which link-prediction splits of data/kg/triples.parquet form the walk graph.",
+        item={"choices": LP_SPLITS}, min_len=1, unique=True)
+    small_volume: float = setting(
+        0.001, "Intrinsic check (metrics.json): pickupable object types whose median box volume\n"
+        "is at most this (m^3) are \"small\"; receptacles are the on/in tails except these.", min=0.0)
+    intrinsic_exclude: tuple[str, ...] = setting(("Floor",), "")
+    intrinsic_k: int = setting(3, "", min=1, max=1_000)
+    intrinsic_random_trials: int = setting(100, "", min=1, max=100_000)
+    epochs: int = setting(5, "gensim Word2Vec epochs", min=1, max=10_000)
+    negative: int = setting(5, "negative samples per positive in skip-gram", min=0, max=100)
+    min_count: int = setting(0, "", min=0, max=1_000_000)
+    seed: int = derived(33)
+    #: gensim's worker threads: more than one makes the vectors depend on thread timing, so it is fixed
+    workers: int = derived(1)
 
     def __post_init__(self) -> None:
         for name in ("num_walks", "walk_length", "window", "dim", "epochs"):
@@ -54,21 +70,8 @@ class DeepWalkConfig:
 
     @classmethod
     def from_params(cls, dw: Mapping[str, Any], seed: int) -> DeepWalkConfig:
-        """From params.yaml's ``deepwalk`` section and the top-level ``seed``; unknown keys are an error."""
-        known = set(cls.__dataclass_fields__)
-        # Keys the stage itself reads (the intrinsic check); anything else is a typo
-        # that would otherwise leave a setting silently at its default.
-        stage_keys = {"small_volume", "intrinsic_exclude", "intrinsic_k", "intrinsic_random_trials"}
-        unknown = sorted(set(dw) - known - stage_keys - {"seed"})
-        if unknown:
-            raise InputError(
-                f"params deepwalk: unknown key(s) {unknown}; known: {sorted(known - {'seed'} | stage_keys)}"
-            )
-        kw = {k: v for k, v in dw.items() if k in known}
-        if "triple_splits" in kw:
-            kw["triple_splits"] = tuple(kw["triple_splits"])
-        kw["seed"] = int(seed)
-        return cls(**kw)
+        """From params.yaml's ``deepwalk`` section and the top-level ``seed``."""
+        return from_section(cls, dw, "deepwalk", seed=int(seed))
 
     @property
     def node2vec(self) -> bool:
@@ -76,9 +79,9 @@ class DeepWalkConfig:
         return (self.p, self.q) != (1.0, 1.0)
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
+        d = {k: getattr(self, k) for k in RECORDED}
         d["triple_splits"] = list(self.triple_splits)
-        if not self.node2vec:  # DeepWalk: recorded as it always was
+        if not self.node2vec:  # DeepWalk's own walks: p and q change nothing, so they are not recorded
             del d["p"], d["q"]
         else:
             d["p"], d["q"] = float(self.p), float(self.q)

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from kg.errors import InputError
+from models.deepwalk.config import DeepWalkConfig
 
 
 def _resolver(entities: Sequence[str]) -> Callable[[str, tuple[str, ...]], int | None]:
@@ -60,13 +61,11 @@ def receptacle_check(
     entities: Sequence[str],
     relations: Any,
     small_types: Iterable[str],
+    config: DeepWalkConfig,
     eval_splits: Sequence[str] = ("val", "test"),
-    exclude: Iterable[str] = ("Floor",),
-    k: int = 3,
-    random_trials: int = 100,
-    seed: int = 0,
 ) -> dict[str, Any]:
-    """How often the top-``k`` receptacle types by cosine contain a true one.
+    """How often the top-``k`` receptacle types by cosine contain a true one (``k``,
+    ``exclude``, ``random_trials``, ``seed``: the config's ``intrinsic_*`` keys and seed).
 
     Queries: the ``small_types`` that sit on/in some non-excluded receptacle in the
     ``eval_splits`` scenes of the relation table. Candidates: every on/in tail type of
@@ -77,6 +76,8 @@ def receptacle_check(
     vec = np.asarray(vectors, dtype=np.float64)
     unit = vec / np.maximum(np.linalg.norm(vec, axis=1, keepdims=True), 1e-12)
     find = _resolver(entities)
+    exclude, k, random_trials, seed = (config.intrinsic_exclude, config.intrinsic_k, config.intrinsic_random_trials,
+                                       config.seed)
     excl = set(exclude)
     onin = relations[relations["relation"].isin(["on", "in"]) & ~relations["tail"].isin(excl)]
     cand_names = sorted(set(onin["tail"]))

@@ -20,13 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kg.errors import InputError
-
-
-def check_dim(dim: int) -> None:
-    """A usable ANALOGY dimension (a params value): a positive multiple of 4."""
-    if dim <= 0 or dim % 4:
-        raise InputError(f"ANALOGY dim must be a positive multiple of 4 (d/2 real + d/4 2x2 blocks), got {dim}")
+from models.kge.config import check_dim
 
 
 class Analogy(nn.Module):

@@ -22,11 +22,8 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from kg.errors import InputError
-from kg.vocabulary import LP_SPLITS
+from models.kge.config import TIES, EvalConfig
 from models.kge.data import FilterIndex, TripleSplits
-
-TIES = ("mean", "optimistic", "pessimistic")
 
 
 class TripleScorer(Protocol):
@@ -49,18 +46,6 @@ class ReciprocalScorer:
 
     def score_heads(self, rels: torch.Tensor, tails: torch.Tensor) -> torch.Tensor:
         return self.model.score_tails(tails, rels + self.num_relations)
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    filter_splits: tuple[str, ...] = LP_SPLITS
-    ties: str = "mean"
-    hits_at: tuple[int, ...] = (1, 3, 10)
-    batch_size: int = 1024
-
-    def __post_init__(self) -> None:
-        if self.ties not in TIES:
-            raise InputError(f"ties={self.ties!r}: expected one of {', '.join(TIES)}")
 
 
 def rank_of_target(scores: torch.Tensor, targets: torch.Tensor, known: torch.Tensor | None,

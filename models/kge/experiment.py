@@ -9,10 +9,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from models.kge.config import TrainConfig
 from models.kge.data import TripleSplits
 from models.kge.evaluation import evaluate
 from models.kge.presets import preset
-from models.kge.training import TrainConfig, TrainResult, train
+from models.kge.training import TrainResult, train
 
 
 @dataclass

@@ -6,9 +6,7 @@ import torch.nn.functional as F
 
 from kg.errors import InputError
 from models.kge.analogy import n3_penalty
-
-LOSSES = ("softplus", "cross_entropy")
-REGULARIZERS = ("none", "l2", "n3")
+from models.kge.config import REGULARIZERS
 
 
 def softplus_loss(pos: torch.Tensor, neg: torch.Tensor) -> torch.Tensor:

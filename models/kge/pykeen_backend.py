@@ -28,8 +28,9 @@ import torch
 
 from kg.errors import InputError
 from kg.vocabulary import LP_SPLITS
+from models.kge.config import EvalConfig
 from models.kge.data import TripleSplits
-from models.kge.evaluation import EvalConfig, evaluate
+from models.kge.evaluation import evaluate
 from models.kge.training import deterministic_torch
 from models.kge.zoo import OWN_KEYWORDS, PykeenSettings, model_keywords, require_pykeen, resolve_model
 

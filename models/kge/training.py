@@ -19,111 +19,26 @@ import copy
 import logging
 import math
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from kg.errors import InputError
-from kg.vocabulary import LP_SPLITS
-from models.kge.analogy import Analogy, check_dim
+from models.kge.analogy import Analogy
+from models.kge.config import TrainConfig
 from models.kge.data import TripleSplits, sample_negatives, with_reciprocals
-from models.kge.evaluation import EvalConfig, ReciprocalScorer, TripleScorer, build_filter, evaluate
-from models.kge.losses import LOSSES, REGULARIZERS, cross_entropy_loss, regularization, softplus_loss
+from models.kge.evaluation import ReciprocalScorer, TripleScorer, build_filter, evaluate
+from models.kge.losses import cross_entropy_loss, regularization, softplus_loss
 
 log = logging.getLogger(__name__)
 
-OPTIMIZERS = ("adagrad", "adam")
 #: Negative sampling scores all entities with one GEMM (then gathers the sampled ones)
 #: when there are at most this many entities per negative: faster on small KGs, same numbers.
 DENSE_NEGATIVES_FACTOR = 32
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    dim: int = 100
-    epochs: int = 300
-    batch_size: int = 256
-    lr: float = 0.1
-    optimizer: str = "adagrad"
-    loss: str = "softplus"
-    negatives: int = 50
-    regularizer: str = "l2"
-    reg_weight: float = 1e-4
-    reciprocal: bool = False
-    label_smoothing: float = 0.0
-    init: str = "xavier"
-    init_scale: float = 1e-3
-    eval_every: int = 10
-    patience: int = 5
-    filter_splits: tuple[str, ...] = LP_SPLITS
-    ties: str = "mean"
-    seed: int = 33
-    threads: int = 1
-
-    def __post_init__(self) -> None:
-        check_dim(self.dim)
-        object.__setattr__(self, "filter_splits", tuple(self.filter_splits))
-        checks = [
-            (self.loss in LOSSES, f"loss={self.loss!r}: expected one of {', '.join(LOSSES)}"),
-            (self.regularizer in REGULARIZERS,
-             f"regularizer={self.regularizer!r}: expected one of {', '.join(REGULARIZERS)}"),
-            (self.optimizer in OPTIMIZERS, f"optimizer={self.optimizer!r}: expected one of {', '.join(OPTIMIZERS)}"),
-            (self.epochs >= 1, f"epochs={self.epochs}: must be >= 1"),
-            (self.batch_size >= 1, f"batch_size={self.batch_size}: must be >= 1"),
-            (self.lr > 0, f"lr={self.lr}: must be > 0"),
-            (self.negatives >= 1, f"negatives={self.negatives}: must be >= 1"),
-            (self.reg_weight >= 0, f"reg_weight={self.reg_weight}: must be >= 0"),
-            (self.eval_every >= 1, f"eval_every={self.eval_every}: must be >= 1"),
-            (self.patience >= 1, f"patience={self.patience}: must be >= 1"),
-            (self.threads >= 1, f"threads={self.threads}: must be >= 1"),
-        ]
-        for ok, msg in checks:
-            if not ok:
-                raise InputError(f"analogy params: {msg}")
-        EvalConfig(self.filter_splits, self.ties)  # validates ties
-
-    @classmethod
-    def from_mapping(cls, params: Mapping[str, Any], **overrides: Any) -> TrainConfig:
-        """From a params section (e.g. params.yaml ``analogy:``); unknown keys are an error."""
-        merged = {**dict(params), **overrides}
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(merged) - set(known))
-        if unknown:
-            raise InputError(f"analogy params: unknown key(s) {unknown} (known: {', '.join(known)})")
-        out = {}
-        for name, value in merged.items():
-            typ = type(getattr(cls, name)) if hasattr(cls, name) else None
-            try:
-                if name == "filter_splits":
-                    value = (value,) if isinstance(value, str) else tuple(value or ())
-                elif typ is bool:
-                    if isinstance(value, str):
-                        if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                            raise ValueError(value)
-                        value = value.lower() in ("true", "1", "yes")
-                    value = bool(value)
-                elif typ is not None and typ in (int, float, str):
-                    if typ is int and isinstance(value, float) and not value.is_integer():
-                        raise ValueError(value)
-                    value = typ(value)
-            except (TypeError, ValueError):
-                kind = typ.__name__ if typ else "value"
-                raise InputError(f"analogy params: {name}={value!r} is not a valid {kind}") from None
-            out[name] = value
-        return cls(**out)
-
-    def eval_config(self) -> EvalConfig:
-        return EvalConfig(filter_splits=self.filter_splits, ties=self.ties)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["filter_splits"] = list(self.filter_splits)
-        return d
 
 
 @dataclass

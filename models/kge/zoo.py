@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from kg.errors import InputError
+from kg.params import from_section, section, setting
 
 BACKENDS = ("native", "pykeen")
 PYKEEN_EXTRA = "pip install 'spatial-embeddings[pykeen]'"
@@ -25,18 +26,21 @@ TRAINING_LOOPS = ("slcwa", "lcwa")
 
 @dataclass(frozen=True)
 class PykeenSettings:
-    """``kge.pykeen`` (params.yaml holds the defaults): one training protocol for every model of ``kge.models``."""
+    """``kge.pykeen``: one training protocol for every model of ``kge.models``."""
 
-    epochs: int
-    batch_size: int
-    lr: float
-    optimizer: str
-    training_loop: str
-    negatives: int
-    embedding_dim: int
-    threads: int
-    #: model name -> keyword arguments of its class (override ``embedding_dim``).
-    model_kwargs: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    epochs: int = setting(50, "", min=1, max=100_000)
+    batch_size: int = setting(256, "", min=1, max=1 << 20)
+    lr: float = setting(0.01, "", min=0.0, min_open=True)
+    optimizer: str = setting("adam", "adam | adagrad", choices=OPTIMIZERS)
+    training_loop: str = setting("slcwa", "slcwa (negative sampling) | lcwa (1-vs-all)", choices=TRAINING_LOOPS)
+    negatives: int = setting(10, "slcwa: corruptions per positive (PyKEEN's basic sampler)", min=1, max=10_000)
+    embedding_dim: int = setting(64, "every model's embedding_dim (complex models: complex coordinates)",
+                                 min=1, max=4096)
+    threads: int = setting(1, "torch CPU threads while training", min=1, max=256)
+    model_kwargs: Mapping[str, Mapping[str, Any]] = setting(
+        {}, "Keyword arguments of a model's PyKEEN class, by model (override embedding_dim),\n"
+        "checked against the class before any stage runs: "
+        "-P 'kge.pykeen.model_kwargs={rotate: {embedding_dim: 32}}'.", any=True)
 
     def kwargs_for(self, model: str, accepted: frozenset[str]) -> dict[str, Any]:
         """The keyword arguments ``model``'s class gets: ``embedding_dim`` where it takes one, then its own."""
@@ -52,9 +56,17 @@ class PykeenSettings:
 
 @dataclass(frozen=True)
 class KgeSpec:
-    backend: str
-    models: tuple[str, ...]
-    pykeen: PykeenSettings
+    """The ``kge`` section."""
+
+    backend: str = setting(
+        "native", "native: the project's own trainer, whose one model is ANALOGY (`models` stays []) |\n"
+        "pykeen: the optional extra (pip install 'spatial-embeddings[pykeen]').", choices=BACKENDS)
+    models: tuple[str, ...] = setting(
+        (), "PyKEEN model names as its model_resolver writes them: transe, rotate, complex,\n"
+        "distmult, tucker, quate, ... (pipeline run all -P kge.backend=pykeen -P 'kge.models=[transe,rotate]').",
+        unique=True)
+    pykeen: PykeenSettings = section(
+        PykeenSettings, "PyKEEN's training, the same for every model: fixed epochs (no early stopping), seeded.")
 
 
 def kge_spec(section: Mapping[str, Any]) -> KgeSpec:
@@ -65,10 +77,8 @@ def kge_spec(section: Mapping[str, Any]) -> KgeSpec:
     return _spec(section)
 
 
-def _spec(section: Mapping[str, Any]) -> KgeSpec:
-    settings = dict(section.get("pykeen") or {})
-    return KgeSpec(str(section.get("backend", "native")), tuple(section.get("models") or ()),
-                   PykeenSettings(**settings))
+def _spec(values: Mapping[str, Any]) -> KgeSpec:
+    return from_section(KgeSpec, values, "kge")
 
 
 def require_pykeen() -> Any:

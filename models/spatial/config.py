@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from kg.errors import InputError
+from kg.params import derived, from_section, setting
 
 METHODS = ("cosine", "glove")
 DISTANCES = ("geodesic", "gap")
@@ -13,27 +14,28 @@ DISTANCES = ("geodesic", "gap")
 
 @dataclass(frozen=True)
 class SpatialConfig:
-    dim: int = 25
-    #: cosine: unit vectors whose cosine is fitted to a decreasing function of
-    #: log-closeness (1 touching, -1 at far_distance); glove: GloVe's dot product +
-    #: biases fitted to log-closeness.
-    method: str = "cosine"
-    #: Which measured distance the model is fitted to: geodesic (metres walked between
-    #: the reachable cells nearest the instances) or gap (3-D box to box, metres).
-    distance: str = "geodesic"
-    #: Closeness of a pair at mean distance d: offset / (offset + d), in (0, 1].
-    offset: float = 2.0
-    #: A pair's weight: min(1, scenes / x_max) ** alpha (scenes it co-occurs in).
-    x_max: float = 10.0
-    alpha: float = 0.75
-    #: The distance (metres) fitted to cosine -1 (and that of pairs never sharing a scene).
-    far_distance: float = 10.0
-    #: The weight of pairs that never share a training scene (0: left free).
-    unseen_weight: float = 0.0
-    #: Object types left out of the statistics (they take the KG neighbourhood's vector).
-    exclude_types: tuple[str, ...] = ("Floor",)
-    max_iter: int = 3000
-    seed: int = 33
+    """The ``spatial`` params section (``seed``: the global seed)."""
+
+    dim: int = setting(25, "embedding dimension (as DeepWalk)", min=1, max=4096)
+    method: str = setting(
+        "cosine", "cosine: unit vectors whose cosine is fitted to a decreasing function of\n"
+        "log-closeness (1 touching, -1 at far_distance) | glove: GloVe's dot product +\n"
+        "biases fitted to log-closeness.", choices=METHODS)
+    distance: str = setting(
+        "geodesic", "geodesic (metres walked between the reachable cells nearest the instances) | gap\n"
+        "(3-D box to box, metres).", choices=DISTANCES)
+    offset: float = setting(2.0, "log-closeness = -log(1 + mean distance / offset), metres", min=0.0, min_open=True)
+    far_distance: float = setting(10.0, "metres fitted to cosine -1 (and that of pairs never sharing a scene)",
+                                  min=0.0, min_open=True)
+    x_max: float = setting(10.0, "pair weight min(1, shared scenes / x_max) ** alpha", min=0.0, min_open=True)
+    alpha: float = setting(0.75, "", min=0.0, min_open=True)
+    unseen_weight: float = setting(
+        0.0, "Weight of the pairs that never share a training scene, fitted at far_distance\n"
+        "(0: left free; navigation only compares types seen in one scene).", min=0.0)
+    exclude_types: tuple[str, ...] = setting(
+        ("Floor",), "Types left out of the statistics (they take their KG neighbours' mean vector).", unique=True)
+    max_iter: int = setting(3000, "L-BFGS iterations at most", min=1, max=1_000_000)
+    seed: int = derived(33)
 
     def __post_init__(self) -> None:
         if int(self.dim) < 1:
@@ -52,15 +54,8 @@ class SpatialConfig:
 
     @classmethod
     def from_params(cls, section: Mapping[str, Any], seed: int) -> SpatialConfig:
-        """From params.yaml's ``spatial`` section and the top-level ``seed``; unknown keys are an error."""
-        known = set(cls.__dataclass_fields__) - {"seed"}
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise InputError(f"params spatial: unknown key(s) {unknown}; known: {sorted(known)}")
-        kw = dict(section)
-        if "exclude_types" in kw:
-            kw["exclude_types"] = tuple(kw["exclude_types"] or ())
-        return cls(**kw, seed=int(seed))
+        """From params.yaml's ``spatial`` section and the top-level ``seed``."""
+        return from_section(cls, section, "spatial", seed=int(seed))
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

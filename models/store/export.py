@@ -26,11 +26,12 @@ from typing import Any
 
 from kg.errors import InputError
 from kg.files import content_hash
+from models.store.config import BASELINES
 from models.store.errors import DamagedStoreError
 from models.store.formats import import_vectors
 from models.store.index import read_index, store_lock, write_index
 from models.store.integrity import STRAY, drop_version, repair_store
-from models.store.language import BASELINES, embed_language, minilm_available
+from models.store.language import embed_language, minilm_available
 from models.store.versions import StoredVersion, write_version
 from models.vectors import read_vectors
 

@@ -24,6 +24,7 @@ from typing import Any
 import pandas as pd
 
 from nav_eval.report import tasks as task_report
+from nav_eval.report.config import ReportConfig
 from nav_eval.report.plots import (
     plot_headroom,
     plot_kg_neighbourhoods,
@@ -213,19 +214,17 @@ def build_report(
     examples: Mapping[str, Any],
     model_metrics: Mapping[str, Mapping[str, Any]],
     out_dir: Path,
-    main_protocol: str = "seed",
-    example_agent: str | None = None,
+    config: ReportConfig = ReportConfig(),
     coverage: pd.DataFrame | None = None,
     similar: Mapping[str, Any] | None = None,
     triples: pd.DataFrame | None = None,
-    headline_protocol: str = "objectnav",
-    headline_stratum: str = "hard",
-    kg_queries: Sequence[str] = ("CreditCard", "Toilet", "Knife"),
     tasks: Mapping[str, Any] | None = None,
 ) -> tuple[str, str]:
     """Write the plots (PNG) and their data (``plots/*.csv``) into ``out_dir``;
     return (markdown, html). ``tasks``: ``task_summary.json`` of the multi-object
     and sequential tasks (a section each after the controls), when they were run."""
+    main_protocol, example_agent, kg_queries = config.main_protocol, config.example_agent, config.kg_queries
+    headline_protocol, headline_stratum = config.headline_protocol, config.headline_stratum
     out_dir = Path(out_dir)
     plot_dir = out_dir / "plots"
     plot_dir.mkdir(parents=True, exist_ok=True)

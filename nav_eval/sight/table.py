@@ -16,6 +16,7 @@ import json
 import os
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -183,8 +184,8 @@ def cast_one(scene: str, *, tables: SceneTables, params: SightParams, query_type
     return scene_rows(scene, objects, cells, params, query_types)
 
 
-#: ``mapper(fn, items, shared=..., workers=..., progress=...)``: the results of
-#: ``fn(item, **shared)`` in item order (the `visibility` stage passes ``ctx.map``).
+#: ``mapper(fn, items, shared=..., progress=...)``: the results of ``fn(item, **shared)``
+#: in item order, on the mapper's own workers (the pipeline's ``ctx.map``: the run's).
 Mapper = Callable[..., list[Any]]
 
 
@@ -201,8 +202,8 @@ def map_here(fn: Callable[..., Any], items: Sequence[Any], *, shared: Mapping[st
     return [fn(item, **shared) for item in (progress(items) if progress else items)]
 
 
-#: ``imapper(fn, items, shared=..., workers=..., progress=...)``: an iterator of the
-#: results of ``fn(item, **shared)`` in item order (the stage passes ``ctx.imap``).
+#: ``imapper(fn, items, shared=..., progress=...)``: an iterator of the results of
+#: ``fn(item, **shared)`` in item order (the stage passes ``ctx.imap``: the run's workers).
 IMapper = Callable[..., Iterator[Any]]
 
 
@@ -228,16 +229,17 @@ def cast_scenes(objects: pd.DataFrame, reachable: pd.DataFrame, params: SightPar
                 progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
                 workers: int = 1, imapper: IMapper | None = None) -> SightRun:
     """Check the scenes and start casting them: each by :func:`cast_one` through
-    ``imapper`` (default :func:`imap_gathered`), the casts streamed in scene order."""
+    ``imapper`` (default :func:`imap_gathered` on ``workers`` threads), the casts
+    streamed in scene order."""
     query = tuple(query_types) if query_types is not None else tuple(vocabulary.query_types())
     names = sorted(set(scenes) if scenes is not None else set(reachable["scene"]))
     unknown = sorted(set(names) - set(reachable["scene"]) | set(names) - set(objects["scene"]))
     if unknown:
         raise InputError(f"sight.scenes: scene(s) {unknown} are not in the acquired scenes (data/scenes/)")
     tables = scene_tables(objects, reachable, names)
-    casts = (imapper or imap_gathered)(
-        cast_one, names, shared={"tables": tables, "params": params, "query_types": query},
-        workers=workers, progress=progress)
+    mapper = imapper or partial(imap_gathered, workers=workers)
+    casts = mapper(cast_one, names, shared={"tables": tables, "params": params, "query_types": query},
+                   progress=progress)
     return SightRun(scenes=names, views=int(sum(tables.spans[n][3] for n in names) * params.camera.views),
                     casts=casts)
 
@@ -314,8 +316,8 @@ def visibility_table(objects: pd.DataFrame, reachable: pd.DataFrame, params: Sig
     Each scene is cast by :func:`cast_one` through ``mapper`` (default
     :func:`map_here`: ``workers`` > 1 casts scenes on that many threads); the results
     are gathered in scene order, so the output does not depend on where they ran."""
-    gathered = mapper or map_here
-    run = cast_scenes(objects, reachable, params, query_types, scenes, progress, workers,
+    gathered = mapper or partial(map_here, workers=workers)
+    run = cast_scenes(objects, reachable, params, query_types, scenes, progress,
                       imapper=lambda *a, **k: iter(gathered(*a, **k)))
     results: list[SceneCast] = list(run.casts)
     facts = {

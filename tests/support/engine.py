@@ -9,8 +9,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 #: Environment variables that change how a run behaves (the toy stages' misbehaviour
-#: switches, fault injection, the open check, the executor): a test sets them explicitly or not at all.
-SWITCHES = ("TOY_", "PIPELINE_FAULT", "PIPELINE_OPEN_CHECK", "PIPELINE_EXECUTOR", "PIPELINE_RAY_")
+#: switches, fault injection, the open check, the executor and its workers): a test sets
+#: them explicitly or not at all.
+SWITCHES = ("TOY_", "PIPELINE_FAULT", "PIPELINE_OPEN_CHECK", "PIPELINE_EXECUTOR", "PIPELINE_RAY_",
+            "PIPELINE_WORKERS")
 
 
 def clean_env(**extra: str) -> dict[str, str]:

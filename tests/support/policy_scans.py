@@ -86,8 +86,8 @@ def main(argv: list[str] | None = None) -> None:
     import yaml
 
     from kg.vocabulary import query_types
+    from nav_eval.config import NavConfig
     from nav_eval.env import build_scene_envs
-    from nav_eval.evaluate import NavConfig
 
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--root", type=Path, default=Path("."), help="project with data/scenes and data/visibility")
