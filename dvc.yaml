@@ -7,6 +7,7 @@ stages:
     deps:
     - kg/errors.py
     - kg/files.py
+    - kg/params.py
     - kg/scenes/lattice.py
     - kg/scenes/mapping.py
     - kg/scenes/model.py
@@ -15,6 +16,7 @@ stages:
     - kg/scenes/tables.py
     - kg/scenes/validation.py
     - kg/sources/base.py
+    - kg/sources/config.py
     - kg/sources/derived_cells.py
     - kg/sources/ithor.py
     - kg/sources/layouts.py
@@ -34,6 +36,8 @@ stages:
     deps:
     - kg/errors.py
     - kg/files.py
+    - kg/params.py
+    - kg/relations/config.py
     - kg/relations/extract.py
     - kg/relations/model.py
     - kg/relations/near.py
@@ -44,6 +48,7 @@ stages:
     - kg/scenes/sanity.py
     - kg/scenes/tables.py
     - kg/scenes/validation.py
+    - kg/sources/config.py
     - kg/vocabulary.py
     - stages/extract.py
     - data/scenes/scenes.parquet
@@ -58,6 +63,7 @@ stages:
     desc: Multi-relational knowledge graph, triples and link-prediction splits
     deps:
     - kg/errors.py
+    - kg/files.py
     - kg/graph/build.py
     - kg/graph/config.py
     - kg/graph/io.py
@@ -65,6 +71,7 @@ stages:
     - kg/graph/model.py
     - kg/graph/split.py
     - kg/openke.py
+    - kg/params.py
     - kg/vocabulary.py
     - stages/build_kg.py
     - data/relations
@@ -84,6 +91,7 @@ stages:
     - kg/graph/metrics.py
     - kg/graph/model.py
     - kg/openke.py
+    - kg/params.py
     - kg/vocabulary.py
     - models/deepwalk/config.py
     - models/deepwalk/graph.py
@@ -107,8 +115,10 @@ stages:
     - kg/errors.py
     - kg/files.py
     - kg/openke.py
+    - kg/params.py
     - kg/vocabulary.py
     - models/kge/analogy.py
+    - models/kge/config.py
     - models/kge/data.py
     - models/kge/evaluation.py
     - models/kge/experiment.py
@@ -130,8 +140,10 @@ stages:
     - kg/errors.py
     - kg/files.py
     - kg/openke.py
+    - kg/params.py
     - kg/vocabulary.py
     - models/kge/analogy.py
+    - models/kge/config.py
     - models/kge/data.py
     - models/kge/evaluation.py
     - models/kge/experiment.py
@@ -156,6 +168,7 @@ stages:
     deps:
     - kg/errors.py
     - kg/files.py
+    - kg/params.py
     - kg/vocabulary.py
     - models/spatial/config.py
     - models/spatial/fallback.py
@@ -163,6 +176,7 @@ stages:
     - models/spatial/intrinsic.py
     - models/spatial/stats.py
     - models/store/__init__.py
+    - models/store/config.py
     - models/store/errors.py
     - models/store/index.py
     - models/store/integrity.py
@@ -172,6 +186,7 @@ stages:
     - models/store/table.py
     - models/store/versions.py
     - models/vectors.py
+    - nav_eval/choices.py
     - nav_eval/geodesics.py
     - nav_eval/grid.py
     - stages/train_spatial.py
@@ -193,8 +208,10 @@ stages:
     deps:
     - kg/errors.py
     - kg/files.py
+    - kg/params.py
     - kg/vocabulary.py
     - models/store/__init__.py
+    - models/store/config.py
     - models/store/errors.py
     - models/store/export.py
     - models/store/formats.py
@@ -226,9 +243,11 @@ stages:
     deps:
     - kg/errors.py
     - kg/files.py
+    - kg/params.py
     - kg/vocabulary.py
     - nav_eval/sight/boxes.py
     - nav_eval/sight/camera.py
+    - nav_eval/sight/config.py
     - nav_eval/sight/occlusion.py
     - nav_eval/sight/raycast.py
     - nav_eval/sight/table.py
@@ -246,6 +265,7 @@ stages:
     desc: 'Contextual sub-goal prior: boosted trees scoring seen instances, from training-scene decisions'
     deps:
     - kg/errors.py
+    - kg/params.py
     - kg/vocabulary.py
     - models/context/features.py
     - models/context/layout.py
@@ -256,15 +276,14 @@ stages:
     - models/vectors.py
     - nav_eval/agents.py
     - nav_eval/benchmark.py
+    - nav_eval/choices.py
+    - nav_eval/config.py
     - nav_eval/context_agent.py
     - nav_eval/controls.py
     - nav_eval/env.py
     - nav_eval/episodes.py
-    - nav_eval/evaluate.py
     - nav_eval/geodesics.py
     - nav_eval/grid.py
-    - nav_eval/mapping.py
-    - nav_eval/metrics.py
     - nav_eval/stats.py
     - nav_eval/strata.py
     - nav_eval/task.py
@@ -296,6 +315,7 @@ stages:
     deps:
     - kg/errors.py
     - kg/files.py
+    - kg/params.py
     - kg/vocabulary.py
     - models/context/features.py
     - models/context/layout.py
@@ -313,6 +333,8 @@ stages:
     - models/store/versions.py
     - nav_eval/agents.py
     - nav_eval/benchmark.py
+    - nav_eval/choices.py
+    - nav_eval/config.py
     - nav_eval/context_agent.py
     - nav_eval/controls.py
     - nav_eval/env.py
@@ -350,12 +372,15 @@ stages:
     desc: 'HTML + Markdown report: prior_gain headline, the paper''s Table 1 beside ours, strata, controls'
     deps:
     - kg/errors.py
+    - kg/params.py
     - kg/vocabulary.py
     - nav_eval/agents.py
+    - nav_eval/choices.py
     - nav_eval/env.py
     - nav_eval/episodes.py
     - nav_eval/grid.py
     - nav_eval/metrics.py
+    - nav_eval/report/config.py
     - nav_eval/report/document.py
     - nav_eval/report/paper.py
     - nav_eval/report/plots.py

@@ -36,7 +36,7 @@ from pipeline.hashing import HashCache
 from pipeline.lock import StageLock, read_lock, write_lock
 from pipeline.params import stage_param_values
 from pipeline.project import STATE_DIR, Project, import_ref
-from pipeline.stage import StageContext, StageNotImplemented, StageSpec
+from pipeline.stage import StageContext, StageSpec
 from pipeline.status import current_inputs, current_outs, stage_status
 
 log = logging.getLogger("pipeline")
@@ -516,9 +516,7 @@ def _run_one(project: Project, spec: StageSpec, cache: HashCache, lock: dict[str
 
 def _failure(name: str, exc: Exception) -> str:
     """The error line of a failed stage, logged: a traceback only for the stage's own bug."""
-    if isinstance(exc, StageNotImplemented):
-        error = f"not implemented: {exc}"
-    elif isinstance(exc, PipelineError):
+    if isinstance(exc, PipelineError):
         error = str(exc)
     elif (resource := _resource_error(exc)) is not None:  # the machine's limit, not a bug: no traceback
         error = resource

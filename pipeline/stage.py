@@ -187,7 +187,3 @@ class StageContext:
                 raise KeyError(f"params.yaml has no key {dotted!r}")
             node = node[key]
         return node
-
-
-class StageNotImplemented(RuntimeError):
-    """Raised by a registered stage whose implementation has not landed yet."""

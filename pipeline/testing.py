@@ -13,7 +13,7 @@ Stages misbehave on request through environment variables naming a stage:
 ``TOY_FAIL`` (raise after writing part of the output), ``TOY_INTERRUPT`` (raise
 KeyboardInterrupt), ``TOY_SLEEP`` (touch ``$TOY_MARKER`` then sleep
 ``$TOY_SLEEP_SECONDS``, default 60), ``TOY_SKIP_OUT`` (return without writing),
-``TOY_NOT_IMPLEMENTED`` (raise StageNotImplemented). The project registers one CLI
+``TOY_BAD_INPUT`` (raise an input error: a user error, reported without a traceback). The project registers one CLI
 command (``pipeline toy-hello``) and one whose module does not exist (``ghost``).
 """
 from __future__ import annotations
@@ -29,7 +29,11 @@ import os
 import time
 from pathlib import Path
 
-from pipeline.stage import StageContext, StageNotImplemented
+from pipeline.stage import StageContext
+
+
+class ToyInputError(ValueError):
+    user_error = True
 
 
 def misbehave(name: str, partial: Path | None = None) -> None:
@@ -46,8 +50,8 @@ def misbehave(name: str, partial: Path | None = None) -> None:
             full.flush()
     if os.environ.get("TOY_HUGE") == name:
         bytearray(1 << 60)  # a real allocation no machine can satisfy: MemoryError
-    if os.environ.get("TOY_NOT_IMPLEMENTED") == name:
-        raise StageNotImplemented(f"stage {name!r} is not implemented yet")
+    if os.environ.get("TOY_BAD_INPUT") == name:
+        raise ToyInputError(f"raw/input.txt: stage {name!r} cannot read it")
     if os.environ.get("TOY_SLEEP") == name:
         if partial is not None:
             partial.write_text("half-written")

@@ -79,9 +79,10 @@ def test_run_dry_run_and_overrides_are_recorded(toy: Path):
 
 
 def test_failing_stage_exits_1_with_a_clear_message(toy: Path):
-    result = CliRunner().invoke(cli, ["--project", str(toy), "run"], env=clean_env(TOY_NOT_IMPLEMENTED="count"))
+    result = CliRunner().invoke(cli, ["--project", str(toy), "run"], env=clean_env(TOY_BAD_INPUT="count"))
     assert result.exit_code == 1
-    assert "stage count failed: not implemented: stage 'count' is not implemented yet" in result.output
+    assert "stage count failed: raw/input.txt: stage 'count' cannot read it" in result.output
+    assert "Traceback" not in result.output
     table = {line.split()[0]: line.split()[1] for line in result.stdout.splitlines()[2:8]}
     assert table == {"prepare": "ran", "split": "ran", "count": "failed", "other": "ran", "report": "not",
                      "summary": "not"}
@@ -208,8 +209,9 @@ def test_fast_path_run_matches_click_run(tmp_path: Path):
     assert [line.split()[:2] for line in fast.stdout.splitlines()[:5]] == \
            [line.split()[:2] for line in slow.stdout.splitlines()[:5]]
     assert (a / "pipeline.lock").read_text() == (b / "pipeline.lock").read_text()
-    failing = _process(["run"], a, TOY_NOT_IMPLEMENTED="report")
-    assert failing.returncode == 1 and "stage report failed: not implemented" in failing.stderr
+    failing = _process(["run"], a, TOY_BAD_INPUT="report")
+    assert failing.returncode == 1
+    assert "stage report failed: raw/input.txt: stage 'report' cannot read it" in failing.stderr
 
 
 def test_version_and_did_you_mean_for_stages(toy: Path):

@@ -13,6 +13,7 @@ import pytest
 
 from pipeline.stage import StageContext
 from stages.export import run as run_export
+from stages.params_schema import default_params
 from tests.support.store_project import ROOT, write_trained
 
 
@@ -26,8 +27,7 @@ def blocks() -> list[str]:
 def store(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
     project = tmp_path_factory.mktemp("recipes")
     write_trained(project, shared_data)
-    run_export(StageContext(root=project, params={"export": {"language_baselines": ["glove50"],
-                                                             "reference_path": None}}))
+    run_export(StageContext(root=project, params={"export": default_params()["export"]}))
     return project / "artifacts" / "embeddings"
 
 

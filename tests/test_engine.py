@@ -201,12 +201,12 @@ def test_keyboard_interrupt_leaves_old_outputs_and_lock(toy: Path, monkeypatch):
     assert (toy / "pipeline.lock").read_bytes() == before_lock
 
 
-def test_not_implemented_stage_fails_clearly_and_writes_nothing(toy: Path, monkeypatch):
-    monkeypatch.setenv("TOY_NOT_IMPLEMENTED", "prepare")
+def test_a_stage_refusing_its_input_fails_clearly_and_writes_nothing(toy: Path, monkeypatch):
+    monkeypatch.setenv("TOY_BAD_INPUT", "prepare")
     report = run(load_project(toy))
     result = report.results[0]
     assert (result.name, result.action) == ("prepare", "failed")
-    assert result.error.startswith("not implemented")
+    assert result.error == "raw/input.txt: stage 'prepare' cannot read it"
     assert not (toy / "data" / "prepared.txt").exists()
     assert "prepare" not in read_lock(toy / "pipeline.lock")
     # Only what depends on the failed stage is skipped; the independent branch ran.

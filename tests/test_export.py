@@ -16,6 +16,7 @@ from models.store.names import kind_of, split_suffix, thor_name
 from models.vectors import EntityVectors, read_vectors, write_vectors
 from pipeline.stage import StageContext
 from stages.export import run
+from stages.params_schema import default_params
 
 
 def _thor_rows(imp: ImportedVectors, suffixes: tuple[str, ...] = ("o", "r")) -> tuple[list[str], np.ndarray]:
@@ -51,7 +52,7 @@ def project(tmp_path: Path, shared_data: Path) -> Path:
 
 
 def params(**export: Any) -> dict[str, Any]:
-    return {"export": {"language_baselines": ["glove50"], "reference_path": None, **export}}
+    return {"export": {**default_params()["export"], **export}}
 
 
 def test_export_writes_versions_and_manifest(project: Path) -> None:

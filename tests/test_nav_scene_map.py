@@ -168,5 +168,6 @@ def test_one_pass_gives_both_evaluations_on_any_mapper(real: dict[str, Any], how
                                                              single.similar)
     assert a.specs == single.specs
     assert _same(b.episodes, tasks.episodes) and b.summary == tasks.summary
-    none, off = evaluate_all(real["tables"], embs, nav, TasksConfig(), relations)
+    no_tasks = TasksConfig(MultiConfig(enabled=False), SequentialConfig(enabled=False))
+    none, off = evaluate_all(real["tables"], embs, nav, no_tasks, relations)
     assert off is None and _same(none.episodes, single.episodes)

@@ -11,7 +11,7 @@ from kg.relations.config import ExtractOptions
 from kg.relations.extract import extract_relations, scene_relations
 from kg.relations.model import SceneRelations
 from kg.relations.near import box_gaps
-from kg.relations.parents import direct_parents, in_or_on, plausible_link
+from kg.relations.parents import direct_parents, holding_problem, in_or_on
 from kg.scenes.model import SceneDataError, SceneObject
 from tests.support.scenes import obj, scene
 
@@ -72,8 +72,8 @@ def test_broken_links_dropped() -> None:
     pan = obj("Pan|1", "Pan", (0.2, 0.99, 2.18), (0.3, 0.06, 0.5), ["StoveBurner|1"])  # handle overhangs
     burner = obj("StoveBurner|1", "StoveBurner", (0.2, 0.95, 2.0), (0.2, 0.03, 0.2))
     floor = obj("Floor|0", "Floor", (0, -0.05, 0), (10, 0.1, 10), ["Chair|1"])
-    assert not plausible_link(table, chair)
-    assert plausible_link(pan, burner)
+    assert holding_problem(table, chair) is not None
+    assert holding_problem(pan, burner) is None
     links = direct_parents(scene([floor, chair, table, pan, burner]))
     parents = links.direct
     assert parents["DiningTable|1"] == ("on", "Floor|0")
@@ -173,8 +173,8 @@ def test_height_rule_and_hangers() -> None:
     plate = obj("Plate|1", "Plate", (0, 0.81, 0), (0.25, 0.02, 0.25), ["DiningTable|1"])
     holder = obj("TowelHolder|1", "TowelHolder", (2, 1.5, 0), (0.6, 0.05, 0.1))
     towel = obj("Towel|1", "Towel", (2, 1.2, 0.02), (0.5, 0.6, 0.05), ["TowelHolder|1"])
-    assert not plausible_link(table, plate)  # its centre is over the plate, but it stands far below it
-    assert plausible_link(plate, table)
+    assert holding_problem(table, plate) is not None  # its centre is over the plate, but it stands far below it
+    assert holding_problem(plate, table) is None
     links = direct_parents(scene([table, plate, holder, towel]))
     parents = links.direct
     assert parents["Plate|1"] == ("on", "DiningTable|1") and "DiningTable|1" not in parents

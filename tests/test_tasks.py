@@ -156,15 +156,14 @@ def test_joint_agent_walks_to_the_nearest_target_seen_then_to_the_remembered_one
 
 def test_config_errors_name_the_key() -> None:
     with pytest.raises(InputError, match=r"nav\.multi.*unknown key.*\['size'\]"):
-        TasksConfig.from_params({"multi": {"size": 2}})
+        NavConfig.from_params({"multi": {"size": 2}}, 33)
     with pytest.raises(InputError, match=r"nav\.multi\.n"):
-        TasksConfig.from_params({"multi": {"n": [4]}})
+        NavConfig.from_params({"multi": {"n": [4]}}, 33)
     with pytest.raises(InputError, match=r"nav\.sequential\.k"):
-        TasksConfig.from_params({"sequential": {"k": 0}})
-    cfg = TasksConfig.from_params({"multi": {"enabled": True, "n": [2]}})
-    assert cfg.multi.n == (2,) and cfg.enabled and not cfg.sequential.enabled
-    # NavConfig leaves the two sections to TasksConfig
-    assert NavConfig.from_params({"multi": {"enabled": True}, "sequential": {}}, 33).seed == 33
+        NavConfig.from_params({"sequential": {"k": 0}}, 33)
+    # nav is parsed once: its nested sections are the tasks' config
+    cfg = NavConfig.from_params({"multi": {"n": [2]}, "sequential": {"enabled": False}}, 33).tasks
+    assert cfg.multi.n == (2,) and cfg.enabled and cfg.multi.enabled and not cfg.sequential.enabled
 
 
 # -- real scenes ---------------------------------------------------------------------------------
@@ -200,7 +199,7 @@ def test_one_target_is_exactly_the_single_object_episode(real: tuple[list[SceneE
     single = evaluate(envs, embs, nav, relations)
     rows = single.episodes.to_pandas()
     rows = rows[rows["episode_set"] == "base"][COMMON].reset_index(drop=True)
-    agents = make_agents(make_priors(embs, nav.seed, relations, nav.cooccurrence_room_weight), TasksConfig(),
+    agents = make_agents(make_priors(embs, nav.seed, relations, nav.cooccurrence_room_weight), nav.tasks,
                          nav.policy())
     specs = [TargetsSpec(MULTI, i, s.scene, s.room_type, (s.query,), s.start, s.draw)
              for i, s in enumerate(single.specs)]

@@ -123,11 +123,6 @@ def holding_problem(child: SceneObject, parent: SceneObject) -> str | None:
     return "the child's footprint is larger than the parent's"
 
 
-def plausible_link(child: SceneObject, parent: SceneObject) -> bool:
-    """Whether ``child`` can physically be on/in ``parent`` (:func:`holding_problem`)."""
-    return holding_problem(child, parent) is None
-
-
 def rests_on_or_in(child: SceneObject, parent: SceneObject) -> bool:
     """The strict test of a link the dump does not state plainly (a flipped link,
     a pair that lists each other): ``parent`` can hold ``child`` and the child
