@@ -14,16 +14,18 @@ THOR_GRID_SIZE = 0.25
 
 @dataclass(frozen=True)
 class SourceOptions:
-    source: str = "ithor"
+    """What the scene sources take (:meth:`DataConfig.options`: the defaults are the ``data`` section's)."""
+
+    source: str
     #: metadata_dir / procthor: the file or folder to read.
-    path: Path | None = None
+    path: Path | None
     #: local wheel folder tried before the package registry.
-    wheelhouse: Path | None = None
-    max_houses: int | None = None
-    grid_size: float = THOR_GRID_SIZE
-    cache_dir: Path | None = None
+    wheelhouse: Path | None
+    max_houses: int | None
+    grid_size: float
+    cache_dir: Path | None
     #: ``data.reachable``: given | derive | derive_all (``kg.sources.metadata_dir.complete_cells``).
-    reachable: str = "given"
+    reachable: str
 
 
 @dataclass(frozen=True)
