@@ -96,6 +96,8 @@ def run_ours(data: TripleSplits, args) -> dict:
         negatives=args.negatives,
         regularizer="l2",
         reg_weight=1e-4,
+        reciprocal=False,
+        init="xavier",
         filter_splits=("train",),
         threads=1,
         seed=0,

@@ -69,7 +69,8 @@ def test_training_is_deterministic_for_a_seed(thor_u: TripleSplits, loss: str) -
 @pytest.mark.parametrize(
     "settings",
     [
-        dict(loss="softplus", regularizer="l2", negatives=10, epochs=30, dim=40),
+        dict(loss="softplus", regularizer="l2", reg_weight=1e-4, reciprocal=False, init="xavier", negatives=10,
+             epochs=30, dim=40, batch_size=256),
         dict(loss="cross_entropy", regularizer="n3", reg_weight=0.05, reciprocal=True, init="normal", epochs=30, dim=40,
              batch_size=128),
     ],
