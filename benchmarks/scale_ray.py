@@ -140,8 +140,8 @@ def main() -> None:
         project = copy_checkout(work / "project")
         base = [sys.executable, "-m", "pipeline", "--project", str(project)]
         params = ["-P", "data.source=procthor", "-P", f"data.path={source}", "-P", f"data.max_houses={args.houses}",
-                  "-P", f"data.wheelhouse={SHARED_DATA / 'wheels'}", "-P", "sight.workers=2", "-P", "nav.split=all",
-                  "-P", "nav.workers=2"]
+                  "-P", f"data.wheelhouse={SHARED_DATA / 'wheels'}", "-P", "nav.split=all",
+                  "--workers", "2"]
         env = dict(os.environ, XDG_CACHE_HOME=str(work / "cache"))
         setup = "nav_eval" if "nav_eval" in stages else "acquire"
         subprocess.run([*base, "run", setup, *params], env=env, check=True, capture_output=True, text=True)

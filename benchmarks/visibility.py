@@ -41,8 +41,7 @@ t0 = time.perf_counter()
 from pipeline.stage import StageContext
 from stages.visibility import run
 root = Path(sys.argv[1]); params = yaml.safe_load(open(sys.argv[2]))
-params["sight"].update(json.loads(sys.argv[3]))
-run(StageContext(root=root, params=params))
+run(StageContext(root=root, params=params, workers=int(sys.argv[3])))
 print(json.dumps({"process_seconds": time.perf_counter() - t0}))
 """
 
@@ -57,7 +56,7 @@ def acquire(root: Path, wheelhouse: Path) -> Path:
     return root / "data" / "scenes"
 
 
-def cold_stage(scenes_dir: Path, overrides: dict, root: Path) -> dict:
+def cold_stage(scenes_dir: Path, workers: int, root: Path) -> dict:
     """Run the stage cold in a fresh process under ``root`` (its outputs stay there)."""
     if True:
         (root / "data").mkdir()
@@ -65,7 +64,7 @@ def cold_stage(scenes_dir: Path, overrides: dict, root: Path) -> dict:
         env = dict(os.environ, NUMBA_CACHE_DIR=str(root / "numba-cache"))
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", STAGE_SCRIPT, str(root), str(ROOT / "params.yaml"),
-                               json.dumps(overrides)], env=env, cwd=ROOT, capture_output=True, text=True)
+                               str(workers)], env=env, cwd=ROOT, capture_output=True, text=True)
         wall = time.perf_counter() - t0
         if proc.returncode:
             raise RuntimeError(proc.stderr[-3000:])
@@ -91,14 +90,14 @@ import json, resource, sys, time, yaml
 from pathlib import Path
 from pipeline.stage import StageContext
 root, mode, limit = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
-params = yaml.safe_load(open(sys.argv[4])); params["sight"].update(json.loads(sys.argv[5]))
+params = yaml.safe_load(open(sys.argv[4]))
 import pandas as pd
 names = sorted(set(pd.read_parquet(root / "data/scenes/reachable.parquet", columns=["scene"])["scene"]))
 params["sight"]["scenes"] = names[:limit]
 def peak_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 t0 = time.perf_counter()
-ctx = StageContext(root=root, params=params)
+ctx = StageContext(root=root, params=params, workers=int(sys.argv[5]))
 if mode == "stream":
     from stages.visibility import run
     run(ctx)
@@ -131,8 +130,7 @@ def gathered_stage(ctx) -> None:
                      horizon_deg=float(sight["horizon_deg"]), eye_above_floor_top=float(sight["eye_above_floor_top"]),
                      views=int(sight["views"]))
     params = SightParams(camera=cam, render_size=int(sight["render_size"]), use_obb=sight["boxes"] == "obb")
-    table, facts = visibility_table(objects, reachable, params, scenes=sight["scenes"],
-                                    workers=int(sight.get("workers", 1)), mapper=ctx.map)
+    table, facts = visibility_table(objects, reachable, params, scenes=sight["scenes"], mapper=ctx.map)
     out = ctx.out("data/visibility/")
     pq.write_table(table, out / "visibility.parquet", compression="zstd")
     summary = visibility_summary(table.to_pandas(), objects, scenes, float(sight["summary_threshold"]),
@@ -150,7 +148,7 @@ def rss_run(scenes_dir: Path, mode: str, limit: int, workers: int, root: Path, n
     env = dict(os.environ, NUMBA_CACHE_DIR=str(numba_cache), PYTHONPATH=str(ROOT))
     load_before = os.getloadavg()[0]
     proc = subprocess.run([sys.executable, "-c", RSS_SCRIPT, str(root), mode, str(limit), str(ROOT / "params.yaml"),
-                           json.dumps({"workers": workers}), str(Path(__file__).resolve().parent)],
+                           str(workers), str(Path(__file__).resolve().parent)],
                           env=env, cwd=ROOT, capture_output=True, text=True)
     if proc.returncode:
         raise RuntimeError(proc.stderr[-3000:])
@@ -273,7 +271,7 @@ def main() -> None:
     ap.add_argument("--agreement-views", type=int, default=200)
     ap.add_argument("--sizes", default=None, help="render sizes for the agreement (default: params.yaml's)")
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--workers", type=int, default=None, help="override sight.workers")
+    ap.add_argument("--workers", type=int, default=None, help="the stage's worker threads (default 2)")
     ap.add_argument("--speed-scenes", type=int, default=12,
                     help="casting speed per render size on this many scenes (one thread)")
     ap.add_argument("--skip-stage", action="store_true")
@@ -320,10 +318,9 @@ def main() -> None:
         reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
         scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
         if not args.skip_stage:
-            overrides = {} if args.workers is None else {"workers": args.workers}
             stage_root = Path(tmp) / "stage"
             stage_root.mkdir()
-            result["stage"] = cold_stage(scenes_dir, overrides, stage_root)
+            result["stage"] = cold_stage(scenes_dir, args.workers or 2, stage_root)
             table = pd.read_parquet(stage_root / "data" / "visibility" / "visibility.parquet")
             result["from_start_cells"] = from_start_cells(scenes, objects, reachable, table)
     cam = CameraSpec(image_size=sight["image_size"], fov_deg=sight["fov_deg"], horizon_deg=sight["horizon_deg"],

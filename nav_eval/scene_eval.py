@@ -34,6 +34,8 @@ import pyarrow as pa
 from kg import vocabulary
 from nav_eval.agents import SimilarityMatrix
 from nav_eval.benchmark import model_seed_agents, seed_agent_name
+from nav_eval.choices import EVALUATED_SPLITS
+from nav_eval.config import NavConfig, TasksConfig
 from nav_eval.context_agent import DecisionScorer
 from nav_eval.controls import (
     TYPE_ORACLE_PRIOR,
@@ -45,11 +47,9 @@ from nav_eval.controls import (
     type_oracle_prior,
 )
 from nav_eval.env import BuiltEnvs, SceneEnv, SceneSource
-from nav_eval.episodes import EVALUATED_SPLITS
 from nav_eval.evaluate import (
     Embedding,
     LazyEnvs,
-    NavConfig,
     NavResult,
     SceneEpisodes,
     SinglePlan,
@@ -63,7 +63,6 @@ from nav_eval.task_eval import (
     SceneTasks,
     TaskPlan,
     TaskResult,
-    TasksConfig,
     assemble_tasks,
     play_task_scene,
     task_table,

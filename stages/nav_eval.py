@@ -6,7 +6,7 @@ training scenes' rows make the cooccurrence-prior control) and the embedding sto
 contextual prior (``artifacts/models/context/model.json``, played with its inversion
 beside the controls), calls
 :func:`nav_eval.scene_eval.evaluate_all` with ``ctx.imap`` bound to the worker count (the
-scenes on the run's executor: ``nav.workers`` local processes, or a Ray cluster, streamed
+scenes on the run's executor: the run's workers as local processes, or a Ray cluster, streamed
 in scene order), writes ``artifacts/nav_eval/``:
 ``episodes.parquet`` (each scene's rows written as it arrives: :class:`RowGroupWriter`),
 ``summary.json``, ``metrics.json`` (the headline numbers),
@@ -73,18 +73,17 @@ def run(ctx: StageContext) -> None:
 
     from kg import vocabulary
     from kg.errors import InputError
-    from models.context.layout import LAYOUT_COLUMNS, scene_layouts
-    from models.context.model import ContextScorer, read_model
-    from models.store import list_models, load_embeddings
+    from kg.files import write_json
+    from models.context.layout import LAYOUT_COLUMNS
+    from nav_eval.config import NavConfig
     from nav_eval.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
     from nav_eval.episodes import split_scene_names
-    from nav_eval.evaluate import NavConfig
     from nav_eval.metrics import EPISODE_SCHEMA
     from nav_eval.scene_eval import ROW_GROUP_ROWS, evaluate_all
-    from nav_eval.task_eval import TASK_EPISODE_SCHEMA, TasksConfig
+    from nav_eval.task_eval import TASK_EPISODE_SCHEMA
 
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
-    tasks = TasksConfig.from_params(ctx.param("nav"))
+    tasks = config.tasks
     scenes = pq.read_table(ctx.dep("data/scenes/scenes.parquet"))
     objects = pq.read_table(ctx.dep("data/scenes/objects.parquet"),
                             columns=sorted({"scene", *NAV_OBJECT_COLUMNS, *LAYOUT_COLUMNS}))
@@ -111,32 +110,10 @@ def run(ctx: StageContext) -> None:
                              f"(sight.scenes); nothing to evaluate")
     tables = nav_tables(scenes, objects, reachable, visibility, vocabulary.query_types(),
                         config.visible_area_threshold, scene_names=names)
-    # The contextual prior reads the evaluated scenes' objects (parents, boxes) as it sees them.
-    # Under the engine train_context always ran first; a hand-made project may have no model.
-    context = None
-    if ctx.dep(CONTEXT_MODEL).is_file():
-        context = ContextScorer(read_model(ctx.dep(CONTEXT_MODEL)), scene_layouts(
-            tables.scenes, {c: objects.column(c).to_pylist() for c in ("scene", *LAYOUT_COLUMNS)},
-            vocabulary.query_types()))
-    else:
-        ctx.log.warning("nav_eval: no %s: the contextual prior is not played", CONTEXT_MODEL)
+    context = _context_scorer(ctx, tables, objects)
     relations = pq.read_table(ctx.dep(RELATIONS), columns=["head", "relation", "tail", "scene", "split"]).to_pandas()
 
-    root = ctx.dep(STORE)
-    wanted = ctx.param("nav.models", "all")
-    models = list_models(root) if wanted in (None, "all") else list(wanted)
-    # Each model's `current` version: the one this run's export made, not the store's
-    # newest (the store is append-only: after `-P deepwalk.dim=32` and back, `latest` is
-    # still the dim-32 table); an imported model's last import.
-    embeddings = {name: load_embeddings(name, "current", root=root) for name in sorted(models)}
-    ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
-    # the retraining seeds' versions of the trained models (bench.seeds; export's manifest)
-    manifest = json.loads(ctx.dep(MANIFEST).read_text(encoding="utf-8")) if ctx.dep(MANIFEST).is_file() else {}
-    # (pooled only with the main seed's version they were trained beside, the one played)
-    main_seed = str((manifest.get("seeds") or {}).get("main"))
-    seeds = {m: {int(s): load_embeddings(m, v, root=root) for s, v in by_seed.items() if s != main_seed}
-             for m, by_seed in ((manifest.get("seeds") or {}).get("models") or {}).items()
-             if m in embeddings and by_seed.get(main_seed) == embeddings[m].version}
+    embeddings, seeds = _embeddings(ctx, config.models)
 
     out = ctx.out(OUT)
     # Each scene's rows are written as the scenes arrive, in scene order.
@@ -150,9 +127,9 @@ def run(ctx: StageContext) -> None:
             writers["tasks"].write(task_rows)
 
     # The policy loop is pure Python: local workers are processes (threads would take
-    # turns under the GIL); the outputs are the same for any number of them. The one
-    # place the worker count is read: the library gets the mapper bound to it.
-    mapper: Any = functools.partial(ctx.imap, workers=int(ctx.param("nav.workers", 1)), processes=True)
+    # turns under the GIL); the outputs are the same for any number of them (the run's
+    # worker count, which ctx.imap reads itself).
+    mapper: Any = functools.partial(ctx.imap, processes=True)
     try:
         result, more = evaluate_all(
             tables, embeddings, config, tasks, relations, mapper=mapper,
@@ -164,10 +141,45 @@ def run(ctx: StageContext) -> None:
     result.summary["embedding_versions"] = {n: t.version for n, t in embeddings.items()}
 
     pq.write_table(result.coverage, out / "coverage.parquet")
-    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    (out / "examples.json").write_text(json.dumps(result.examples, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-    (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    (out / "similar.json").write_text(json.dumps(result.similar, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(result.summary, out / "summary.json", sort_keys=True)
+    write_json(result.examples, out / "examples.json", indent=1, sort_keys=True)
+    write_json(result.metrics, out / "metrics.json", sort_keys=True)
+    write_json(result.similar, out / "similar.json", indent=1, sort_keys=True)
     if more is not None:
-        (out / "task_summary.json").write_text(json.dumps(more.summary, indent=1, sort_keys=True) + "\n",
-                                               encoding="utf-8")
+        write_json(more.summary, out / "task_summary.json", indent=1, sort_keys=True)
+
+
+def _context_scorer(ctx: StageContext, tables: Any, objects: pa.Table) -> Any:
+    """The contextual prior, reading the evaluated scenes' objects (parents, boxes) as it
+    sees them. Under the engine train_context always ran first; a hand-made project may
+    have no model (then None: the prior is not played)."""
+    from kg import vocabulary
+    from models.context.layout import LAYOUT_COLUMNS, scene_layouts
+    from models.context.model import ContextScorer, read_model
+
+    if not ctx.dep(CONTEXT_MODEL).is_file():
+        ctx.log.warning("nav_eval: no %s: the contextual prior is not played", CONTEXT_MODEL)
+        return None
+    return ContextScorer(read_model(ctx.dep(CONTEXT_MODEL)), scene_layouts(
+        tables.scenes, {c: objects.column(c).to_pylist() for c in ("scene", *LAYOUT_COLUMNS)},
+        vocabulary.query_types()))
+
+
+def _embeddings(ctx: StageContext, wanted: Any) -> tuple[dict[str, Any], dict[str, dict[int, Any]]]:
+    """The played tables: each model's `current` version (the one this run's export
+    made, not the store's newest: the store is append-only, so after `-P deepwalk.dim=32`
+    and back `latest` is still the dim-32 table; an imported model's last import), and
+    the retraining seeds' versions of the trained models (bench.seeds; export's
+    manifest), pooled only with the main seed's version they were trained beside."""
+    from models.store import list_models, load_embeddings
+
+    root = ctx.dep(STORE)
+    models = list_models(root) if wanted == "all" else list(wanted)
+    embeddings = {name: load_embeddings(name, "current", root=root) for name in sorted(models)}
+    ctx.log.info("nav_eval: embeddings %s", ", ".join(f"{n}@{t.version}" for n, t in embeddings.items()))
+    manifest = json.loads(ctx.dep(MANIFEST).read_text(encoding="utf-8")) if ctx.dep(MANIFEST).is_file() else {}
+    main_seed = str((manifest.get("seeds") or {}).get("main"))
+    seeds = {m: {int(s): load_embeddings(m, v, root=root) for s, v in by_seed.items() if s != main_seed}
+             for m, by_seed in ((manifest.get("seeds") or {}).get("models") or {}).items()
+             if m in embeddings and by_seed.get(main_seed) == embeddings[m].version}
+    return embeddings, seeds

@@ -11,6 +11,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from kg.params import setting
+
 #: The models with a stage of their own (train_<name> writes artifacts/models/<name>/).
 NATIVE = ("deepwalk", "analogy", "spatial")
 #: Where train_kge writes the models of ``kge.models``: one folder each.
@@ -23,6 +25,20 @@ PARAMS = ("kge.models",)
 SEEDS_PARAM = "bench.seeds"
 #: Where a model's stage writes the vectors of a retraining seed, under its folder.
 SEED_FOLDER = "seeds/"
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """``bench``: how the benchmark retrains the trained models."""
+
+    seeds: tuple[int, ...] = setting(
+        (), "Retraining seeds beside the global `seed`: every trained model (stages/trained.py:\n"
+        "deepwalk, analogy, spatial, kge.models) is also trained with each of these, each seed's\n"
+        "table a store version of the model (its seed in the params), `current` the global\n"
+        "seed's; nav_eval plays every seed on the same episodes, pools them as one agent and\n"
+        "resamples scenes and seeds in the intervals. [] (the default run: one seed, within\n"
+        "the 120 s budget); the benchmark: -P 'bench.seeds=[34,35]' (3 seeds; README, headline).",
+        item={"min": 0, "max": 2**32 - 1}, unique=True)
 
 
 @dataclass(frozen=True)

@@ -11,10 +11,11 @@ import torch
 from kg.openke import read_openke
 from models.kge import training
 from models.kge.analogy import Analogy
+from models.kge.config import TrainConfig
 from models.kge.data import TripleSplits, corrupt, sample_negatives, with_reciprocals
 from models.kge.evaluation import evaluate
 from models.kge.losses import softplus_loss
-from models.kge.training import TrainConfig, _step_softplus, load_checkpoint, train
+from models.kge.training import _step_softplus, load_checkpoint, train
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,8 @@ def test_training_is_deterministic_for_a_seed(thor_u: TripleSplits, loss: str) -
 @pytest.mark.parametrize(
     "settings",
     [
-        dict(loss="softplus", regularizer="l2", negatives=10, epochs=30, dim=40),
+        dict(loss="softplus", regularizer="l2", reg_weight=1e-4, reciprocal=False, init="xavier", negatives=10,
+             epochs=30, dim=40, batch_size=256),
         dict(loss="cross_entropy", regularizer="n3", reg_weight=0.05, reciprocal=True, init="normal", epochs=30, dim=40,
              batch_size=128),
     ],

@@ -19,18 +19,16 @@ import pyarrow.parquet as pq
 import pytest
 
 from kg.vocabulary import query_types
+from nav_eval.config import MultiConfig, NavConfig, SequentialConfig, TasksConfig
 from nav_eval.controls import cooccurrence_prior
 from nav_eval.env import SceneEnv, build_scene_envs, nav_tables
 from nav_eval.episodes import make_episodes, make_hard_episodes, play
-from nav_eval.evaluate import NavConfig, _strata_column, single_agents, single_plan
+from nav_eval.evaluate import _strata_column, single_agents, single_plan
 from nav_eval.metrics import episodes_table
 from nav_eval.scene_eval import control_matrices, evaluate_all, prior_matrix, similarity_matrices, split_scenes
 from nav_eval.task_eval import (
     MULTI,
     SEQUENTIAL,
-    MultiConfig,
-    SequentialConfig,
-    TasksConfig,
     make_agents,
     make_priors,
     make_target_specs,
@@ -166,7 +164,8 @@ def test_the_driver_gives_the_same_results_on_any_mapper(real: dict[str, Any], h
                                                              single.similar)
     assert a.specs == single.specs
     assert _same(b.episodes, tasks.episodes) and b.summary == tasks.summary
-    none, off = evaluate_all(real["tables"], embs, nav, TasksConfig(), relations)
+    no_tasks = TasksConfig(MultiConfig(enabled=False), SequentialConfig(enabled=False))
+    none, off = evaluate_all(real["tables"], embs, nav, no_tasks, relations)
     assert off is None and _same(none.episodes, single.episodes)
 
 

@@ -1,0 +1,1 @@
+../../../../kg/sources/config.py
