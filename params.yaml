@@ -162,7 +162,8 @@ context:
   # scoring a visible candidate instance for a query type from what the agent has seen
   # in this episode, trained on decision points of the training scenes (kg.scene_splits).
   # Similarity features: trained models among spatial, deepwalk, analogy, and
-  # train-geodesic (the training scenes' mean per-scene minimum walk between the types).
+  # train-geodesic (the training scenes' mean per-scene minimum walk between the types),
+  # train-instance (their mean walk from an instance of a type to the nearest query).
   embeddings: [spatial, deepwalk, train-geodesic]
   # Feature groups (base always; the ablation removes them from the end).
   groups: [base, embedding, object, seen, geometry]
@@ -171,7 +172,11 @@ context:
   target: relative        # relative (walk less the decision's best: a ranking) | distance (the walk)
   oracle_share: 0.0       # share of moves that follow the target-nearest candidate while recording
   starts_per_pair: 2      # seeded start cells per (training scene, query type)
+  hard_starts_per_pair: 0 # and start cells of the hard stratum
   max_decisions: 8        # decisions recorded per episode at most
+  # Metres of predicted walk the sub-goal being walked to may trail the best candidate
+  # and be kept (scores change at every scan; chosen on splits.val, README).
+  commit_margin: 1.0
   max_iter: 100           # boosting iterations (trees)
   learning_rate: 0.1
   max_leaf_nodes: 31

@@ -3,10 +3,13 @@
 :class:`ContextAgent` plays Algorithm 1 (:func:`nav_eval.agents.run_episode`) with a
 scorer of each visible candidate *instance* that reads what the agent has seen in
 this episode: at every scan it hands the scorer the candidates and the mask of every
-object seen so far (this scan included), and takes the best score; ties by the task grid's geodesic, then
-objectId, as :func:`nav_eval.agents.rank_chooser`. ``sign=-1`` is its inversion (a
-control). The scorer comes from outside (``models.context`` through the stage), as
-any object with :class:`DecisionScorer`'s shape.
+object seen so far (this scan included), and takes the best score (:func:`choose_subgoal`):
+it keeps the sub-goal it is walking to while that is still a candidate scoring within the
+scorer's ``commit_margin`` of the best (scores change with every scan, and a prior that
+follows each change turns back and forth); else the best score, ties by the task grid's
+geodesic, then objectId, as :func:`nav_eval.agents.rank_chooser`. ``sign=-1`` is its
+inversion (a control). The scorer comes from outside (``models.context`` through the
+stage), as any object with :class:`DecisionScorer`'s shape.
 
 :func:`decision_points` plays Algorithm 1 on a scene with a seeded chooser (random,
 or the target-nearest candidate for a share of the moves) and records its decisions:
@@ -17,7 +20,7 @@ the query type (:meth:`nav_eval.controls.SceneOraclePriorAgent.distances`).
 from __future__ import annotations
 
 import random
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -26,7 +29,8 @@ import numpy as np
 from nav_eval.agents import EpisodeResult, PolicyConfig, run_episode
 from nav_eval.controls import SceneOraclePriorAgent, inverted_name
 from nav_eval.env import SceneEnv
-from nav_eval.episodes import draw_starts
+from nav_eval.episodes import draw_hard_starts, draw_starts
+from nav_eval.strata import StrataConfig
 from nav_eval.task import Task, TaskConfig, make_task
 
 CONTEXT = "context"
@@ -38,6 +42,10 @@ class SceneDecisionScorer(Protocol):
 
 
 class DecisionScorer(Protocol):
+    @property
+    def commit_margin(self) -> float:
+        """How much lower (in score units) the current sub-goal may score than the best and be kept."""
+
     def bind(self, scene: str, object_ids: Sequence[str]) -> SceneDecisionScorer:
         """The scorer of one scene whose objects are ``object_ids`` (the environment's order)."""
 
@@ -67,8 +75,10 @@ class ContextAgent:
         query = task.query
         sign = self.sign
 
+        margin = float(self.scorer.commit_margin)
         # an episode that comes back to a scan it made, having seen nothing new, gets the same scores
         memo: dict[tuple[tuple[int, ...], bytes], list[float]] = {}
+        current: list[int | None] = [None]
 
         def choose(candidates: list[int], cell: int) -> int:
             seen[list(visible[cell])] = True
@@ -76,13 +86,25 @@ class ContextAgent:
             s = memo.get(key)
             if s is None:
                 s = memo[key] = (sign * np.asarray(scorer.scores(query, candidates, seen), dtype=np.float64)).tolist()
-            best = max(s)
-            ties = [j for j, v in zip(candidates, s) if v == best]
-            if len(ties) == 1:
-                return ties[0]
-            return min(ties, key=lambda j: (dist[cell, goals[j]], j))
+            pick = choose_subgoal(candidates, s, current[0], margin, lambda j: dist[cell, goals[j]])
+            current[0] = pick
+            return pick
 
         return run_episode(env, task, choose, self.policy, record)
+
+
+def choose_subgoal(candidates: Sequence[int], scores: Sequence[float], current: int | None, margin: float,
+                   walk: Callable[[int], float]) -> int:
+    """The contextual prior's sub-goal: ``current`` while it is a candidate scoring within
+    ``margin`` of the best; else the best score, ties by ``walk`` (the geodesic to the
+    candidate's sub-goal cell), then the candidate's index (objectId order)."""
+    best = max(scores)
+    if current is not None and current in candidates and scores[list(candidates).index(current)] >= best - margin:
+        return current
+    ties = [j for j, v in zip(candidates, scores) if v == best]
+    if len(ties) == 1:
+        return ties[0]
+    return min(ties, key=lambda j: (walk(j), j))
 
 
 def context_agents(scorer: DecisionScorer, policy: PolicyConfig) -> list[ContextAgent]:
@@ -103,9 +125,12 @@ class DecisionPoint:
 
 
 def decision_points(env: SceneEnv, queries: Sequence[str], starts_per_pair: int, seed: int, task_config: TaskConfig,
-                    policy: PolicyConfig, max_decisions: int, oracle_share: float = 0.0) -> list[DecisionPoint]:
+                    policy: PolicyConfig, max_decisions: int, oracle_share: float = 0.0, hard_starts_per_pair: int = 0,
+                    strata: StrataConfig | None = None) -> list[DecisionPoint]:
     """The first ``max_decisions`` decisions of Algorithm 1 from ``starts_per_pair``
-    seeded start cells per query type present, in ``queries`` order; at each decision
+    seeded start cells per query type present, in ``queries`` order, and from
+    ``hard_starts_per_pair`` start cells of the ``hard`` stratum (``strata``; the
+    starts where a prior matters most); at each decision
     the chooser takes, with probability ``oracle_share``, the candidate nearest the
     target (the labels' best, so the decisions cover the states a good prior reaches),
     else a random one (a generator seeded by (seed, scene, query, draw))."""
@@ -115,7 +140,11 @@ def decision_points(env: SceneEnv, queries: Sequence[str], starts_per_pair: int,
     for q in queries:
         if q not in present:
             continue
-        for draw, start in enumerate(draw_starts(env, q, starts_per_pair, seed)):
+        starts = draw_starts(env, q, starts_per_pair, seed)
+        if hard_starts_per_pair > 0:
+            starts += draw_hard_starts(env, q, hard_starts_per_pair, seed, task_config, strata or StrataConfig(),
+                                       exclude=starts)
+        for draw, start in enumerate(starts):
             task = make_task(env, q, start, task_config)
             if not task.invalid:
                 rng = random.Random(f"context/{seed}/{env.scene}/{q}/{draw}")
@@ -141,3 +170,21 @@ def _episode_decisions(env: SceneEnv, task: Task, labels: np.ndarray, rng: rando
 
     run_episode(env, task, choose, policy)
     return taken
+
+
+def instance_distances(env: SceneEnv, queries: Sequence[str], seed: int, task_config: TaskConfig,
+                       policy: PolicyConfig) -> dict[str, np.ndarray]:
+    """Per query type present (in ``queries`` order), the walk (metres) from every
+    object's sub-goal cell to the nearest instance of the query (the labels of
+    :func:`decision_points`, from the component of the query's first seeded start)."""
+    present = set(env.objects.types)
+    oracle = SceneOraclePriorAgent(policy)
+    out: dict[str, np.ndarray] = {}
+    for q in queries:
+        if q not in present:
+            continue
+        for start in draw_starts(env, q, 1, seed):
+            task = make_task(env, q, start, task_config)
+            if not task.invalid:
+                out[q] = oracle.distances(env, task)
+    return out

@@ -24,11 +24,10 @@ import numpy as np
 from kg.errors import InputError
 from models.context.features import SceneFeatures
 from models.context.layout import SceneLayout
-from models.context.spec import ContextConfig, FeatureSpec
+from models.context.spec import MODEL_FILE, ContextConfig, FeatureSpec
 from models.context.tables import TypeTables
 from models.context.trees import Forest, forest_of
 
-MODEL_FILE = "model.json"
 FORMAT = "context-hgb/1"
 
 
@@ -148,6 +147,10 @@ class ContextScorer:
 
     model: ContextModel
     layouts: Mapping[str, SceneLayout]
+
+    @property
+    def commit_margin(self) -> float:
+        return float(self.model.config.commit_margin)
 
     def bind(self, scene: str, object_ids: Sequence[str]) -> BoundScorer:
         layout = self.layouts.get(scene)

@@ -22,6 +22,9 @@ from typing import Any
 
 from kg.errors import InputError
 
+#: the model file and the feature spec's file (in train_context's folder and in each stored version)
+MODEL_FILE = "model.json"
+SPEC_FILE = "spec.json"
 GROUPS = ("base", "embedding", "object", "seen", "geometry")
 #: the ablation steps, each adding one group to the previous
 ABLATION = (("base", "embedding"), ("base", "embedding", "object"), ("base", "embedding", "object", "seen"), GROUPS)
@@ -106,7 +109,11 @@ class ContextConfig:
     #: share of the decisions' moves that follow the target-nearest candidate (else random)
     oracle_share: float = 0.0
     starts_per_pair: int = 2
+    #: start cells of the hard stratum per (training scene, query type), beside those
+    hard_starts_per_pair: int = 0
     max_decisions: int = 8
+    #: metres of predicted walk the sub-goal being walked to may trail the best candidate and be kept
+    commit_margin: float = 1.0
     max_iter: int = 150
     learning_rate: float = 0.1
     max_leaf_nodes: int = 31
@@ -122,10 +129,14 @@ class ContextConfig:
                     "threads"):
             if int(getattr(self, key)) < 1:
                 raise InputError(f"context.{key} must be at least 1, got {getattr(self, key)!r}")
+        if int(self.hard_starts_per_pair) < 0:
+            raise InputError(f"context.hard_starts_per_pair must be >= 0, got {self.hard_starts_per_pair!r}")
         if not 0 < self.learning_rate <= 1:
             raise InputError(f"context.learning_rate must be in (0, 1], got {self.learning_rate!r}")
         if not 0 <= self.oracle_share <= 1:
             raise InputError(f"context.oracle_share must be in [0, 1], got {self.oracle_share!r}")
+        if not self.commit_margin >= 0:
+            raise InputError(f"context.commit_margin must be >= 0, got {self.commit_margin!r}")
         if self.l2_regularization < 0:
             raise InputError(f"context.l2_regularization must be >= 0, got {self.l2_regularization!r}")
 

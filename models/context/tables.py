@@ -63,6 +63,62 @@ class TypeTables:
 
 #: the pseudo-embedding of the training scenes' measured type-to-type walking distances
 TRAIN_GEODESIC = "train-geodesic"
+#: the pseudo-embedding of the training scenes' mean walk from an instance of a type to the
+#: nearest instance of the query (the label's mean per type pair)
+TRAIN_INSTANCE = "train-instance"
+#: the similarities computed from the training scenes, not read from vectors
+MEASURED = (TRAIN_GEODESIC, TRAIN_INSTANCE)
+
+
+@dataclass(frozen=True)
+class InstanceMeans:
+    """Per scene and (query, type) the mean over the type's instances of the walk to the
+    nearest query instance; :meth:`table` is the mean over scenes, :meth:`without` the
+    mean over the other scenes (a training scene's features must not hold its own labels)."""
+
+    scenes: tuple[str, ...]
+    per_scene: np.ndarray  # (S, T, T) metres, nan where unmeasured
+
+    @property
+    def _sum_count(self) -> tuple[np.ndarray, np.ndarray]:
+        ok = np.isfinite(self.per_scene)
+        return np.where(ok, self.per_scene, 0.0).sum(axis=0), ok.sum(axis=0)
+
+    def table(self) -> np.ndarray:
+        total, count = self._sum_count
+        with np.errstate(invalid="ignore"):
+            return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+    def without(self, scene: str) -> np.ndarray:
+        total, count = self._sum_count
+        if scene in self.scenes:
+            own = self.per_scene[self.scenes.index(scene)]
+            ok = np.isfinite(own)
+            total, count = total - np.where(ok, own, 0.0), count - ok
+        with np.errstate(invalid="ignore"):
+            return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def instance_means(types: Sequence[str], scenes: Sequence[tuple[str, Sequence[str], Mapping[str, np.ndarray]]],
+                   ) -> InstanceMeans:
+    """From per scene (name, object types, query -> (M,) walk of each object to the
+    nearest instance of the query)."""
+    index = {t: i for i, t in enumerate(types)}
+    out = np.full((len(scenes), len(types), len(types)), np.nan)
+    for s, (_, names, dist) in enumerate(scenes):
+        col = np.asarray([index.get(t, -1) for t in names], dtype=np.int64)
+        keep = col >= 0
+        for q, d in dist.items():
+            qi = index.get(q)
+            if qi is None:
+                continue
+            d = np.asarray(d, dtype=np.float64)
+            ok = keep & np.isfinite(d)
+            total = np.bincount(col[ok], weights=d[ok], minlength=len(types))
+            count = np.bincount(col[ok], minlength=len(types))
+            with np.errstate(invalid="ignore"):
+                out[s, qi] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    return InstanceMeans(tuple(n for n, _, _ in scenes), out)
 
 
 def mean_geodesics(types: Sequence[str], scenes: Sequence[tuple[Sequence[str], np.ndarray]]) -> np.ndarray:
@@ -104,19 +160,29 @@ def cosine_table(types: Sequence[str], entities: Sequence[str], vectors: np.ndar
 
 def type_tables(types: Sequence[str], embeddings: Mapping[str, tuple[Sequence[str], np.ndarray]],
                 order: Sequence[str], scenes: Sequence[tuple[str, Sequence[str]]], related_k: int,
-                bag_size: int, scenes_geodesics: Sequence[tuple[Sequence[str], np.ndarray]] = ()) -> TypeTables:
+                bag_size: int, scenes_geodesics: Sequence[tuple[Sequence[str], np.ndarray]] = (),
+                instances: np.ndarray | None = None) -> TypeTables:
     """The tables from each embedding's (entities, vectors) (used in ``order``) and the
     training scenes' (room type, types present); :data:`TRAIN_GEODESIC` in ``order`` is
     minus the training scenes' mean per-scene minimum geodesic (``scenes_geodesics``:
-    per scene its sorted types and their (T, T) metres)."""
-    missing = [e for e in order if e not in embeddings and e != TRAIN_GEODESIC]
+    per scene its sorted types and their (T, T) metres), :data:`TRAIN_INSTANCE` minus
+    ``instances`` ((T, T) metres, :meth:`InstanceMeans.table`)."""
+    missing = [e for e in order if e not in embeddings and e not in MEASURED]
+    if TRAIN_INSTANCE in order and instances is None:
+        raise InputError(f"context.embeddings: {TRAIN_INSTANCE} needs the training scenes' instance walks")
     if missing:
         raise InputError(f"context.embeddings: no vectors of {missing}")
     if not scenes:
         raise InputError("train_context: no training scene")
     types = tuple(types)
-    sims = np.stack([cosine_table(types, *embeddings[e]) if e != TRAIN_GEODESIC else
-                     -mean_geodesics(types, scenes_geodesics) for e in order])
+    def table(e: str) -> np.ndarray:
+        if e == TRAIN_GEODESIC:
+            return -mean_geodesics(types, scenes_geodesics)
+        if e == TRAIN_INSTANCE:
+            return -np.asarray(instances, dtype=np.float64)
+        return cosine_table(types, *embeddings[e])
+
+    sims = np.stack([table(e) for e in order])
     first = sims[0].copy()
     np.fill_diagonal(first, -np.inf)
     first = np.where(np.isnan(first), -np.inf, first)
