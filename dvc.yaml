@@ -246,6 +246,7 @@ stages:
     desc: 'Contextual sub-goal prior: boosted trees scoring seen instances, from training-scene decisions'
     deps:
     - kg/errors.py
+    - kg/files.py
     - kg/vocabulary.py
     - models/context/features.py
     - models/context/layout.py
@@ -253,6 +254,15 @@ stages:
     - models/context/spec.py
     - models/context/tables.py
     - models/context/trees.py
+    - models/store/__init__.py
+    - models/store/errors.py
+    - models/store/index.py
+    - models/store/integrity.py
+    - models/store/names.py
+    - models/store/parquet.py
+    - models/store/scorers.py
+    - models/store/table.py
+    - models/store/versions.py
     - models/vectors.py
     - nav_eval/agents.py
     - nav_eval/benchmark.py
@@ -290,6 +300,8 @@ stages:
     - nav.objectnav_auto_stop
     outs:
     - artifacts/models/context
+    - artifacts/scorers:
+        persist: true
   nav_eval:
     cmd: pipeline run nav_eval --force --no-upstream
     desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding, strata, controls, prior_gain'

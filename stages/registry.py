@@ -110,7 +110,9 @@ STAGES = [
         entry="stages.train_context:run",
         deps=(*SCENE_TABLES, "data/visibility/visibility.parquet",
               *(f"artifacts/models/{m}/vectors.parquet" for m in NATIVE)),
-        outs=("artifacts/models/context/",),
+        outs=("artifacts/models/context/", "artifacts/scorers/"),
+        # the versioned scorer store keeps every version trained (models.store.scorers)
+        persist=("artifacts/scorers/",),
         params=("context", "seed", "kg.scene_splits", "nav.visible_area_threshold", "nav.step_multiple",
                 "nav.move_mode", "nav.max_path_factor", "nav.success_distance", "nav.objectnav_auto_stop"),
         data=("kg/data/query_types.txt",),

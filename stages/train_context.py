@@ -20,7 +20,7 @@ import hashlib
 import json
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 from pipeline.stage import StageContext
@@ -31,6 +31,8 @@ if TYPE_CHECKING:
     from models.context.spec import ContextConfig
 
 OUT = "artifacts/models/context/"
+#: the versioned scorer store (models.store.scorers), a persisted out
+STORE = "artifacts/scorers/"
 #: the trained models whose vectors may be features (each one a declared dep)
 TRAINED = NATIVE
 #: the nav params the decision points are played with
@@ -62,8 +64,8 @@ def train(config: ContextConfig, nav: Mapping[str, Any], scenes: Any, objects: A
     from models.context.features import SceneFeatures
     from models.context.layout import scene_layouts
     from models.context.model import ContextModel, fit_forest, training_set
-    from models.context.tables import type_tables
-    from nav_eval.context_agent import decision_points
+    from models.context.tables import TRAIN_INSTANCE, instance_means, type_tables
+    from nav_eval.context_agent import decision_points, instance_distances
     from nav_eval.env import nav_tables
     from nav_eval.evaluate import NavConfig
     from nav_eval.geodesics import type_geodesics
@@ -83,19 +85,31 @@ def train(config: ContextConfig, nav: Mapping[str, Any], scenes: Any, objects: A
     universe = tuple(sorted(queries))
     envs = [tables.env(name) for name, _, _ in meta]
     geodesics = [type_geodesics(env.cells, env.objects.types, env.objects.xz, env.cell_size) for env in envs]
-    types = type_tables(universe, vectors, config.embeddings, [(room, layouts[n].types) for n, room, _ in meta
-                                                               if n in layouts], config.related_k, config.bag_size,
-                        [(g.types, g.dist) for g in geodesics])
-    spec = config.spec([universe[j] for j in types.bag], types.rooms)
-    t1 = time.perf_counter()
     task = navc.task("objectnav")
     policy = navc.policy()
+    instances = None
+    if TRAIN_INSTANCE in config.embeddings:
+        instances = instance_means(universe, [(env.scene, env.objects.types,
+                                               instance_distances(env, queries, config.seed, task, policy))
+                                              for env in envs])
+    types = type_tables(universe, vectors, config.embeddings, [(room, layouts[n].types) for n, room, _ in meta
+                                                               if n in layouts], config.related_k, config.bag_size,
+                        [(g.types, g.dist) for g in geodesics], None if instances is None else instances.table())
+    spec = config.spec([universe[j] for j in types.bag], types.rooms)
+    t1 = time.perf_counter()
     points = []
     features = {}
+    strata = navc.strata()
     for env in envs:
         points += decision_points(env, queries, config.starts_per_pair, config.seed, task, policy,
-                                  config.max_decisions, config.oracle_share)
-        features[env.scene] = SceneFeatures(layouts[env.scene].aligned(env.objects.ids), types, spec)
+                                  config.max_decisions, config.oracle_share, config.hard_starts_per_pair, strata)
+        own = types
+        if instances is not None:
+            # a training scene's rows see the instance walks of the other training scenes only
+            sims = types.sims.copy()
+            sims[types.embeddings.index(TRAIN_INSTANCE)] = -instances.without(env.scene)
+            own = replace(types, sims=sims, _index={})
+        features[env.scene] = SceneFeatures(layouts[env.scene].aligned(env.objects.ids), own, spec)
     t2 = time.perf_counter()
     data = training_set(points, features, config.target)
     t3 = time.perf_counter()
@@ -135,16 +149,16 @@ def read_inputs(ctx: StageContext, config: ContextConfig) -> dict[str, Any]:
 
     from kg.errors import InputError
     from models.context.layout import LAYOUT_COLUMNS
-    from models.context.tables import TRAIN_GEODESIC
+    from models.context.tables import MEASURED
     from models.vectors import read_vectors
     from nav_eval.env import NAV_CELL_COLUMNS, NAV_SIGHT_COLUMNS
 
-    unknown = [e for e in config.embeddings if e not in TRAINED and e != TRAIN_GEODESIC]
+    unknown = [e for e in config.embeddings if e not in TRAINED and e not in MEASURED]
     if unknown:
         raise InputError(f"context.embeddings: {unknown} are not trained models of this pipeline; known: {TRAINED}")
     cols = sorted({"scene", "pos_x", "pos_z", *LAYOUT_COLUMNS})
     vectors = {}
-    for e in (e for e in config.embeddings if e != TRAIN_GEODESIC):
+    for e in (e for e in config.embeddings if e not in MEASURED):
         ev = read_vectors(ctx.dep(f"artifacts/models/{e}/vectors.parquet"))
         vectors[e] = (ev.entities, ev.vectors)
     return {"scenes": pq.read_table(ctx.dep("data/scenes/scenes.parquet"),
@@ -163,10 +177,16 @@ def run(ctx: StageContext) -> None:
     nav = {k: ctx.param(f"nav.{k}") for k in NAV_KEYS}
     trained = train(config, nav, inputs["scenes"], inputs["objects"], inputs["reachable"], inputs["sight"],
                     inputs["vectors"], sorted(ctx.param("kg.scene_splits")), ctx.code_hash)
+    from models.context.spec import MODEL_FILE, SPEC_FILE
+    from models.store.scorers import store_scorer
+
     out = ctx.out(OUT)
-    trained.model.write(out)
-    (out / "spec.json").write_text(json.dumps(trained.model.spec.to_dict(), indent=1, sort_keys=True) + "\n",
-                                   encoding="utf-8")
+    files = {MODEL_FILE: trained.model.to_json().encode("utf-8"),
+             SPEC_FILE: (json.dumps(trained.model.spec.to_dict(), indent=1, sort_keys=True) + "\n").encode("utf-8")}
+    for name, data in files.items():
+        (out / name).write_bytes(data)
+    entry, new = store_scorer(ctx.out(STORE), "context", files, trained.model.provenance)
+    ctx.log.info("train_context: %s %s", entry.ref, "stored" if new else "already stored (identical model)")
     # times vary run to run: they go to the log, the metrics file holds the reproducible figures
     seconds = trained.metrics.pop("seconds")
     (out / "metrics.json").write_text(json.dumps(trained.metrics, indent=2, sort_keys=True) + "\n",

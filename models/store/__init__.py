@@ -9,6 +9,7 @@ Consumers::
     table.neighbours("Fridge", k=5, kind="object") # rank, cosine and z-score of each
     table.similarity_to_many("Apple", ["Bowl", "NoSuchThing"])  # NaN for missing
     table_path("deepwalk")                         # the Parquet file, for pandas/polars/duckdb
+    model = load_scorer("context")                 # the contextual prior (models.store.scorers)
 
 Versions: ``load_embeddings(model, "current")`` (the default), ``"latest"`` (the
 newest stored), or a version id / unique prefix. Errors are :class:`StoreError` and
@@ -48,6 +49,8 @@ _HOMES = {
     "EmbeddingTable": "models.store.table",
     "Neighbour": "models.store.table",
     "load_embeddings": "models.store.versions",
+    "load_scorer": "models.store.scorers",
+    "scorer_file": "models.store.scorers",
     "table_path": "models.store.versions",
 }
 
@@ -62,6 +65,8 @@ __all__ = [
     "list_models",
     "list_versions",
     "load_embeddings",
+    "load_scorer",
+    "scorer_file",
     "table_path",
 ]
 
