@@ -56,6 +56,8 @@ class ContextAgent:
     scorer: DecisionScorer
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     sign: float = 1.0
+    #: when a list, every decision is appended to it (:class:`ContextDecision`)
+    trace: list[ContextDecision] | None = None
     _bound: dict[str, tuple[SceneEnv, SceneDecisionScorer]] = field(default_factory=dict)
 
     def bound(self, env: SceneEnv) -> SceneDecisionScorer:
@@ -79,6 +81,7 @@ class ContextAgent:
         # an episode that comes back to a scan it made, having seen nothing new, gets the same scores
         memo: dict[tuple[tuple[int, ...], bytes], list[float]] = {}
         current: list[int | None] = [None]
+        trace = self.trace
 
         def choose(candidates: list[int], cell: int) -> int:
             seen[list(visible[cell])] = True
@@ -87,6 +90,9 @@ class ContextAgent:
             if s is None:
                 s = memo[key] = (sign * np.asarray(scorer.scores(query, candidates, seen), dtype=np.float64)).tolist()
             pick = choose_subgoal(candidates, s, current[0], margin, lambda j: dist[cell, goals[j]])
+            if trace is not None:
+                trace.append(ContextDecision(env.scene, query, cell, tuple(candidates),
+                                             tuple(np.flatnonzero(seen).tolist()), current[0], tuple(s), pick))
             current[0] = pick
             return pick
 
@@ -105,6 +111,23 @@ def choose_subgoal(candidates: Sequence[int], scores: Sequence[float], current: 
     if len(ties) == 1:
         return ties[0]
     return min(ties, key=lambda j: (walk(j), j))
+
+
+@dataclass(frozen=True)
+class ContextDecision:
+    """One choice of a :class:`ContextAgent`: what it had and what it took."""
+
+    scene: str
+    query: str
+    cell: int
+    candidates: tuple[int, ...]
+    #: every object seen so far in the episode, this scan included (ascending)
+    seen: tuple[int, ...]
+    #: the sub-goal it was walking to (None: none yet)
+    current: int | None
+    #: the agent's score of each candidate (its sign applied)
+    scores: tuple[float, ...]
+    chosen: int
 
 
 def context_agents(scorer: DecisionScorer, policy: PolicyConfig) -> list[ContextAgent]:

@@ -40,7 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import numpy as np
 from fastapi import FastAPI, Query, Request
@@ -51,12 +51,17 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints, Validation
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.serve import schema
+from app.serve.context_rank import SCORERS, Context, ScorerSource, SeenObject, context_ranking
 from app.serve.errors import ServiceError, close_matches, error_body, invalid_request, printable
 from app.serve.kg_source import DEFAULT_LIMIT, MAX_LIMIT, KGSource
 from app.serve.rank import Ranking
 from app.serve.schema import refusals
 from app.serve.store_source import ServedTable, StoreSource
 from models.store.index import CURRENT
+from models.store.scorers import ScorerEntry
+
+if TYPE_CHECKING:
+    from models.context.model import ContextModel
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +69,7 @@ log = logging.getLogger(__name__)
 MAX_BODY = 1 << 20
 MAX_NAME = 256
 MAX_CANDIDATES = 1024
+MAX_OBJECTS = 4096
 MAX_QUERIES = 1024
 MAX_DIM = 4096
 #: A POST body larger than this is parsed and answered on a worker thread (a 20-candidate
@@ -112,6 +118,8 @@ class ServeConfig:
     max_body: int = MAX_BODY
     allowed_hosts: tuple[str, ...] = LOOPBACK_NAMES
     workers: int = WORKERS
+    #: the scorer store (models.store.scorers; None: the store's sibling ``scorers``)
+    scorers: Path | None = None
 
 
 # -- request bodies -------------------------------------------------------------------
@@ -139,15 +147,47 @@ class SimilarRequest(_TableRequest):
         return self
 
 
+class SeenBox(_Body):
+    center: list[Finite] = Field(min_length=3, max_length=3, description="the box's centre (x, y, z), metres")
+    size: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] = Field(
+        min_length=3, max_length=3, description="the box's sizes (x, y, z), metres")
+
+
+class SeenObjectBody(_Body):
+    type: Name
+    position: list[Finite] = Field(min_length=3, max_length=3, description="(x, y, z), metres")
+    parent: int | None = Field(None, ge=0, description="its parent receptacle's index in objects, if seen")
+    on_floor: bool = Field(False, description="whether it stands on the floor")
+    box: SeenBox | None = Field(None, description="its axis-aligned box, if known")
+
+
+class RankContext(_Body):
+    """What the agent has seen in the episode, for the contextual scorer (model `context`)."""
+
+    objects: list[SeenObjectBody] = Field(max_length=MAX_OBJECTS, description="every object seen so far")
+    candidates: list[Annotated[int, Field(ge=0)]] = Field(
+        max_length=MAX_CANDIDATES, description="per candidate, its index in objects")
+    current: int | None = Field(None, ge=0, description="the sub-goal being walked to: a position in candidates")
+
+    def plain(self) -> Context:
+        return Context([SeenObject(o.type, (o.position[0], o.position[1], o.position[2]), o.parent, o.on_floor,
+                                   o.box.center[1] if o.box else None,
+                                   (o.box.size[0], o.box.size[1], o.box.size[2]) if o.box else None)
+                        for o in self.objects], list(self.candidates), self.current)
+
+
 class RankQuery(_Body):
     query: Name
     candidates: list[Name] = Field(max_length=MAX_CANDIDATES)
+    context: RankContext | None = None
 
 
 class RankRequest(_TableRequest):
     query: Name | None = Field(None, description="the goal type (single form)")
     candidates: list[Name] | None = Field(None, max_length=MAX_CANDIDATES,
                                           description="the types in view, in your tie order (nearest first)")
+    context: RankContext | None = Field(None, description="what the agent has seen (single form): ranks with the "
+                                                       "contextual scorer, named as the model (`context`)")
     queries: list[RankQuery] | None = Field(None, max_length=MAX_QUERIES, description="or a batch of queries")
     unknown_query: Literal["error", "tie"] = Field(
         "error", description="a query the model lacks: 404 (error), or every candidate ties (tie, the policy's rule)")
@@ -157,7 +197,15 @@ class RankRequest(_TableRequest):
         single = self.query is not None or self.candidates is not None
         if single == (self.queries is not None) or (single and (self.query is None or self.candidates is None)):
             raise ValueError("give either 'query' and 'candidates', or 'queries' (a list of them)")
+        if self.queries is not None and self.context is not None:
+            raise ValueError("in the batch form each query carries its own 'context'")
         return self
+
+    def asked(self) -> list[RankQuery]:
+        if self.queries is not None:
+            return self.queries
+        assert self.query is not None and self.candidates is not None  # the validator
+        return [RankQuery(query=self.query, candidates=self.candidates, context=self.context)]
 
 
 Body = TypeVar("Body", bound=_TableRequest)
@@ -384,17 +432,31 @@ def similar_answer(served: ServedTable, body: SimilarRequest) -> dict[str, Any]:
 
 
 def rank_answer(served: ServedTable, body: RankRequest) -> dict[str, Any]:
-    if body.queries is None:
-        assert body.query is not None and body.candidates is not None  # the model's validator
-        asked = [RankQuery(query=body.query, candidates=body.candidates)]
-    else:
-        asked = body.queries
+    asked = body.asked()
+    if any(q.context is not None for q in asked):
+        raise ServiceError(422, "context_needs_scorer", f"a context is read by the contextual scorer: send "
+                                                        f"model {SCORERS[0]!r}, not {served.entry.model!r}")
     results = []
     for q in asked:
         if body.unknown_query == "error" and not served.table.has(q.query):
             served.resolve(q.query)
         results.append(_ranking_body(served.ranker.rank(q.query, q.candidates), q.candidates))
     head = {"model": served.entry.model, "version": served.version}
+    return {**head, **results[0]} if body.queries is None else {**head, "results": results}
+
+
+def context_rank_answer(entry: ScorerEntry, model: ContextModel, body: RankRequest) -> dict[str, Any]:
+    results = []
+    for k, q in enumerate(body.asked()):
+        if q.context is None:
+            where = "context" if body.queries is None else f"queries[{k}].context"
+            raise ServiceError(422, "context_missing", f"{where}: the scorer {entry.name!r} ranks with what the agent "
+                                                       "has seen; give it")
+        if body.unknown_query == "error" and not model.tables.index([q.query])[0] >= 0:
+            raise ServiceError(404, "unknown_entity", f"scorer {entry.ref} knows no type {printable(q.query)!r}",
+                               close_matches(q.query, model.tables.types))
+        results.append(_ranking_body(context_ranking(model, q.query, q.candidates, q.context.plain()), q.candidates))
+    head = {"model": entry.name, "version": entry.version}
     return {**head, **results[0]} if body.queries is None else {**head, "results": results}
 
 
@@ -437,6 +499,7 @@ GUARDED = (400, 401)
 def create_app(config: ServeConfig) -> Any:
     """The service for ``config``, wrapped in its :class:`Guard` (an ASGI app for uvicorn)."""
     store = StoreSource(config.store)
+    scorers = ScorerSource(config.scorers if config.scorers is not None else config.store.parent / "scorers")
     graph = KGSource(config.kg)
     workers = Workers(config.workers)
 
@@ -582,7 +645,22 @@ def create_app(config: ServeConfig) -> Any:
         return await answer(raw, SimilarRequest, similar_answer)
 
     async def rank_direct(raw: bytes) -> tuple[int, bytes]:
-        return await answer(raw, RankRequest, rank_answer)
+        heavy = len(raw) > OFFLOAD_BYTES
+        try:
+            body = await workers.run(parse, RankRequest, raw) if heavy else parse(RankRequest, raw)
+            if body.model in SCORERS:
+                entry, model = scorers.get(body.model, body.version)
+
+                def compute() -> bytes:
+                    return dumps(context_rank_answer(entry, model, body))
+            else:
+                served = store.table(body.model, body.version)
+
+                def compute() -> bytes:
+                    return dumps(rank_answer(served, body))
+            return 200, (await workers.run(compute) if heavy else compute())
+        except ServiceError as exc:
+            return exc.status, dumps(exc.body())
 
     async def routed(request: Request, direct: Direct) -> Response:
         status, data = await direct(await request.body())

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import http.client
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 from urllib.parse import quote, urlencode, urlsplit
 
@@ -131,11 +131,15 @@ class EmbeddingClient:
         return answer
 
     def rank(self, model: str, query: str, candidates: Sequence[str], version: str = "current",
-             unknown_query: str = "error") -> dict[str, Any]:
-        """The candidates ranked as Algorithm 1 ranks sub-goals: send them in your tie order (nearest first)."""
-        answer: dict[str, Any] = self.request("POST", "/v1/rank", {
-            "model": model, "version": version, "query": query, "candidates": list(candidates),
-            "unknown_query": unknown_query})
+             unknown_query: str = "error", context: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The candidates ranked as Algorithm 1 ranks sub-goals: send them in your tie order (nearest first).
+        With ``context`` (the objects seen, which of them each candidate is, the sub-goal being
+        walked to) and ``model="context"``, the contextual scorer ranks them."""
+        body: dict[str, Any] = {"model": model, "version": version, "query": query, "candidates": list(candidates),
+                                "unknown_query": unknown_query}
+        if context is not None:
+            body["context"] = dict(context)
+        answer: dict[str, Any] = self.request("POST", "/v1/rank", body)
         return answer
 
     def rank_many(self, model: str, queries: Sequence[tuple[str, Sequence[str]]], version: str = "current",

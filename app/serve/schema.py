@@ -109,7 +109,8 @@ class SimilarAnswer(_Out):
 class Ranked(_Out):
     index: int = Field(description="0-based position in candidates")
     candidate: str
-    score: float | None = Field(description="cosine to the query; null: the model lacks the candidate")
+    score: float | None = Field(description="cosine to the query (the scorer `context`: minus the predicted walk "
+                                            "to the query, metres); null: the model lacks the candidate")
     rank: int = Field(description="1-based; equal scores share a rank")
 
 
