@@ -106,3 +106,29 @@ def test_repair_rebuilds_a_lost_index_and_removes_leftovers(two_models: tuple[st
     shutil.rmtree(tmp_path / "context" / first.version)
     assert any("folder is gone" in f for f in scan_scorers(tmp_path).findings)
     assert repair_scorers(tmp_path).clean and len(read_scorer_index(tmp_path).scorers["context"]) == 1
+
+
+def test_fsck_checks_the_scorers_beside_the_store(two_models: tuple[str, str], tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from app.cli.embeddings import embeddings
+
+    entry, _ = store_scorer(tmp_path / "scorers", "context", files_of(two_models[0]), {})
+
+    def fsck(*extra: str) -> tuple[int, str]:
+        r = CliRunner().invoke(embeddings, ["--root", str(tmp_path / "embeddings"), "fsck", *extra])
+        return r.exit_code, r.output
+
+    vectors = tmp_path / "tiny.txt"
+    vectors.write_text("2 3\nApple 1 0 0\nBowl 0 1 0\n", encoding="utf-8")
+    r = CliRunner().invoke(embeddings, ["--root", str(tmp_path / "embeddings"), "import", "--format", "word2vec",
+                                        str(vectors), "--name", "tiny"])
+    assert r.exit_code == 0, r.output
+    code, out = fsck()
+    assert code == 0 and "scorers" in out and "1 version(s); whole" in out
+    (tmp_path / "scorers" / INDEX_NAME).unlink()
+    code, out = fsck()
+    assert code == 1 and f"scorers: context/{entry.version}: not in index.json" in out
+    code, out = fsck("--repair")
+    assert code == 0 and "repaired scorers: rewrote index.json" in out
+    assert resolve_scorer("context", root=tmp_path / "scorers") == entry

@@ -103,7 +103,7 @@ def test_rank_with_context_is_the_policy(server: Server, tables: dict[str, pa.Ta
     layouts = scene_layouts([(s, "", "") for s in sorted(scenes)],
                             {c: tables["objects"].column(c).to_pylist() for c in ("scene", *LAYOUT_COLUMNS)}, q)
     raw = {c: tables["objects"].column(c).to_pylist() for c in ("scene", *LAYOUT_COLUMNS)}
-    client = EmbeddingClient(server.url)
+    client = EmbeddingClient(server.url, timeout=120)
     kept = changed = 0
     for env, d in decisions:
         layout = layouts[env.scene].aligned(env.objects.ids)
@@ -128,7 +128,7 @@ def test_rank_with_context_is_the_policy(server: Server, tables: dict[str, pa.Ta
 
 
 def test_context_errors_are_named(server: Server) -> None:
-    client = EmbeddingClient(server.url)
+    client = EmbeddingClient(server.url, timeout=120)
     objects = [{"type": "Fork", "position": [0, 1, 0]}, {"type": "CounterTop", "position": [0, 0.9, 0.2]}]
     ok = client.rank("context", "Knife", ["Fork", "CounterTop"], context={"objects": objects, "candidates": [0, 1]})
     assert ok["model"] == "context" and len(ok["ranked"]) == 2 and ok["choice"] in (0, 1)

@@ -360,8 +360,25 @@ def fsck_cmd(ctx: click.Context, repair: bool) -> None:
     versions = sum(len(es) for es in scan.index.models.values())
     state = "whole" if scan.clean else f"{len(scan.findings)} problem(s)"
     click.echo(f"# store {root}: {versions} version(s) of {len(scan.index.models)} model(s); {state}")
-    if not scan.clean:
+    scorers_clean = _fsck_scorers(root.parent / "scorers", repair)
+    if not scan.clean or not scorers_clean:
         sys.exit(EXIT_PROBLEMS)
+
+
+def _fsck_scorers(folder: Path, repair: bool) -> bool:
+    """The scorer store beside the embedding store (models.store.scorers), when there is one."""
+    from models.store.scorers import repair_scorers, scan_scorers
+
+    if not folder.is_dir():
+        return True
+    scan = repair_scorers(folder) if repair else scan_scorers(folder)
+    for line in scan.repaired:
+        click.echo(f"repaired scorers: {line}")
+    for finding in scan.findings:
+        click.echo(f"scorers: {finding}")
+    click.echo(f"# scorers {folder}: {scan.versions} version(s); "
+               f"{'whole' if scan.clean else f'{len(scan.findings)} problem(s)'}")
+    return scan.clean
 
 
 def _exported(project: Path | None) -> dict[str, str]:
