@@ -1,7 +1,7 @@
 """The contextual sub-goal prior: train_context's time, one decision's ranking time,
 the navigation headline from nav_eval's benchmark summary, and the ablation by feature group.
 
-    .venv/bin/python benchmarks/context.py [--project .] [--repeats 3] [--ablation]
+    .venv/bin/python benchmarks/context.py [--project .] [--repeats 3] [--ablation] [--variants]
         [--skip-train-time] [--skip-navigation]
 
 Needs a project where `pipeline run all` has run (data/, artifacts/models/*,
@@ -22,7 +22,9 @@ artifacts/nav_eval/). Measured:
   (the full model's replay must give nav_eval's own rows); per scene group the mean
   over scenes of per-scene SPL, static_gain against the summary's floor and ceiling
   (nav_eval.stats.prior_gain), and each variant against the full model: per-scene
-  mean difference, sign-flip p (scenes are the units), Holm over the variants.
+  mean difference, sign-flip p (scenes are the units), Holm over the variants;
+* variants (``--variants``): the model selection, each of :data:`VARIANTS` retrained and
+  played the same way (SPL and static_gain per scene group; the choice reads val only).
 
 Prints one JSON object and markdown tables.
 """
@@ -49,6 +51,8 @@ INPUTS = ("data/scenes", "data/visibility", "artifacts/models/spatial", "artifac
 CONTEXT = "context"
 PROTOCOL, EPISODE_SET = "objectnav", "hard"
 SPEC = ["scene", "query", "start", "draw"]
+#: what :meth:`Setup.play` gives of each episode (episodes.parquet's columns)
+OUTCOME = ["spl", "success", "p", "steps", "reason", "final_cell"]
 
 
 def time_stage(project: Path, params: dict[str, Any], repeats: int) -> dict[str, Any]:
@@ -103,7 +107,8 @@ class Setup:
         self.envs = {n: self.tables.env(n) for n in names}
 
     def play(self, agent: Any) -> pd.DataFrame:
-        """The agent's SPL on every episode of :attr:`specs` (the same tasks nav_eval played)."""
+        """The agent's outcome (:data:`OUTCOME`) of every episode of :attr:`specs` (the same
+        tasks nav_eval played)."""
         from nav_eval.task import make_task
 
         tc = self.nav.task(PROTOCOL)
@@ -112,8 +117,9 @@ class Setup:
             env = self.envs[r.scene]
             res = agent.run(env, make_task(env, r.query, int(r.start), tc), int(r.draw))
             rows.append((r.scene, r.query, int(r.start), int(r.draw), res.l / max(res.p, res.l)
-                         if res.success else 0.0))
-        return pd.DataFrame(rows, columns=[*SPEC, "spl"])
+                         if res.success else 0.0, bool(res.success), float(res.p), int(res.steps), res.reason,
+                         int(res.final_cell)))
+        return pd.DataFrame(rows, columns=[*SPEC, *OUTCOME])
 
     def play_model(self, model: Any) -> pd.DataFrame:
         from models.context.model import ContextScorer
@@ -176,12 +182,60 @@ def rank_time(setup: Setup, model: Any, decisions: int) -> dict[str, Any]:
             "median_candidates": statistics.median(len(p.candidates) for _, p in points[:decisions])}
 
 
-def train_variant(project: Path, params: dict[str, Any], groups: tuple[str, ...]) -> Any:
+#: the variants of the model selection (``--variants``): context params over params.yaml's,
+#: each retrained and played; the selection reads splits.val only
+VARIANTS: dict[str, dict[str, Any]] = {
+    "no commitment (the previous default)": {"commit_margin": 0.0},
+    "commit_margin 0.25": {"commit_margin": 0.25},
+    "commit_margin 0.5": {"commit_margin": 0.5},
+    "commit_margin 1 (params.yaml)": {},
+    "commit_margin 1000 (keep until reached)": {"commit_margin": 1000.0},
+    "+ train-instance feature": {"embeddings": ["spatial", "deepwalk", "train-geodesic", "train-instance"]},
+    "+ 2 hard starts per pair": {"hard_starts_per_pair": 2},
+    "1 base + 1 hard start per pair": {"starts_per_pair": 1, "hard_starts_per_pair": 1},
+    "target: distance": {"target": "distance"},
+    "300 trees, rate 0.05, leaves >= 100": {"max_iter": 300, "learning_rate": 0.05, "min_samples_leaf": 100},
+}
+
+
+def variant_rows(setup: Setup, project: Path, params: dict[str, Any], summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each of :data:`VARIANTS` retrained (a change of ``commit_margin`` alone: the project's
+    trees with that margin) and played: the mean over scenes of per-scene SPL and
+    static_gain per scene group."""
+    from nav_eval.stats import SceneMeans, prior_gain
+
+    roles = summary["benchmark"]["roles"]
+    floor, ceiling = roles["floor"], roles.get("static_ceiling", "type-oracle-prior")
+    from dataclasses import replace
+
+    from models.context.model import read_model
+
+    base = read_model(project / "artifacts/models/context")
+    out = []
+    for name, over in VARIANTS.items():
+        if set(over) <= {"commit_margin"}:  # the fit does not read it: the trained trees, another margin
+            model = replace(base, config=replace(base.config, **over))
+        else:
+            model = train_variant(project, {**params, "context": {**params["context"], **over}}, None)
+        rows = setup.play_model(model)
+        row: dict[str, Any] = {"variant": name, "params": over}
+        for group, s in scene_groups(summary).items():
+            keep = rows["scene"].isin(s["scene_names"]).to_numpy() if s["scene_names"] is not None else \
+                np.ones(len(rows), bool)
+            spl = SceneMeans(rows["scene"][keep].tolist()).mean(rows["spl"][keep].to_numpy())
+            row[group] = {"SPL": spl, "static_gain": prior_gain(spl, s["agents"][floor]["SPL"],
+                                                                 s["agents"][ceiling]["SPL"])}
+        out.append(row)
+    return out
+
+
+def train_variant(project: Path, params: dict[str, Any], groups: tuple[str, ...] | None) -> Any:
     from models.context.spec import ContextConfig
     from pipeline.stage import StageContext
     from stages.train_context import NAV_KEYS, read_inputs, train
 
-    config = ContextConfig.from_params({**params["context"], "groups": list(groups)}, params["seed"])
+    over = {} if groups is None else {"groups": list(groups)}
+    config = ContextConfig.from_params({**params["context"], **over}, params["seed"])
     ctx = StageContext(root=project, params=params)
     inputs = read_inputs(ctx, config)
     return train(config, {k: params["nav"][k] for k in NAV_KEYS}, inputs["scenes"], inputs["objects"],
@@ -252,6 +306,13 @@ def markdown(result: dict[str, Any]) -> str:
             cells = [f"{a[s]['SPL']:.3f}, {a[s]['static_gain']:.2f}"
                      + (f", p={a[s]['sign_flip_p_holm']:.3f}" if "sign_flip_p_holm" in a[s] else "") for s in splits]
             lines.append(f"| {'+'.join(a['groups'])} | " + " | ".join(cells) + " |")
+    if "variants" in result:
+        splits = [k for k in result["variants"][0] if k not in ("variant", "params")]
+        lines += ["\n### model selection (each variant retrained; SPL, static_gain; chosen on val)\n",
+                  "| variant | " + " | ".join(splits) + " |", "|---|" + "---|" * len(splits)]
+        for v in result["variants"]:
+            lines.append(f"| {v['variant']} | " + " | ".join(f"{v[s]['SPL']:.3f}, {v[s]['static_gain']:.2f}"
+                                                            for s in splits) + " |")
     return "\n".join(lines)
 
 
@@ -262,6 +323,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--decisions", type=int, default=2000)
     ap.add_argument("--samples", type=int, default=10000)
     ap.add_argument("--ablation", action="store_true")
+    ap.add_argument("--variants", action="store_true", help="the model selection: each of VARIANTS retrained")
     ap.add_argument("--skip-train-time", action="store_true")
     ap.add_argument("--skip-navigation", action="store_true", help="only the times")
     args = ap.parse_args(argv)
@@ -288,6 +350,8 @@ def main(argv: list[str] | None = None) -> None:
             result["replay_matches_nav_eval"] = bool(len(played) == len(recorded) and np.array_equal(
                 played[[*SPEC, "spl"]].to_numpy(), recorded[[*SPEC, "spl"]].to_numpy()))
             result["ablation"] = ablation(summary, variants, args.samples, params["seed"])
+        if args.variants:
+            result["variants"] = variant_rows(setup, project, params, summary)
     print(json.dumps(result, indent=1, sort_keys=True, default=float))
     print(markdown(result))
 

@@ -18,10 +18,15 @@ artifacts are untouched), driven with the real ``pipeline`` command:
    (``deepwalk-ithor`` in procthor/, ``deepwalk-procthor`` in ithor/): the stored
    table itself, vectors, kinds and alias rule unchanged.
 3. ``pipeline run nav_eval`` in each: nav_eval scores every model of its store, the
-   in-domain ones and the transferred ones, with every control, on the same episodes
+   in-domain ones and the transferred ones, and its own contextual prior (``context``,
+   trained by train_context on its train scenes), with every control, on the same episodes
    (``nav.protocols``: ``--protocols``, objectnav by default, the benchmark's).
    iTHOR evaluates its 40 unseen (val + test) scenes (``nav.split=unseen``, as the
    project does); ProcTHOR evaluates every house (``nav.split=all``).
+   The other project's contextual model (``artifacts/models/context/model.json``) is
+   played on the same hard/objectnav episodes by ``benchmarks/context.py``'s replay
+   (``context-<source>``; the replay of the project's own model must give nav_eval's
+   ``context`` rows exactly) and joins the benchmark as one more prior.
 4. The table: the benchmark's cells, ``hard`` stratum under ``objectnav``, recomputed
    with :func:`nav_eval.benchmark.benchmark_summary` (the same code, seeds and
    settings nav_eval used) on three episode sets: iTHOR's unseen scenes, ProcTHOR's
@@ -53,7 +58,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -62,9 +67,16 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from stages.trained import NATIVE  # noqa: E402
+
 SHARED_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data"))
 PROCTHOR_TRAIN, PROCTHOR_VAL = 500, 100
-TRAINED = ("deepwalk", "analogy", "spatial")
+#: the trained tables carried from one store to the other (stages/trained.py owns the list)
+TRAINED = NATIVE
+#: the contextual prior (stage train_context): the other project's model is replayed on this one's episodes
+CONTEXT = "context"
+#: every prior with an in-domain and a transferred row
+PRIORS = (*TRAINED, CONTEXT)
 DATASETS = {"ithor": "iTHOR", "procthor": "ProcTHOR"}
 LANGUAGE = ("glove50",)
 #: glove50's vectors are GloVe's, for the names of the project's own trained tables (export's rule)
@@ -215,6 +227,8 @@ class EvalSet:
     project: Project
     label: str
     scenes: frozenset[str] | None  # None: every scene nav_eval evaluated
+    #: the other dataset's project (its contextual model is replayed here)
+    other: Project | None = None
 
 
 def eval_sets(projects: Sequence[Project]) -> list[EvalSet]:
@@ -226,9 +240,9 @@ def eval_sets(projects: Sequence[Project]) -> list[EvalSet]:
     unseen = frozenset(str(s) for s, sp in zip(scenes["scene"], scenes["split"]) if sp != "train")
     n_all, n_ithor = len(scenes), _n_scenes(ithor)
     return [
-        EvalSet("ithor-unseen", ithor, f"iTHOR, {n_ithor} unseen scenes", None),
-        EvalSet("procthor-unseen", procthor, f"ProcTHOR, {len(unseen)} unseen houses", unseen),
-        EvalSet("procthor-all", procthor, f"ProcTHOR, all {n_all} houses", None),
+        EvalSet("ithor-unseen", ithor, f"iTHOR, {n_ithor} unseen scenes", None, procthor),
+        EvalSet("procthor-unseen", procthor, f"ProcTHOR, {len(unseen)} unseen houses", unseen, ithor),
+        EvalSet("procthor-all", procthor, f"ProcTHOR, all {n_all} houses", None, ithor),
     ]
 
 
@@ -288,6 +302,10 @@ def set_summary(es: EvalSet) -> dict[str, Any]:
     # only the hard rows: the other episode sets come out empty (or a subset of
     # these), and the hard set's cells are computed from exactly these rows
     hard = df[df["stratum"] == EPISODE_SET]
+    moved = transferred_context(es, hard)
+    if moved is not None:
+        hard = pd.concat([hard, moved], ignore_index=True)
+        roles = replace(roles, embeddings=(*roles.embeddings, str(moved["embedding"].iloc[0])))
     mine = benchmark_summary(hard, roles, unit, cfg, bench["strata_definition"])["protocols"][PROTOCOL]
     cells = mine["sets"][EPISODE_SET]
     digests = {a: episode_digest(g[EPISODE_ID]) for a, g in hard.groupby("embedding", sort=True)}
@@ -302,6 +320,42 @@ def set_summary(es: EvalSet) -> dict[str, Any]:
             "episodes_frame": df}
 
 
+_REPLAYS: dict[tuple[str, str], Any] = {}
+
+
+def transferred_context(es: EvalSet, hard: Any) -> Any:
+    """The other project's contextual model on this set's hard/objectnav episodes: nav_eval's
+    ``context`` rows with the replayed outcomes, as agent ``context-<source>`` (None when
+    nav_eval played no contextual prior here). The replay of the project's own model is
+    checked equal to nav_eval's rows first."""
+    import numpy as np
+    import pandas as pd
+
+    from benchmarks.context import OUTCOME, SPEC, Setup
+    from models.context.model import read_model
+
+    own = hard[hard["embedding"] == CONTEXT]
+    other = es.other
+    if own.empty or other is None or not (other.path / "artifacts" / "models" / CONTEXT).is_dir():
+        return None
+    key = (str(es.project.path), str(other.path))
+    if key not in _REPLAYS:
+        params = yaml.safe_load((es.project.path / "params.yaml").read_text(encoding="utf-8"))
+        setup = Setup(es.project.path, params)
+        mine = setup.play_model(read_model(es.project.path / "artifacts" / "models" / CONTEXT))
+        recorded = setup.rows_of(CONTEXT)
+        if not (len(mine) == len(recorded) and np.array_equal(mine[[*SPEC, "spl"]].to_numpy(),
+                                                              recorded[[*SPEC, "spl"]].to_numpy())):
+            raise SystemExit(f"{es.project.path}: the replay of its contextual model differs from nav_eval's rows")
+        _REPLAYS[key] = setup.play_model(read_model(other.path / "artifacts" / "models" / CONTEXT))
+    played = _REPLAYS[key]
+    rows = own.drop(columns=OUTCOME).merge(played[[*SPEC, *OUTCOME]], on=SPEC, how="left", validate="many_to_one")
+    if rows["success"].isna().any():
+        raise SystemExit(f"{es.name}: the replay missed episodes of nav_eval's {CONTEXT!r} rows")
+    rows["embedding"] = transferred_name(CONTEXT, other)
+    return pd.DataFrame(rows[own.columns])
+
+
 def _num_tree(v: Any) -> Any:
     return [_num(x) for x in v] if isinstance(v, list) else _num(v)
 
@@ -313,7 +367,7 @@ def agent_rows(es: EvalSet, cells: dict[str, Any], digest: str | None,
     agents = cells.get("agents", {})
     bench_roles = _summary(es.project)["benchmark"]["roles"]
     wanted: list[tuple[str, str, str, str]] = []  # agent, model, trained_on, role
-    for model in TRAINED:
+    for model in PRIORS:
         wanted.append((model, model, es.project.label, "in-domain"))
         wanted.append((transferred_name(model, other), model, other.label, "transferred"))
     for model in LANGUAGE:
@@ -339,7 +393,7 @@ def pair_rows(es: EvalSet, cells: dict[str, Any], projects: Sequence[Project]) -
     """Transferred - in-domain, per trained model, from the benchmark's paired comparisons."""
     other = next(p for p in projects if p is not es.project)
     out = []
-    for model in TRAINED:
+    for model in PRIORS:
         tr = transferred_name(model, other)
         for c in cells.get("comparisons", []):
             if {c["a"], c["b"]} != {model, tr}:

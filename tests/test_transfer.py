@@ -18,12 +18,13 @@ from click.testing import CliRunner, Result
 from app.cli.embeddings import embeddings
 from models.store import load_embeddings, table_path
 from models.store.formats import ImportFormatError, import_vectors
+from stages.trained import NATIVE
 from tests.conftest import ROOT
 
 #: tests/test_e2e.py's iTHOR subset: one train and one test scene per room type
 SUBSET = ["FloorPlan1", "FloorPlan26", "FloorPlan201", "FloorPlan227",
           "FloorPlan301", "FloorPlan328", "FloorPlan401", "FloorPlan429"]
-TRAINED = ("deepwalk", "analogy", "spatial")
+TRAINED = NATIVE
 EPISODE = ["scene", "query", "start", "draw", "episode_set"]
 
 
@@ -106,7 +107,7 @@ def test_transfer_recipe_end_to_end(tmp_path: Path, shared_data: Path) -> None:
     for name, s in result["sets"].items():
         rows = [r for r in result["rows"] if r["set"] == name]
         assert s["episodes"] > 0
-        for model in TRAINED:
+        for model in (*TRAINED, "context"):
             inside = [r for r in rows if r["model"] == model and r["role"] == "in-domain"]
             moved = [r for r in rows if r["model"] == model and r["role"] == "transferred"]
             assert len(inside) == len(moved) == 1, (name, model)
