@@ -165,8 +165,10 @@ context:
   # train-geodesic (the training scenes' mean per-scene minimum walk between the types),
   # train-instance (their mean walk from an instance of a type to the nearest query).
   embeddings: [spatial, deepwalk, train-geodesic]
-  # Feature groups (base always; the ablation removes them from the end).
-  groups: [base, embedding, object, seen, geometry]
+  # Feature groups (base always; the ablation removes them from the end): base, embedding,
+  # object, seen, geometry. The seen types and the geometry are left out: on splits.val the
+  # model without them scored highest (README, the ablation).
+  groups: [base, embedding, object]
   related_k: 3            # the query's most related types whose seen instances are measured to
   bag_size: 16            # seen-type bag: the types whose frequency differs most between rooms
   target: relative        # relative (walk less the decision's best: a ranking) | distance (the walk)

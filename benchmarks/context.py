@@ -328,7 +328,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--skip-navigation", action="store_true", help="only the times")
     args = ap.parse_args(argv)
     from models.context.model import read_model
-    from models.context.spec import ABLATION, GROUPS
+    from models.context.spec import ABLATION
 
     project = args.project.resolve()
     params = yaml.safe_load((project / "params.yaml").read_text())
@@ -344,9 +344,10 @@ def main(argv: list[str] | None = None) -> None:
         if args.ablation:
             variants = {}
             for groups in ABLATION:
-                variants[tuple(groups)] = setup.play_model(model if tuple(groups) == tuple(GROUPS) else
+                variants[tuple(groups)] = setup.play_model(model if tuple(groups) == model.spec.groups else
                                                            train_variant(project, params, tuple(groups)))
-            played, recorded = variants[tuple(GROUPS)], setup.rows_of(CONTEXT)
+            # the project's own model (params.yaml's groups) replays nav_eval's rows
+            played, recorded = variants[model.spec.groups], setup.rows_of(CONTEXT)
             result["replay_matches_nav_eval"] = bool(len(played) == len(recorded) and np.array_equal(
                 played[[*SPEC, "spl"]].to_numpy(), recorded[[*SPEC, "spl"]].to_numpy()))
             result["ablation"] = ablation(summary, variants, args.samples, params["seed"])
