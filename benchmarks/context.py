@@ -182,8 +182,9 @@ def rank_time(setup: Setup, model: Any, decisions: int) -> dict[str, Any]:
             "median_candidates": statistics.median(len(p.candidates) for _, p in points[:decisions])}
 
 
-#: the variants of the model selection (``--variants``): context params over params.yaml's,
-#: each retrained and played; the selection reads splits.val only
+#: the variants of the model selection's first step (``--variants``): context params over
+#: params.yaml's, with every feature group (the groups are the ablation's step), each
+#: retrained and played; the selection reads splits.val only
 VARIANTS: dict[str, dict[str, Any]] = {
     "no commitment (the previous default)": {"commit_margin": 0.0},
     "commit_margin 0.25": {"commit_margin": 0.25},
@@ -202,21 +203,24 @@ def variant_rows(setup: Setup, project: Path, params: dict[str, Any], summary: d
     """Each of :data:`VARIANTS` retrained (a change of ``commit_margin`` alone: the project's
     trees with that margin) and played: the mean over scenes of per-scene SPL and
     static_gain per scene group."""
+    from dataclasses import replace
+
+    from models.context.model import read_model
+    from models.context.spec import GROUPS
     from nav_eval.stats import SceneMeans, prior_gain
 
     roles = summary["benchmark"]["roles"]
     floor, ceiling = roles["floor"], roles.get("static_ceiling", "type-oracle-prior")
-    from dataclasses import replace
-
-    from models.context.model import read_model
-
+    every = {**params, "context": {**params["context"], "groups": list(GROUPS)}}
     base = read_model(project / "artifacts/models/context")
+    if base.spec.groups != tuple(GROUPS):
+        base = train_variant(project, every, None)
     out = []
     for name, over in VARIANTS.items():
         if set(over) <= {"commit_margin"}:  # the fit does not read it: the trained trees, another margin
             model = replace(base, config=replace(base.config, **over))
         else:
-            model = train_variant(project, {**params, "context": {**params["context"], **over}}, None)
+            model = train_variant(project, {**every, "context": {**every["context"], **over}}, None)
         rows = setup.play_model(model)
         row: dict[str, Any] = {"variant": name, "params": over}
         for group, s in scene_groups(summary).items():
