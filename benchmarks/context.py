@@ -186,7 +186,7 @@ def rank_time(setup: Setup, model: Any, decisions: int) -> dict[str, Any]:
 #: params.yaml's, with every feature group (the groups are the ablation's step), each
 #: retrained and played; the selection reads splits.val only
 VARIANTS: dict[str, dict[str, Any]] = {
-    "no commitment (the previous default)": {"commit_margin": 0.0},
+    "commit_margin 0 (the previous rule but for a tie with the current sub-goal, kept)": {"commit_margin": 0.0},
     "commit_margin 0.25": {"commit_margin": 0.25},
     "commit_margin 0.5": {"commit_margin": 0.5},
     "commit_margin 1 (params.yaml)": {},
