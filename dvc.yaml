@@ -143,6 +143,8 @@ stages:
     - nav.objectnav_auto_stop
     outs:
     - artifacts/models/context
+    - artifacts/scorers:
+        persist: true
   nav_eval:
     cmd: pipeline run nav_eval --force --no-upstream
     desc: 'Algorithm 1 object-goal navigation: SR / SPL per embedding, strata, controls, prior_gain'

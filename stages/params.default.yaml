@@ -161,10 +161,13 @@ spatial:
 # in this episode, trained on decision points of the training scenes (kg.scene_splits).
 context:
   # Similarity features: trained models among spatial, deepwalk, analogy, and
-  # train-geodesic (the training scenes' mean per-scene minimum walk between the types).
+  # train-geodesic (the training scenes' mean per-scene minimum walk between the types),
+  # train-instance (their mean walk from an instance of a type to the nearest query).
   embeddings: [spatial, deepwalk, train-geodesic]
-  # Feature groups (base always; the ablation removes them from the end).
-  groups: [base, embedding, object, seen, geometry]
+  # Feature groups (base always; the ablation removes them from the end): base, embedding,
+  # object, seen, geometry. The seen types and the geometry are left out: on splits.val the
+  # model without them scored highest (README, the ablation).
+  groups: [base, embedding, object]
   related_k: 3                # the query's most related types whose seen instances are measured to
   bag_size: 16                # seen-type bag: the types whose frequency differs most between rooms
   # relative (walk less the decision's best: a ranking) | distance (the walk)
@@ -172,7 +175,11 @@ context:
   # share of moves that follow the target-nearest candidate while recording
   oracle_share: 0.0
   starts_per_pair: 2          # seeded start cells per (training scene, query type)
+  hard_starts_per_pair: 0     # and start cells of the hard stratum
   max_decisions: 8            # decisions recorded per episode at most
+  # Metres of predicted walk the sub-goal being walked to may trail the best candidate
+  # and be kept (scores change at every scan; chosen on splits.val, README).
+  commit_margin: 1.0
   max_iter: 100               # boosting iterations (trees)
   learning_rate: 0.1
   max_leaf_nodes: 31

@@ -23,6 +23,9 @@ from typing import Any
 from kg.errors import InputError
 from kg.params import derived, from_section, setting
 
+#: the model file and the feature spec's file (in train_context's folder and in each stored version)
+MODEL_FILE = "model.json"
+SPEC_FILE = "spec.json"
 GROUPS = ("base", "embedding", "object", "seen", "geometry")
 #: the ablation steps, each adding one group to the previous
 ABLATION = (("base", "embedding"), ("base", "embedding", "object"), ("base", "embedding", "object", "seen"), GROUPS)
@@ -101,10 +104,16 @@ class ContextConfig:
     embeddings: tuple[str, ...] = setting(
         ("spatial", "deepwalk", "train-geodesic"),
         "Similarity features: trained models among spatial, deepwalk, analogy, and\n"
-        "train-geodesic (the training scenes' mean per-scene minimum walk between the types).",
-        item={"choices": ("spatial", "deepwalk", "analogy", "train-geodesic")}, min_len=1, unique=True)
-    groups: tuple[str, ...] = setting(GROUPS, "Feature groups (base always; the ablation removes them from the end).",
-                                      item={"choices": GROUPS}, min_len=1, unique=True)
+        "train-geodesic (the training scenes' mean per-scene minimum walk between the types),\n"
+        "train-instance (their mean walk from an instance of a type to the nearest query).",
+        item={"choices": ("spatial", "deepwalk", "analogy", "train-geodesic", "train-instance")}, min_len=1,
+        unique=True)
+    groups: tuple[str, ...] = setting(
+        ("base", "embedding", "object"),
+        "Feature groups (base always; the ablation removes them from the end): base, embedding,\n"
+        "object, seen, geometry. The seen types and the geometry are left out: on splits.val the\n"
+        "model without them scored highest (README, the ablation).",
+        item={"choices": GROUPS}, min_len=1, unique=True)
     related_k: int = setting(3, "the query's most related types whose seen instances are measured to", min=1,
                              max=20)
     bag_size: int = setting(16, "seen-type bag: the types whose frequency differs most between rooms", min=1,
@@ -114,7 +123,11 @@ class ContextConfig:
     oracle_share: float = setting(0.0, "share of moves that follow the target-nearest candidate while recording",
                                   min=0.0, max=1.0)
     starts_per_pair: int = setting(2, "seeded start cells per (training scene, query type)", min=1, max=1_000)
+    hard_starts_per_pair: int = setting(0, "and start cells of the hard stratum", min=0, max=1_000)
     max_decisions: int = setting(8, "decisions recorded per episode at most", min=1, max=10_000)
+    commit_margin: float = setting(
+        1.0, "Metres of predicted walk the sub-goal being walked to may trail the best candidate\n"
+        "and be kept (scores change at every scan; chosen on splits.val, README).", min=0.0, max=1000.0)
     max_iter: int = setting(100, "boosting iterations (trees)", min=1, max=100_000)
     learning_rate: float = setting(0.1, "", min=0.0, min_open=True, max=1.0)
     max_leaf_nodes: int = setting(31, "", min=2, max=1 << 16)
@@ -130,10 +143,14 @@ class ContextConfig:
                     "threads"):
             if int(getattr(self, key)) < 1:
                 raise InputError(f"context.{key} must be at least 1, got {getattr(self, key)!r}")
+        if int(self.hard_starts_per_pair) < 0:
+            raise InputError(f"context.hard_starts_per_pair must be >= 0, got {self.hard_starts_per_pair!r}")
         if not 0 < self.learning_rate <= 1:
             raise InputError(f"context.learning_rate must be in (0, 1], got {self.learning_rate!r}")
         if not 0 <= self.oracle_share <= 1:
             raise InputError(f"context.oracle_share must be in [0, 1], got {self.oracle_share!r}")
+        if not self.commit_margin >= 0:
+            raise InputError(f"context.commit_margin must be >= 0, got {self.commit_margin!r}")
         if self.l2_regularization < 0:
             raise InputError(f"context.l2_regularization must be >= 0, got {self.l2_regularization!r}")
 
