@@ -21,7 +21,7 @@ artifacts/nav_eval/). Measured:
   models.context.spec.ABLATION, each played on nav_eval's hard/objectnav episodes
   (the full model's replay must give nav_eval's own rows); per scene group the mean
   over scenes of per-scene SPL, static_gain against the summary's floor and ceiling
-  (nav_eval.stats.prior_gain), and each variant against the full model: per-scene
+  (nav_eval.benchmark.stats.prior_gain), and each variant against the full model: per-scene
   mean difference, sign-flip p (scenes are the units), Holm over the variants;
 * variants (``--variants``): the model selection, each of :data:`VARIANTS` retrained and
   played the same way (SPL and static_gain per scene group; the choice reads val only).
@@ -84,7 +84,7 @@ class Setup:
         from kg import vocabulary
         from models.context.layout import LAYOUT_COLUMNS, scene_layouts
         from nav_eval.config import NavConfig
-        from nav_eval.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
+        from nav_eval.core.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
 
         self.nav = NavConfig.from_params(params["nav"], params["seed"])
         ep = pd.read_parquet(project / "artifacts/nav_eval/episodes.parquet")
@@ -109,7 +109,7 @@ class Setup:
     def play(self, agent: Any) -> pd.DataFrame:
         """The agent's outcome (:data:`OUTCOME`) of every episode of :attr:`specs` (the same
         tasks nav_eval played)."""
-        from nav_eval.task import make_task
+        from nav_eval.core.task import make_task
 
         tc = self.nav.task(PROTOCOL)
         rows = []
@@ -123,7 +123,7 @@ class Setup:
 
     def play_model(self, model: Any) -> pd.DataFrame:
         from models.context.model import ContextScorer
-        from nav_eval.context_agent import ContextAgent
+        from nav_eval.evaluation.context_agent import ContextAgent
 
         return self.play(ContextAgent(CONTEXT, ContextScorer(model, self.layouts), self.nav.policy()))
 
@@ -160,7 +160,7 @@ def headline(summary: dict[str, Any]) -> dict[str, Any]:
 
 def rank_time(setup: Setup, model: Any, decisions: int) -> dict[str, Any]:
     from models.context.model import ContextScorer
-    from nav_eval.context_agent import decision_points
+    from nav_eval.evaluation.context_agent import decision_points
 
     scorer = ContextScorer(model, setup.layouts)
     points = []
@@ -207,7 +207,7 @@ def variant_rows(setup: Setup, project: Path, params: dict[str, Any], summary: d
 
     from models.context.model import read_model
     from models.context.spec import GROUPS
-    from nav_eval.stats import SceneMeans, prior_gain
+    from nav_eval.benchmark.stats import SceneMeans, prior_gain
 
     roles = summary["benchmark"]["roles"]
     floor, ceiling = roles["floor"], roles.get("static_ceiling", "type-oracle-prior")
@@ -251,7 +251,7 @@ def ablation(summary: dict[str, Any], variants: dict[tuple[str, ...], pd.DataFra
     """Each variant's SPL (mean over scenes of per-scene means, nav_eval's estimand),
     static_gain against the summary's floor and ceiling, and its paired comparison with
     the full model on the same episodes (Holm over the variants, per scene group)."""
-    from nav_eval.stats import SceneMeans, holm, prior_gain, sign_flip_p
+    from nav_eval.benchmark.stats import SceneMeans, holm, prior_gain, sign_flip_p
 
     roles = summary["benchmark"]["roles"]
     floor, ceiling = roles["floor"], roles.get("static_ceiling", "type-oracle-prior")

@@ -20,7 +20,7 @@ control.
   headline is on the 18 test scenes.
 - ``--seeds``: retraining seeds beside the global seed (``bench.seeds``): every trained
   model is trained once per seed and played as one agent pooled over its seeds; the
-  intervals then resample scenes and seeds (nav_eval.stats).
+  intervals then resample scenes and seeds (nav_eval.benchmark.stats).
 
 Prints the stages' seconds and the wall time to stderr, the headline to stdout.
 """

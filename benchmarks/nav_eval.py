@@ -4,7 +4,7 @@ the strata with the hard supplement, the scene-clustered statistics) in seconds;
 then the multi-object and sequential tasks (``nav.multi``, ``nav.sequential``):
 multi-object episodes/s and sequences/s of every agent on one scene at a time, and
 the tasks' whole evaluation (episodes, agents, statistics) in seconds; last, the
-stage's whole work as the stage does it (``nav_eval.scene_eval.evaluate_all`` from the
+stage's whole work as the stage does it (``nav_eval.evaluation.driver.evaluate_all`` from the
 Arrow tables, single-object and both tasks in one pass over the scenes, statistics
 included) on 1 and on 2 local worker processes, the outputs compared.
 
@@ -99,8 +99,8 @@ def main() -> None:
 
     from kg.vocabulary import query_types
     from nav_eval.config import NavConfig
-    from nav_eval.env import build_scene_envs
-    from nav_eval.episodes import make_episodes, split_scene_names
+    from nav_eval.core.env import build_scene_envs
+    from nav_eval.evaluation.episodes import make_episodes, split_scene_names
 
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
@@ -145,8 +145,8 @@ def stage_work(repeats: int, cfg, frames, names, embs, relations) -> None:
 
     from kg.vocabulary import query_types
     from nav_eval.config import NavConfig
-    from nav_eval.env import nav_tables
-    from nav_eval.scene_eval import evaluate_all
+    from nav_eval.core.env import nav_tables
+    from nav_eval.evaluation.driver import evaluate_all
     from pipeline.executor import LocalExecutor
 
     arrow = [pa.Table.from_pandas(f, preserve_index=False) for f in frames]
@@ -179,10 +179,10 @@ def stage_work(repeats: int, cfg, frames, names, embs, relations) -> None:
 
 def single_object(repeats: int, cfg, envs, embs, relations) -> None:
     from kg.vocabulary import query_types
-    from nav_eval.agents import EmbeddingScorer, SimilarityAgent
-    from nav_eval.controls import SceneOraclePriorAgent
-    from nav_eval.episodes import make_episodes, make_hard_episodes, play
-    from nav_eval.scene_eval import evaluate_all
+    from nav_eval.benchmark.controls import SceneOraclePriorAgent
+    from nav_eval.core.agents import EmbeddingScorer, SimilarityAgent
+    from nav_eval.evaluation.driver import evaluate_all
+    from nav_eval.evaluation.episodes import make_episodes, make_hard_episodes, play
 
     built = envs()
     specs = make_episodes(built, query_types(), cfg.starts_per_pair, cfg.seed)
@@ -216,7 +216,7 @@ def single_object(repeats: int, cfg, envs, embs, relations) -> None:
 def tasks(repeats: int, cfg, envs, embs, relations) -> None:
     """The multi-object and sequential tasks at their params.yaml defaults, switched on."""
     from nav_eval.config import MultiConfig, SequentialConfig, TasksConfig
-    from nav_eval.task_eval import (
+    from nav_eval.tasks.evaluation import (
         MULTI,
         SEQUENTIAL,
         TaskAgents,
@@ -247,7 +247,7 @@ def tasks(repeats: int, cfg, envs, embs, relations) -> None:
         print(f"{kind} task, n = {list(sizes)} ({len(specs):,} episodes x {n_agents} agents x {len(cfg.protocols)} "
               f"protocols = {len(specs) * n_agents * len(cfg.protocols):,}): median "
               f"{statistics.median(rates):,.0f} {unit}/s over {repeats} runs{goal}")
-    from nav_eval.scene_eval import evaluate_all
+    from nav_eval.evaluation.driver import evaluate_all
 
     totals, (_, res) = timed(repeats, lambda: evaluate_all(envs(), embs, cfg, tc, relations))
     print(f"the whole evaluation with both tasks ({res.episodes.num_rows:,} rows of task_episodes.parquet, "

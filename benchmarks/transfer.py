@@ -28,7 +28,7 @@ artifacts are untouched), driven with the real ``pipeline`` command:
    (``context-<source>``; the replay of the project's own model must give nav_eval's
    ``context`` rows exactly) and joins the benchmark as one more prior.
 4. The table: the benchmark's cells, ``hard`` stratum under ``objectnav``, recomputed
-   with :func:`nav_eval.benchmark.benchmark_summary` (the same code, seeds and
+   with :func:`nav_eval.benchmark.summary.benchmark_summary` (the same code, seeds and
    settings nav_eval used) on three episode sets: iTHOR's unseen scenes, ProcTHOR's
    unseen (val) houses -- neither side trained on them: the fair comparison -- and
    every ProcTHOR house (the in-domain ProcTHOR models trained on the train houses
@@ -258,7 +258,7 @@ def _summary(project: Project) -> dict[str, Any]:
 
 
 def roles_of(bench: dict[str, Any]) -> Any:
-    from nav_eval.benchmark import Roles
+    from nav_eval.benchmark.summary import Roles
 
     return Roles.from_dict(bench["roles"])
 
@@ -285,7 +285,7 @@ def set_summary(es: EvalSet) -> dict[str, Any]:
     is nav_eval's own, whether the numbers equal its summary.json."""
     import pandas as pd
 
-    from nav_eval.benchmark import BenchmarkConfig, benchmark_summary
+    from nav_eval.benchmark.summary import BenchmarkConfig, benchmark_summary
 
     summary = _summary(es.project)
     bench = summary["benchmark"]

@@ -203,8 +203,8 @@ def from_start_cells(scenes, objects, reachable, table) -> dict:
     import yaml
 
     from kg.vocabulary import query_types
-    from nav_eval.env import build_scene_envs
-    from nav_eval.episodes import make_episodes
+    from nav_eval.core.env import build_scene_envs
+    from nav_eval.evaluation.episodes import make_episodes
 
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     query = query_types()

@@ -1,5 +1,5 @@
 """The ``nav`` params section, parsed once: the single-object benchmark's settings and
-the multi-object and sequential tasks' sections (:mod:`nav_eval.task_eval`)."""
+the multi-object and sequential tasks' sections (:mod:`nav_eval.tasks.evaluation`)."""
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -19,10 +19,10 @@ from nav_eval.choices import (
 )
 
 if TYPE_CHECKING:
-    from nav_eval.agents import PolicyConfig
-    from nav_eval.benchmark import BenchmarkConfig
-    from nav_eval.strata import StrataConfig
-    from nav_eval.task import TaskConfig
+    from nav_eval.benchmark.strata import StrataConfig
+    from nav_eval.benchmark.summary import BenchmarkConfig
+    from nav_eval.core.agents import PolicyConfig
+    from nav_eval.core.task import TaskConfig
 
 #: the fields of the nav section that are no setting of the single-object evaluation
 TASK_SECTIONS = ("models", "multi", "sequential")
@@ -30,7 +30,7 @@ TASK_SECTIONS = ("models", "multi", "sequential")
 
 @dataclass(frozen=True)
 class MultiConfig:
-    """``nav.multi``: the multi-object task (:mod:`nav_eval.task_eval`)."""
+    """``nav.multi``: the multi-object task (:mod:`nav_eval.tasks.evaluation`)."""
 
     enabled: bool = setting(True, "")
     n: tuple[int, ...] = setting((2, 3), "numbers of targets (each 1..3)", item={"min": 1, "max": 3}, min_len=1,
@@ -55,7 +55,7 @@ class MultiConfig:
 
 @dataclass(frozen=True)
 class SequentialConfig:
-    """``nav.sequential``: the sequential task (:mod:`nav_eval.task_eval`)."""
+    """``nav.sequential``: the sequential task (:mod:`nav_eval.tasks.evaluation`)."""
 
     enabled: bool = setting(True, "")
     k: int = setting(3, "legs per sequence", min=1, max=100)
@@ -184,23 +184,23 @@ class NavConfig:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in ((n, getattr(self, n)) for n in names)}
 
     def policy(self) -> PolicyConfig:
-        from nav_eval.agents import PolicyConfig
+        from nav_eval.core.agents import PolicyConfig
 
         return PolicyConfig(int(self.step_multiple), self.move_mode, float(self.max_path_factor))
 
     def task(self, protocol: str) -> TaskConfig:
-        from nav_eval.task import TaskConfig
+        from nav_eval.core.task import TaskConfig
 
         return TaskConfig(protocol, self.accounting, float(self.success_distance), float(self.seed_success_sq_distance),
                           bool(self.objectnav_auto_stop))
 
     def strata(self) -> StrataConfig:
-        from nav_eval.strata import StrataConfig
+        from nav_eval.benchmark.strata import StrataConfig
 
         return StrataConfig(float(self.hard_min_nodes), float(self.hard_min_metres))
 
     def benchmark(self) -> BenchmarkConfig:
-        from nav_eval.benchmark import BenchmarkConfig
+        from nav_eval.benchmark.summary import BenchmarkConfig
 
         return BenchmarkConfig(int(self.bootstrap_samples), float(self.confidence), int(self.permutation_samples),
                                float(self.power), int(self.seed))
@@ -208,12 +208,12 @@ class NavConfig:
     def unit(self, protocol: str, cell_size: float) -> float:
         """Length of one node-step in the protocol's unit (for the l buckets) on a
         grid of ``cell_size`` metres."""
-        from nav_eval.task import TASK_TYPES
+        from nav_eval.core.task import TASK_TYPES
 
         return TASK_TYPES[protocol].length_unit(self.accounting, cell_size)
 
     def unit_name(self, protocol: str) -> str:
         """What the protocol's lengths count: ``nodes`` or ``metres``."""
-        from nav_eval.task import TASK_TYPES
+        from nav_eval.core.task import TASK_TYPES
 
         return TASK_TYPES[protocol].length_name(self.accounting)

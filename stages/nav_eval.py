@@ -5,14 +5,14 @@ training scenes' rows make the cooccurrence-prior control) and the embedding sto
 (the `current` version of every model, or of those in ``nav.models``) and the
 contextual prior (``artifacts/models/context/model.json``, played with its inversion
 beside the controls), calls
-:func:`nav_eval.scene_eval.evaluate_all` with ``ctx.imap`` bound to the worker count (the
+:func:`nav_eval.evaluation.driver.evaluate_all` with ``ctx.imap`` bound to the worker count (the
 scenes on the run's executor: the run's workers as local processes, or a Ray cluster, streamed
 in scene order), writes ``artifacts/nav_eval/``:
 ``episodes.parquet`` (each scene's rows written as it arrives: :class:`RowGroupWriter`),
 ``summary.json``, ``metrics.json`` (the headline numbers),
 ``coverage.parquet``, ``examples.json``, ``similar.json``; with ``nav.multi.enabled``
 or ``nav.sequential.enabled`` also the multi-object and sequential tasks
-(:mod:`nav_eval.task_eval`): ``task_episodes.parquet``, ``task_summary.json``.
+(:mod:`nav_eval.tasks.evaluation`): ``task_episodes.parquet``, ``task_summary.json``.
 """
 from __future__ import annotations
 
@@ -76,11 +76,11 @@ def run(ctx: StageContext) -> None:
     from kg.files import write_json
     from models.context.layout import LAYOUT_COLUMNS
     from nav_eval.config import NavConfig
-    from nav_eval.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
-    from nav_eval.episodes import split_scene_names
-    from nav_eval.metrics import EPISODE_SCHEMA
-    from nav_eval.scene_eval import ROW_GROUP_ROWS, evaluate_all
-    from nav_eval.task_eval import TASK_EPISODE_SCHEMA
+    from nav_eval.core.env import NAV_CELL_COLUMNS, NAV_OBJECT_COLUMNS, NAV_SIGHT_COLUMNS, nav_tables
+    from nav_eval.core.metrics import EPISODE_SCHEMA
+    from nav_eval.evaluation.driver import ROW_GROUP_ROWS, evaluate_all
+    from nav_eval.evaluation.episodes import split_scene_names
+    from nav_eval.tasks.evaluation import TASK_EPISODE_SCHEMA
 
     config = NavConfig.from_params(ctx.param("nav"), ctx.param("seed"))
     tasks = config.tasks

@@ -4,7 +4,7 @@ Reads ``data/scenes/`` (objects with their parents, boxes and heights; reachable
 cells; splits), the visibility table and the trained embeddings' vectors named in
 ``context.embeddings``. On the **training scenes** only (``kg.scene_splits``) it
 plays Algorithm 1 with a seeded random chooser from seeded start cells
-(:func:`nav_eval.context_agent.decision_points`, the objectnav task of ``nav``),
+(:func:`nav_eval.evaluation.context_agent.decision_points`, the objectnav task of ``nav``),
 turns every decision's candidates into features (:mod:`models.context.features`)
 and fits the boosted trees (:func:`models.context.model.fit_forest`).
 
@@ -66,9 +66,9 @@ def train(config: ContextConfig, nav: Mapping[str, Any], scenes: Any, objects: A
     from models.context.model import ContextModel, fit_forest, training_set
     from models.context.tables import TRAIN_INSTANCE, instance_means, type_tables
     from nav_eval.config import NavConfig
-    from nav_eval.context_agent import decision_points, instance_distances
-    from nav_eval.env import nav_tables
-    from nav_eval.geodesics import type_geodesics
+    from nav_eval.core.env import nav_tables
+    from nav_eval.core.geodesics import type_geodesics
+    from nav_eval.evaluation.context_agent import decision_points, instance_distances
 
     t0 = time.perf_counter()
     navc = NavConfig.from_params(nav_settings(nav), config.seed)
@@ -151,7 +151,7 @@ def read_inputs(ctx: StageContext, config: ContextConfig) -> dict[str, Any]:
     from models.context.layout import LAYOUT_COLUMNS
     from models.context.tables import MEASURED
     from models.vectors import read_vectors
-    from nav_eval.env import NAV_CELL_COLUMNS, NAV_SIGHT_COLUMNS
+    from nav_eval.core.env import NAV_CELL_COLUMNS, NAV_SIGHT_COLUMNS
 
     unknown = [e for e in config.embeddings if e not in TRAINED and e not in MEASURED]
     if unknown:

@@ -3,7 +3,7 @@
 Reads ``data/scenes/`` (objects, reachable cells, splits) and ``data/kg/`` (the
 entities to export and their neighbourhoods). Per scene and pair of object types:
 the minimum 3-D box gap (:mod:`models.spatial.stats`) and the minimum geodesic on
-the reachable grid (:mod:`nav_eval.geodesics`); the model (:mod:`models.spatial.fit`)
+the reachable grid (:mod:`nav_eval.core.geodesics`); the model (:mod:`models.spatial.fit`)
 is fitted to the means over the **training scenes** (``kg.scene_splits``, the scenes
 the KG is built from) and completed for every KG entity
 (:mod:`models.spatial.fallback`).
@@ -43,7 +43,7 @@ def _scene_distances(ctx: StageContext, exclude: set[str]) -> list[SceneDistance
 
     from kg.errors import InputError
     from models.spatial.stats import SceneDistances, type_box_gaps
-    from nav_eval.geodesics import type_geodesics
+    from nav_eval.core.geodesics import type_geodesics
 
     scenes = pd.read_parquet(ctx.dep("data/scenes/scenes.parquet"), columns=["scene", "split", "grid_size"])
     cols = ["scene", "object_type", "pos_x", "pos_z", "aabb_cx", "aabb_cy", "aabb_cz", "aabb_sx", "aabb_sy", "aabb_sz"]

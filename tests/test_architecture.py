@@ -104,7 +104,8 @@ def test_every_package_has_a_floor():
 
 
 @pytest.mark.parametrize(("package", "target"), [
-    ("models", "nav_eval.agents"), ("nav_eval", "models.store"), ("models", "kg.graph.io"), ("kg", "models.vectors"),
+    ("models", "nav_eval.core.agents"), ("nav_eval", "models.store"), ("models", "kg.graph.io"),
+    ("kg", "models.vectors"),
     ("kg", "pipeline.stage"), ("pipeline", "stages.registry"), ("stages", "app.serve.rank"),
     ("stages", "pipeline.engine"), ("models", "app.serve.client"), ("nav_eval", "stages.nav_eval"),
 ])

@@ -5,8 +5,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nav_eval.benchmark import BenchmarkConfig, Roles, benchmark_summary, headline_metrics
-from nav_eval.stats import holm
+from nav_eval.benchmark.stats import holm
+from nav_eval.benchmark.summary import BenchmarkConfig, Roles, benchmark_summary, headline_metrics
 
 SEEDS = ("fixed-random-s0", "fixed-random-s1", "fixed-random-s2")
 ROLES = Roles(("good", "poor"), {"good": "inverted-good", "poor": "inverted-poor"}, floor_seeds=SEEDS)

@@ -18,9 +18,9 @@ from models.context.model import ContextScorer, read_model
 from models.context.spec import GROUPS, ContextConfig
 from models.context.trees import forest_of
 from nav_eval.config import NavConfig
-from nav_eval.context_agent import ContextAgent, context_agents
-from nav_eval.env import nav_tables
-from nav_eval.task import make_task
+from nav_eval.core.env import nav_tables
+from nav_eval.core.task import make_task
+from nav_eval.evaluation.context_agent import ContextAgent, context_agents
 from stages.train_context import TRAINED, train
 from tests.support.nav_standin import standin_visibility
 
@@ -208,7 +208,7 @@ def test_bad_config_and_inputs_are_named(tables: dict[str, pa.Table]) -> None:
 
 
 def test_nav_eval_plays_context_beside_the_controls(tables: dict[str, pa.Table], model_dir: Path) -> None:
-    from nav_eval.scene_eval import evaluate_all
+    from nav_eval.evaluation.driver import evaluate_all
 
     env, layouts, model = scene_setup(tables, model_dir, EVAL_SCENES[1])
     config = NavConfig(protocols=("seed", "objectnav"), starts_per_pair=1, hard_starts_per_pair=0,

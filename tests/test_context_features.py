@@ -14,8 +14,8 @@ from models.context.layout import LAYOUT_COLUMNS, scene_layouts
 from models.context.spec import ABLATION, ContextConfig
 from models.context.tables import type_tables
 from nav_eval.config import NavConfig
-from nav_eval.context_agent import decision_points
-from nav_eval.env import nav_tables
+from nav_eval.core.env import nav_tables
+from nav_eval.evaluation.context_agent import decision_points
 from tests.test_context import EVAL_SCENES, TRAIN_SCENES, tables, vectors
 
 __all__ = ["tables"]

@@ -6,14 +6,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nav_eval.agents import EmbeddingScorer, PolicyConfig, SimilarityAgent
-from nav_eval.controls import (
+from nav_eval.benchmark.controls import (
     COOCCURRENCE_PRIOR,
     InvertedScorer,
     SceneOraclePriorAgent,
     cooccurrence_prior,
 )
-from nav_eval.task import TaskConfig, make_task
+from nav_eval.core.agents import EmbeddingScorer, PolicyConfig, SimilarityAgent
+from nav_eval.core.task import TaskConfig, make_task
 from tests.test_policy import corridor_env
 
 SIM = {"DiningTable": 0.9, "Sofa": 0.1, "Chair": 0.5, "Apple": 1.0}
@@ -107,8 +107,8 @@ def test_cooccurrence_prior_scores(relations: pd.DataFrame) -> None:
 
 # -- the fixed-random floor and the type-oracle prior ------------------------------------
 def test_fixed_random_is_one_table_constant_through_an_episode() -> None:
-    from nav_eval.agents import SimilarityMatrix
-    from nav_eval.controls import fixed_random_score, fixed_random_similarity
+    from nav_eval.benchmark.controls import fixed_random_score, fixed_random_similarity
+    from nav_eval.core.agents import SimilarityMatrix
 
     sim = fixed_random_similarity(33, 0)
     # a pair's score depends on the pair and the seed alone: not on the other names or their order
@@ -135,7 +135,7 @@ def test_fixed_random_is_one_table_constant_through_an_episode() -> None:
 
 def _type_geodesics_of(ithor_scenes: Path, split: str) -> dict:
     from kg.vocabulary import query_types
-    from nav_eval.geodesics import type_geodesics
+    from nav_eval.core.geodesics import type_geodesics
 
     scenes = pd.read_parquet(ithor_scenes / "scenes.parquet")
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")
@@ -156,7 +156,7 @@ def test_fixed_random_is_uninformative_and_the_type_oracle_is_not(ithor_scenes: 
     of the type truly nearest the query (geodesic). Under the floor its mean normalised
     rank is chance (1/2, no ties) within sampling error; under the type oracle of the
     same scenes it is far below 1/2."""
-    from nav_eval.controls import fixed_random_score, type_oracle_prior
+    from nav_eval.benchmark.controls import fixed_random_score, type_oracle_prior
 
     per_scene = _type_geodesics_of(ithor_scenes, "train")
     oracle = type_oracle_prior(per_scene)
@@ -187,11 +187,11 @@ def test_type_oracle_reads_the_evaluated_scenes_only(ithor_scenes: Path) -> None
     """The type oracle of the evaluation is the mean over the evaluated scenes of their
     per-scene minimum geodesics; a training scene changes nothing, an evaluated one does."""
     from kg.vocabulary import query_types
+    from nav_eval.benchmark.controls import TYPE_ORACLE_PRIOR, type_oracle_prior
     from nav_eval.config import NavConfig
-    from nav_eval.controls import TYPE_ORACLE_PRIOR, type_oracle_prior
-    from nav_eval.env import build_scene_envs
-    from nav_eval.scene_eval import control_matrices, split_scenes
-    from nav_eval.scene_eval import scene_source as as_source
+    from nav_eval.core.env import build_scene_envs
+    from nav_eval.evaluation.driver import control_matrices, split_scenes
+    from nav_eval.evaluation.driver import scene_source as as_source
 
     scenes = pd.read_parquet(ithor_scenes / "scenes.parquet")
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")

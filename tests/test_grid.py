@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nav_eval.grid import build_grid
+from nav_eval.core.grid import build_grid
 
 S = 0.25
 

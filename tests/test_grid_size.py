@@ -17,8 +17,8 @@ from kg.errors import InputError
 from kg.scenes.lattice import lattice_spacing
 from kg.scenes.tables import load_scenes, write_scenes
 from kg.sources.config import THOR_GRID_SIZE
-from nav_eval.env import build_scene_env
-from nav_eval.grid import build_grid, tie_argmin, tie_rounded
+from nav_eval.core.env import build_scene_env
+from nav_eval.core.grid import build_grid, tie_argmin, tie_rounded
 from tests.support.project import copy_checkout, run_in_process, set_params
 from tests.support.scenes import obj, scene
 
@@ -68,7 +68,7 @@ def test_equal_geodesics_tie_whatever_their_round_off() -> None:
     assert tie_rounded(a) == tie_rounded(b) and tie_rounded(math.inf) == math.inf
     # on a grid: the nearest of two instances at one geodesic from the start is the one
     # the documented rule names (the lowest index), not the one round-off favours
-    from nav_eval.geodesics import nearest_cells
+    from nav_eval.core.geodesics import nearest_cells
 
     cells = np.array([[0.0, 0.0], [1.0, 0.0]])
     point = np.array([[np.nextafter(0.5, 1.0), 0.0]])  # midway but for the last bit: round-off, not geometry
@@ -78,7 +78,7 @@ def test_equal_geodesics_tie_whatever_their_round_off() -> None:
 
 def _metric_geodesics(cells: np.ndarray, spacing: float, start: int) -> np.ndarray:
     """Dijkstra on the 8-neighbour lattice, no corner cutting, metres (written apart
-    from nav_eval.grid)."""
+    from nav_eval.core.grid)."""
     key = {(round(x / spacing), round(z / spacing)): k for k, (x, z) in enumerate(cells)}
     ij = [(round(x / spacing), round(z / spacing)) for x, z in cells]
     dist = np.full(len(cells), np.inf)
@@ -155,7 +155,7 @@ def test_procthor_houses_at_half_a_metre_end_to_end(shared_data: Path, wheelhous
 
 
 def test_one_length_rounds_as_an_array_of_them_does() -> None:
-    from nav_eval.grid import tie_rounded
+    from nav_eval.core.grid import tie_rounded
 
     rng = np.random.default_rng(7)
     lengths = np.concatenate([rng.uniform(0, 40, 20_000), rng.integers(0, 160, 5_000) * 0.25

@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nav_eval.metrics import aggregate, bucket_of, read_reference_results, spl_terms, summarize
+from nav_eval.core.metrics import aggregate, bucket_of, read_reference_results, spl_terms, summarize
 
 PAPER_LIVING_ROOM = {  # Table 1: SR / SPL, SPL by l bucket (successful episodes only)
     "graph": (0.692, (0.777, 0.698, 0.693)),
@@ -61,7 +61,7 @@ def test_summary_paired_against_best_language(reference: pd.DataFrame) -> None:
 def test_wilcoxon_matches_scipy() -> None:
     from scipy.stats import wilcoxon
 
-    from nav_eval.metrics import wilcoxon_p
+    from nav_eval.core.metrics import wilcoxon_p
 
     rng = np.random.default_rng(0)
     a = np.round(rng.random(300), 2)
@@ -71,7 +71,7 @@ def test_wilcoxon_matches_scipy() -> None:
 
 
 def test_binary_bootstrap_interval_is_the_resampling_one() -> None:
-    from nav_eval.metrics import bootstrap_ci
+    from nav_eval.core.metrics import bootstrap_ci
 
     v = (np.arange(400) % 5 == 0).astype(float)  # SR 0.2
     lo, hi = bootstrap_ci(v, 4000, 0.95, np.random.default_rng(1))

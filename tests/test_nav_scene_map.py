@@ -1,4 +1,4 @@
-"""nav_eval one scene at a time (nav_eval.scene_eval): the per-scene work, mapped
+"""nav_eval one scene at a time (nav_eval.evaluation.driver): the per-scene work, mapped
 serially, on threads or on the pipeline's local process pool, gives exactly what the
 loop over every agent and every scene gives (the evaluation before it was split by
 scene), and the Arrow scene tables build the environments build_scene_envs builds.
@@ -19,14 +19,14 @@ import pyarrow.parquet as pq
 import pytest
 
 from kg.vocabulary import query_types
+from nav_eval.benchmark.controls import cooccurrence_prior
 from nav_eval.config import MultiConfig, NavConfig, SequentialConfig, TasksConfig
-from nav_eval.controls import cooccurrence_prior
-from nav_eval.env import SceneEnv, build_scene_envs, nav_tables
-from nav_eval.episodes import make_episodes, make_hard_episodes, play
-from nav_eval.evaluate import _strata_column, single_agents, single_plan
-from nav_eval.metrics import episodes_table
-from nav_eval.scene_eval import control_matrices, evaluate_all, prior_matrix, similarity_matrices, split_scenes
-from nav_eval.task_eval import (
+from nav_eval.core.env import SceneEnv, build_scene_envs, nav_tables
+from nav_eval.core.metrics import episodes_table
+from nav_eval.evaluation.driver import control_matrices, evaluate_all, prior_matrix, similarity_matrices, split_scenes
+from nav_eval.evaluation.episodes import make_episodes, make_hard_episodes, play
+from nav_eval.evaluation.single import _strata_column, single_agents, single_plan
+from nav_eval.tasks.evaluation import (
     MULTI,
     SEQUENTIAL,
     make_agents,
@@ -118,7 +118,7 @@ def _same(a: pa.Table, b: pa.Table) -> bool:
 
 
 def real_source(envs: list[SceneEnv]) -> Any:
-    from nav_eval.env import BuiltEnvs
+    from nav_eval.core.env import BuiltEnvs
 
     return BuiltEnvs(tuple(envs))
 
@@ -175,8 +175,8 @@ def _written(real: dict[str, Any], tmp: Path, workers: int) -> dict[str, str]:
     the scenes on the local executor's ``workers`` processes; each file's sha256."""
     import hashlib
 
-    from nav_eval.metrics import EPISODE_SCHEMA
-    from nav_eval.task_eval import TASK_EPISODE_SCHEMA
+    from nav_eval.core.metrics import EPISODE_SCHEMA
+    from nav_eval.tasks.evaluation import TASK_EPISODE_SCHEMA
     from stages.nav_eval import RowGroupWriter
 
     nav = NavConfig(split="all", bootstrap_samples=20, permutation_samples=20)

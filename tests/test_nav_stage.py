@@ -16,10 +16,10 @@ import yaml
 
 from kg.vocabulary import query_types
 from nav_eval.config import NavConfig
-from nav_eval.env import SceneEnv, build_scene_envs
-from nav_eval.episodes import split_scene_names
-from nav_eval.evaluate import NavResult
-from nav_eval.scene_eval import evaluate_all
+from nav_eval.core.env import SceneEnv, build_scene_envs
+from nav_eval.evaluation.driver import evaluate_all
+from nav_eval.evaluation.episodes import split_scene_names
+from nav_eval.evaluation.single import NavResult
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
 from tests.support.nav_standin import standin_visibility

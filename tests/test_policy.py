@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kg.errors import InputError
-from nav_eval.agents import (
+from nav_eval.core.agents import (
     BASELINES,
     EmbeddingScorer,
     EpisodeResult,
@@ -16,8 +16,8 @@ from nav_eval.agents import (
     SimilarityAgent,
     baseline_agent,
 )
-from nav_eval.env import SceneEnv, build_scene_env
-from nav_eval.task import ObjectNavTask, SeedTask, Task, TaskConfig, make_task
+from nav_eval.core.env import SceneEnv, build_scene_env
+from nav_eval.core.task import ObjectNavTask, SeedTask, Task, TaskConfig, make_task
 
 QUERY = {"Apple", "DiningTable", "Sofa", "Chair"}
 
@@ -148,7 +148,7 @@ def test_seed_protocol_metric_accounting_counts_metres() -> None:
 
 
 def test_start_draws() -> None:
-    from nav_eval.episodes import draw_starts, eligible_starts, make_episodes
+    from nav_eval.evaluation.episodes import draw_starts, eligible_starts, make_episodes
 
     env = corridor_env()
     a = draw_starts(env, "Apple", 5, 33)

@@ -16,11 +16,11 @@ import yaml
 
 from kg.vocabulary import query_types
 from nav_eval.config import NavConfig
-from nav_eval.env import build_scene_envs
+from nav_eval.core.env import build_scene_envs
+from nav_eval.evaluation.driver import evaluate_all
 from nav_eval.report.document import inline_html
 from nav_eval.report.paper import PAPER_TABLE1, paper_counterpart
 from nav_eval.report.tables import table1
-from nav_eval.scene_eval import evaluate_all
 from pipeline.stage import StageContext
 from tests.conftest import ROOT
 from tests.support.nav_standin import standin_visibility

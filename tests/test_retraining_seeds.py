@@ -16,10 +16,10 @@ import pyarrow as pa
 import pytest
 
 from kg.vocabulary import query_types
-from nav_eval.benchmark import seed_agent_name
-from nav_eval.env import nav_tables
-from nav_eval.evaluate import NavConfig
-from nav_eval.scene_eval import evaluate_all
+from nav_eval.benchmark.summary import seed_agent_name
+from nav_eval.core.env import nav_tables
+from nav_eval.evaluation.driver import evaluate_all
+from nav_eval.evaluation.single import NavConfig
 from tests.support.nav_standin import standin_visibility
 
 SCENES = ["FloorPlan21", "FloorPlan226", "FloorPlan327"]

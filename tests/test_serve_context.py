@@ -1,5 +1,5 @@
 """``POST /v1/rank`` with a ``context`` ranks as the contextual prior does in nav_eval:
-200 decisions recorded from :class:`nav_eval.context_agent.ContextAgent` playing real
+200 decisions recorded from :class:`nav_eval.evaluation.context_agent.ContextAgent` playing real
 iTHOR scenes (the stand-in sight of tests/support/nav_standin.py), each sent to a real
 `pipeline serve` (a subprocess on a free loopback port, ended by its PID) with the
 objects the agent had seen, read from objects.parquet."""
@@ -16,10 +16,10 @@ from kg import vocabulary
 from models.context.layout import LAYOUT_COLUMNS, scene_layouts
 from models.context.model import ContextScorer
 from models.store.scorers import load_scorer, store_scorer
-from nav_eval.context_agent import ContextAgent, ContextDecision
-from nav_eval.env import SceneEnv, nav_tables
-from nav_eval.evaluate import NavConfig
-from nav_eval.task import make_task
+from nav_eval.core.env import SceneEnv, nav_tables
+from nav_eval.core.task import make_task
+from nav_eval.evaluation.context_agent import ContextAgent, ContextDecision
+from nav_eval.evaluation.single import NavConfig
 from tests.test_context import EVAL_SCENES, TRAIN_SCENES, tables, trained_json
 from tests.test_context_store import files_of
 

@@ -2,8 +2,8 @@
 of Algorithm 1 replayed through a real `pipeline serve` (a subprocess on a free loopback
 port, ended by its PID).
 
-Each scan is one sub-goal choice of :class:`nav_eval.agents.SimilarityAgent` inside
-:func:`nav_eval.agents.run_episode`: the query, the visible candidates' types in the
+Each scan is one sub-goal choice of :class:`nav_eval.core.agents.SimilarityAgent` inside
+:func:`nav_eval.core.agents.run_episode`: the query, the visible candidates' types in the
 policy's tie order (geodesic distance to the candidate's sub-goal cell, then objectId)
 and the position the policy chose. Two sets:
 
@@ -97,7 +97,7 @@ def test_rank_replays_the_scans_of_real_episodes(server: Server, tables: tuple[P
                                                  ithor_scenes: Path, real_sight: pd.DataFrame) -> None:
     from kg.vocabulary import query_types
     from nav_eval.config import NavConfig
-    from nav_eval.env import build_scene_envs
+    from nav_eval.core.env import build_scene_envs
     from tests.support.policy_scans import RECORDED_SCENES
 
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -122,7 +122,7 @@ def test_rank_replays_scans_recorded_now(server: Server, tables: tuple[Path, dic
                                          ithor_scenes: Path) -> None:
     from kg.vocabulary import query_types
     from nav_eval.config import NavConfig
-    from nav_eval.env import build_scene_envs
+    from nav_eval.core.env import build_scene_envs
     from tests.support.nav_standin import standin_visibility
 
     objects = pd.read_parquet(ithor_scenes / "objects.parquet")

@@ -21,7 +21,7 @@ from models.spatial.fit import cosine_targets, fit
 from models.spatial.intrinsic import MeasuredPairs, spearman_check
 from models.spatial.stats import SceneDistances, aggregate, type_box_gaps
 from models.vectors import read_vectors
-from nav_eval.geodesics import type_geodesics
+from nav_eval.core.geodesics import type_geodesics
 from pipeline.stage import StageContext
 from stages.params_schema import default_params
 from tests.support.scenes import obj, scene

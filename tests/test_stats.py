@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from nav_eval.stats import (
+from nav_eval.benchmark.stats import (
     SceneBootstrap,
     SceneMeans,
     episode_normal_ci,

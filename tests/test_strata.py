@@ -7,10 +7,10 @@ import pandas as pd
 import pytest
 
 from kg.vocabulary import query_types
-from nav_eval.env import SceneEnv, build_scene_env, build_scene_envs
-from nav_eval.episodes import HARD_EXTRA_SET, eligible_starts, make_episodes, make_hard_episodes
-from nav_eval.strata import StrataConfig, start_strata
-from nav_eval.task import TaskConfig, make_task
+from nav_eval.benchmark.strata import StrataConfig, start_strata
+from nav_eval.core.env import SceneEnv, build_scene_env, build_scene_envs
+from nav_eval.core.task import TaskConfig, make_task
+from nav_eval.evaluation.episodes import HARD_EXTRA_SET, eligible_starts, make_episodes, make_hard_episodes
 from tests.support.nav_standin import standin_visibility
 
 QUERY = {"Apple", "Sofa", "Chair", "DiningTable"}

@@ -13,17 +13,14 @@ import pytest
 
 from kg.errors import InputError
 from kg.vocabulary import query_types
-from nav_eval.agents import EmbeddingScorer, PolicyConfig
+from nav_eval.benchmark.controls import FIXED_RANDOM, TYPE_ORACLE_PRIOR
 from nav_eval.config import MultiConfig, NavConfig, SequentialConfig, TasksConfig
-from nav_eval.controls import FIXED_RANDOM, TYPE_ORACLE_PRIOR
-from nav_eval.env import SceneEnv, build_scene_env, build_scene_envs
-from nav_eval.grid import build_grid
-from nav_eval.multi import GREEDY, JOINT, MultiObjectAgent, MultiObjectTask, leg_lengths, shortest_tour
-from nav_eval.priors import SimilarityPrior, joint_scores
-from nav_eval.scene_eval import evaluate_all
-from nav_eval.sequential import MEMORY, NO_MEMORY, SequentialAgent, SequentialTask
-from nav_eval.task import TaskConfig
-from nav_eval.task_eval import (
+from nav_eval.core.agents import EmbeddingScorer, PolicyConfig
+from nav_eval.core.env import SceneEnv, build_scene_env, build_scene_envs
+from nav_eval.core.grid import build_grid
+from nav_eval.core.task import TaskConfig
+from nav_eval.evaluation.driver import evaluate_all
+from nav_eval.tasks.evaluation import (
     MULTI,
     SEQUENTIAL,
     TargetsSpec,
@@ -33,6 +30,9 @@ from nav_eval.task_eval import (
     play_scene,
     task_table,
 )
+from nav_eval.tasks.multi import GREEDY, JOINT, MultiObjectAgent, MultiObjectTask, leg_lengths, shortest_tour
+from nav_eval.tasks.priors import SimilarityPrior, joint_scores
+from nav_eval.tasks.sequential import MEMORY, NO_MEMORY, SequentialAgent, SequentialTask
 from tests.support.nav_standin import standin_visibility
 
 QUERY = {"Apple", "Chair", "DiningTable", "Sofa"}

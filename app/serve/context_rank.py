@@ -8,8 +8,8 @@ the sub-goal the agent is walking to (``current``, a candidate's position, or no
 The objects become a scene layout through the very code the stages use
 (:func:`models.context.layout.scene_layout`), every one of them seen; the scores are
 the scorer's (:class:`models.context.model.ContextModel`: minus the predicted walk,
-metres), ranked by :func:`nav_eval.agents.score_ranks`, and ``choice`` is
-:func:`nav_eval.context_agent.choose_subgoal`'s: ``current`` while it scores within
+metres), ranked by :func:`nav_eval.core.agents.score_ranks`, and ``choice`` is
+:func:`nav_eval.evaluation.context_agent.choose_subgoal`'s: ``current`` while it scores within
 the model's ``commit_margin`` of the best, else the best, ties in the order sent (send
 them nearest first, then by objectId, as the policy breaks ties). A candidate whose
 type the scorer does not know scores null and ranks last.
@@ -32,8 +32,8 @@ from models.context.layout import SceneLayout, scene_layout
 from models.context.spec import MODEL_FILE
 from models.store.errors import CorruptTableError, StoreError, UnknownModelError, UnknownVersionError
 from models.store.scorers import NAMES, ScorerEntry, check_version, resolve_scorer
-from nav_eval.agents import score_ranks
-from nav_eval.context_agent import choose_subgoal
+from nav_eval.core.agents import score_ranks
+from nav_eval.evaluation.context_agent import choose_subgoal
 
 if TYPE_CHECKING:
     from models.context.model import ContextModel

@@ -1,14 +1,14 @@
 """``POST /v1/rank``: candidates ranked as Algorithm 1 ranks sub-goals.
 
-The policy of :mod:`nav_eval.agents` scores each visible object by the cosine of its
+The policy of :mod:`nav_eval.core.agents` scores each visible object by the cosine of its
 type to the query (:meth:`EmbeddingTable.similarity_to_many`: NaN for a name the
 model lacks; every candidate scores NaN when the model lacks the query), ranks the
-scores with :func:`nav_eval.agents.score_ranks` (higher first, equal scores share a
+scores with :func:`nav_eval.core.agents.score_ranks` (higher first, equal scores share a
 rank, NaN after every present score) and takes the best rank, breaking ties by the
 geodesic distance to the candidate, then objectId. This module calls the policy's
-own code: :class:`nav_eval.agents.EmbeddingScorer` (over the table's
+own code: :class:`nav_eval.core.agents.EmbeddingScorer` (over the table's
 ``similarity_to_many``, its per-(query, type) cache kept bounded here) and
-:func:`nav_eval.agents.score_ranks`. The one part of the rule it cannot know, the
+:func:`nav_eval.core.agents.score_ranks`. The one part of the rule it cannot know, the
 geometry, is the caller's: candidates of equal rank keep the order they were sent in,
 so a caller that sends them nearest first (then by objectId) gets the policy's choice
 as ``choice``.
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from models.store.table import EmbeddingTable
-from nav_eval.agents import EmbeddingScorer, score_ranks
+from nav_eval.core.agents import EmbeddingScorer, score_ranks
 
 #: (query, candidate) scores kept per table before the cache starts again (about 150 bytes each).
 MAX_CACHED_SCORES = 200_000

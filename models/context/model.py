@@ -1,7 +1,7 @@
 """Fitting the contextual scorer, its model file, and the scorer nav_eval plays.
 
 Training rows are the candidates of decision points played on the training scenes
-(:func:`nav_eval.context_agent.decision_points`); the label of a candidate is the
+(:func:`nav_eval.evaluation.context_agent.decision_points`); the label of a candidate is the
 walk (metres) from its sub-goal cell to the nearest instance of the query type:
 ``distance`` regresses it, ``relative`` regresses it less the decision's best
 candidate's (a ranking objective: only the order within a decision matters).

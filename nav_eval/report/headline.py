@@ -29,7 +29,7 @@ def seeds_lines(summary: Mapping[str, Any], protocol: str, stratum: str, group: 
              for m, v in spread.items()]
     return ["Retraining seeds: " + "; ".join(parts) + ". Each such model is its seeds pooled per episode; "
             "its intervals, and those of every comparison with it, are over scenes and seeds (two-level, "
-            "nav_eval.stats.two_level_interval); the tests stay on the scenes."]
+            "nav_eval.benchmark.stats.two_level_interval); the tests stay on the scenes."]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,9 +21,9 @@ import numpy as np
 import pandas as pd
 
 from kg.vocabulary import ROOM_TYPES
-from nav_eval.episodes import BASE_SET, stable_seed
+from nav_eval.benchmark.stats import SceneBootstrap
+from nav_eval.evaluation.episodes import BASE_SET, stable_seed
 from nav_eval.report.tables import fmt
-from nav_eval.stats import SceneBootstrap
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from kg.vocabulary import ROOM_TYPES
-from nav_eval.metrics import BUCKET_LABELS
+from nav_eval.core.metrics import BUCKET_LABELS
 from nav_eval.report.paper import PAPER_TABLE1, paper_counterpart
 
 

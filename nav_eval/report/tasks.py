@@ -1,5 +1,5 @@
 """The report's sections on the multi-object and sequential tasks (``task_summary.json``
-of :mod:`nav_eval.task_eval`): what the numbers say, the tables, and one figure
+of :mod:`nav_eval.tasks.evaluation`): what the numbers say, the tables, and one figure
 each (SPL by number of targets; SPL by leg index), with scene-clustered intervals.
 """
 from __future__ import annotations

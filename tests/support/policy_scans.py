@@ -1,7 +1,7 @@
 """Scans of real episodes of Algorithm 1, recorded for ``POST /v1/rank`` to replay.
 
-:func:`record_scans` plays :class:`nav_eval.agents.SimilarityAgent` episodes exactly as
-the evaluation does (:func:`nav_eval.agents.run_episode` with the agent's own chooser)
+:func:`record_scans` plays :class:`nav_eval.core.agents.SimilarityAgent` episodes exactly as
+the evaluation does (:func:`nav_eval.core.agents.run_episode` with the agent's own chooser)
 and records, at every scan that chooses a sub-goal, the query, the candidates' types
 in the policy's tie order (geodesic distance from the agent's cell to the candidate's
 sub-goal cell, then objectId) and the position of the sub-goal the policy chose.
@@ -33,9 +33,9 @@ def record_scans(envs: Iterable[Any], tables: Mapping[str, Any], nav: Any, start
                  ) -> list[dict[str, Any]]:
     """Every sub-goal choice of every episode: (scene, query type, start) x protocol x model."""
     from kg.vocabulary import query_types
-    from nav_eval.agents import EmbeddingScorer, SimilarityAgent, run_episode
-    from nav_eval.episodes import draw_starts
-    from nav_eval.task import make_task
+    from nav_eval.core.agents import EmbeddingScorer, SimilarityAgent, run_episode
+    from nav_eval.core.task import make_task
+    from nav_eval.evaluation.episodes import draw_starts
 
     policy = nav.policy()
     queries = set(query_types())
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from kg.vocabulary import query_types
     from nav_eval.config import NavConfig
-    from nav_eval.env import build_scene_envs
+    from nav_eval.core.env import build_scene_envs
 
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--root", type=Path, default=Path("."), help="project with data/scenes and data/visibility")

@@ -1,1 +1,0 @@
-../../../nav_eval/sequential.py
