@@ -2,7 +2,10 @@
 context agent) on real iTHOR scenes with the stand-in sight (tests/support/nav_standin.py)."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -13,14 +16,19 @@ from hypothesis import strategies as st
 
 from kg import vocabulary
 from kg.errors import InputError
+from kg.vocabulary import query_types
 from models.context.layout import LAYOUT_COLUMNS, SceneLayout, scene_layouts
 from models.context.model import ContextScorer, read_model
 from models.context.spec import GROUPS, ContextConfig
 from models.context.trees import forest_of
-from nav_eval.config import NavConfig
-from nav_eval.core.env import nav_tables
+from nav_eval.config import MultiConfig, NavConfig, SequentialConfig, TasksConfig
+from nav_eval.core.env import SceneEnv, nav_tables
 from nav_eval.core.task import make_task
-from nav_eval.evaluation.context_agent import ContextAgent, context_agents
+from nav_eval.evaluation.context_agent import CONTEXT, ContextAgent, context_agents
+from nav_eval.tasks.evaluation import MULTI, SEQUENTIAL, draw_target_sets
+from nav_eval.tasks.multi import JOINT, MultiObjectAgent, MultiObjectTask
+from nav_eval.tasks.priors import ContextPrior
+from nav_eval.tasks.sequential import MEMORY, SequentialAgent, SequentialTask
 from stages.train_context import TRAINED, train
 from tests.support.nav_standin import standin_visibility
 
@@ -222,3 +230,115 @@ def test_nav_eval_plays_context_beside_the_controls(tables: dict[str, pa.Table],
         assert len(context) > 0 and context.equals(oracle)  # the same episodes as every control
         assert (mine["embedding"] == "inverted-context").sum() == len(context)
     assert "context" in nav.summary["benchmark"]["roles"]["embeddings"]
+
+
+# -- the contextual prior in the multi-object and sequential tasks ------------------------------
+@dataclass
+class SeenLog:
+    """The real scorer, keeping every ``seen`` mask it was handed (what the agent had seen)."""
+
+    base: ContextScorer
+    masks: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def commit_margin(self) -> float:
+        return self.base.commit_margin
+
+    def bind(self, scene: str, object_ids: Sequence[str]) -> SeenLog:
+        bound = self.base.bind(scene, object_ids)
+        log = self
+
+        class Bound:
+            def scores(self, query: str, candidates: Sequence[int], seen: np.ndarray) -> np.ndarray:
+                log.masks.append(seen.copy())
+                return bound.scores(query, candidates, seen)
+
+        return Bound()  # type: ignore[return-value]
+
+
+def task_runs(env: SceneEnv, scorer: Any, draws: int = 4) -> list[tuple[float, int, int, str]]:
+    """Every joint multi-object (n = 2) and memory sequential (k = 3) episode of ``scorer``'s
+    contextual prior on ``env``: (p, steps, final cell, reason) of each result."""
+    nav = NavConfig()
+    tc = nav.task("objectnav")
+    out = []
+    for targets, start in draw_target_sets(env, query_types(), 2, draws, 33, MULTI, 1.0):
+        r = MultiObjectAgent(ContextPrior(CONTEXT, scorer), JOINT, nav.policy()).run(
+            env, MultiObjectTask.make(env, targets, start, tc), 0)
+        out.append((r.p, r.steps, r.final_cell, r.reason))
+    for targets, start in draw_target_sets(env, query_types(), 3, draws, 33, SEQUENTIAL, 1.0):
+        s = SequentialAgent(ContextPrior(CONTEXT, scorer), MEMORY, nav.policy()).run(
+            env, SequentialTask.make(env, targets, start, tc), 0)
+        out += [(leg.p, leg.steps, leg.final_cell, leg.reason) for leg in s.legs]
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_an_object_not_seen_changes_no_task_decision(tables: dict[str, pa.Table], model_dir: Path, seed: int) -> None:
+    env, layouts, model = scene_setup(tables, model_dir, EVAL_SCENES[0])
+    layout = layouts[env.scene].aligned(env.objects.ids)
+    logged = SeenLog(ContextScorer(model, {env.scene: layout}))
+    base = task_runs(env, logged)
+    seen = np.logical_or.reduce(logged.masks)
+    assert logged.masks and (~seen).any()
+    other = ContextScorer(model, {env.scene: perturbed(layout, ~seen, np.random.default_rng(seed))})
+    assert task_runs(env, other) == base
+
+
+def test_one_target_with_nothing_kept_is_the_context_agent(tables: dict[str, pa.Table], model_dir: Path) -> None:
+    env, layouts, model = scene_setup(tables, model_dir, EVAL_SCENES[1])
+    scorer = ContextScorer(model, layouts)
+    nav = NavConfig()
+    for protocol in ("seed", "objectnav"):
+        tc = nav.task(protocol)
+        for sign, agent in zip((1.0, -1.0), context_agents(scorer, nav.policy())):
+            prior = ContextPrior(agent.name, scorer, sign)
+            for k, query in enumerate(sorted(set(env.objects.types))[:8]):
+                start = 3 * k
+                single = agent.run(env, make_task(env, query, start, tc), 0)
+                multi = MultiObjectAgent(prior, JOINT, nav.policy()).run(
+                    env, MultiObjectTask.make(env, (query,), start, tc), 0)
+                assert (multi.p, multi.steps, multi.final_cell, multi.reason) == \
+                    (single.p, single.steps, single.final_cell, single.reason)
+
+
+def test_tasks_play_context_and_its_inversion_and_leave_every_other_row_as_it_was(
+        tables: dict[str, pa.Table], model_dir: Path) -> None:
+    from nav_eval.evaluation.driver import evaluate_all
+
+    envs = [scene_setup(tables, model_dir, s)[0] for s in EVAL_SCENES]
+    _, layouts, model = scene_setup(tables, model_dir, EVAL_SCENES[0])
+    layouts = {**layouts, **scene_setup(tables, model_dir, EVAL_SCENES[1])[1]}
+    config = NavConfig(protocols=("seed", "objectnav"), starts_per_pair=1, hard_starts_per_pair=0,
+                       bootstrap_samples=20, permutation_samples=20)
+    tasks = TasksConfig(MultiConfig(True, (2, 3), 3), SequentialConfig(True, 3, 3))
+    _, plain = evaluate_all(envs, {}, config, tasks)
+    _, withc = evaluate_all(envs, {}, config, tasks, context=ContextScorer(model, layouts))
+    assert plain is not None and withc is not None
+    a, b = plain.episodes.to_pandas(), withc.episodes.to_pandas()
+    assert "context" not in set(a["embedding"]) and "context" not in plain.summary["priors"]
+    others = b[~b["embedding"].isin(["context", "inverted-context"])].reset_index(drop=True)
+    pd.testing.assert_frame_equal(others, a, check_exact=True)
+    assert withc.summary["priors"] == [*plain.summary["priors"], "context", "inverted-context"]
+    key = ["episode_type", "episode_id", "leg", "protocol"]
+    for episode_type, strategies in (("multi", {"greedy-sequential", "joint"}), ("sequential",
+                                                                                 {"no-memory", "memory"})):
+        mine = b[b["episode_type"] == episode_type]
+        want = mine[(mine["embedding"] == "random") & (mine["strategy"] == min(strategies))][key]
+        for name in ("context", "inverted-context"):
+            for strategy in strategies:
+                got = mine[(mine["embedding"] == name) & (mine["strategy"] == strategy)][key]
+                assert len(got) > 0 and got.reset_index(drop=True).equals(want.reset_index(drop=True))
+    ctx, inv = (b[b["embedding"] == n].reset_index(drop=True) for n in ("context", "inverted-context"))
+    assert not ctx["p"].equals(inv["p"])
+    g = withc.summary["multi"]["protocols"]["objectnav"]["n"]["all"]
+    assert {"context", "inverted-context"} <= {c["prior"] for c in g["comparisons"]}
+    assert "context/joint" in g["agents"] and "context/memory" in \
+        withc.summary["sequential"]["protocols"]["seed"]["legs"]["1"]["agents"]
+    for protocol in config.protocols:  # every summary number of the other priors is the same
+        for size, group in plain.summary["multi"]["protocols"][protocol]["n"].items():
+            other = withc.summary["multi"]["protocols"][protocol]["n"][size]
+            assert {k: v for k, v in other["agents"].items() if "context" not in k} == group["agents"]
+            assert [c for c in other["comparisons"] if "context" not in c["prior"]] == group["comparisons"]
+        assert withc.summary["sequential"]["protocols"][protocol]["legs"]["2"]["agents"]["random/memory"] == \
+            plain.summary["sequential"]["protocols"][protocol]["legs"]["2"]["agents"]["random/memory"]

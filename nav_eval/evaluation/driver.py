@@ -161,7 +161,8 @@ def scene_plan(source: SceneSource, names: Sequence[str], embeddings: Mapping[st
                **similarity_matrices(seed_tables, queries, candidate_types(source, queries))}
     single = single_plan(config, matrices, queries, prior_sims, source.cell_size, statics, context,
                          model_seed_agents({m: list(t) for m, t in seeds.items()}))
-    more = TaskPlan(config, tasks, queries, matrices, prior_sims) if tasks is not None and tasks.enabled else None
+    more = TaskPlan(config, tasks, queries, matrices, prior_sims, context) \
+        if tasks is not None and tasks.enabled else None
     return ScenePlan(single, more)
 
 

@@ -12,7 +12,8 @@ solve every target from the start). A draw whose types share no component is
 redrawn (up to 100 times, then skipped).
 
 Agents: each sub-goal prior (every embedding, its inversion, the cooccurrence
-prior, random, scene-oracle-prior; :mod:`nav_eval.tasks.priors`) with each strategy
+prior, random, scene-oracle-prior, and with a contextual scorer ``context`` and its
+inversion; :mod:`nav_eval.tasks.priors`) with each strategy
 (multi-object: ``greedy-sequential``, ``joint``; sequential: ``no-memory``,
 ``memory``), and the oracle (the shortest tour / every leg's shortest path).
 
@@ -53,6 +54,7 @@ from nav_eval.config import NavConfig, TasksConfig
 from nav_eval.core.agents import EmbeddingScorer, SimilarityMatrix
 from nav_eval.core.env import SceneEnv
 from nav_eval.core.metrics import EXCLUDED_REASONS, spl_terms
+from nav_eval.evaluation.context_agent import CONTEXT, DecisionScorer
 from nav_eval.evaluation.episodes import scene_rng, stable_seed
 from nav_eval.evaluation.single import json_safe
 from nav_eval.tasks.multi import (
@@ -64,7 +66,7 @@ from nav_eval.tasks.multi import (
     MultiResult,
     SegmentCache,
 )
-from nav_eval.tasks.priors import Prior, RandomPrior, SceneOraclePrior, SimilarityPrior
+from nav_eval.tasks.priors import ContextPrior, Prior, RandomPrior, SceneOraclePrior, SimilarityPrior
 from nav_eval.tasks.sequential import (
     MEMORY,
     NO_MEMORY,
@@ -288,24 +290,30 @@ def play_scene(env: SceneEnv, specs: Sequence[TargetsSpec], agents: TaskAgents, 
 
 
 def make_priors(embeddings: Mapping[str, Any], seed: int, relations: pd.DataFrame | None,
-                cooccurrence_room_weight: float, joint: str = "max", temperature: float = 0.1) -> list[Prior]:
+                cooccurrence_room_weight: float, joint: str = "max", temperature: float = 0.1,
+                context: DecisionScorer | None = None) -> list[Prior]:
     """The sub-goal priors, in report order: each embedding (by name), their
-    inversions, the cooccurrence prior (with ``relations``), random, scene-oracle-prior."""
+    inversions, the cooccurrence prior (with ``relations``), random, scene-oracle-prior,
+    then (with a ``context`` scorer) the contextual prior and its inversion."""
     co = cooccurrence_prior(relations, cooccurrence_room_weight).similarity_to_many if relations is not None else None
-    return priors_of({n: embeddings[n].similarity_to_many for n in embeddings}, co, seed, joint, temperature)
+    return priors_of({n: embeddings[n].similarity_to_many for n in embeddings}, co, seed, joint, temperature,
+                     context)
 
 
 def priors_of(similarities: Mapping[str, Callable[[str, list[str]], np.ndarray]],
               cooccurrence: Callable[[str, list[str]], np.ndarray] | None, seed: int, joint: str = "max",
-              temperature: float = 0.1) -> list[Prior]:
-    """:func:`make_priors` from each embedding's ``similarity_to_many`` (by name) and the
-    cooccurrence prior's (None: left out)."""
+              temperature: float = 0.1, context: DecisionScorer | None = None) -> list[Prior]:
+    """:func:`make_priors` from each embedding's ``similarity_to_many`` (by name), the
+    cooccurrence prior's (None: left out) and the contextual scorer (None: left out)."""
     scorers = {n: EmbeddingScorer(similarities[n]) for n in sorted(similarities)}
     priors: list[Prior] = [SimilarityPrior(n, s, joint, temperature) for n, s in scorers.items()]
     priors += [SimilarityPrior(inverted_name(n), InvertedScorer(s), joint, temperature) for n, s in scorers.items()]
     if cooccurrence is not None:
         priors.append(SimilarityPrior(COOCCURRENCE_PRIOR, EmbeddingScorer(cooccurrence), joint, temperature))
     priors += [RandomPrior(seed), SceneOraclePrior()]
+    if context is not None:
+        priors += [ContextPrior(CONTEXT, context, 1.0, joint, temperature),
+                   ContextPrior(inverted_name(CONTEXT), context, -1.0, joint, temperature)]
     return priors
 
 
@@ -340,11 +348,13 @@ class TaskPlan:
     models: Mapping[str, SimilarityMatrix]
     #: the cooccurrence prior's (with relations), else None
     prior: SimilarityMatrix | None = None
+    #: the contextual prior's scorer (:mod:`nav_eval.evaluation.context_agent`), else None
+    context: DecisionScorer | None = None
 
     def priors(self) -> list[Prior]:
         return priors_of({n: m.similarity_to_many for n, m in self.models.items()},
                          self.prior.similarity_to_many if self.prior is not None else None, self.nav.seed,
-                         self.config.multi.joint_score, self.config.multi.temperature)
+                         self.config.multi.joint_score, self.config.multi.temperature, self.context)
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,9 @@ p ≥ ``max_path_factor`` · l.
   of the next segment (the agent knows no distance to a target it has not seen).
 - ``oracle``: walks the shortest tour (p = l).
 
+A contextual prior (:class:`nav_eval.tasks.priors.ContextPrior`) sees, in every
+segment, every object seen in the episode's earlier scans (both strategies).
+
 With one target every agent plays exactly the single-object episode.
 """
 from __future__ import annotations
@@ -318,6 +321,7 @@ class MultiObjectAgent:
         limit = self.policy.max_path_factor * task.l
         remaining = list(task.targets)
         remembered: dict[str, tuple[int, ...]] = {}
+        seen: set[int] = set()  # every object seen in the episode's scans (a context prior's context)
         cur, p, steps, found, direct = task.start, 0.0, 0, 0, 0
         failed = ""
         while remaining:
@@ -335,7 +339,10 @@ class MultiObjectAgent:
                 cur = fin.final_cell
                 direct += 1
             else:
-                res = run_episode(env, seg, chooser_for(seg, legs), self.policy, limit=limit - p)
+                scanned: list[int] = []
+                res = run_episode(env, seg, chooser_for(seg, legs, frozenset(seen)), self.policy, limit=limit - p,
+                                  scanned=scanned)
+                seen.update(j for c in scanned for j in env.visible[c])
                 p += res.p
                 steps += res.steps
                 cur = res.final_cell

@@ -20,11 +20,22 @@ stream), so a one-target search plays as the single-object episode.
 - :class:`SceneOraclePrior` (privileged): the candidate whose sub-goal cell is
   geodesically nearest to an instance of any remaining target (the minimum over
   the targets of :meth:`nav_eval.benchmark.controls.SceneOraclePriorAgent.distances`).
+- :class:`ContextPrior`: the contextual scorer
+  (:class:`nav_eval.evaluation.context_agent.DecisionScorer`) of each candidate
+  *instance* per remaining target, given what the agent has seen: the objects it
+  keeps from before the search (``kept``: in the multi-object task every object
+  seen earlier in the episode; in the sequential task the memory agent's
+  remembered objects, none for ``no-memory``) and every scan of this search. Its
+  scores (minus a predicted walk: higher is better) are combined over the targets
+  by ``joint`` as the similarities are; the sub-goal is
+  :func:`nav_eval.evaluation.context_agent.choose_subgoal`'s (kept within
+  ``commit_margin``, per search). ``sign=-1`` is its inversion (a control). With one
+  target and nothing kept it is exactly :class:`nav_eval.evaluation.context_agent.ContextAgent`.
 """
 from __future__ import annotations
 
 import random
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -37,9 +48,11 @@ from nav_eval.core.agents import Choose, SubgoalScorer, rank_chooser, score_rank
 from nav_eval.core.env import SceneEnv
 from nav_eval.core.grid import tie_rounded
 from nav_eval.core.task import Task
+from nav_eval.evaluation.context_agent import DecisionScorer, SceneDecisionScorer, choose_subgoal
 
-#: ``chooser(segment task, the per-target tasks it searches for) -> Choose``
-ChooserFor = Callable[[Task, Sequence[Task]], Choose]
+#: ``chooser(segment task, the per-target tasks it searches for, the objects the agent
+#: saw before this search and keeps) -> Choose``
+ChooserFor = Callable[[Task, Sequence[Task], Collection[int]], Choose]
 
 
 class Prior(Protocol):
@@ -71,6 +84,13 @@ def joint_scores(scores: np.ndarray, joint: str = "max", temperature: float = 0.
     raise InputError(f"nav.multi.joint_score must be one of {JOINT_SCORES}, got {joint!r}")
 
 
+def check_joint(joint: str, temperature: float) -> None:
+    if joint not in JOINT_SCORES:
+        raise InputError(f"nav.multi.joint_score must be one of {JOINT_SCORES}, got {joint!r}")
+    if not temperature > 0:
+        raise InputError(f"nav.multi.temperature must be positive, got {temperature!r}")
+
+
 @dataclass
 class SimilarityPrior:
     """Per-target scores of a scorer, combined over the remaining targets (module docstring)."""
@@ -82,10 +102,7 @@ class SimilarityPrior:
     _ranks: dict[tuple[str, tuple[str, ...]], tuple[SceneEnv, list[int]]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.joint not in JOINT_SCORES:
-            raise InputError(f"nav.multi.joint_score must be one of {JOINT_SCORES}, got {self.joint!r}")
-        if not self.temperature > 0:
-            raise InputError(f"nav.multi.temperature must be positive, got {self.temperature!r}")
+        check_joint(self.joint, self.temperature)
 
     def ranks(self, env: SceneEnv, queries: Sequence[str]) -> list[int]:
         """Ranks of the scene's objects for the targets (cached per environment and target set)."""
@@ -97,7 +114,7 @@ class SimilarityPrior:
         return got[1]
 
     def episode(self, env: SceneEnv, label: str, draw: int, protocol: str) -> ChooserFor:  # noqa: ARG002
-        def chooser(task: Task, targets: Sequence[Task]) -> Choose:
+        def chooser(task: Task, targets: Sequence[Task], kept: Collection[int]) -> Choose:  # noqa: ARG001
             return rank_chooser(self.ranks(env, [t.query for t in targets]), task)
 
         return chooser
@@ -117,7 +134,7 @@ class RandomPrior:
         def uniform(candidates: list[int], cell: int) -> int:  # noqa: ARG001 (a Choose)
             return candidates[randrange(len(candidates))]
 
-        def chooser(task: Task, targets: Sequence[Task]) -> Choose:  # noqa: ARG001
+        def chooser(task: Task, targets: Sequence[Task], kept: Collection[int]) -> Choose:  # noqa: ARG001
             return uniform
 
         return chooser
@@ -142,7 +159,61 @@ class SceneOraclePrior:
         return got[1]
 
     def episode(self, env: SceneEnv, label: str, draw: int, protocol: str) -> ChooserFor:  # noqa: ARG002
-        def chooser(task: Task, targets: Sequence[Task]) -> Choose:
+        def chooser(task: Task, targets: Sequence[Task], kept: Collection[int]) -> Choose:  # noqa: ARG001
             return rank_chooser(self.ranks(env, targets), task)
+
+        return chooser
+
+
+@dataclass
+class ContextPrior:
+    """The contextual scorer's per-target scores of the candidates, given what was seen (module docstring)."""
+
+    name: str
+    scorer: DecisionScorer
+    sign: float = 1.0
+    joint: str = "max"
+    temperature: float = 0.1
+    _bound: dict[str, tuple[SceneEnv, SceneDecisionScorer]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_joint(self.joint, self.temperature)
+
+    def bound(self, env: SceneEnv) -> SceneDecisionScorer:
+        got = self._bound.get(env.scene)
+        if got is None or got[0] is not env:
+            got = self._bound[env.scene] = (env, self.scorer.bind(env.scene, env.objects.ids))
+        return got[1]
+
+    def episode(self, env: SceneEnv, label: str, draw: int, protocol: str) -> ChooserFor:  # noqa: ARG002
+        scorer = self.bound(env)
+        margin = float(self.scorer.commit_margin)
+        visible = env.visible
+        sign, joint, temperature = self.sign, self.joint, self.temperature
+        n = len(env.objects.ids)
+        # a scan made again with nothing new seen gets the same scores
+        memo: dict[tuple[tuple[str, ...], tuple[int, ...], bytes], list[float]] = {}
+
+        def chooser(task: Task, targets: Sequence[Task], kept: Collection[int]) -> Choose:
+            queries = tuple(t.query for t in targets)
+            seen = np.zeros(n, dtype=bool)
+            seen[list(kept)] = True
+            dist = task.grid.dist_view
+            goals = task.subgoal_cells
+            current: list[int | None] = [None]
+
+            def choose(candidates: list[int], cell: int) -> int:
+                seen[list(visible[cell])] = True
+                key = (queries, tuple(candidates), np.packbits(seen).tobytes())
+                s = memo.get(key)
+                if s is None:
+                    per = np.stack([sign * np.asarray(scorer.scores(q, candidates, seen), dtype=np.float64)
+                                    for q in queries])
+                    s = memo[key] = joint_scores(per, joint, temperature).tolist()
+                pick = choose_subgoal(candidates, s, current[0], margin, lambda j: dist[cell, goals[j]])
+                current[0] = pick
+                return pick
+
+            return choose
 
         return chooser

@@ -25,6 +25,10 @@ Agents (the sub-goal priors of :mod:`nav_eval.tasks.priors`):
   (less the sub-goals already reached in this leg), so the sub-goal may be a
   remembered object out of sight.
 - ``oracle``: every leg the shortest path (p = l); the next leg starts at its end.
+
+A contextual prior (:class:`nav_eval.tasks.priors.ContextPrior`) sees what the agent
+keeps: with ``memory`` every object remembered from the earlier legs, without it only
+the leg's own scans.
 """
 from __future__ import annotations
 
@@ -166,12 +170,13 @@ class SequentialAgent:
                 fin = leg.found_in_scan(env, cur, known)
                 res = EpisodeResult(fin.success, fin.cost, leg.l, 0, fin.reason, fin.final_cell, finish=fin)
             elif memory is None:
-                res = run_episode(env, leg, chooser_for(leg, [leg]), self.policy)
+                res = run_episode(env, leg, chooser_for(leg, [leg], ()), self.policy)
             else:
                 scanned: list[int] = []
                 view = WithRemembered(env.visible, frozenset(memory.seen_from)) \
                     if self.remembered_candidates and memory.seen_from else None
-                res = run_episode(env, leg, chooser_for(leg, [leg]), self.policy, scanned=scanned, visible=view)
+                res = run_episode(env, leg, chooser_for(leg, [leg], frozenset(memory.seen_from)), self.policy,
+                                  scanned=scanned, visible=view)
                 memory.observe(env, scanned)
             legs.append(res)
             cur = res.final_cell
