@@ -10,13 +10,14 @@ from typing import Any
 
 import numpy as np
 
+from nav_eval.evaluation.context_agent import CONTEXT
 from nav_eval.report.tables import Table, fmt, p_text
 
 GREEDY, JOINT = "greedy-sequential", "joint"
 NO_MEMORY, MEMORY = "no-memory", "memory"
 ORACLE = "oracle"
 #: priors drawn in the figures beside the embeddings
-FIGURE_CONTROLS = ("cooccurrence-prior", "random", "scene-oracle-prior")
+FIGURE_CONTROLS = (CONTEXT, "cooccurrence-prior", "random", "scene-oracle-prior")
 
 
 def _ci(v: Mapping[str, Any], key: str) -> str:
@@ -101,7 +102,7 @@ def multi_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
         if cls["none"]:
             parts.append(f"no significant difference for {_names(cls['none'])}")
         line = "By embedding: " + "; ".join(parts) + "."
-    controls = [c for p, c in comps.items() if p not in embeddings]
+    controls = [c for p, c in comps.items() if p not in embeddings and p != CONTEXT]
     if controls:
         line += (" For the controls ΔSPL is " + _range([c["SPL_diff"] for c in controls])
                  + f" ({_names([c['prior'] for c in controls])}).")
@@ -128,6 +129,13 @@ def multi_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
                    f"all of them in {fmt(a['SR'])} of the episodes, SPL {_ci(a, 'SPL')} against the shortest tour; "
                    f"a random sub-goal with the same joint search reaches {fmt(rnd_j.get('SPL'))} and the "
                    f"privileged scene-oracle-prior {fmt(ceiling.get('SPL'))}.")
+    ctx = agents.get(f"{CONTEXT}/{JOINT}")
+    if ctx is not None:
+        line = (f"The contextual prior (scoring each visible instance from everything seen in the episode) with "
+                f"joint search: SPL {_ci(ctx, 'SPL')}, targets found {_ci(ctx, 'targets_found')}")
+        if best is not None:
+            line += f" (the best joint embedding agent {_ci(agents[f'{best}/{JOINT}'], 'SPL')})"
+        out.append(line + ".")
     by_n = []
     for n in tasks["multi"]["sizes"]:
         gn = multi["n"].get(str(n), {})
@@ -292,6 +300,10 @@ def sequential_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
         out.append(f"A random sub-goal's memory gain at the last leg is {_delta(rnd)} (p {_p(rnd)}) against the "
                    f"embeddings' mean {mean:+.3f}" + (": the gain is memory's, whatever the prior." if similar
                                                       else "."))
+    ctx = gains.get(CONTEXT)
+    if ctx is not None:
+        out.append(f"The contextual prior's memory gain at the last leg (with memory it scores from every object "
+                   f"remembered; without, from the leg's own scans): {_delta(ctx)} (p {_p(ctx)}).")
     whole = seq["sequence"]
     wg = [c for c in whole["gains"] if c["prior"] in embeddings]
     if wg:
