@@ -1,0 +1,1 @@
+../../../../nav_eval/evaluation/context_agent.py
