@@ -59,3 +59,12 @@ def ithor_relations(ithor_scenes: Path) -> Path:
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     run(StageContext(root=root, params={"extract": params["extract"]}))
     return root / "data" / "relations"
+
+
+@pytest.fixture(scope="session")
+def e2e_warm(tmp_path_factory, wheelhouse: Path):
+    """The small end-to-end project (tests/support/e2e.py) after one `pipeline run all`,
+    built once per session and shared by every xdist worker: copy it, never change it."""
+    from tests.support.e2e import session_root, warm_run
+
+    return warm_run(session_root(tmp_path_factory.getbasetemp()), wheelhouse)

@@ -15,6 +15,7 @@ import yaml
 from pipeline.dvcgen import dvc_document, render_dvc_yaml
 from pipeline.project import load_project
 from pipeline.testing import write_toy_project
+from tests.support.e2e import WarmRun, copy_warm
 from tests.test_report import nav_dir  # noqa: F401  (the real report, for `dvc plots show`)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,8 +30,13 @@ def _env() -> dict[str, str]:
     return env
 
 
+#: A guard against a hung subprocess only (a DVC command here runs one stage of the small
+#: project at most, seconds): generous, so a loaded machine never fails a test on time.
+SUBPROCESS_TIMEOUT_S = 900
+
+
 def _sh(args: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run(args, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=180)
+    proc = subprocess.run(args, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S)
     if check and proc.returncode != 0:
         raise AssertionError(f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
     return proc
@@ -192,26 +198,24 @@ def _commit_all(repo: Path, message: str) -> None:
     _sh(["git", "commit", "-q", "-m", message], repo)
 
 
-def _dvc_project(tmp_path: Path, wheelhouse: Path) -> Path:
-    """A copy of this checkout on the e2e scene subset, as a git + DVC repository whose
-    outputs DVC tracks (data/, artifacts/, reports/ ignored by git, cached by DVC)."""
-    from tests.test_e2e import make_project
-
-    repo = make_project(tmp_path / "repo", wheelhouse)
-    _sh(["git", "init", "-q"], repo)
-    _sh(["git", "config", "user.email", "t@example.com"], repo)
-    _sh(["git", "config", "user.name", "t"], repo)
-    _sh([DVC, "init", "-q"], repo)
+def _dvc_project(tmp_path: Path, e2e_warm: WarmRun) -> Path:
+    """A copy of the session's finished e2e project (tests/support/e2e.py) made a git + DVC
+    repository whose outputs DVC tracks (data/, artifacts/, reports/ ignored by git, cached
+    by DVC): `dvc commit` records the engine's outputs in dvc.lock, as if `dvc repro` had
+    made them (test_dvc_repro_runs_the_engine_and_both_agree_on_staleness runs `dvc repro`)."""
+    repo = copy_warm(e2e_warm, tmp_path / "repo")
+    _dvc_repo(repo)
     _sh([sys.executable, "-m", "pipeline", "dvc"], repo)
+    _sh([DVC, "commit", "-f", "-q"], repo)
     return repo
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
-def test_remote_round_trip_push_clone_pull_is_fresh_for_both_engines(tmp_path: Path, wheelhouse: Path,
+def test_remote_round_trip_push_clone_pull_is_fresh_for_both_engines(tmp_path: Path, e2e_warm: WarmRun,
                                                                     shared_data: Path):
-    repo = _dvc_project(tmp_path, wheelhouse)
-    _sh([DVC, "repro", "-q"], repo)
+    repo = _dvc_project(tmp_path, e2e_warm)
+    assert "Running stage" not in _sh([DVC, "repro"], repo).stdout  # both engines see the same fresh outputs
     assert _sh([sys.executable, "-m", "pipeline", "status"], repo, check=False).returncode == 0
     # As a DVC user versions results: both locks in git, the outputs in a remote.
     _sh(["git", "add", "-f", "pipeline.lock"], repo)
@@ -237,12 +241,14 @@ def test_remote_round_trip_push_clone_pull_is_fresh_for_both_engines(tmp_path: P
 
 @pytest.mark.slow
 @pytest.mark.skipif(DVC is None, reason="dvc is not installed (pip install -e '.[test]')")
-def test_dvc_exp_run_with_a_param_keeps_params_yaml_readable(tmp_path: Path, wheelhouse: Path):
-    repo = _dvc_project(tmp_path, wheelhouse)
+def test_dvc_exp_run_with_a_param_keeps_params_yaml_readable(tmp_path: Path, e2e_warm: WarmRun):
+    repo = _dvc_project(tmp_path, e2e_warm)
     _commit_all(repo, "project")
-    _sh([DVC, "exp", "run", "-q", "-S", "deepwalk.dim=16"], repo)
+    # A key only the last stage reads: DVC runs the engine for `report` alone, then rewrites params.yaml.
+    ran = _sh([DVC, "exp", "run", "-S", "report.main_protocol=objectnav"], repo).stdout
+    assert re.findall(r"Running stage '(\w+)'", ran) == ["report"]
     text = (repo / "params.yaml").read_text()
-    assert "dim: 16" in text
+    assert "main_protocol: objectnav" in text
     # DVC writes params.yaml back as YAML 1.2 (a bare `on`); the engine reads it the same way.
     status = _sh([sys.executable, "-m", "pipeline", "status"], repo, check=False)
     assert "kg.relations changed" not in status.stdout and status.returncode == 0, status.stdout

@@ -7,7 +7,6 @@ full 120-scene figures come from benchmarks/e2e.py.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -19,62 +18,33 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
 from tests.conftest import ROOT
-from tests.support.project import copy_checkout
+from tests.support.e2e import (  # noqa: F401  (make_project, SUBSET: test_ray_executor's too)
+    PIPELINE,
+    SUBSET,
+    artifact_hashes,
+    copy_warm,
+    differing,
+    make_project,
+    run_pipeline,
+    stages_ran,
+    stages_ran_in,
+)
 
 pytestmark = pytest.mark.slow
 
-PIPELINE = Path(sys.executable).with_name("pipeline")
-SUBSET = ["FloorPlan1", "FloorPlan26", "FloorPlan201", "FloorPlan227",
-          "FloorPlan301", "FloorPlan328", "FloorPlan401", "FloorPlan429"]
-
-
-def make_project(dest: Path, wheelhouse: Path) -> Path:
-    project = copy_checkout(dest)
-    params = yaml.safe_load((project / "params.yaml").read_text())
-    params["data"]["scenes"] = SUBSET
-    params["data"]["wheelhouse"] = str(wheelhouse)
-    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    return project
-
-
-def run_pipeline(project: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
-    env = dict(os.environ, XDG_CACHE_HOME=str(project.parent / f"{project.name}-cache"))
-    proc = subprocess.run([str(PIPELINE), "--project", str(project), *args], env=env, text=True, capture_output=True)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"pipeline {' '.join(args)} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}")
-    return proc
-
-
-def stages_ran(proc: subprocess.CompletedProcess) -> set[str]:
-    return set(re.findall(r"^running (\w+)", proc.stdout + proc.stderr, re.M))
-
-
-def artifact_hashes(project: Path) -> dict[str, str]:
-    out = {}
-    for top in ("data", "artifacts", "reports"):
-        for path in sorted((project / top).rglob("*")):
-            if path.is_file():
-                out[str(path.relative_to(project))] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return out
-
-
-def differing(a: dict[str, str], b: dict[str, str]) -> list[str]:
-    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-
 
 @pytest.fixture(scope="module")
-def done_project(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], subprocess.CompletedProcess]:
-    project = make_project(tmp_path_factory.mktemp("e2e") / "a", wheelhouse)
-    first = run_pipeline(project, "run", "all")
-    return project, artifact_hashes(project), first
+def done_project(e2e_warm, tmp_path_factory) -> tuple[Path, dict[str, str], str]:
+    """This module's own copy of the session's warm run: the tests below change it in turn."""
+    project = copy_warm(e2e_warm, tmp_path_factory.mktemp("e2e") / "a")
+    return project, e2e_warm.hashes, e2e_warm.log
 
 
 def test_full_run_produces_every_artifact(done_project):
     project, hashes, first = done_project
-    assert stages_ran(first) == {"acquire", "extract", "build_kg", "train_deepwalk", "train_analogy", "train_kge",
+    assert stages_ran_in(first) == {"acquire", "extract", "build_kg", "train_deepwalk", "train_analogy", "train_kge",
                                  "train_spatial", "export", "visibility", "train_context", "nav_eval", "report"}
     for rel in ("reports/nav_eval.md", "reports/index.html", "artifacts/nav_eval/episodes.parquet",
                 "artifacts/export_manifest.json", "data/visibility/visibility.parquet"):
@@ -84,8 +54,7 @@ def test_full_run_produces_every_artifact(done_project):
     manifest = json.loads((project / "artifacts/export_manifest.json").read_text())
     assert {"deepwalk", "analogy", "spatial"} <= {v["model"] for v in manifest["versions"]}
     # Not a terminal: no progress bar ("\r" redraws) and no third-party INFO lines in the log.
-    log = first.stdout + first.stderr
-    assert "\r" not in log and "epoch/s" not in log and "gensim" not in log.lower(), log[:2000]
+    assert "\r" not in first and "epoch/s" not in first and "gensim" not in first.lower(), first[:2000]
 
 
 def test_second_run_does_nothing_and_status_is_clean(done_project):

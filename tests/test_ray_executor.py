@@ -21,9 +21,9 @@ import pytest
 
 pytest.importorskip("ray")
 
+from tests.support.e2e import artifact_hashes, copy_warm  # noqa: E402
 from tests.support.engine import clean_env  # noqa: E402
 from tests.support.ray_cluster import LoopbackCluster, LoopbackNet, free_port, namespaces_available  # noqa: E402
-from tests.test_e2e import artifact_hashes, make_project  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
@@ -81,12 +81,10 @@ def cluster(tmp_path_factory) -> LoopbackCluster:
 
 
 @pytest.fixture(scope="module")
-def local_run(tmp_path_factory, wheelhouse) -> tuple[Path, dict[str, str], bytes]:
-    """A project of the 8-scene subset after a local `nav_eval` (and its upstream): its
-    outputs and lock."""
-    project = make_project(tmp_path_factory.mktemp("ray-e2e") / "p", wheelhouse)
-    ok(subprocess.run(pipeline_argv(project, "run", "nav_eval"), capture_output=True, text=True, timeout=300,
-                      env=clean_env(XDG_CACHE_HOME=str(project.parent / "cache"))))
+def local_run(e2e_warm, tmp_path_factory) -> tuple[Path, dict[str, str], bytes]:
+    """A copy of the session's local run of the 8-scene subset (tests/support/e2e.py):
+    its mapped stages' outputs and its lock."""
+    project = copy_warm(e2e_warm, tmp_path_factory.mktemp("ray-e2e") / "p")
     return project, sight_hashes(project), (project / "pipeline.lock").read_bytes()
 
 
