@@ -45,6 +45,7 @@ def _params(**analogy: Any) -> dict[str, Any]:
     return params
 
 
+@pytest.mark.slow
 def test_stage_writes_vectors_and_metrics(kg_root: Path) -> None:
     from stages.train_analogy import run
 

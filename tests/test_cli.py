@@ -152,6 +152,7 @@ def _modules_after(argv: list[str], cwd: Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_no_op_path_imports_no_heavy_library(toy: Path):
     assert invoke(toy, "run").exit_code == 0
     # Age the inputs past the caches' racy window, as after any pause, then warm the caches.

@@ -40,6 +40,7 @@ def test_the_section_has_the_api_example_and_the_five_recipes() -> None:
 
 
 @pytest.mark.parametrize("index", range(6))
+@pytest.mark.slow
 def test_each_block_runs(store: Path, tmp_path: Path, index: int) -> None:
     code = blocks()[index]
     env = dict(os.environ, SPATIAL_EMBEDDINGS_ROOT=str(store), PYTHONPATH=str(ROOT), PYTHONWARNINGS="error")

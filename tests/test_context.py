@@ -69,6 +69,7 @@ def model_dir(tables: dict[str, pa.Table], tmp_path_factory: pytest.TempPathFact
     return folder
 
 
+@pytest.mark.slow
 def test_two_runs_equal_bytes_and_evaluation_scenes_change_nothing(tables: dict[str, pa.Table],
                                                                    model_dir: Path) -> None:
     first = (model_dir / "model.json").read_text(encoding="utf-8")
@@ -88,6 +89,7 @@ def test_model_file_round_trips_and_names_every_column(model_dir: Path) -> None:
     assert "sim:spatial:candidate" in names and "seen:" + model.spec.types[0] in names
 
 
+@pytest.mark.slow
 def test_forest_predicts_as_scikit_learn() -> None:
     from sklearn.ensemble import HistGradientBoostingRegressor
 

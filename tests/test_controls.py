@@ -151,6 +151,7 @@ def _type_geodesics_of(ithor_scenes: Path, split: str) -> dict:
     return out
 
 
+@pytest.mark.slow
 def test_fixed_random_is_uninformative_and_the_type_oracle_is_not(ithor_scenes: Path) -> None:
     """Over every (training scene, query type): the rank, among the scene's other types,
     of the type truly nearest the query (geodesic). Under the floor its mean normalised

@@ -33,6 +33,7 @@ def two_cliques(k: int = 12) -> tuple[CSRGraph, int]:
     return CSRGraph.from_edges(e[:, 0], e[:, 1], 2 * k), k
 
 
+@pytest.mark.slow
 def test_skipgram_separates_communities() -> None:
     g, k = two_cliques()
     vec, walks = deepwalk(g, DeepWalkConfig(num_walks=40, walk_length=10, dim=16, epochs=10, seed=3))
@@ -255,6 +256,7 @@ def test_thor_u_deepwalk_rebuilds_the_papers_graph_embedding(shared_data: Path) 
     assert rho > 0.6 and abs(rand) < 0.1, (rho, rand)
 
 
+@pytest.mark.slow
 def test_p_q_one_gives_deepwalks_vectors_file_byte_for_byte(tmp_path: Path) -> None:
     """params.yaml's p = q = 1 against a deepwalk section without them (DeepWalk as it
     was): the same vectors file, bytes and all; a biased setting trains other vectors

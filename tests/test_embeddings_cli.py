@@ -132,6 +132,7 @@ def test_word2vec_export_then_import_gives_the_same_version(store: Path, tmp_pat
     assert r.exit_code == 2 and f"{record}: lists other words than {out}" in r.output, r.output
 
 
+@pytest.mark.slow
 def test_fsck_prints_the_command_that_repairs_a_flipped_byte(exported: Path, tmp_path: Path) -> None:
     import os
     import re
@@ -244,6 +245,7 @@ def exported(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Pat
     return project
 
 
+@pytest.mark.slow
 def test_import_goes_to_the_project_store_and_says_so(exported: Path, shared_data: Path, tmp_path: Path) -> None:
     elsewhere = tmp_path / "elsewhere"
     proc = pipeline(exported, "embeddings", "import", "--format", "spatialembeddings-graph",
@@ -278,6 +280,7 @@ def test_without_a_project_the_store_must_be_named(tmp_path: Path, shared_data: 
     assert load_embeddings("reference-graph", root=tmp_path / "s").dim == 25
 
 
+@pytest.mark.slow
 def test_reserved_names_leave_the_store_whole(exported: Path, shared_data: Path) -> None:
     before = tree_hashes(exported / STORE)
     for name in ("index.json", ".hidden", "latest"):
@@ -288,6 +291,7 @@ def test_reserved_names_leave_the_store_whole(exported: Path, shared_data: Path)
     assert pipeline(exported, "embeddings", "list").returncode == 0
 
 
+@pytest.mark.slow
 def test_queries_name_the_version_and_suggest_names(exported: Path) -> None:
     store = exported / STORE
     deepwalk = load_embeddings("deepwalk", root=store)
@@ -311,6 +315,7 @@ def test_queries_name_the_version_and_suggest_names(exported: Path) -> None:
     assert f"deepwalk@{deepwalk.version}" in listed and "(current, latest)" in listed
 
 
+@pytest.mark.slow
 def test_fsck_lists_damage_and_repairs_what_it_can(exported: Path, tmp_path: Path) -> None:
     project = tmp_path / "p"
     shutil.copytree(exported, project, symlinks=True)
@@ -342,6 +347,7 @@ def test_fsck_lists_damage_and_repairs_what_it_can(exported: Path, tmp_path: Pat
     ("word2vec", lambda p: p.write_text("2000000000 300\nword 0.1 0.2\n")),
     ("spatialembeddings-robocse", None),
 ])
+@pytest.mark.slow
 def test_headers_claiming_absurd_sizes_are_refused_before_allocating(exported: Path, tmp_path: Path, fmt: str,
                                                                      make) -> None:
     if make is None:  # an .npy header claiming 2e9 x 300 floats, beside a valid entity2id.txt
@@ -363,6 +369,7 @@ def test_headers_claiming_absurd_sizes_are_refused_before_allocating(exported: P
     assert not (tmp_path / "store").exists()
 
 
+@pytest.mark.slow
 def test_import_waits_for_a_run_that_holds_the_project(exported: Path, tmp_path: Path, shared_data: Path) -> None:
     import subprocess
     import sys

@@ -55,6 +55,7 @@ def _retype(data: dict, how: str) -> dict:
 
 @pytest.mark.parametrize("how", ["entry", "section", "inner"])
 @pytest.mark.parametrize("cache", CACHES)
+@pytest.mark.slow
 def test_a_wrongly_typed_cache_entry_is_only_slower(toy: Path, cache: str, how: str):
     path = toy / ".pipeline" / cache
     data = json.loads(path.read_text())
@@ -82,6 +83,7 @@ def test_a_parsed_value_edited_in_the_cache_is_parsed_again(toy: Path):
     assert pipeline_process(toy, "status").returncode == 0  # and seed=8 was not taken for a change
 
 
+@pytest.mark.slow
 def test_a_wrongly_typed_package_entry_is_looked_up_again(tmp_path: Path):
     cache = tmp_path / "packages.json"
     key = PackageVersions._environment_key()

@@ -48,6 +48,7 @@ CASES = [(point, "toy") for point in POINTS if point != "persist-seeded"] + [
 
 
 @pytest.mark.parametrize("point, kind", CASES)
+@pytest.mark.slow
 def test_a_kill_at_each_write_point_recovers_to_the_uninterrupted_bytes(tmp_path: Path, point: str, kind: str):
     make = write_toy_project if kind == "toy" else write_persist_project
     reference, victim = make(tmp_path / "reference"), make(tmp_path / "victim")

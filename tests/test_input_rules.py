@@ -135,6 +135,7 @@ def test_no_cells_fails_naming_both_ways_out_and_derive_passes(tmp_path: Path) -
     assert metrics["reachable_cells"] > 20
 
 
+@pytest.mark.slow
 def test_floorplan_without_cells_takes_the_alfworld_layout(tmp_path: Path, wheelhouse: Path) -> None:
     from kg.sources.ithor import load_ithor
     from kg.sources.wheels import ALFWORLD, PROCTHOR

@@ -88,6 +88,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Installed:
     return Installed(venv / "bin" / "python", site, env)
 
 
+@pytest.mark.slow
 def test_the_consumer_commands_work_outside_any_project(installed: Installed, tmp_path: Path,
                                                          shared_data: Path):
     """Only the package installed, in a folder with no project above it: the store is found
@@ -139,6 +140,7 @@ def _first_entity(store: Path) -> str:
     return load_embeddings("reference-graph", "current", root=store).entities[0]
 
 
+@pytest.mark.slow
 def test_dvc_in_an_init_folder_tracks_only_the_projects_files(installed: Installed, tmp_path: Path):
     """The package's own files (type lists, templates, code) are the installed version's,
     which the lock records: dvc.yaml lists none of them, so `dvc repro` finds every dep."""

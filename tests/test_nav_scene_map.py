@@ -79,6 +79,7 @@ def _processes(fn, items, *, shared, workers=1, progress=None, processes=False):
     return LocalExecutor().map(fn, items, shared, workers, progress, processes=processes)
 
 
+@pytest.mark.slow
 def test_scene_tables_build_the_same_environments(real: dict[str, Any]) -> None:
     tables = real["tables"]
     assert [name for name, _, _ in tables.scenes] == SCENES
@@ -129,6 +130,7 @@ def real_source(envs: list[SceneEnv]) -> Any:
 
 
 @pytest.mark.parametrize("mode", ["independent", "chained"])
+@pytest.mark.slow
 def test_scene_by_scene_is_the_loop_over_every_agent_and_scene(real: dict[str, Any], mode: str) -> None:
     nav = NavConfig(split="all", episode_mode=mode, bootstrap_samples=30, permutation_samples=30)
     expected = _loop_over_agents(real["envs"], real["embs"], nav, real["relations"])
@@ -137,6 +139,7 @@ def test_scene_by_scene_is_the_loop_over_every_agent_and_scene(real: dict[str, A
     assert got.episodes.num_rows > 0 and got.summary["scenes"] == len(SCENES)
 
 
+@pytest.mark.slow
 def test_task_scenes_are_the_loop_over_every_scene(real: dict[str, Any]) -> None:
     envs, embs, relations = real["envs"], real["embs"], real["relations"]
     nav = NavConfig(split="all", bootstrap_samples=30, permutation_samples=30)
@@ -156,6 +159,7 @@ def test_task_scenes_are_the_loop_over_every_scene(real: dict[str, Any]) -> None
 
 
 @pytest.mark.parametrize("how", ["here", "threads", "processes"])
+@pytest.mark.slow
 def test_one_pass_gives_both_evaluations_on_any_mapper(real: dict[str, Any], how: str) -> None:
     embs, relations = real["embs"], real["relations"]
     nav = NavConfig(split="all", bootstrap_samples=40, permutation_samples=40)

@@ -46,6 +46,7 @@ def store(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_objectnav_reachability_of_the_real_scenes(tables: Tables) -> None:
     scenes, objects, reachable, _ = tables
     # 253 of the 3,615 scene-type pairs have no reachable cell within 1.0 m of an instance
@@ -61,6 +62,7 @@ def _subset(tables: Tables, names: list[str]) -> list[SceneEnv]:
     return build_scene_envs(scenes, objects, reachable, vis, query_types(), 0.01, scene_names=names)
 
 
+@pytest.mark.slow
 def test_episodes_are_paired_and_deterministic(tables: Tables, store: Path) -> None:
     from models.store import load_embeddings
 

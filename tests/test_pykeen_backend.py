@@ -58,6 +58,7 @@ def trained(name: str, data: TripleSplits, **overrides: Any) -> Any:
 
 
 @pytest.mark.parametrize("name", ["transe", "distmult", "complex", "rotate"])
+@pytest.mark.slow
 def test_our_evaluator_and_pykeens_agree_on_the_same_model(name: str) -> None:
     data = small_kg()
     model = trained(name, data).model
@@ -69,6 +70,7 @@ def test_our_evaluator_and_pykeens_agree_on_the_same_model(name: str) -> None:
         assert abs(ours["mean_rank"] - theirs["mean_rank"]) <= 1e-4
 
 
+@pytest.mark.slow
 def test_they_agree_on_tied_scores_with_realistic_ranks() -> None:
     """Entities 0..5 share one vector: every candidate among them ties. Realistic ranks
     (our `mean`) agree; the optimistic rank of the same scores is higher, so ties are really there."""
@@ -85,6 +87,7 @@ def test_they_agree_on_tied_scores_with_realistic_ranks() -> None:
     assert optimistic["mrr"] > ours["mrr"] + 1e-4
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_for_a_seed() -> None:
     data = small_kg()
     a, layout = pk.entity_vectors(trained("rotate", data).model)
@@ -157,6 +160,7 @@ def _stage_params(**kge: Any) -> dict[str, Any]:
     return params
 
 
+@pytest.mark.slow
 def test_stage_writes_each_model_and_the_same_bytes_twice(kg_root: Path) -> None:
     from stages.train_kge import run
     from stages.trained import trained_models

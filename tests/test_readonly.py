@@ -50,6 +50,7 @@ def _fresh_toy(base: Path) -> Path:
     return toy
 
 
+@pytest.mark.slow
 def test_status_and_a_no_op_run_on_a_read_only_checkout(tmp_path: Path):
     with tmpfs(tmp_path / "mnt", "16m") as mnt:
         toy = _fresh_toy(mnt)

@@ -87,6 +87,7 @@ def test_inline_code_spans_become_code_elements() -> None:
     assert inline_html("split `unseen` & <b>") == "split <code>unseen</code> &amp; &lt;b&gt;"
 
 
+@pytest.mark.slow
 def test_report_stage(nav_dir: tuple[Path, dict[str, Any]]) -> None:
     root, summary = nav_dir
     from stages.report import run
@@ -134,6 +135,7 @@ def test_report_stage(nav_dir: tuple[Path, dict[str, Any]]) -> None:
                        for p in rep.rglob("*") if p.is_file()}
 
 
+@pytest.mark.slow
 def test_report_gains_a_section_per_task_and_nothing_else_changes(
         nav_dir: tuple[Path, dict[str, Any]], ithor_scenes: Path, ithor_relations: Path) -> None:
     from models.store import load_embeddings

@@ -417,6 +417,7 @@ def test_a_corrupted_table_is_503_for_its_model_only(live: tuple[Server, Data], 
         assert ready["models"][GRAPH]["status"] == "ok"
 
 
+@pytest.mark.slow
 def test_kg_rebuilt_while_serving_and_stale_cursor(live: tuple[Server, Data], contract: Contract) -> None:
     import pyarrow.parquet as pq
 
@@ -438,6 +439,7 @@ def test_kg_rebuilt_while_serving_and_stale_cursor(live: tuple[Server, Data], co
 
 
 # -- safety ------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_token_is_required_with_a_token_file(tmp_path: Path, data: Data) -> None:
     token = "s3cret-token-of-some-length"
     token_file = tmp_path / "token"

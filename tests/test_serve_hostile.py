@@ -178,6 +178,7 @@ POST_BASES = [
 ]
 
 
+@pytest.mark.slow
 def test_fuzzed_bodies_are_answered_never_500(server: Server, http: httpx.Client) -> None:
     statuses: dict[int, int] = {}
 
@@ -197,6 +198,7 @@ def test_fuzzed_bodies_are_answered_never_500(server: Server, http: httpx.Client
     _no_traceback(server)
 
 
+@pytest.mark.slow
 def test_fuzzed_paths_and_queries_are_answered_never_500(server: Server, http: httpx.Client) -> None:
     statuses: dict[int, int] = {}
 
@@ -253,6 +255,7 @@ def test_similar_by_vector_is_scale_free(http: httpx.Client, data: tuple[Path, P
     assert results[0]["score"] == pytest.approx(1.0, abs=1e-6)
 
 
+@pytest.mark.slow
 def test_host_header_allow_list(server: Server, http: httpx.Client, data: tuple[Path, Path], tmp_path: Path) -> None:
     port = server.url.rsplit(":", 1)[1]
     for host in ("evil.example", f"evil.example:{port}", "attacker.test.", "127.0.0.1.evil.example", "0.0.0.0"):
@@ -273,6 +276,7 @@ def test_host_header_allow_list(server: Server, http: httpx.Client, data: tuple[
         named.stop()
 
 
+@pytest.mark.slow
 def test_a_large_batch_does_not_hold_small_requests(server: Server, data: tuple[Path, Path]) -> None:
     """A 1 MiB `/v1/rank` batch is answered on a worker thread: small requests sent while it
     runs are answered meanwhile, each in a fraction of the batch's time, not after it."""
@@ -352,6 +356,7 @@ def token_file(tmp_path: Path) -> tuple[Path, str]:
     return path, token
 
 
+@pytest.mark.slow
 def test_half_sent_requests_are_cut_and_connections_capped(data: tuple[Path, Path], tmp_path: Path,
                                                             token_file: tuple[Path, str]) -> None:
     store, kg = data
@@ -408,6 +413,7 @@ def test_half_sent_requests_are_cut_and_connections_capped(data: tuple[Path, Pat
         server.stop()
 
 
+@pytest.mark.slow
 def test_idle_connections_cannot_take_the_file_descriptors(data: tuple[Path, Path], tmp_path: Path,
                                                            token_file: tuple[Path, str]) -> None:
     """Under `ulimit -n 128`, 200 idle unauthenticated connections: the cap (held below the

@@ -93,6 +93,7 @@ def check(server: Server, scans: list[dict[str, Any]]) -> dict[str, int]:
     return {"scans": len(scans), "tied_at_the_top": tied, "choice_not_nearest": later}
 
 
+@pytest.mark.slow
 def test_rank_replays_the_scans_of_real_episodes(server: Server, tables: tuple[Path, dict[str, Any]],
                                                  ithor_scenes: Path, real_sight: pd.DataFrame) -> None:
     from kg.vocabulary import query_types

@@ -56,6 +56,7 @@ def two_level_sizes(rng: np.random.Generator, sizes: tuple[int, ...], mu: float,
     return values, [f"S{s:02d}" for s, n in enumerate(sizes) for _ in range(n)], u
 
 
+@pytest.mark.slow
 def test_scene_mean_interval_covers_the_estimand_with_the_real_scene_sizes() -> None:
     """The benchmark's estimand is the mean over scenes of per-scene means; its t
     interval covers the truth (mu, the mean of the scene-level distribution) at >= 0.94,

@@ -97,6 +97,7 @@ def real_envs(ithor_scenes: Path) -> list[SceneEnv]:
     return build_scene_envs(scenes, objects, reachable, vis, query_types(), 0.01, scene_names=names)
 
 
+@pytest.mark.slow
 def test_strata_lengths_equal_the_tasks_on_real_scenes(real_envs: list[SceneEnv]) -> None:
     counts: dict[str, int] = {}
     for env in real_envs:

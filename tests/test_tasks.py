@@ -196,6 +196,7 @@ COMMON = ["scene", "room_type", "query", "start", "draw", "embedding", "protocol
           "steps", "reason", "final_cell"]
 
 
+@pytest.mark.slow
 def test_one_target_is_exactly_the_single_object_episode(real: tuple[list[SceneEnv], dict, pd.DataFrame]) -> None:
     envs, embs, relations = real
     nav = NavConfig(split="all", bootstrap_samples=20, permutation_samples=20, hard_starts_per_pair=0)
@@ -231,6 +232,7 @@ def test_one_target_is_exactly_the_single_object_episode(real: tuple[list[SceneE
         pd.testing.assert_frame_equal(got.astype(want.dtypes.to_dict()), want, check_exact=True)
 
 
+@pytest.mark.slow
 def test_sequential_legs_start_where_the_previous_leg_ended(real: tuple[list[SceneEnv], dict, pd.DataFrame]) -> None:
     envs, embs, relations = real
     nav = NavConfig(split="all", bootstrap_samples=50, permutation_samples=50)
@@ -288,6 +290,7 @@ def test_target_sets_are_drawn_deterministically_among_types_both_protocols_can_
     assert len(set(split.grids["metric"].component.tolist())) > 1
 
 
+@pytest.mark.slow
 def test_stage_with_the_tasks_on_adds_their_files_and_changes_no_single_object_byte(
         tmp_path: Path, ithor_scenes: Path, ithor_relations: Path, shared_data: Path) -> None:
     import json

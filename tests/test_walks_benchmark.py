@@ -7,9 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_walks_benchmark_without_pecanpy_says_how_to_get_it(tmp_path: Path) -> None:
     missing = tmp_path / "no-venv" / "bin" / "python"
     proc = subprocess.run(
