@@ -9,7 +9,7 @@ with the fast caster's agreement with the exact 300x300 reference.
 
 ``--rss``: the driver's peak RSS of the stage, streamed (the stage as it is: each
 scene's rows written into the Parquet file as they arrive) against gathered (the
-previous form, measured in the same run: every scene's table held, concatenated,
+peer, measured in the same run: every scene's table held, concatenated,
 written at once, and the summary computed from the whole table as pandas), on the
 120 iTHOR scenes and on the first N ProcTHOR houses of ../shared/data/procthor_1k;
 each run a fresh process on 2 threads, the numba cache warmed first; the two forms'
@@ -22,6 +22,7 @@ kernel's compile time is included). The scene tables are made by the real
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -111,25 +112,23 @@ print(json.dumps({"mode": mode, "scenes": len(params["sight"]["scenes"]), "peak_
 
 
 def gathered_stage(ctx) -> None:
-    """The stage's previous form, the peer of ``--rss``: every scene's table gathered
+    """The gathered peer of the stage for ``--rss``: every scene's table gathered
     through ``ctx.map``, concatenated and written at once, the summary from the whole
     table as pandas."""
     import pandas as pd
     import pyarrow.parquet as pq
 
     from kg.files import write_json
-    from nav_eval.sight.camera import CameraSpec
-    from nav_eval.sight.table import SightParams, visibility_summary, visibility_table
+    from kg.params import from_section
+    from nav_eval.sight.config import SightConfig
+    from nav_eval.sight.table import visibility_summary, visibility_table
 
     scenes_dir = ctx.dep("data/scenes")
     scenes = pd.read_parquet(scenes_dir / "scenes.parquet")
     objects = pd.read_parquet(scenes_dir / "objects.parquet")
     reachable = pd.read_parquet(scenes_dir / "reachable.parquet")
     sight = ctx.param("sight")
-    cam = CameraSpec(image_size=int(sight["image_size"]), fov_deg=float(sight["fov_deg"]),
-                     horizon_deg=float(sight["horizon_deg"]), eye_above_floor_top=float(sight["eye_above_floor_top"]),
-                     views=int(sight["views"]))
-    params = SightParams(camera=cam, render_size=int(sight["render_size"]), use_obb=sight["boxes"] == "obb")
+    params = from_section(SightConfig, sight, "sight").params()
     table, facts = visibility_table(objects, reachable, params, scenes=sight["scenes"], mapper=ctx.map)
     out = ctx.out("data/visibility/")
     pq.write_table(table, out / "visibility.parquet", compression="zstd")
@@ -297,7 +296,9 @@ def main() -> None:
             print(f"{r['set']:>8} {r['scenes']:>7} {r['rows']:>10} {r['gather_peak_rss_mb']:>9.0f} "
                   f"{r['stream_peak_rss_mb']:>9.0f} {r['gather_s']:>11.1f} {r['stream_s']:>11.1f}  {r['load_avg']}")
         if args.out:
-            args.out.write_text(json.dumps(rows, indent=2) + "\n")
+            from kg.files import write_json
+
+            write_json(rows, args.out, indent=2)
         if not all(r["table_equal"] and r["summary_equal"] for r in rows):
             sys.exit("streamed and gathered outputs differ")
         return
@@ -305,9 +306,10 @@ def main() -> None:
     import pandas as pd
     import yaml
 
+    from kg.params import from_section
     from nav_eval.sight.agreement import agreement, sample_views
-    from nav_eval.sight.camera import CameraSpec
-    from nav_eval.sight.table import SightParams, visibility_table
+    from nav_eval.sight.config import SightConfig
+    from nav_eval.sight.table import visibility_table
 
     sight = yaml.safe_load((ROOT / "params.yaml").read_text())["sight"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -323,8 +325,8 @@ def main() -> None:
             result["stage"] = cold_stage(scenes_dir, args.workers or 2, stage_root)
             table = pd.read_parquet(stage_root / "data" / "visibility" / "visibility.parquet")
             result["from_start_cells"] = from_start_cells(scenes, objects, reachable, table)
-    cam = CameraSpec(image_size=sight["image_size"], fov_deg=sight["fov_deg"], horizon_deg=sight["horizon_deg"],
-                     eye_above_floor_top=sight["eye_above_floor_top"], views=sight["views"])
+    config = from_section(SightConfig, sight, "sight")
+    cam = config.camera()
     views = sample_views(reachable, args.agreement_views, seed=args.seed, views_per_cell=cam.views)
     sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else [int(sight["render_size"])]
     names = sorted(reachable["scene"].unique())
@@ -332,7 +334,7 @@ def main() -> None:
     n_speed_views = int(reachable["scene"].isin(speed_scenes).sum()) * cam.views
     result["agreement"] = []
     for size in sizes:
-        params = SightParams(camera=cam, render_size=size, use_obb=sight["boxes"] == "obb")
+        params = dataclasses.replace(config.params(), render_size=size)
         visibility_table(objects, reachable, params, scenes=speed_scenes[:1])  # compile / load the kernel
         t0 = time.perf_counter()
         visibility_table(objects, reachable, params, scenes=speed_scenes, workers=1)

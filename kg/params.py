@@ -36,6 +36,15 @@ def derived(default: Any) -> Any:
     return dataclasses.field(default=default, metadata={"param": False})
 
 
+def default_of(kind: type, name: str) -> Any:
+    """The default of the field ``name`` of the config dataclass ``kind``: a config built
+    from another's keys takes its defaults from here, so each default is written once."""
+    found = {f.name: f for f in dataclasses.fields(kind)}[name]
+    if found.default_factory is not dataclasses.MISSING:
+        return found.default_factory()
+    return found.default
+
+
 def is_param(f: dataclasses.Field[Any]) -> bool:
     return bool(f.metadata.get("param", True))
 

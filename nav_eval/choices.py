@@ -17,6 +17,7 @@ EPISODE_MODES = ("independent", "chained")
 EVALUATED_SPLITS: dict[str, tuple[str, ...]] = {"unseen": SCENE_SPLITS[1:], "all": SCENE_SPLITS}
 #: the multi-object task's joint sub-goal scores (nav_eval.tasks.priors)
 JOINT_SCORES = ("max", "softmax")
-STRATA = ("trivial", "medium", "hard", "unreachable")
 #: strata whose episodes count in SR/SPL denominators.
 PLAYABLE_STRATA = ("trivial", "medium", "hard")
+#: every stratum of a start cell (nav_eval.benchmark.strata)
+STRATA = (*PLAYABLE_STRATA, "unreachable")

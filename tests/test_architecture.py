@@ -1,6 +1,6 @@
 """The layering of docs/ARCHITECTURE.md, checked on the imports (parsed, as the engine
 derives stage code: function-local and ``TYPE_CHECKING`` imports count, except in
-the import-circle test).
+the import-circle test, which counts what runs at import).
 
 Floors, lowest first: ``pipeline`` (the engine) | ``kg`` (the base library) |
 ``models`` and ``nav_eval`` side by side (each may use only kg's base modules, never
@@ -34,8 +34,16 @@ def module_name(path: Path) -> tuple[str, bool]:
 
 
 class WithoutFunctionBodies(ast.NodeTransformer):
-    """A module as it runs when imported: each function's body left out (its decorators,
-    defaults and annotations stay)."""
+    """A module as it runs when imported: each function's body and each ``if
+    TYPE_CHECKING:`` block left out (its decorators, defaults and annotations stay)."""
+
+    def visit_If(self, node: ast.If) -> ast.AST:
+        self.generic_visit(node)
+        test = node.test
+        if (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+                isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"):
+            node.body = [ast.Pass()]
+        return node
 
     def visit_FunctionDef(self, node: ast.FunctionDef | ast.AsyncFunctionDef) -> ast.AST:
         self.generic_visit(node)
@@ -198,14 +206,21 @@ def test_import_circles_are_found():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a", "e"}, "e": {"d"}, "f": {"f"}, "g": set()}
     assert import_circles(graph) == [["a", "b", "c"], ["d", "e"]]
     assert module_graph({"p.a": {"p.b.X", "p.a.Y"}, "p.b": {"q"}}) == {"p.a": {"p.b"}, "p.b": set()}
+    code = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import kg.a\nelse:\n    import kg.b\n"
+    runs = WithoutFunctionBodies().visit(ast.parse(code))
+    found = set(module_imports(runs, "kg.c", False))
+    assert "kg.b" in found and "kg.a" not in found
 
 
 def test_no_import_circle_between_modules_of_the_project():
     """No two modules import each other, directly or round a longer circle, when they are
-    imported. An import inside a function runs at its first call and is left out here
-    (the layering tests above count it): ``models.store.versions`` reaches
-    ``models.store.integrity`` so (a writer whose index is damaged rebuilds it from the
-    version folders), while integrity builds on versions' folder reading."""
+    imported. An import inside a function runs at its first call, one under ``if
+    TYPE_CHECKING:`` never, and both are left out here (the layering tests above count
+    them): a config's method builds the settings of the code it configures, whose
+    defaults are the config's (``nav_eval.config`` and ``nav_eval.core.task``);
+    ``models.store.versions`` reaches ``models.store.integrity`` so (a writer whose index
+    is damaged rebuilds it from the version folders), while integrity builds on versions'
+    folder reading."""
     assert import_circles(module_graph(parse_imports(import_time_only=True))) == []
 
 

@@ -3,6 +3,7 @@ the rendering of the dataclasses, the schema is derived from them, and no stage 
 default of its own."""
 from __future__ import annotations
 
+import ast
 import dataclasses
 import inspect
 import json
@@ -86,3 +87,46 @@ def test_the_schema_imports_no_heavy_library():
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert [m for m in json.loads(proc.stdout) if m in HEAVY] == []
+
+
+def _built_from_the_owner():
+    from nav_eval.benchmark.strata import StrataConfig
+    from nav_eval.benchmark.summary import BenchmarkConfig
+    from nav_eval.choices import PROTOCOLS
+    from nav_eval.config import NavConfig
+    from nav_eval.core.agents import PolicyConfig
+    from nav_eval.core.task import TaskConfig
+    from nav_eval.sight.camera import CameraSpec
+    from nav_eval.sight.config import SightConfig
+    from nav_eval.sight.table import SightParams
+
+    nav = NavConfig.from_params(default_params()["nav"], default_params()["seed"])
+    sight = from_section(SightConfig, default_params()["sight"], "sight")
+    pairs = [(PolicyConfig(), nav.policy()), (StrataConfig(), nav.strata()), (BenchmarkConfig(), nav.benchmark()),
+             (CameraSpec(), sight.camera()), (SightParams(), sight.params())]
+    return pairs + [(TaskConfig(p), nav.task(p)) for p in PROTOCOLS]
+
+
+#: fields of the settings above that are no params key (a safety cap, a nested setting)
+OWN_DEFAULTS = {("PolicyConfig", "max_iterations"), ("SightParams", "camera")}
+
+
+def test_the_settings_a_config_builds_default_to_that_configs_defaults():
+    for bare, built in _built_from_the_owner():
+        assert bare == built, type(bare).__name__
+
+
+def test_the_settings_a_config_builds_write_no_default_of_their_own():
+    """Their defaults are read from the owner's fields (``kg.params.default_of``), so a
+    literal copy of a params default fails here even while it still agrees."""
+    copies = []
+    for bare, _ in _built_from_the_owner():
+        kind = type(bare)
+        tree = ast.parse(inspect.getsource(kind))
+        for node in tree.body[0].body:  # type: ignore[attr-defined]
+            if not isinstance(node, ast.AnnAssign) or node.value is None or not isinstance(node.target, ast.Name):
+                continue
+            names = {n.id for n in ast.walk(node.value) if isinstance(n, ast.Name)}
+            if "default_of" not in names and (kind.__name__, node.target.id) not in OWN_DEFAULTS:
+                copies.append(f"{kind.__name__}.{node.target.id} = {ast.unparse(node.value)}")
+    assert copies == []

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from kg.errors import InputError
+from kg.params import default_of
+from nav_eval.config import NavConfig
 from nav_eval.core.env import SceneEnv
 from nav_eval.core.task import TaskConfig
 
@@ -38,10 +40,11 @@ _EPS = 1e-9
 
 @dataclass(frozen=True)
 class StrataConfig:
-    """Thresholds of the ``hard`` stratum (``nav.hard_min_nodes``, ``nav.hard_min_metres``)."""
+    """Thresholds of the ``hard`` stratum (``nav.hard_min_nodes``, ``nav.hard_min_metres``;
+    :meth:`NavConfig.strata`, the defaults are NavConfig's)."""
 
-    hard_min_nodes: float = 10.0
-    hard_min_metres: float = 2.5
+    hard_min_nodes: float = float(default_of(NavConfig, "hard_min_nodes"))
+    hard_min_metres: float = float(default_of(NavConfig, "hard_min_metres"))
 
     def __post_init__(self) -> None:
         for key in ("hard_min_nodes", "hard_min_metres"):

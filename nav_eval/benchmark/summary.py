@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from kg.params import default_of
 from nav_eval.benchmark.controls import (
     COOCCURRENCE_PRIOR,
     FIXED_RANDOM,
@@ -59,6 +60,7 @@ from nav_eval.benchmark.controls import (
 )
 from nav_eval.benchmark.stats import SceneMeans, episode_normal_ci, holm, paired_scene_test
 from nav_eval.choices import PLAYABLE_STRATA
+from nav_eval.config import NavConfig
 from nav_eval.evaluation.episodes import BASE_SET, stable_seed
 
 EPISODE_SETS = ("all", *PLAYABLE_STRATA)
@@ -175,11 +177,13 @@ class Roles:
 
 @dataclass(frozen=True)
 class BenchmarkConfig:
-    samples: int = 1000
-    confidence: float = 0.95
-    permutation_samples: int = 10000
-    power: float = 0.8
-    seed: int = 33
+    """The benchmark statistics' settings (:meth:`NavConfig.benchmark`; the defaults are NavConfig's)."""
+
+    samples: int = int(default_of(NavConfig, "bootstrap_samples"))
+    confidence: float = float(default_of(NavConfig, "confidence"))
+    permutation_samples: int = int(default_of(NavConfig, "permutation_samples"))
+    power: float = float(default_of(NavConfig, "power"))
+    seed: int = int(default_of(NavConfig, "seed"))
 
 
 def _rng(seed: int, *parts: str) -> np.random.Generator:

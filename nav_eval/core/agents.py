@@ -43,7 +43,9 @@ from typing import Protocol
 import numpy as np
 
 from kg.errors import InputError
+from kg.params import default_of
 from nav_eval.choices import BASELINES, MOVE_MODES
+from nav_eval.config import NavConfig
 from nav_eval.core.env import SceneEnv
 from nav_eval.core.grid import Grid, tie_rounded
 from nav_eval.core.task import Finish, Task
@@ -51,9 +53,11 @@ from nav_eval.core.task import Finish, Task
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    step_multiple: int = 5
-    move_mode: str = "fraction"
-    max_path_factor: float = 10.0
+    """The policy's settings (:meth:`NavConfig.policy`; the defaults are NavConfig's)."""
+
+    step_multiple: int = int(default_of(NavConfig, "step_multiple"))
+    move_mode: str = str(default_of(NavConfig, "move_mode"))
+    max_path_factor: float = float(default_of(NavConfig, "max_path_factor"))
     #: safety cap on scan/move iterations (never reached by the seed protocol,
     #: whose p >= factor*l check ends oscillations).
     max_iterations: int = 1000

@@ -33,21 +33,25 @@ from typing import ClassVar, Protocol
 import numpy as np
 
 from kg.errors import InputError
+from kg.params import default_of
 from nav_eval.choices import ACCOUNTINGS, PROTOCOLS
+from nav_eval.config import NavConfig
 from nav_eval.core.env import SceneEnv
 from nav_eval.core.grid import Grid, tie_argmin
 
 
 @dataclass(frozen=True)
 class TaskConfig:
-    protocol: str = "seed"
-    accounting: str = "seed"  # for the seed protocol; objectnav is always metric
-    success_distance: float = 1.0
-    seed_success_sq_distance: float = 5.0
+    """One protocol's task settings (:meth:`NavConfig.task`; the defaults are NavConfig's)."""
+
+    protocol: str
+    accounting: str = str(default_of(NavConfig, "accounting"))  # for the seed protocol; objectnav is always metric
+    success_distance: float = float(default_of(NavConfig, "success_distance"))
+    seed_success_sq_distance: float = float(default_of(NavConfig, "seed_success_sq_distance"))
     #: objectnav: stop as soon as the agent stands on a success cell (it sees an
     #: instance close by; the analogue of the seed protocol's distance check). False:
     #: only a scan detection above the threshold ends the search.
-    objectnav_auto_stop: bool = True
+    objectnav_auto_stop: bool = bool(default_of(NavConfig, "objectnav_auto_stop"))
 
     def __post_init__(self) -> None:
         if self.protocol not in TASK_TYPES:

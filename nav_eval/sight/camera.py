@@ -6,17 +6,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kg.params import default_of
+from nav_eval.sight.config import SightConfig
+
 #: Hits closer than this (metres along the view axis) are clipped (a near plane).
 NEAR = 0.01
 
 
 @dataclass(frozen=True)
 class CameraSpec:
-    image_size: int = 300
-    fov_deg: float = 120.0
-    horizon_deg: float = 0.0
-    eye_above_floor_top: float = 1.576
-    views: int = 4
+    """The camera of the ``sight`` section (:meth:`SightConfig.camera`; the defaults are SightConfig's)."""
+
+    image_size: int = int(default_of(SightConfig, "image_size"))
+    fov_deg: float = float(default_of(SightConfig, "fov_deg"))
+    horizon_deg: float = float(default_of(SightConfig, "horizon_deg"))
+    eye_above_floor_top: float = float(default_of(SightConfig, "eye_above_floor_top"))
+    views: int = int(default_of(SightConfig, "views"))
 
     @property
     def yaws(self) -> np.ndarray:

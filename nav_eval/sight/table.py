@@ -27,8 +27,10 @@ import pyarrow.parquet as pq
 
 from kg import vocabulary
 from kg.errors import InputError
+from kg.params import default_of
 from nav_eval.sight.boxes import SceneBoxes, boxes_from_frame
 from nav_eval.sight.camera import CameraSpec
+from nav_eval.sight.config import SightConfig
 from nav_eval.sight.occlusion import ancestors
 from nav_eval.sight.raycast import SceneSight, candidate_mask, cast_scene
 
@@ -54,9 +56,11 @@ BEST_SCHEMA = pa.schema([("object_id", pa.string()), ("area_fraction", pa.float3
 
 @dataclass(frozen=True)
 class SightParams:
+    """The render settings of the ``sight`` section (:meth:`SightConfig.params`; the defaults are SightConfig's)."""
+
     camera: CameraSpec = field(default_factory=CameraSpec)
-    render_size: int = 300
-    use_obb: bool = False
+    render_size: int = int(default_of(SightConfig, "render_size"))
+    use_obb: bool = default_of(SightConfig, "boxes") == "obb"
 
 
 def never_seen(boxes: SceneBoxes, sight: SceneSight, candidates: np.ndarray) -> list[dict[str, Any]]:
