@@ -12,7 +12,7 @@ from kg.openke import read_openke
 from models.kge import training
 from models.kge.analogy import Analogy
 from models.kge.config import TrainConfig
-from models.kge.data import TripleSplits, corrupt, sample_negatives, with_reciprocals
+from models.kge.data import TripleSplits, sample_negatives, with_reciprocals
 from models.kge.evaluation import evaluate
 from models.kge.losses import softplus_loss
 from models.kge.training import _step_softplus, load_checkpoint, train
@@ -21,6 +21,16 @@ from models.kge.training import _step_softplus, load_checkpoint, train
 @pytest.fixture(scope="module")
 def thor_u(shared_data: Path) -> TripleSplits:
     return TripleSplits.from_openke(read_openke(shared_data / "robocse_thor_u"))
+
+
+def corrupt(batch: torch.Tensor, ents: torch.Tensor, head: torch.Tensor) -> torch.Tensor:
+    """The corrupted triples (B * negatives, 3) of ``sample_negatives``' draw, written out
+    (the oracle of the factorised loss): row i's corruptions are rows i*negatives .. (i+1)*negatives - 1."""
+    neg = batch.repeat_interleave(ents.shape[1], dim=0)
+    e, h = ents.reshape(-1), head.reshape(-1)
+    neg[:, 0] = torch.where(h, e, neg[:, 0])
+    neg[:, 2] = torch.where(h, neg[:, 2], e)
+    return neg
 
 
 @pytest.mark.parametrize("dense_factor", [10_000, 0])  # the GEMM+gather path and the bmm path

@@ -124,15 +124,3 @@ def sample_negatives(batch_size: int, negatives: int, num_entities: int, generat
     else:
         head = torch.rand(batch_size, negatives, generator=generator) < 0.5
     return ents, head
-
-
-def corrupt(batch: torch.Tensor, ents: torch.Tensor, head: torch.Tensor) -> torch.Tensor:
-    """The corrupted triples (B * negatives, 3) of :func:`sample_negatives`' draw, explicitly.
-
-    The corruptions of row i are rows i*negatives .. (i+1)*negatives - 1.
-    """
-    neg = batch.repeat_interleave(ents.shape[1], dim=0)
-    e, h = ents.reshape(-1), head.reshape(-1)
-    neg[:, 0] = torch.where(h, e, neg[:, 0])
-    neg[:, 2] = torch.where(h, neg[:, 2], e)
-    return neg

@@ -248,7 +248,7 @@ def write_index(root: Path, index: Index) -> None:
     path = index_path(root)
     if path.is_dir():
         raise DamagedStoreError(
-            f"{path} is a folder, not the store's index (an import under that name, which is now refused): "
+            f"{path} is a folder, not the store's index (an import under that name; imports refuse it): "
             f"move it out of the store (`mv {path} {root.parent / 'index.json.moved'}`), then try again"
         )
     tmp = root / f"{TMP_PREFIX}{INDEX_NAME}.{os.getpid()}"
@@ -330,12 +330,6 @@ def resolve_in(index: Index, model: str, version: str | None, root: Path) -> Ind
             f"model {model!r} has no version {version!r} (versions: {known}; or {CURRENT!r}, {LATEST!r})"
         )
     raise UnknownVersionError(f"version prefix {version!r} of model {model!r} is ambiguous (versions: {known})")
-
-
-def resolve_version(model: str, version: str | None = CURRENT,
-                    root: str | os.PathLike[str] | None = None) -> IndexEntry:
-    """The stored version ``model@version`` names: ``current`` (default), ``latest``, an id or a unique prefix."""
-    return resolve_in(read_index(root), model, version, store_root(root))
 
 
 def parse_ref(ref: str) -> tuple[str, str]:

@@ -193,15 +193,6 @@ def _t_quantile(confidence: float, df: int) -> float:
     return float(t.ppf(0.5 + confidence / 2.0, df))
 
 
-def t_interval(values: np.ndarray, confidence: float = 0.95) -> list[float | None]:
-    """Student's t interval of the mean of independent values (one per scene)."""
-    v = np.asarray(values, dtype=np.float64)
-    if len(v) < 2:
-        return [None, None]
-    half = _t_quantile(confidence, len(v) - 1) * float(v.std(ddof=1)) / math.sqrt(len(v))
-    return [float(v.mean() - half), float(v.mean() + half)]
-
-
 def two_level_interval(y: np.ndarray, confidence: float = 0.95) -> list[float | None]:
     """t interval of the grand mean of a (scenes, seeds) table of per-scene means, scenes
     and seeds crossed random effects (:func:`two_level_half_width`); None, None below 2

@@ -74,11 +74,6 @@ def _scene_splits(split: str) -> tuple[str, ...]:
     return EVALUATED_SPLITS[split]
 
 
-def select_scenes(envs: Iterable[SceneEnv], split: str) -> list[SceneEnv]:
-    keep = _scene_splits(split)
-    return [e for e in envs if e.split in keep]
-
-
 def split_scene_names(scenes: pd.DataFrame, split: str) -> list[str]:
     """Scene names (table order) of the evaluated split, from scenes.parquet rows."""
     keep = _scene_splits(split)
