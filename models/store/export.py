@@ -30,7 +30,7 @@ from models.store.config import BASELINES
 from models.store.errors import DamagedStoreError
 from models.store.formats import import_vectors
 from models.store.index import read_index, store_lock, write_index
-from models.store.integrity import STRAY, drop_version, repair_store
+from models.store.integrity import STRAY, Finding, drop_version, repair_store
 from models.store.language import embed_language, minilm_available
 from models.store.versions import StoredVersion, write_version
 from models.vectors import read_vectors
@@ -91,6 +91,32 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
     ``code_hash`` is the export code's, recorded with the baseline tables. Returns the
     manifest."""
     root = Path(root)
+    damaged = _repaired_store(root)
+    versions: list[dict[str, Any]] = []
+    skipped: dict[str, str] = {}
+    entity_kinds: dict[str, str] = {}
+    seeds = _export_trained_models(trained, root, code_hash, seeded, main_seed, versions, entity_kinds)
+    names = sorted(entity_kinds)
+    coverage = _export_baselines(baselines, names, entity_kinds, root, code_hash, versions, skipped)
+    if reference_path is not None:
+        if not Path(reference_path).is_dir():
+            skipped["reference"] = f"{reference_path} is not a folder"
+            log.info("export: skipping the paper's vectors: %s", skipped["reference"])
+        else:
+            for fmt, name in REFERENCE_MODELS:
+                # same call as `pipeline embeddings import`: the same files give the same version
+                sv = import_vectors(fmt, reference_path, name, root=root, origin=EXPORTED)
+                versions.append(_entry_dict(sv))
+    _drop_unmade(root, damaged, {(v["model"], v["version"]) for v in versions})
+    manifest: dict[str, Any] = {"versions": versions, "language_coverage": coverage, "skipped": skipped,
+                                "entities": len(names)}
+    if seeds:
+        manifest["seeds"] = {"main": main_seed, "models": seeds}
+    return manifest
+
+
+def _repaired_store(root: Path) -> list[Finding]:
+    """Repair the store; its damaged versions, each one export made (any other fails)."""
     scan = repair_store(root)
     for line in scan.repaired:
         log.warning("export: store repaired: %s", line)
@@ -104,10 +130,14 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
             f"the embedding store {root} holds damage the pipeline cannot repair (it did not make these):\n"
             + "\n".join(f"  {f.line()}" for f in blocking)
         )
-    versions: list[dict[str, Any]] = []
-    skipped: dict[str, str] = {}
-    coverage: dict[str, Any] = {}
-    entity_kinds: dict[str, str] = {}
+    return list(damaged)
+
+
+def _export_trained_models(trained: Mapping[str, Path], root: Path, code_hash: str | None,
+                           seeded: Mapping[str, Mapping[int, Path]] | None, main_seed: int | None,
+                           versions: list[dict[str, Any]], entity_kinds: dict[str, str]) -> dict[str, dict[str, str]]:
+    """Store each trained model and its retraining seeds' vectors (appended to
+    ``versions``, their entities to ``entity_kinds``); model -> seed -> version."""
     seeds: dict[str, dict[str, str]] = {}
     for model, path in trained.items():
         sv = export_trained(model, path, root, code_hash)
@@ -120,7 +150,15 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
                 extra = export_trained(model, seed_path, root, code_hash, make_current=False)
                 versions.append(_entry_dict(extra))
                 seeds[model][str(seed)] = extra.entry.version
-    names = sorted(entity_kinds)
+    return seeds
+
+
+def _export_baselines(baselines: Sequence[str], names: list[str], entity_kinds: Mapping[str, str], root: Path,
+                      code_hash: str | None, versions: list[dict[str, Any]],
+                      skipped: dict[str, str]) -> dict[str, Any]:
+    """Store the language baselines of ``names`` (appended to ``versions``; one not
+    installed goes to ``skipped``); baseline -> its coverage."""
+    coverage: dict[str, Any] = {}
     for base in baselines:
         if base not in BASELINES:
             raise InputError(
@@ -145,16 +183,11 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
             code_hash=code_hash, metrics=cov, alias=None, source=f"language:{base}", origin=EXPORTED, root=root,
         )
         versions.append(_entry_dict(sv))
-    if reference_path is not None:
-        if not Path(reference_path).is_dir():
-            skipped["reference"] = f"{reference_path} is not a folder"
-            log.info("export: skipping the paper's vectors: %s", skipped["reference"])
-        else:
-            for fmt, name in REFERENCE_MODELS:
-                # same call as `pipeline embeddings import`: the same files give the same version
-                sv = import_vectors(fmt, reference_path, name, root=root, origin=EXPORTED)
-                versions.append(_entry_dict(sv))
-    made = {(v["model"], v["version"]) for v in versions}
+    return coverage
+
+
+def _drop_unmade(root: Path, damaged: Sequence[Finding], made: set[tuple[str, str]]) -> None:
+    """Drop the damaged versions the current inputs did not make again."""
     gone = [f.entry for f in damaged if f.entry is not None and (f.entry.model, f.entry.version) not in made]
     if gone:
         with store_lock(root):
@@ -164,11 +197,6 @@ def export_all(trained: Mapping[str, Path], baselines: Sequence[str], reference_
                 log.warning("export: removed %s: damaged, and the current inputs do not make it "
                             "(an export with the params that made it would make it again)", entry.ref)
             write_index(root, index)
-    manifest: dict[str, Any] = {"versions": versions, "language_coverage": coverage, "skipped": skipped,
-                                "entities": len(names)}
-    if seeds:
-        manifest["seeds"] = {"main": main_seed, "models": seeds}
-    return manifest
 
 
 def _read_entities(root: str | os.PathLike[str], sv: StoredVersion) -> list[tuple[str, str]]:

@@ -179,17 +179,7 @@ def build_grid(xz: np.ndarray, accounting: str, cell_size: float) -> Grid:
         raise InputError(f"{n - len(index)} duplicate reachable cell(s) (same x, z at grid size {cell_size:g} m: "
                          "cells closer than the grid size)")
     _check_lattice(index, cell_size)
-    nbr = np.full((n, 8), -1, dtype=np.int32)
-    for k, (a, b) in enumerate(ij):
-        a, b = int(a), int(b)
-        for o, (dx, dz) in enumerate(OFFSETS):
-            j = index.get((a + dx, b + dz))
-            if j is None:
-                continue
-            if o >= 4 and accounting == "metric":
-                if (a + dx, b) not in index or (a, b + dz) not in index:
-                    continue  # no corner cutting
-            nbr[k, o] = j
+    nbr = _neighbours(ij, index, accounting)
     diag = np.arange(8) >= 4
     if accounting == "seed":
         unit = np.where(diag, 2.0, 1.0)
@@ -207,7 +197,41 @@ def build_grid(xz: np.ndarray, accounting: str, cell_size: float) -> Grid:
     _, labels = connected_components(graph, directed=False)
     total = dijkstra(graph, directed=False) if n else np.zeros((0, 0))
 
-    # Deterministic predecessors: lowest-index neighbour u of t on a min-cost path.
+    pred = _predecessors(nbr, edge_len, total, accounting)
+    dist, nodes = _lengths(total, pred, accounting)
+    return Grid(
+        accounting=accounting,
+        cell_size=float(cell_size),
+        xz=xz,
+        neighbours=nbr,
+        edge_len=edge_len,
+        component=labels.astype(np.int32),
+        dist=dist,
+        nodes=nodes,
+        pred=pred,
+    )
+
+
+def _neighbours(ij: np.ndarray, index: dict[tuple[int, int], int], accounting: str) -> np.ndarray:
+    """(n, 8) neighbour cell per direction of OFFSETS (-1: none; the metric accounting
+    cuts no corner)."""
+    nbr = np.full((len(ij), 8), -1, dtype=np.int32)
+    for k, (a, b) in enumerate(ij):
+        a, b = int(a), int(b)
+        for o, (dx, dz) in enumerate(OFFSETS):
+            j = index.get((a + dx, b + dz))
+            if j is None:
+                continue
+            if o >= 4 and accounting == "metric":
+                if (a + dx, b) not in index or (a, b + dz) not in index:
+                    continue  # no corner cutting
+            nbr[k, o] = j
+    return nbr
+
+
+def _predecessors(nbr: np.ndarray, edge_len: np.ndarray, total: np.ndarray, accounting: str) -> np.ndarray:
+    """Deterministic predecessors: the lowest-index neighbour u of t on a min-cost path."""
+    n = len(nbr)
     tol = 0.0 if accounting == "seed" else 1e-9
     pred = np.full((n, n), -1, dtype=np.int32)
     for o in range(8):
@@ -229,28 +253,19 @@ def build_grid(xz: np.ndarray, accounting: str, cell_size: float) -> Grid:
         better = match & ((cur < 0) | (uu[None, :] < cur))
         pred[:, tt] = np.where(better, uu[None, :], cur)
     np.fill_diagonal(pred, -1)
+    return pred
 
+
+def _lengths(total: np.ndarray, pred: np.ndarray, accounting: str) -> tuple[np.ndarray, np.ndarray]:
+    """The shortest lengths and the nodes of each plan, from the min costs ``total``."""
     if accounting == "seed":
         finite = np.isfinite(total)
         safe = np.where(finite, total, 0.0)
         hops = np.mod(safe, _HOP_SCALE)
         dist = np.where(finite, (safe - hops) / _HOP_SCALE, np.inf)
-        nodes = np.where(finite, hops + 1, 0).astype(np.int32)
-    else:
-        dist = total
-        # hops of the reconstructed path: count along predecessors (vectorised by levels)
-        nodes = _node_counts(pred, np.isfinite(total))
-    return Grid(
-        accounting=accounting,
-        cell_size=float(cell_size),
-        xz=xz,
-        neighbours=nbr,
-        edge_len=edge_len,
-        component=labels.astype(np.int32),
-        dist=dist,
-        nodes=nodes,
-        pred=pred,
-    )
+        return dist, np.where(finite, hops + 1, 0).astype(np.int32)
+    # hops of the reconstructed path: count along predecessors (vectorised by levels)
+    return total, _node_counts(pred, np.isfinite(total))
 
 
 def _node_counts(pred: np.ndarray, finite: np.ndarray) -> np.ndarray:

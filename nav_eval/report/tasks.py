@@ -244,21 +244,7 @@ def sequential_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
     first = seq["legs"][legs[0]]
     out = [f"Under `{protocol}` ({first['episodes']} sequences of {len(legs)} query types in {first['scenes']} "
            f"scenes), memory − no-memory ΔSPL per leg, for the embeddings:"]
-    parts = []
-    for leg in legs:
-        cs = [c for c in seq["legs"][leg]["gains"] if c["prior"] in embeddings]
-        if not cs:
-            continue
-        cls = _classify(cs, alpha)
-        mean = float(np.mean([c["SPL_diff"] for c in cs]))
-        if all(abs(c["SPL_diff"]) < 1e-12 for c in cs):
-            parts.append(f"leg {leg}: no difference (nothing is remembered yet; both agents play the same search)")
-            continue
-        sig = (f"significant for {len(cls['above'])} of {len(cs)}" if cls["above"] else "significant for none")
-        if cls["below"]:
-            sig += f", significantly negative for {_names(cls['below'])}"
-        parts.append(f"leg {leg}: {_range([c['SPL_diff'] for c in cs])} (mean {mean:+.3f}; {sig})")
-    out[0] += " " + "; ".join(parts) + "."
+    out[0] += " " + "; ".join(_leg_gains(seq, legs, embeddings, alpha)) + "."
     means = []
     for leg in legs[1:]:
         cs = [c["SPL_diff"] for c in seq["legs"][leg]["gains"] if c["prior"] in embeddings]
@@ -273,14 +259,7 @@ def sequential_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
     walked = (" The memory agents walk straight to a remembered instance in a share of the legs of "
               + ", ".join(direct) + " (the embeddings' mean).") if direct else ""
     if len(means) >= 2:
-        if means[-1] > means[0] + 0.01:
-            out.append(f"The gain grows with the leg index (mean {means[0]:+.3f} at leg {legs[1]}, {means[-1]:+.3f} "
-                       f"at leg {legs[-1]})." + walked)
-        elif means[-1] < means[0] - 0.01:
-            out.append(f"The gain does not grow with the leg index: it is smaller at the last leg ({means[-1]:+.3f}) "
-                       f"than at leg {legs[1]} ({means[0]:+.3f})." + walked)
-        else:
-            out.append(f"The gain does not grow with the leg index beyond leg {legs[1]} (within ±0.01 SPL)." + walked)
+        out.append(_gain_trend(means, legs) + walked)
     elif walked:
         out.append(walked.strip())
     gains = {c["prior"]: c for c in seq["legs"][legs[-1]]["gains"]}
@@ -298,6 +277,36 @@ def sequential_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
         out.append("Whole-sequence SR (every leg a success), memory − no-memory: "
                    + "; ".join(f"`{c['prior']}` {_delta(c, 'SR_diff')} (p {_p(c)})" for c in wg) + ".")
     return out
+
+
+def _leg_gains(seq: Mapping[str, Any], legs: Sequence[str], embeddings: Sequence[str], alpha: float) -> list[str]:
+    """Per leg, the embeddings' memory − no-memory ΔSPL and which of them are significant."""
+    parts = []
+    for leg in legs:
+        cs = [c for c in seq["legs"][leg]["gains"] if c["prior"] in embeddings]
+        if not cs:
+            continue
+        cls = _classify(cs, alpha)
+        mean = float(np.mean([c["SPL_diff"] for c in cs]))
+        if all(abs(c["SPL_diff"]) < 1e-12 for c in cs):
+            parts.append(f"leg {leg}: no difference (nothing is remembered yet; both agents play the same search)")
+            continue
+        sig = (f"significant for {len(cls['above'])} of {len(cs)}" if cls["above"] else "significant for none")
+        if cls["below"]:
+            sig += f", significantly negative for {_names(cls['below'])}"
+        parts.append(f"leg {leg}: {_range([c['SPL_diff'] for c in cs])} (mean {mean:+.3f}; {sig})")
+    return parts
+
+
+def _gain_trend(means: Sequence[float], legs: Sequence[str]) -> str:
+    """Whether the mean gain grows from the second leg to the last."""
+    if means[-1] > means[0] + 0.01:
+        return (f"The gain grows with the leg index (mean {means[0]:+.3f} at leg {legs[1]}, {means[-1]:+.3f} "
+                f"at leg {legs[-1]}).")
+    if means[-1] < means[0] - 0.01:
+        return (f"The gain does not grow with the leg index: it is smaller at the last leg ({means[-1]:+.3f}) "
+                f"than at leg {legs[1]} ({means[0]:+.3f}).")
+    return f"The gain does not grow with the leg index beyond leg {legs[1]} (within ±0.01 SPL)."
 
 
 def sequential_gain_table(tasks: Mapping[str, Any], protocol: str) -> Table:
