@@ -40,6 +40,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from kg.files import write_json  # noqa: E402
 from tests.support.ray_cluster import LoopbackCluster, namespaces_available  # noqa: E402
 
 SHARED_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data"))
@@ -210,7 +211,7 @@ def main() -> None:
     print(f"no-op tasks (scheduling + transfer probe): {summary['noop_overhead_ms_per_task_cold']:.1f} ms cold, "
           f"{summary['noop_overhead_ms_per_task_warm']:.1f} ms warm per task")
     if args.json:
-        args.json.write_text(json.dumps({"summary": summary, "runs": rows, "noop": noop}, indent=2) + "\n")
+        write_json({"summary": summary, "runs": rows, "noop": noop}, args.json, indent=2)
     if not all(st["outputs_identical"] for st in summary["stages"].values()):
         sys.exit("the executors' outputs differ")
 

@@ -1,4 +1,4 @@
-"""The transfer table (issue 15, part 2): embeddings trained on one dataset, navigating in the other.
+"""The transfer table: embeddings trained on one dataset, navigating in the other.
 
     .venv/bin/python benchmarks/transfer.py [--houses 600] [--ithor-scenes all] [--work DIR] [--json FILE]
 
@@ -67,6 +67,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from kg.files import write_json  # noqa: E402
 from stages.trained import NATIVE  # noqa: E402
 
 SHARED_DATA = Path(os.environ.get("SPATIAL_SHARED_DATA", ROOT.parent / "shared" / "data"))
@@ -560,7 +561,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                   "timings_s": {**timings, "total": time.perf_counter() - t0}}
         out = args.json or work / "transfer.json"
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+        write_json(result, out, indent=1, sort_keys=True)
         print(f"`{command}` ({args.houses} ProcTHOR houses: {len(train)} train, {len(val)} val; "
               f"{result['timings_s']['total']:.0f} s)\n")
         print(markdown(result))

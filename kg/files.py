@@ -43,9 +43,9 @@ def content_hash(*paths: str | Path) -> str:
     return digest.hexdigest()
 
 
-def write_json(obj: Any, path: str | Path, *, indent: int = 2, sort_keys: bool = False) -> None:
-    """``obj`` as indented JSON with a final newline: the one writer of the project's JSON
-    files (keys in the order given, or sorted with ``sort_keys``)."""
+def write_json(obj: Any, path: str | Path, *, indent: int | None = 2, sort_keys: bool = False) -> None:
+    """``obj`` as indented JSON (``indent=None``: one line) with a final newline: the one
+    writer of the project's JSON files (keys in the order given, or sorted with ``sort_keys``)."""
     Path(path).write_text(json.dumps(obj, indent=indent, sort_keys=sort_keys) + "\n", encoding="utf-8")
 
 

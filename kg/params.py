@@ -14,6 +14,10 @@ from typing import Any
 
 from kg.errors import InputError
 
+#: The default of the top-level ``seed`` (the paper's "Random Seed: 33"), which each
+#: section's config carries as its derived ``seed``.
+SEED = 33
+
 
 def setting(default: Any, doc: str, **rules: Any) -> Any:
     """A params key with ``default`` (a list default is given as a tuple), a doc line for

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from kg.errors import InputError
-from kg.params import derived, from_section, param_fields, section, setting
+from kg.params import SEED, derived, from_section, param_fields, section, setting
 from nav_eval.choices import (
     ACCOUNTINGS,
     BASELINES,
@@ -144,7 +144,7 @@ class NavConfig:
     sequential: SequentialConfig = section(
         SequentialConfig, "Sequential search (future work (b)): k query types revealed one after another, each\n"
         "leg starting where the last ended. Agents: every prior x no-memory | memory, the oracle.")
-    seed: int = derived(33)
+    seed: int = derived(SEED)
 
     def __post_init__(self) -> None:
         """Every value checked here, so a typo fails before any episode is played."""

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from kg.graph.config import KGConfig
-from kg.params import as_params, field_types, param_fields, plain_value, section, setting
+from kg.params import SEED, as_params, field_types, param_fields, plain_value, section, setting
 from kg.relations.config import ExtractOptions
 from kg.sources.config import DataConfig
 from models.context.spec import ContextConfig
@@ -61,7 +61,7 @@ HEADER = """\
 
 @dataclass(frozen=True)
 class Params:
-    seed: int = setting(33, "Global seed (the paper: \"Random Seed: 33\"). Used by every stochastic stage.",
+    seed: int = setting(SEED, "Global seed (the paper: \"Random Seed: 33\"). Used by every stochastic stage.",
                         min=0, max=2**32 - 1)
     data: DataConfig = section(DataConfig, "")
     extract: ExtractOptions = section(ExtractOptions, "")

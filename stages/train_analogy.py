@@ -45,7 +45,7 @@ def figures(m: dict[str, Any]) -> dict[str, Any]:
 
 
 def run(ctx: StageContext) -> None:
-    from kg.files import content_hash
+    from kg.files import content_hash, write_json
     from kg.openke import read_openke
     from models.kge.data import TripleSplits
     from models.kge.experiment import make_config, run_experiment
@@ -89,10 +89,10 @@ def run(ctx: StageContext) -> None:
         },
     )
     write_vectors(out / "vectors.parquet", vectors)
-    (out / "summary.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(metrics, out / "summary.json", indent=2, sort_keys=True)
     headline = {"dim": config.dim, "best_epoch": exp.result.best_epoch, "epochs_run": exp.result.epochs_run,
                 **{f"{split}_{k}": metrics[split].get(k) for split in ("valid", "test") for k in HEADLINE}}
-    (out / "metrics.json").write_text(json.dumps(headline, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(headline, out / "metrics.json", indent=2, sort_keys=True)
     for seed in training_seeds(ctx.params)[1:]:  # the retraining seeds: their vectors only
         seeded = make_config(ctx.param("analogy"), seed=seed)
         run = run_experiment(data, seeded, progress=False)

@@ -177,6 +177,7 @@ def run(ctx: StageContext) -> None:
     nav = {k: ctx.param(f"nav.{k}") for k in NAV_KEYS}
     trained = train(config, nav, inputs["scenes"], inputs["objects"], inputs["reachable"], inputs["sight"],
                     inputs["vectors"], sorted(ctx.param("kg.scene_splits")), ctx.code_hash)
+    from kg.files import write_json
     from models.context.spec import MODEL_FILE, SPEC_FILE
     from models.store.scorers import store_scorer
 
@@ -189,7 +190,6 @@ def run(ctx: StageContext) -> None:
     ctx.log.info("train_context: %s %s", entry.ref, "stored" if new else "already stored (identical model)")
     # times vary run to run: they go to the log, the metrics file holds the reproducible figures
     seconds = trained.metrics.pop("seconds")
-    (out / "metrics.json").write_text(json.dumps(trained.metrics, indent=2, sort_keys=True) + "\n",
-                                      encoding="utf-8")
+    write_json(trained.metrics, out / "metrics.json", indent=2, sort_keys=True)
     ctx.log.info("train_context: %d decisions, %d rows, %d features; %s", trained.metrics["decisions"],
                  trained.metrics["rows"], trained.metrics["features"], json.dumps(seconds, sort_keys=True))

@@ -1,7 +1,6 @@
 """Stage `train_deepwalk`: data/kg/ -> artifacts/models/deepwalk/ (thin glue over models.deepwalk)."""
 from __future__ import annotations
 
-import json
 import time
 
 from pipeline.stage import StageContext
@@ -15,7 +14,7 @@ def run(ctx: StageContext) -> None:
     import numpy as np
     import pandas as pd
 
-    from kg.files import content_hash
+    from kg.files import content_hash, write_json
     from kg.graph.io import load_kg, read_relations
     from models.deepwalk.config import DeepWalkConfig
     from models.deepwalk.graph import kg_walk_graph
@@ -60,11 +59,11 @@ def run(ctx: StageContext) -> None:
         metadata={"model": "deepwalk", "params": cfg.to_dict(), "metrics": metrics,
                   "input_hash": content_hash(ctx.dep("data/kg")), "code_hash": ctx.code_hash},
     ))
-    (out / "summary.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(metrics, out / "summary.json", indent=2, sort_keys=True)
     headline = {"dim": cfg.dim, "nodes": g.num_nodes, "walks": int(len(walks)),
                 "receptacle_hit_rate": check.get("hit_rate"), "receptacle_chance": check.get("chance"),
                 "receptacle_random_vectors": check.get("random_vectors", {}).get("mean")}
-    (out / "metrics.json").write_text(json.dumps(headline, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(headline, out / "metrics.json", indent=2, sort_keys=True)
     for seed in training_seeds(ctx.params)[1:]:  # the retraining seeds: their vectors only
         seeded = DeepWalkConfig.from_params(dict(ctx.param("deepwalk")), seed=seed)
         walks = random_walks(g, seeded.num_walks, seeded.walk_length, seeded.seed, weighted=seeded.weighted,

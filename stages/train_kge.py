@@ -12,7 +12,6 @@ run after run); benchmarks/model_zoo.py times the training. With ``kge.models: [
 """
 from __future__ import annotations
 
-import json
 from typing import Any
 
 from pipeline.stage import StageContext
@@ -25,7 +24,7 @@ HEADLINE = ("mrr", "hits@1", "hits@3", "hits@10")
 
 def run(ctx: StageContext) -> None:
     from kg.errors import InputError
-    from kg.files import content_hash
+    from kg.files import content_hash, write_json
     from kg.openke import read_openke
     from models.kge.data import TripleSplits
     from models.kge.zoo import kge_spec
@@ -87,9 +86,9 @@ def run(ctx: StageContext) -> None:
             write_vectors(path, vectors)
             continue
         write_vectors(folder / "vectors.parquet", vectors)
-        (folder / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        write_json(summary, folder / "summary.json", indent=2, sort_keys=True)
         headline = {"dim": int(matrix.shape[1]), **{f"{s}_{k}": summary[s].get(k) for s in ours for k in HEADLINE}}
-        (folder / "metrics.json").write_text(json.dumps(headline, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        write_json(headline, folder / "metrics.json", indent=2, sort_keys=True)
 
 
 def _jsonable(value: Any) -> Any:

@@ -119,7 +119,7 @@ def run(ctx: StageContext) -> None:
     import pyarrow.parquet as pq
 
     from kg.errors import InputError
-    from kg.files import content_hash
+    from kg.files import content_hash, write_json
     from models.spatial.config import SpatialConfig
     from models.spatial.fallback import complete
     from models.spatial.fit import fit
@@ -182,10 +182,9 @@ def run(ctx: StageContext) -> None:
     details = {"heldout_geodesic": check, f"train_{cfg.distance}": own, "missing_models": missing,
                "not_fitted": filled.not_fitted(), "train_splits": train_splits,
                "heldout_splits": sorted({s.split for s in per_scene} - set(train_splits))}
-    (out / "summary.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    (out / "metrics.json").write_text(json.dumps(headline(metrics), indent=2, sort_keys=True) + "\n",
-                                      encoding="utf-8")
-    (out / "intrinsic.json").write_text(json.dumps(details, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(metrics, out / "summary.json", indent=2, sort_keys=True)
+    write_json(headline(metrics), out / "metrics.json", indent=2, sort_keys=True)
+    write_json(details, out / "intrinsic.json", indent=2, sort_keys=True)
     for seed in training_seeds(ctx.params)[1:]:  # the retraining seeds: their vectors only
         seeded = SpatialConfig.from_params(dict(ctx.param("spatial")), seed=seed)
         fitted = fit(train, seeded)

@@ -130,3 +130,12 @@ def test_the_settings_a_config_builds_write_no_default_of_their_own():
             if "default_of" not in names and (kind.__name__, node.target.id) not in OWN_DEFAULTS:
                 copies.append(f"{kind.__name__}.{node.target.id} = {ast.unparse(node.value)}")
     assert copies == []
+
+
+@pytest.mark.parametrize("name", SECTIONS)
+def test_a_sections_derived_seed_defaults_to_the_global_seed(name: str):
+    from kg.params import default_of
+
+    kind = field_types(Params)[name]
+    if "seed" in {f.name for f in dataclasses.fields(kind)}:
+        assert default_of(kind, "seed") == default_params()["seed"]

@@ -1,4 +1,4 @@
-"""The transfer table (issue 15, part 2): the `store-parquet` import format that carries a
+"""The transfer table: the `store-parquet` import format that carries a
 trained table from one project's store into another's, and benchmarks/transfer.py end
 to end on a few real ProcTHOR houses and the e2e iTHOR subset."""
 from __future__ import annotations

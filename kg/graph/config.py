@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from kg.errors import InputError
-from kg.params import derived, from_section, setting
+from kg.params import SEED, derived, from_section, setting
 from kg.vocabulary import RELATIONS, SCENE_SPLITS
 
 
@@ -36,7 +36,7 @@ class KGConfig:
     openke_relations: tuple[str, ...] | None = setting(
         None, "For source=openke: relation names to keep (null = all of the KB's relations).",
         min_len=1, unique=True, nullable=True)
-    seed: int = derived(33)
+    seed: int = derived(SEED)
 
     def __post_init__(self) -> None:
         bad = [s for s in self.scene_splits if s not in SCENE_SPLITS]

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from kg.errors import InputError
-from kg.params import derived, from_section, setting
+from kg.params import SEED, derived, from_section, setting
 
 #: the model file and the feature spec's file (in train_context's folder and in each stored version)
 MODEL_FILE = "model.json"
@@ -134,7 +134,7 @@ class ContextConfig:
     min_samples_leaf: int = setting(40, "", min=1, max=1 << 20)
     l2_regularization: float = setting(0.0, "", min=0.0)
     threads: int = setting(1, "fitting threads (one: the same bytes on any machine)", min=1, max=256)
-    seed: int = derived(33)
+    seed: int = derived(SEED)
 
     def __post_init__(self) -> None:
         if self.target not in TARGETS:

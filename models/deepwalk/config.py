@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from kg.errors import InputError
-from kg.params import derived, from_section, setting
+from kg.params import SEED, derived, from_section, setting
 from kg.vocabulary import LP_SPLITS
 
 #: The settings recorded with the vectors, in this order (the intrinsic check's are not).
@@ -46,7 +46,7 @@ class DeepWalkConfig:
     epochs: int = setting(5, "gensim Word2Vec epochs", min=1, max=10_000)
     negative: int = setting(5, "negative samples per positive in skip-gram", min=0, max=100)
     min_count: int = setting(0, "", min=0, max=1_000_000)
-    seed: int = derived(33)
+    seed: int = derived(SEED)
     #: gensim's worker threads: more than one makes the vectors depend on thread timing, so it is fixed
     workers: int = derived(1)
 

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from kg.errors import InputError
-from kg.params import derived, from_section, setting
+from kg.params import SEED, derived, from_section, setting
 from kg.vocabulary import LP_SPLITS
 
 OPTIMIZERS = ("adagrad", "adam")
@@ -64,7 +64,7 @@ class TrainConfig:
         item={"choices": LP_SPLITS}, unique=True)
     ties: str = setting("mean", "rank of a tie: mean (realistic) | optimistic | pessimistic",
                         choices=TIES)
-    seed: int = derived(33)
+    seed: int = derived(SEED)
 
     def __post_init__(self) -> None:
         check_dim(self.dim)

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from kg.errors import InputError
-from kg.params import derived, from_section, setting
+from kg.params import SEED, derived, from_section, setting
 
 METHODS = ("cosine", "glove")
 DISTANCES = ("geodesic", "gap")
@@ -35,7 +35,7 @@ class SpatialConfig:
     exclude_types: tuple[str, ...] = setting(
         ("Floor",), "Types left out of the statistics (they take their KG neighbours' mean vector).", unique=True)
     max_iter: int = setting(3000, "L-BFGS iterations at most", min=1, max=1_000_000)
-    seed: int = derived(33)
+    seed: int = derived(SEED)
 
     def __post_init__(self) -> None:
         if int(self.dim) < 1:

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from kg.errors import InputError
-from kg.files import content_hash
+from kg.files import content_hash, write_json
 from kg.vocabulary import SUFFIX_KINDS
 from models.store.index import validate_model_name
 from models.store.names import kind_of, split_suffix
@@ -326,7 +326,7 @@ def write_word2vec(table: EmbeddingTable, path: Path, binary: bool = False) -> P
     data = {"format": RECORD_FORMAT, "model": table.model, "version": table.version,
             "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "entities": list(table.entities),
             "kinds": list(table.kinds), "meta": {k: meta[k] for k in _RECORD_META}}
-    record.write_text(json.dumps(data, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(data, record, indent=None, sort_keys=True)
     return record
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from kg.files import write_json
 from models.context.spec import MODEL_FILE, SPEC_FILE
 from models.store.errors import CorruptTableError, StoreError, UnknownModelError, UnknownVersionError
 from models.store.index import CURRENT, LATEST, ROOT_ENV, TMP_PREFIX, VERSION_RE, find_project, suggest
@@ -171,8 +172,7 @@ def store_scorer(root: str | os.PathLike[str], name: str, files: Mapping[str, by
         try:
             for f in FILES:
                 (tmp / f).write_bytes(files[f])
-            (tmp / ENTRY_NAME).write_text(json.dumps(entry.record(), indent=1, sort_keys=True) + "\n",
-                                          encoding="utf-8")
+            write_json(entry.record(), tmp / ENTRY_NAME, indent=1, sort_keys=True)
             if folder.exists():  # a damaged copy of this very version
                 shutil.rmtree(folder)
             os.replace(tmp, folder)

@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from kg.files import fault_point
+from kg.files import fault_point, write_json
 from models.store.errors import CorruptTableError, StoreError, UnknownModelError
 from models.store.index import (
     CURRENT,
@@ -200,7 +200,7 @@ def write_entry(folder: Path, entry: IndexEntry) -> None:
     path = folder / ENTRY_NAME
     tmp = folder / f"{TMP_PREFIX}{ENTRY_NAME}.{os.getpid()}"
     try:  # a temporary file renamed over the old record: a failed write leaves the old one
-        tmp.write_text(json.dumps(entry.record(), indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        write_json(entry.record(), tmp, indent=2, sort_keys=True)
         os.chmod(tmp, 0o444)
         os.replace(tmp, path)
     except BaseException:
