@@ -1,0 +1,1 @@
+../../../../nav_eval/benchmark/summary.py
