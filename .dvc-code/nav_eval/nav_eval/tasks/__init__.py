@@ -1,1 +1,0 @@
-../../../../nav_eval/tasks/__init__.py

@@ -1,1 +1,0 @@
-../../../../nav_eval/benchmark/__init__.py

@@ -1,1 +1,0 @@
-../../../../nav_eval/evaluation/__init__.py

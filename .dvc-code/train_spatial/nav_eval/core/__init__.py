@@ -1,1 +1,0 @@
-../../../../nav_eval/core/__init__.py
