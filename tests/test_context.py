@@ -26,7 +26,8 @@ from tests.support.nav_standin import standin_visibility
 
 TRAIN_SCENES = ["FloorPlan1", "FloorPlan2", "FloorPlan201", "FloorPlan301", "FloorPlan401", "FloorPlan402"]
 EVAL_SCENES = ["FloorPlan21", "FloorPlan221"]
-SMALL = {"starts_per_pair": 1, "max_decisions": 4, "max_iter": 20, "min_samples_leaf": 5}
+#: a small model with every feature group (the default leaves some out), so each is exercised
+SMALL = {"starts_per_pair": 1, "max_decisions": 4, "max_iter": 20, "min_samples_leaf": 5, "groups": list(GROUPS)}
 
 
 def seeded_vectors(seed: int) -> tuple[list[str], np.ndarray]:
