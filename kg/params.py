@@ -14,6 +14,10 @@ from typing import Any
 
 from kg.errors import InputError
 
+#: The default of the top-level ``seed`` (the paper's "Random Seed: 33"), which each
+#: section's config carries as its derived ``seed``.
+SEED = 33
+
 
 def setting(default: Any, doc: str, **rules: Any) -> Any:
     """A params key with ``default`` (a list default is given as a tuple), a doc line for
@@ -34,6 +38,15 @@ def section(kind: type, doc: str) -> Any:
 def derived(default: Any) -> Any:
     """A field that is no key of the section (the top-level ``seed``, a fixed setting)."""
     return dataclasses.field(default=default, metadata={"param": False})
+
+
+def default_of(kind: type, name: str) -> Any:
+    """The default of the field ``name`` of the config dataclass ``kind``: a config built
+    from another's keys takes its defaults from here, so each default is written once."""
+    found = {f.name: f for f in dataclasses.fields(kind)}[name]
+    if found.default_factory is not dataclasses.MISSING:
+        return found.default_factory()
+    return found.default
 
 
 def is_param(f: dataclasses.Field[Any]) -> bool:

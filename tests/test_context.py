@@ -34,7 +34,8 @@ from tests.support.nav_standin import standin_visibility
 
 TRAIN_SCENES = ["FloorPlan1", "FloorPlan2", "FloorPlan201", "FloorPlan301", "FloorPlan401", "FloorPlan402"]
 EVAL_SCENES = ["FloorPlan21", "FloorPlan221"]
-SMALL = {"starts_per_pair": 1, "max_decisions": 4, "max_iter": 20, "min_samples_leaf": 5}
+#: a small model with every feature group (the default leaves some out), so each is exercised
+SMALL = {"starts_per_pair": 1, "max_decisions": 4, "max_iter": 20, "min_samples_leaf": 5, "groups": list(GROUPS)}
 
 
 def seeded_vectors(seed: int) -> tuple[list[str], np.ndarray]:
@@ -77,6 +78,7 @@ def model_dir(tables: dict[str, pa.Table], tmp_path_factory: pytest.TempPathFact
     return folder
 
 
+@pytest.mark.slow
 def test_two_runs_equal_bytes_and_evaluation_scenes_change_nothing(tables: dict[str, pa.Table],
                                                                    model_dir: Path) -> None:
     first = (model_dir / "model.json").read_text(encoding="utf-8")
@@ -96,6 +98,7 @@ def test_model_file_round_trips_and_names_every_column(model_dir: Path) -> None:
     assert "sim:spatial:candidate" in names and "seen:" + model.spec.types[0] in names
 
 
+@pytest.mark.slow
 def test_forest_predicts_as_scikit_learn() -> None:
     from sklearn.ensemble import HistGradientBoostingRegressor
 
