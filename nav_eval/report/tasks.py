@@ -72,6 +72,34 @@ def _range(values: Sequence[float]) -> str:
 
 
 # -- multi-object ---------------------------------------------------------------------
+def _joint_by_embedding(cls: Mapping[str, list[Any]]) -> str:
+    """Joint against greedy-sequential search, embedding by embedding."""
+    if cls["above"] and not cls["below"] and not cls["none"]:
+        return "The joint sub-goal beats the naive one-target-at-a-time search for every embedding."
+    if not cls["above"] and not cls["below"]:
+        return "No difference between joint and greedy-sequential search is significant for any embedding."
+    parts = []
+    if cls["above"]:
+        parts.append(f"joint is significantly better for {_names(cls['above'])}")
+    if cls["below"]:
+        parts.append(f"significantly worse for {_names(cls['below'])}")
+    if cls["none"]:
+        parts.append(f"no significant difference for {_names(cls['none'])}")
+    return "By embedding: " + "; ".join(parts) + "."
+
+
+def _joint_context_line(agents: Mapping[str, Any], best: str | None) -> list[str]:
+    """The contextual prior's joint search beside the best embedding's (none without it)."""
+    ctx = agents.get(f"{CONTEXT}/{JOINT}")
+    if ctx is None:
+        return []
+    line = (f"The contextual prior (scoring each visible instance from everything seen in the episode) with "
+            f"joint search: SPL {_ci(ctx, 'SPL')}, targets found {_ci(ctx, 'targets_found')}")
+    if best is not None:
+        line += f" (the best joint embedding agent {_ci(agents[f'{best}/{JOINT}'], 'SPL')})"
+    return [line + "."]
+
+
 def multi_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
     """What the multi-object numbers say under ``protocol`` (all sizes pooled, then by n)."""
     multi = tasks["multi"]["protocols"].get(protocol)
@@ -89,19 +117,7 @@ def multi_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
     out = [f"Under `{protocol}` ({g['episodes']} episodes of n = {sizes} targets in {g['scenes']} scenes, the same "
            f"for every agent), joint − greedy-sequential ΔSPL per embedding: "
            + "; ".join(f"`{c['prior']}` {_delta(c)} (p {_p(c)})" for c in emb) + "."]
-    if cls["above"] and not cls["below"] and not cls["none"]:
-        line = "The joint sub-goal beats the naive one-target-at-a-time search for every embedding."
-    elif not cls["above"] and not cls["below"]:
-        line = "No difference between joint and greedy-sequential search is significant for any embedding."
-    else:
-        parts = []
-        if cls["above"]:
-            parts.append(f"joint is significantly better for {_names(cls['above'])}")
-        if cls["below"]:
-            parts.append(f"significantly worse for {_names(cls['below'])}")
-        if cls["none"]:
-            parts.append(f"no significant difference for {_names(cls['none'])}")
-        line = "By embedding: " + "; ".join(parts) + "."
+    line = _joint_by_embedding(cls)
     controls = [c for p, c in comps.items() if p not in embeddings and p != CONTEXT]
     if controls:
         line += (" For the controls ΔSPL is " + _range([c["SPL_diff"] for c in controls])
@@ -129,13 +145,7 @@ def multi_verdict(tasks: Mapping[str, Any], protocol: str) -> list[str]:
                    f"all of them in {fmt(a['SR'])} of the episodes, SPL {_ci(a, 'SPL')} against the shortest tour; "
                    f"a random sub-goal with the same joint search reaches {fmt(rnd_j.get('SPL'))} and the "
                    f"privileged scene-oracle-prior {fmt(ceiling.get('SPL'))}.")
-    ctx = agents.get(f"{CONTEXT}/{JOINT}")
-    if ctx is not None:
-        line = (f"The contextual prior (scoring each visible instance from everything seen in the episode) with "
-                f"joint search: SPL {_ci(ctx, 'SPL')}, targets found {_ci(ctx, 'targets_found')}")
-        if best is not None:
-            line += f" (the best joint embedding agent {_ci(agents[f'{best}/{JOINT}'], 'SPL')})"
-        out.append(line + ".")
+    out += _joint_context_line(agents, best)
     by_n = []
     for n in tasks["multi"]["sizes"]:
         gn = multi["n"].get(str(n), {})
