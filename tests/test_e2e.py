@@ -83,9 +83,14 @@ def test_param_changes_rerun_only_what_reads_them(done_project):
     # window=2 versions too, new files its index lists: the store is append-only).
     now = artifact_hashes(project)
     extra = [k for k in now if k not in hashes]
-    assert extra and all(k.startswith(("artifacts/embeddings/deepwalk/", "artifacts/embeddings/spatial/"))
-                         for k in extra)
-    assert [k for k in differing(hashes, now) if k not in extra] == ["artifacts/embeddings/index.json"]
+    # (and the scorer store keeps the contextual priors trained under step_multiple=4 and
+    # beside the window=2 vectors)
+    assert extra and all(k.startswith(("artifacts/embeddings/deepwalk/", "artifacts/embeddings/spatial/",
+                                       "artifacts/scorers/context/")) for k in extra)
+    assert [k for k in differing(hashes, now) if k not in extra] == ["artifacts/embeddings/index.json",
+                                                                     "artifacts/scorers/index.json"]
+    scorers = json.loads((project / "artifacts/scorers/index.json").read_text())
+    assert len(scorers["scorers"]["context"]["versions"]) == 3
     index = json.loads((project / "artifacts/embeddings/index.json").read_text())
     manifest = json.loads((project / "artifacts/export_manifest.json").read_text())
     assert len(index["models"]["deepwalk"]) == 2
