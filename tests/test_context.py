@@ -89,6 +89,7 @@ def test_two_runs_equal_bytes_and_evaluation_scenes_change_nothing(tables: dict[
     assert trained_json(tables, keep=TRAIN_SCENES[1:] + EVAL_SCENES) != first
 
 
+@pytest.mark.slow
 def test_model_file_round_trips_and_names_every_column(model_dir: Path) -> None:
     model = read_model(model_dir)
     assert model.to_json() == (model_dir / "model.json").read_text(encoding="utf-8")
@@ -305,6 +306,7 @@ def test_one_target_with_nothing_kept_is_the_context_agent(tables: dict[str, pa.
                     (single.p, single.steps, single.final_cell, single.reason)
 
 
+@pytest.mark.slow
 def test_tasks_play_context_and_its_inversion_and_leave_every_other_row_as_it_was(
         tables: dict[str, pa.Table], model_dir: Path) -> None:
     from nav_eval.evaluation.driver import evaluate_all

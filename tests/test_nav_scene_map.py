@@ -211,6 +211,7 @@ def _written(real: dict[str, Any], tmp: Path, workers: int) -> dict[str, str]:
             for name in ("episodes.parquet", "task_episodes.parquet")}
 
 
+@pytest.mark.slow
 def test_streamed_episode_files_are_the_same_bytes_on_one_or_two_workers(real: dict[str, Any],
                                                                          tmp_path: Path) -> None:
     assert _written(real, tmp_path / "one", 1) == _written(real, tmp_path / "two", 2)

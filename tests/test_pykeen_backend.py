@@ -208,6 +208,7 @@ def test_the_trained_model_list_has_one_owner() -> None:
         trained_models({"kge": {"models": ["analogy"]}})
 
 
+@pytest.mark.slow
 def test_stage_trains_each_retraining_seed_beside_the_main_tables(kg_root: Path, tmp_path: Path) -> None:
     """bench.seeds: each model once more per seed, its vectors under seeds/<seed>/ with
     that seed in their params; the main tables are the bytes of a run without seeds."""

@@ -33,6 +33,7 @@ def _drawn(monkeypatch: pytest.MonkeyPatch, draw: Any) -> Any:
     return plt.figure(made[0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["sr_spl_seed", "sr_spl_objectnav", "prior_gain", "headroom"])
 def test_no_two_titles_overlap(nav_dir: tuple[Path, dict[str, Any]], tmp_path: Path,  # noqa: F811
                                monkeypatch: pytest.MonkeyPatch, which: str) -> None:

@@ -50,6 +50,7 @@ def real(ithor_scenes: Path, shared_data: Path, tmp_path_factory: pytest.TempPat
     return {"tables": tables, "main": main, "seeds": seeds}
 
 
+@pytest.mark.slow
 def test_seeds_change_vectors_not_episodes_and_pool_per_episode(real: dict[str, Any]) -> None:
     main, seeds = real["main"], real["seeds"]
     assert len({main.version, *(t.version for t in seeds.values())}) == 3

@@ -165,6 +165,7 @@ def scenes_by_seeds(rng: np.random.Generator, sizes: tuple[int, ...], seeds: int
     return y, [f"S{s:02d}" for s in codes]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed_sd, interaction_sd", [(0.02, 0.02), (0.03, 0.02), (0.0, 0.03)])
 def test_two_level_interval_covers_over_scenes_and_seeds(seed_sd: float, interaction_sd: float) -> None:
     """Three retraining seeds on the real scene sizes: the interval over scenes and
